@@ -1,0 +1,200 @@
+"""The robot's configuration: geometry, inertia, limits, winch and encoder (the YAML sections
+``robot``, ``cables``, ``workspace``, ``winch``, ``encoder``).
+
+Nothing about the paper's rig is hard-coded: any 8-cable robot with 4 corners carrying two
+cables each loads from its own YAML. Validation raises `ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from cdrpr.controller import schema as s
+from cdrpr.controller.schema import ConfigError
+
+N_CABLES = 8
+N_CORNERS = 4
+
+ROBOT_SECTIONS = frozenset({"robot", "cables", "workspace", "winch", "encoder"})
+
+_ROBOT_KEYS = frozenset({
+    "name", "base_anchors", "platform_points", "cable_corners", "dimensions", "mass",
+    "inertia", "center_of_mass", "gravity", "home_pose",
+})
+_DIMENSION_KEYS = frozenset({"l_B1", "l_B2", "w_B1", "w_B2", "w_P", "l_P"})
+_MIN_ANCHOR_GAP_M = 1e-3
+_MIN_PLATFORM_SPREAD_M = 1e-3
+_DIMENSION_TOLERANCE_M = 5e-3
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Validated robot parameters (SI units). Arrays are read-only."""
+
+    name: str
+    base_anchors: np.ndarray      # (8, 3) B_i in frame B
+    platform_points: np.ndarray   # (4, 3) p_j in frame P
+    cable_corners: tuple[int, ...]  # 0-based corner index of each cable, length 8
+    mass: float
+    inertia: np.ndarray           # (3, 3) about the centroid, in frame P
+    center_of_mass: np.ndarray    # (3,) in frame P
+    gravity: np.ndarray           # (3,) in frame B
+    home_pose: np.ndarray         # (6,) [x, y, z, rx, ry, rz]
+    tension_min: np.ndarray       # (8,) N
+    tension_max: np.ndarray       # (8,) N
+    position_min: np.ndarray      # (3,) m
+    position_max: np.ndarray      # (3,) m
+    angle_max: np.ndarray         # (3,) rad, |rx|, |ry|, |rz| bounds
+    drum_radius: float            # m
+    metres_per_count: np.ndarray  # (8,)
+    length_at_zero: np.ndarray    # (8,) m
+
+    @property
+    def cable_points(self) -> np.ndarray:
+        """(8, 3) platform attachment point of each cable, in frame P."""
+        return self.platform_points[list(self.cable_corners)]
+
+    def corner_cables(self, corner: int) -> tuple[int, int]:
+        """The two 0-based cable indices attached to 0-based ``corner``."""
+        a, b = (i for i, c in enumerate(self.cable_corners) if c == corner)
+        return a, b
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
+    """Parse and validate the robot sections of a config document (other sections ignored)."""
+    robot = s.section(doc, "robot")
+    s.reject_unknown(robot, _ROBOT_KEYS, "robot")
+    name = s.string(robot, "name", "robot", default="cdrpr")
+    anchors = s.array(robot, "base_anchors", "robot", (N_CABLES, 3))
+    points = s.array(robot, "platform_points", "robot", (N_CORNERS, 3))
+    corners = s.int_list(robot, "cable_corners", "robot", N_CABLES, min=1, max=N_CORNERS)
+    for j in range(1, N_CORNERS + 1):
+        if corners.count(j) != 2:
+            raise ConfigError(f"robot.cable_corners: corner {j} must carry exactly 2 cables, "
+                              f"got {corners.count(j)}")
+    _check_anchors(anchors)
+    _check_platform(points)
+    mass = s.number(robot, "mass", "robot", min=0.0, min_exclusive=True)
+    inertia = s.array(robot, "inertia", "robot", (3, 3))
+    _check_inertia(inertia)
+    com = s.array(robot, "center_of_mass", "robot", (3,), default=[0.0, 0.0, 0.0])
+    gravity = s.array(robot, "gravity", "robot", (3,), default=[0.0, 0.0, -9.81])
+    home = s.array(robot, "home_pose", "robot", (6,))
+    if "dimensions" in robot:
+        _check_dimensions(s.section(robot, "dimensions", "robot"), anchors, points)
+
+    cables = s.section(doc, "cables")
+    s.reject_unknown(cables, {"tension_min", "tension_max"}, "cables")
+    t_min = s.array(cables, "tension_min", "cables", (N_CABLES,), min=0.0)
+    t_max = s.array(cables, "tension_max", "cables", (N_CABLES,))
+    if np.any(t_max <= t_min):
+        raise ConfigError("cables.tension_max: must exceed cables.tension_min for every cable, "
+                          f"got min {t_min.tolist()} max {t_max.tolist()}")
+
+    ws = s.section(doc, "workspace")
+    s.reject_unknown(ws, {"position_min", "position_max", "angle_max"}, "workspace")
+    p_min = s.array(ws, "position_min", "workspace", (3,))
+    p_max = s.array(ws, "position_max", "workspace", (3,))
+    if np.any(p_max <= p_min):
+        raise ConfigError("workspace.position_max: must exceed workspace.position_min on "
+                          f"every axis, got min {p_min.tolist()} max {p_max.tolist()}")
+    a_max = s.array(ws, "angle_max", "workspace", (3,), min=0.0, max=np.pi / 2)
+
+    winch = s.section(doc, "winch")
+    s.reject_unknown(winch, {"drum_radius"}, "winch")
+    radius = s.number(winch, "drum_radius", "winch", min=0.0, min_exclusive=True)
+
+    enc = s.section(doc, "encoder")
+    s.reject_unknown(enc, {"metres_per_count", "length_at_zero"}, "encoder")
+    scale = s.array(enc, "metres_per_count", "encoder", (N_CABLES,))
+    if np.any(scale == 0.0):
+        raise ConfigError("encoder.metres_per_count: every entry must be non-zero, "
+                          f"got {scale.tolist()}")
+    zero = s.array(enc, "length_at_zero", "encoder", (N_CABLES,), default=[0.0] * N_CABLES)
+
+    return RobotConfig(
+        name=name,
+        base_anchors=_frozen(anchors),
+        platform_points=_frozen(points),
+        cable_corners=tuple(c - 1 for c in corners),
+        mass=mass,
+        inertia=_frozen(inertia),
+        center_of_mass=_frozen(com),
+        gravity=_frozen(gravity),
+        home_pose=_frozen(home),
+        tension_min=_frozen(t_min),
+        tension_max=_frozen(t_max),
+        position_min=_frozen(p_min),
+        position_max=_frozen(p_max),
+        angle_max=_frozen(a_max),
+        drum_radius=radius,
+        metres_per_count=_frozen(scale),
+        length_at_zero=_frozen(zero),
+    )
+
+
+def load_robot_config(path: str | Path) -> RobotConfig:
+    """Load the robot sections of a YAML config file."""
+    return parse_robot_config(s.load_yaml(path))
+
+
+def _check_anchors(anchors: np.ndarray) -> None:
+    for i, j in itertools.combinations(range(N_CABLES), 2):
+        gap = float(np.linalg.norm(anchors[i] - anchors[j]))
+        if gap < _MIN_ANCHOR_GAP_M:
+            raise ConfigError(f"robot.base_anchors: anchors {i + 1} and {j + 1} coincide "
+                              f"({gap * 1e3:.3f} mm apart)")
+
+
+def _check_platform(points: np.ndarray) -> None:
+    for i, j in itertools.combinations(range(N_CORNERS), 2):
+        gap = float(np.linalg.norm(points[i] - points[j]))
+        if gap < _MIN_PLATFORM_SPREAD_M:
+            raise ConfigError(f"robot.platform_points: corners {i + 1} and {j + 1} coincide "
+                              f"({gap * 1e3:.3f} mm apart)")
+    # The corners must span a plane (at least): collinear corners leave a rotation unobservable.
+    centred = points - points.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[1] < _MIN_PLATFORM_SPREAD_M:
+        raise ConfigError("robot.platform_points: degenerate platform, the corners are "
+                          f"collinear (second singular value {sv[1]:.2e} m)")
+
+
+def _check_inertia(inertia: np.ndarray) -> None:
+    if not np.allclose(inertia, inertia.T, rtol=0.0, atol=1e-12):
+        raise ConfigError("robot.inertia: must be symmetric")
+    eig = np.linalg.eigvalsh(inertia)
+    if eig[0] <= 0.0:
+        raise ConfigError(f"robot.inertia: must be positive definite, eigenvalues {eig.tolist()}")
+    # Triangle inequality of principal moments: a physical body has I1 + I2 >= I3.
+    if eig[0] + eig[1] < eig[2] * (1 - 1e-9):
+        raise ConfigError(f"robot.inertia: principal moments {eig.tolist()} violate "
+                          "I1 + I2 >= I3 (no rigid body has them)")
+
+
+def _check_dimensions(dims: Mapping[str, Any], anchors: np.ndarray, points: np.ndarray) -> None:
+    """Table 1's dimensions against the anchor extents (l_B1: x, l_B2: y; w_P: x, l_P: y)."""
+    s.reject_unknown(dims, _DIMENSION_KEYS, "robot.dimensions")
+    extents = {
+        "l_B1": np.ptp(anchors[:, 0]),
+        "l_B2": np.ptp(anchors[:, 1]),
+        "w_P": np.ptp(points[:, 0]),
+        "l_P": np.ptp(points[:, 1]),
+    }
+    for key in _DIMENSION_KEYS:
+        if key not in dims:
+            continue
+        value = s.number(dims, key, "robot.dimensions", min=0.0, min_exclusive=True)
+        if key in extents and abs(value - extents[key]) > _DIMENSION_TOLERANCE_M:
+            raise ConfigError(f"robot.dimensions.{key}: {value} m disagrees with the anchors' "
+                              f"extent {extents[key]:.4f} m")

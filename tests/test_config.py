@@ -1,0 +1,79 @@
+"""Config loading: the prototype loads; each kind of bad value names its key."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from cdrpr.controller.config import parse_robot_config
+from cdrpr.controller.schema import ConfigError
+from cdrpr.tools.config_loader import load_config
+
+
+def test_prototype_matches_the_paper(robot) -> None:
+    assert robot.mass == pytest.approx(16.576)
+    np.testing.assert_allclose(robot.base_anchors[0], [0.888, 0.053, 0.0])
+    np.testing.assert_allclose(robot.platform_points[2], [-0.090, -0.240, 0.098])
+    assert robot.cable_corners == (0, 0, 1, 1, 2, 2, 3, 3)
+    assert robot.corner_cables(2) == (4, 5)
+    np.testing.assert_allclose(robot.home_pose, [0, 0, -1.19, 0, 0, 0])
+    assert not robot.base_anchors.flags.writeable
+
+
+def test_full_loader_works_from_the_shipped_file() -> None:
+    cfg = load_config(None)
+    assert cfg.robot.name
+
+
+@pytest.mark.parametrize(
+    ("mutate", "needle"),
+    [
+        (lambda d: d["robot"].pop("mass"), "robot.mass: missing"),
+        (lambda d: d["robot"].__setitem__("mass", "heavy"), "robot.mass: must be a number"),
+        (lambda d: d["robot"].__setitem__("mass", -1.0), "robot.mass: must be >"),
+        (lambda d: d["robot"].__setitem__("mass", math.nan), "robot.mass: must be finite"),
+        (lambda d: d["robot"]["base_anchors"].pop(), "robot.base_anchors: must have 8"),
+        (lambda d: d["robot"]["base_anchors"][2].__setitem__(1, math.inf),
+         "robot.base_anchors[2][1]: must be finite"),
+        (lambda d: d["robot"].__setitem__("base_anchors",
+                                          [d["robot"]["base_anchors"][0]] * 8),
+         "coincide"),
+        (lambda d: d["robot"].__setitem__("platform_points",
+                                          [[0.1 * k, 0.0, 0.0] for k in range(4)]),
+         "degenerate platform"),
+        (lambda d: d["robot"].__setitem__("colour", "red"), "robot.colour: unknown key"),
+        (lambda d: d["robot"].__setitem__("cable_corners", [1, 1, 1, 2, 3, 3, 4, 4]),
+         "corner 1 must carry exactly 2"),
+        (lambda d: d["robot"].__setitem__("inertia", [[1, 0, 0], [0, -1, 0], [0, 0, 1]]),
+         "positive definite"),
+        (lambda d: d["cables"].__setitem__("tension_max", 1.0), "must exceed"),
+        (lambda d: d.pop("cables"), "cables: missing required section"),
+        (lambda d: d["robot"]["dimensions"].__setitem__("l_B1", 2.5), "robot.dimensions.l_B1"),
+        (lambda d: d["encoder"].__setitem__("metres_per_count", [0.0] * 8), "non-zero"),
+    ],
+)
+def test_bad_values_name_the_key(doc: dict[str, Any], mutate, needle: str) -> None:
+    mutate(doc)
+    with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]")):
+        parse_robot_config(doc)
+
+
+def test_unknown_top_level_section_is_refused(tmp_path, doc) -> None:
+    import yaml
+
+    doc["robots"] = {}
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ConfigError, match="robots: unknown key"):
+        load_config(path)
+
+
+def test_another_rig_loads_from_its_own_yaml(doc) -> None:
+    """Nothing about the paper's numbers is hard-coded: a larger rig with another pairing."""
+    doc["robot"]["base_anchors"] = [[2 * x for x in b] for b in doc["robot"]["base_anchors"]]
+    doc["robot"]["cable_corners"] = [1, 2, 2, 3, 3, 4, 4, 1]
+    del doc["robot"]["dimensions"]
+    cfg = parse_robot_config(doc)
+    assert cfg.corner_cables(0) == (0, 7)

@@ -1,0 +1,34 @@
+"""Load a whole config file: every section parsed by its owner, unknown sections refused."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cdrpr.config import DEFAULT_CONFIG, config_path
+from cdrpr.controller import schema
+from cdrpr.controller.config import ROBOT_SECTIONS, RobotConfig, parse_robot_config
+
+KNOWN_SECTIONS = frozenset(ROBOT_SECTIONS)
+
+
+@dataclass(frozen=True)
+class Config:
+    """Every section of a config file, validated."""
+
+    path: Path
+    robot: RobotConfig
+    raw: dict[str, Any]
+
+
+def default_config_path() -> Path:
+    return config_path(DEFAULT_CONFIG)
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load and validate ``path`` (the shipped prototype when None)."""
+    p = Path(path) if path is not None else default_config_path()
+    doc = schema.load_yaml(p)
+    schema.reject_unknown(doc, KNOWN_SECTIONS, "")
+    return Config(path=p, robot=parse_robot_config(doc), raw=doc)
