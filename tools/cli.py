@@ -8,10 +8,10 @@ import sys
 from collections.abc import Sequence
 
 from cdrpr.controller.schema import ConfigError
-from cdrpr.tools import cmd_ik
+from cdrpr.tools import cmd_bench, cmd_ik
 from cdrpr.tools.errors import UsageError
 
-COMMANDS = (cmd_ik,)
+COMMANDS = (cmd_ik, cmd_bench)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -1,0 +1,21 @@
+"""`cdrpr bench TARGET`: benchmarks that print medians and p99s against a baseline measured
+in the same run. Each target lives in its own module with ``add_arguments(parser)`` and
+``run(args) -> int``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+# target name -> module (imported only when that target runs: benchmarks pull in heavy parts)
+TARGETS: dict[str, str] = {}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmarks (medians, p99s, ratio to a baseline)")
+    targets = p.add_subparsers(dest="target", required=True, parser_class=type(p))
+    for name, module_name in TARGETS.items():
+        module = importlib.import_module(module_name)
+        tp = targets.add_parser(name, help=(module.__doc__ or "").splitlines()[0])
+        module.add_arguments(tp)
+        tp.set_defaults(handler=module.run)
