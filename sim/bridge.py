@@ -1,0 +1,161 @@
+"""A loopback CAN bridge for two processes on a machine without vcan: a python-can-remote
+server (``python -m can_remote -i virtual``) on 127.0.0.1 and a free port.
+
+Every client (``can.Bus(interface="remote", channel=bridge.url)``) gets its own python-can
+virtual bus inside the server, all on one virtual channel, so:
+
+- a client does not see its own frames (the virtual bus does not echo them);
+- frames from one client arrive at every other client in the order they were sent (one
+  TCP connection each way, one FIFO queue per client);
+- a client hears only frames sent after its own connection was accepted: a sender must wait
+  until its peer is there (the emulator announces itself with boot-up heartbeats);
+- latency: about 0.2 ms one way, 0.35 ms round trip (median, 2-core machine), about 12 000
+  frames/s through one client pair (docs/emulator.md).
+
+The server binds 127.0.0.1 unless another host is given explicitly; never 0.0.0.0 by default.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from types import TracebackType
+
+import can
+
+DEFAULT_HOST = "127.0.0.1"
+
+
+class BridgeError(RuntimeError):
+    """The bridge server did not start (or died); the message carries its log's tail."""
+
+
+def free_port(host: str = DEFAULT_HOST) -> int:
+    """A TCP port that is free on ``host`` right now (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def wait_for_port(host: str, port: int, timeout: float,
+                  proc: subprocess.Popen[bytes] | None = None) -> None:
+    """Wait until ``host:port`` accepts TCP connections; raise `BridgeError` on timeout or
+    when ``proc`` exits first."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if proc is not None and proc.poll() is not None:
+            raise BridgeError(f"bridge server exited with status {proc.returncode} "
+                              f"before accepting connections on {host}:{port}")
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return
+        except OSError:
+            pass
+        if time.monotonic() > deadline:
+            raise BridgeError(f"bridge server on {host}:{port} did not accept connections "
+                              f"within {timeout:g} s")
+        time.sleep(0.02)
+
+
+class Bridge:
+    """A python-can-remote server on virtual channel ``channel``, bound to ``host``.
+
+    ``port=0`` picks a free port (retried if another process takes it first). Use as a
+    context manager, or `start()` / `stop()`; `url` is the channel clients connect to.
+    """
+
+    def __init__(self, channel: str = "cdrpr", host: str = DEFAULT_HOST, port: int = 0,
+                 python: str = sys.executable, log_path: str | Path | None = None) -> None:
+        if not isinstance(port, int) or not 0 <= port <= 65535:
+            raise ValueError(f"bridge port must be an integer 0..65535, got {port!r}")
+        self.channel = channel
+        self.host = host
+        self.port = port
+        self.python = python
+        self._fixed_port = port != 0
+        self._log_path = Path(log_path) if log_path is not None else None
+        self._own_log = log_path is None
+        self._proc: subprocess.Popen[bytes] | None = None
+
+    @property
+    def url(self) -> str:
+        if self.port == 0:
+            raise BridgeError("bridge not started: no port yet")
+        return f"ws://{self.host}:{self.port}/"
+
+    @property
+    def running(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    def start(self, timeout: float = 10.0, attempts: int = 3) -> Bridge:
+        """Start the server and wait until it accepts connections."""
+        if self.running:
+            return self
+        if self._log_path is None:
+            fd, name = tempfile.mkstemp(prefix="cdrpr-bridge-", suffix=".log")
+            os.close(fd)
+            self._log_path = Path(name)
+        last: BridgeError | None = None
+        for _ in range(1 if self._fixed_port else attempts):
+            if not self._fixed_port:
+                self.port = free_port(self.host)
+            with open(self._log_path, "wb") as log:
+                self._proc = subprocess.Popen(
+                    [self.python, "-m", "can_remote", "-i", "virtual", "-c", self.channel,
+                     "-H", self.host, "-p", str(self.port)],
+                    stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+            try:
+                wait_for_port(self.host, self.port, timeout, self._proc)
+                return self
+            except BridgeError as exc:
+                last = BridgeError(f"{exc}; server log: {self.log_tail()}")
+                self._kill()
+        assert last is not None
+        raise last
+
+    def log_tail(self, lines: int = 5) -> str:
+        if self._log_path is None or not self._log_path.exists():
+            return "(no log)"
+        text = self._log_path.read_text(encoding="utf-8", errors="replace").strip()
+        return " | ".join(text.splitlines()[-lines:]) or "(empty)"
+
+    def connect(self, **kwargs: object) -> can.BusABC:
+        """A client bus on this bridge."""
+        return can.Bus(interface="remote", channel=self.url, **kwargs)
+
+    def _kill(self, timeout: float = 5.0) -> None:
+        proc, self._proc = self._proc, None
+        if proc is None:
+            return
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout)
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the server (terminate, then kill) and remove its temporary log."""
+        self._kill(timeout)
+        if self._own_log and self._log_path is not None:
+            with contextlib.suppress(OSError):
+                self._log_path.unlink()
+            self._log_path = None
+
+    def __enter__(self) -> Bridge:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()

@@ -1,0 +1,278 @@
+"""Fault injection for the emulated prototype: the spec (parsed from YAML or the CLI) and the
+schedule that tells the devices, per control cycle, which faults are active.
+
+A fault is ``KIND[:N]@T[+D]`` on the command line (``--fault tension-dead:3@2.5``), or a YAML
+mapping ``{kind, device, at, duration}`` in ``emulator.faults``:
+
+- ``kind``: one of `FAULT_KINDS`;
+- ``N`` / ``device``: the winch (cable, device node) 1..8; required for every kind except
+  ``bus-silence``, which takes none;
+- ``T`` / ``at``: seconds of emulator time (the SYNC count / rate in lockstep) when it starts;
+- ``D`` / ``duration``: optional, seconds it lasts (absent: for ever). ``cable-break`` and
+  ``drive-fault`` latch (a broken cable stays broken; a faulted drive waits for a fault reset)
+  and take no duration.
+
+What each kind does on the bus is documented in docs/emulator.md and in `FAULT_EFFECTS`.
+The spec is a small frozen dataclass so the controller side can reuse the parser
+(``cdrpr run --fault``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from cdrpr.controller import schema as s
+from cdrpr.controller.schema import ConfigError
+
+N_DEVICES = 8
+
+FAULT_EFFECTS: dict[str, str] = {
+    "drop": "winch N's devices (encoder, tension sensor, drive) send nothing",
+    "delay": "winch N's encoder and tension frames of cycle k arrive after SYNC k+1 "
+             "(one period late, past the controller's deadline)",
+    "corrupt": "winch N's encoder and tension frames are bad: wrong length on even cycles, "
+               "an out-of-range raw value on odd cycles",
+    "stuck-encoder": "encoder N repeats the counts it had when the fault started",
+    "encoder-jump": "encoder N reads 1 cm (ENCODER_JUMP_M) longer than the cable is",
+    "tension-dead": "tension sensor N reads 0 N",
+    "tension-bias": "tension sensor N reads TENSION_BIAS_FACTOR (10) times the true tension",
+    "drive-fault": "drive N goes to the CiA 402 fault state and sends an EMCY frame; "
+                   "latched until a fault reset",
+    "cable-break": "cable N breaks: its tension is 0 for ever (Plant.break_cable)",
+    "bus-silence": "every device stops sending (no sensor, status, heartbeat frames)",
+}
+FAULT_KINDS: tuple[str, ...] = tuple(FAULT_EFFECTS)
+LATCHED_KINDS = frozenset({"drive-fault", "cable-break"})
+NO_DEVICE_KINDS = frozenset({"bus-silence"})
+
+ENCODER_JUMP_M = 0.01       # encoder-jump: the reading steps by 1 cm of cable
+TENSION_BIAS_FACTOR = 10.0  # tension-bias: the reading is 10 × the true tension
+
+_FAULT_KEYS = frozenset({"kind", "device", "at", "duration"})
+_SPEC_RE = re.compile(r"^(?P<kind>[^:@]+)(?::(?P<dev>[^@]*))?@(?P<at>[^+]*)(?:\+(?P<dur>.*))?$")
+
+
+class FaultSpecError(ValueError):
+    """A fault spec is malformed; the message names what is wrong."""
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One scheduled fault. ``device`` is 1-based (None for bus-silence); times in seconds."""
+
+    kind: str
+    device: int | None
+    at: float
+    duration: float | None = None
+
+    def __post_init__(self) -> None:
+        _check(self.kind, self.device, self.at, self.duration, "fault")
+
+    @property
+    def index(self) -> int:
+        """The 0-based winch index (cable i = index + 1)."""
+        if self.device is None:
+            raise FaultSpecError(f"fault {self}: {self.kind} names no device")
+        return self.device - 1
+
+    @property
+    def until(self) -> float:
+        """When the fault ends (inf when it lasts for ever)."""
+        return math.inf if self.duration is None else self.at + self.duration
+
+    def active(self, t: float) -> bool:
+        return self.at <= t < self.until
+
+    def __str__(self) -> str:
+        dev = "" if self.device is None else f":{self.device}"
+        dur = "" if self.duration is None else f"+{self.duration:g}"
+        return f"{self.kind}{dev}@{self.at:g}{dur}"
+
+
+def _check(kind: Any, device: Any, at: Any, duration: Any, what: str) -> None:
+    if kind not in FAULT_EFFECTS:
+        raise FaultSpecError(f"{what}: unknown fault kind {kind!r} "
+                             f"(known: {', '.join(FAULT_KINDS)})")
+    if kind in NO_DEVICE_KINDS:
+        if device is not None:
+            raise FaultSpecError(f"{what}: {kind} affects every device and takes no device "
+                                 f"number, got {device!r}")
+    else:
+        if device is None:
+            raise FaultSpecError(f"{what}: {kind} needs a device number 1..{N_DEVICES} "
+                                 f"({kind}:N@T)")
+        if isinstance(device, bool) or not isinstance(device, int):
+            raise FaultSpecError(f"{what}: device must be an integer 1..{N_DEVICES}, "
+                                 f"got {device!r}")
+        if not 1 <= device <= N_DEVICES:
+            raise FaultSpecError(f"{what}: device {device} out of range 1..{N_DEVICES}")
+    for name, value in (("time", at), ("duration", duration)):
+        if value is None and name == "duration":
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise FaultSpecError(f"{what}: {name} must be a number of seconds, got {value!r}")
+        if not math.isfinite(value):
+            raise FaultSpecError(f"{what}: {name} must be finite, got {value!r}")
+        if value < 0 or (name == "duration" and value == 0):
+            rel = "> 0" if name == "duration" else ">= 0"
+            raise FaultSpecError(f"{what}: {name} must be {rel} s, got {value!r}")
+    if duration is not None and kind in LATCHED_KINDS:
+        raise FaultSpecError(f"{what}: {kind} latches and takes no duration, got {duration!r}")
+
+
+def _seconds(text: str, name: str, spec: str) -> float:
+    text = text.strip()
+    if not text:
+        raise FaultSpecError(f"fault {spec!r}: {name} is empty (seconds expected)")
+    try:
+        value = float(text)
+    except ValueError:
+        raise FaultSpecError(f"fault {spec!r}: {name} is not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise FaultSpecError(f"fault {spec!r}: {name} must be finite, got {text!r}")
+    return value
+
+
+def parse_fault(spec: str) -> FaultSpec:
+    """Parse ``KIND[:N]@T[+D]`` (N 1..8, T and D in seconds); errors name what is wrong."""
+    m = _SPEC_RE.match(spec.strip())
+    if m is None:
+        raise FaultSpecError(f"fault {spec!r}: expected KIND[:N]@T[+D], e.g. "
+                             "tension-dead:3@2.5 or bus-silence@1")
+    kind = m["kind"].strip()
+    if kind not in FAULT_EFFECTS:
+        raise FaultSpecError(f"fault {spec!r}: unknown fault kind {kind!r} "
+                             f"(known: {', '.join(FAULT_KINDS)})")
+    device: int | None = None
+    if m["dev"] is not None:
+        dev = m["dev"].strip()
+        if not re.fullmatch(r"[+-]?\d+", dev):
+            raise FaultSpecError(f"fault {spec!r}: device must be an integer "
+                                 f"1..{N_DEVICES}, got {dev!r}")
+        device = int(dev)
+    at = _seconds(m["at"], "time", spec)
+    duration = None if m["dur"] is None else _seconds(m["dur"], "duration", spec)
+    _check(kind, device, at, duration, f"fault {spec!r}")
+    return FaultSpec(kind, device, at, duration)
+
+
+def parse_faults(items: Any, path: str = "emulator.faults") -> tuple[FaultSpec, ...]:
+    """The YAML list ``[{kind, device, at, duration}, ...]``; a `ConfigError` names the key.
+
+    A list entry may also be a CLI-style string (``"drop:2@1.5"``)."""
+    if items is None:
+        return ()
+    if not isinstance(items, Sequence) or isinstance(items, (str, bytes)):
+        raise ConfigError(f"{path}: must be a list of faults, got {type(items).__name__}")
+    out = []
+    for i, item in enumerate(items):
+        where = s.join(path, i)
+        if isinstance(item, str):
+            try:
+                out.append(parse_fault(item))
+            except FaultSpecError as exc:
+                raise ConfigError(f"{where}: {exc}") from None
+            continue
+        if not isinstance(item, Mapping):
+            raise ConfigError(f"{where}: must be a mapping {{kind, device, at}} or a string "
+                              f"KIND[:N]@T, got {type(item).__name__}")
+        s.reject_unknown(item, _FAULT_KEYS, where)
+        kind = s.string(item, "kind", where, choices=FAULT_KINDS)
+        if kind in NO_DEVICE_KINDS:
+            if item.get("device") is not None:
+                raise ConfigError(f"{where}.device: {kind} affects every device and takes "
+                                  "no device")
+            device = None
+        else:
+            device = s.integer(item, "device", where, min=1, max=N_DEVICES)
+        at = s.number(item, "at", where, min=0.0)
+        duration = None
+        if item.get("duration") is not None:
+            if kind in LATCHED_KINDS:
+                raise ConfigError(f"{where}.duration: {kind} latches and takes no duration")
+            duration = s.number(item, "duration", where, min=0.0, min_exclusive=True)
+        out.append(FaultSpec(kind, device, at, duration))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class FaultState:
+    """Which faults act in one control cycle: per-winch flags (tuples of 8 bools) and the
+    events that start in this cycle (one-shot actions: a drive fault, a cable break)."""
+
+    drop: tuple[bool, ...]
+    delay: tuple[bool, ...]
+    corrupt: tuple[bool, ...]
+    stuck_encoder: tuple[bool, ...]
+    encoder_jump: tuple[bool, ...]
+    tension_dead: tuple[bool, ...]
+    tension_bias: tuple[bool, ...]
+    bus_silence: bool
+    starting: tuple[FaultSpec, ...]
+
+    @property
+    def any_active(self) -> bool:
+        return self.bus_silence or any(any(f) for f in (
+            self.drop, self.delay, self.corrupt, self.stuck_encoder, self.encoder_jump,
+            self.tension_dead, self.tension_bias))
+
+
+_NONE = (False,) * N_DEVICES
+NO_FAULTS = FaultState(_NONE, _NONE, _NONE, _NONE, _NONE, _NONE, _NONE, False, ())
+
+
+class FaultSchedule:
+    """The faults of a run, looked up by control cycle: fault times are turned into cycle
+    numbers once (cycle k is at time k / rate), so lockstep runs are exact and reproducible.
+
+    ``state(k)`` is called once per cycle with increasing k; it caches and returns the same
+    `FaultState` object while nothing changes (no allocation on the hot path)."""
+
+    def __init__(self, faults: Sequence[FaultSpec], rate_hz: float) -> None:
+        if rate_hz <= 0 or not math.isfinite(rate_hz):
+            raise ValueError(f"fault schedule: rate must be a positive number, got {rate_hz!r}")
+        self.faults = tuple(faults)
+        self.rate_hz = float(rate_hz)
+        # cycle interval [start, end) of each fault
+        self._spans = [(self.cycle_of(f.at), math.inf if f.duration is None
+                        else self.cycle_of(f.at + f.duration)) for f in self.faults]
+        self._cached_key: tuple[bool, ...] | None = None
+        self._cached = NO_FAULTS
+
+    def cycle_of(self, t: float) -> int:
+        """The first cycle at or after time t (s)."""
+        return math.ceil(round(t * self.rate_hz, 9))
+
+    def state(self, k: int) -> FaultState:
+        if not self.faults:
+            return NO_FAULTS
+        active = tuple(a <= k < b for a, b in self._spans)
+        starting = tuple(f for f, (a, _) in zip(self.faults, self._spans, strict=True) if a == k)
+        if not starting and active == self._cached_key:
+            return self._cached
+        flags: dict[str, list[bool]] = {}
+        silence = False
+        for f, on in zip(self.faults, active, strict=True):
+            if not on or f.kind in LATCHED_KINDS:
+                continue
+            if f.kind == "bus-silence":
+                silence = True
+                continue
+            flags.setdefault(f.kind, [False] * N_DEVICES)[f.index] = True
+
+        def get(kind: str) -> tuple[bool, ...]:
+            return tuple(flags.get(kind, _NONE))
+
+        st = FaultState(get("drop"), get("delay"), get("corrupt"), get("stuck-encoder"),
+                        get("encoder-jump"), get("tension-dead"), get("tension-bias"),
+                        silence, starting)
+        if starting:
+            # a one-shot cycle is not cached: the next cycle has no "starting" events
+            self._cached_key = None
+        else:
+            self._cached_key, self._cached = active, st
+        return st
