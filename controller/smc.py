@@ -1,0 +1,133 @@
+"""Task-space sliding-mode control (eqs. 26–35) with an integral disturbance estimate.
+
+The law, in the pose coordinates X = [x, y, z, rx, ry, rz] (Euler rates, docs/conventions.md):
+
+    e  = Xd − X̂            (angles: the Euler-angle difference wrapped to (−π, π])
+    S  = ė + Ce·e           (eq. 26, ė = Ẋd − X̂̇)
+    Ṡ  = −K·sat(S/Δ) − Q·S  (the exponential reaching law, eq. 28 with eq. 35's boundary layer)
+    w  = M(X̂)·(Ẍd + Ce·ė + K·sat(S/Δ) + Q·S) + C(X̂, X̂̇)·X̂̇ − G − Dc     (eq. 30 solved for w)
+    Dc = D2 − D1·sat(S/Δ),  D1 = (D_U − D_L)/2,  D2 = (D_U + D_L)/2        (eqs. 32–34)
+
+Substituting w into the plant M·Ẍ + C·Ẋ − G − D = w (eq. 25) gives
+Ṡ = −K·sat − Q·S − M⁻¹(D − Dc); with D_L ≤ D ≤ D_U every component of D − Dc has the sign of
+S outside the boundary layer, so V = ½SᵀS decreases (eq. 31; the paper's printed signs are
+garbled in the OCR, these are the ones that make V̇ < 0).
+
+sat: the OCR of eq. 35 reads "1 if s > Δ, s/Δ if |s| ≤ Δ, −1 if s < −Δ", i.e. sat(s/Δ) with the
+unit saturation: continuous at ±Δ and bounded by 1 so K keeps its meaning of a maximal
+reaching acceleration. That is what is implemented (also for Dc's switching term).
+
+Orientation error: the plain Euler-angle difference. The whole law lives in Euler coordinates
+(M and C carry T and Ṫ), so e, ė = Ẋd − X̂̇ and S are consistent: S = 0 means every Euler-angle
+error decays as e^(−Ce·t), exactly. The rotation-vector error T⁻¹·log(Rd·R̂ᵀ) agrees to first
+order but is not the derivative partner of ė. The workspace keeps |ry| ≤ 0.45 rad, far from
+T's singularity at |ry| = π/2.
+
+Disturbance estimate (payload uncertainty): with the estimate on, the centre D2 is replaced by
+an online estimate D̂ of the disturbance wrench, the integral of S scaled to a wrench,
+
+    D̂ ← clip(D̂ − dt·λ·g·S, D_L, D_U),   g = M₀·(Q + K/Δ) + D1/Δ,   Dc = D̂ − D1·sat(S/Δ)
+
+with λ = ``estimator_gain`` (1/s) and M₀ = [m, m, m, Ixx, Iyy, Izz] of the model. g is the
+wrench the law returns per unit of S inside the boundary layer, so the estimate is a PI action
+on S whose integral zero sits at λ whatever the gains: per axis the closed loop is
+M₀·Ṡ = −g·S + (D − D̂), D̂̇ = −λ·g·S, i.e. s² + (g/M₀)·s + λ·g/M₀, and a constant disturbance
+decays with a time constant ≈ 1/λ. The clip is the anti-windup and keeps Dc within eqs.
+32–34's bounds; `freeze_integrator` holds D̂ (the supervisor does so during faults). Without
+the estimate a payload 20 % heavier than the model leaves S = 0.2·m·g/g_z and a sag e = S/Ce
+in steady state (about 9 mm with the paper's heave-step gains); with it the sag goes to zero.
+Off, the law is the paper's (D̂ ≡ D2).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from cdrpr.controller.config import RobotConfig
+from cdrpr.controller.control_config import SmcGains
+from cdrpr.controller.dynamics import TaskSpaceDynamics
+
+_TWO_PI = 2.0 * math.pi
+
+
+class SlidingModeController:
+    """The controller of eqs. 26–35 for one robot; call `update` once per cycle."""
+
+    def __init__(self, robot: RobotConfig, gains: SmcGains, dt: float,
+                 disturbance_estimate: bool = True, dynamics: TaskSpaceDynamics | None = None
+                 ) -> None:
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt: must be a positive finite period in seconds, got {dt!r}")
+        if not isinstance(gains, SmcGains):
+            raise TypeError(f"gains: must be SmcGains, got {type(gains).__name__}")
+        self.robot = robot
+        self.gains = gains
+        self.dt = float(dt)
+        self.disturbance_estimate = bool(disturbance_estimate)
+        self.dynamics = dynamics if dynamics is not None else TaskSpaceDynamics(robot)
+        self._c_e = np.array(gains.c_e)
+        self._k = np.array(gains.k)
+        self._q = np.array(gains.q)
+        self._inv_delta = 1.0 / np.array(gains.delta)
+        self._d1 = gains.d1
+        self._d2 = gains.d2
+        self._d_lo = np.array(gains.d_lower)
+        self._d_hi = np.array(gains.d_upper)
+        m0 = np.array([robot.mass] * 3 + list(np.diag(robot.inertia)))
+        slope = m0 * (self._q + self._k * self._inv_delta) + self._d1 * self._inv_delta
+        self._est_step = self.dt * np.array(gains.estimator_gain) * slope
+        self.sliding = np.zeros(6)
+        self.error = np.zeros(6)
+        self.disturbance = self._d2.copy()   # D̂ (the centre D2 when the estimate is off)
+        self.compensation = self._d2.copy()  # last Dc
+        self._frozen = False
+
+    def reset(self, pose: np.ndarray, disturbance: np.ndarray | None = None) -> None:
+        """Forget the last cycle; the estimate restarts from ``disturbance`` (default D2)."""
+        if np.shape(pose) != (6,):
+            raise ValueError(f"pose: must have 6 entries, got shape {np.shape(pose)}")
+        self.sliding[:] = 0.0
+        self.error[:] = 0.0
+        d = self._d2 if disturbance is None else np.asarray(disturbance, dtype=float)
+        if d.shape != (6,):
+            raise ValueError(f"disturbance: must have 6 entries, got shape {d.shape}")
+        self.disturbance[:] = np.minimum(np.maximum(d, self._d_lo), self._d_hi)
+        self.compensation[:] = self.disturbance
+        self._frozen = False
+
+    def freeze_integrator(self, frozen: bool) -> None:
+        """Hold (True) or release (False) the disturbance estimate."""
+        self._frozen = bool(frozen)
+
+    @property
+    def integrator_frozen(self) -> bool:
+        return self._frozen
+
+    def update(self, desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
+               pose: np.ndarray, pose_rate: np.ndarray) -> np.ndarray:
+        """The wrench w (6,) in frame B, moments about O_P, for this cycle (eq. 30)."""
+        e = desired - pose
+        for i in (3, 4, 5):                         # wrap the angle differences to (−π, π]
+            a = float(e[i])
+            if a > math.pi or a <= -math.pi:
+                e[i] = a - _TWO_PI * math.floor((a + math.pi) / _TWO_PI)
+        edot = desired_rate - pose_rate
+        s = edot + self._c_e * e
+        sat = s * self._inv_delta
+        np.clip(sat, -1.0, 1.0, out=sat)
+        if self.disturbance_estimate:
+            if not self._frozen:
+                d = self.disturbance
+                d -= self._est_step * s
+                np.minimum(np.maximum(d, self._d_lo, out=d), self._d_hi, out=d)
+            dc = self.disturbance - self._d1 * sat
+        else:
+            dc = self._d2 - self._d1 * sat
+        mm, c_term, g_term = self.dynamics.terms(pose, pose_rate)
+        acc = desired_acc + self._c_e * edot + self._k * sat + self._q * s
+        w = mm.dot(acc) + c_term - g_term - dc
+        self.sliding = s
+        self.error = e
+        self.compensation = dc
+        return w
