@@ -1,0 +1,156 @@
+"""Geometry and colours of the telemetry's 3D scene, and the entity paths of every stream.
+
+Pure functions, vectorised over rows (a batch of cycles): quaternions from the pose's Euler
+angles (R = Rz Ry Rx, eq. 12), the end-effector box from the platform points, the cables'
+end points (eq. 2's B_i and x + R p_j) and a blue→red tension colormap."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from cdrpr.controller.config import RobotConfig
+
+AXES = ("x", "y", "z", "rx", "ry", "rz")
+POSE_SOURCES = ("desired", "estimate", "truth")
+
+# --- entity paths -------------------------------------------------------------------------
+WORLD = "world"
+ANCHORS = "world/anchors"
+CABLES = "world/cables"
+POSE_FRAME = {"estimate": "world/estimate", "desired": "world/desired", "truth": "world/truth"}
+BOX = {source: f"{path}/box" for source, path in POSE_FRAME.items()}
+
+
+def pose_series(axis: str, source: str) -> str:
+    """Time series of one pose axis (m for x, y, z; degrees for the angles)."""
+    return f"pose/{axis}/{source}"
+
+
+ERROR_POSITION = {"estimate": "error/estimate/position", "truth": "error/truth/position"}
+ERROR_ANGLE = {"estimate": "error/estimate/angle", "truth": "error/truth/angle"}
+TENSION_COMMANDED = "tension/commanded"
+TENSION_MEASURED = "tension/measured"
+TENSION_LIMITS = "tension/limits"
+CABLE_LENGTH = "cable/length"
+SLIDING = "smc/sliding"
+COMPUTE_US = "timing/compute_us"
+JITTER_US = "timing/jitter_us"
+STATE = "supervisor/state"
+STATE_CODE = "supervisor/state_code"
+DROPPED = "telemetry/dropped"
+EVENTS = "events"
+
+# Colours (RGBA).
+SOURCE_COLORS = {"desired": (150, 150, 150, 255), "estimate": (40, 110, 230, 255),
+                 "truth": (30, 170, 70, 255)}
+BOX_COLORS = {"estimate": (40, 110, 230, 255), "desired": (200, 200, 200, 70),
+              "truth": (30, 170, 70, 255)}
+ANCHOR_COLOR = (230, 160, 20, 255)
+
+# Coolwarm end points and midpoint: blue at the lower limit, grey midway, red at the upper.
+_COLORMAP_STOPS = np.array([[59, 76, 192], [221, 221, 221], [180, 4, 38]], dtype=float)
+_LUT_SIZE = 256
+
+
+def _build_lut() -> np.ndarray:
+    s = np.linspace(0.0, 1.0, _LUT_SIZE)
+    lut = np.empty((_LUT_SIZE, 4), dtype=np.uint8)
+    for c in range(3):
+        lut[:, c] = np.round(np.interp(s, [0.0, 0.5, 1.0], _COLORMAP_STOPS[:, c]))
+    lut[:, 3] = 255
+    return lut
+
+
+TENSION_LUT = _build_lut()
+
+
+def tension_colors(tensions: np.ndarray, t_min: np.ndarray, t_max: np.ndarray) -> np.ndarray:
+    """RGBA (…, 4) uint8 per tension: blue at ``t_min``, red at ``t_max`` (clipped outside)."""
+    s = (np.asarray(tensions, dtype=float) - t_min) / (t_max - t_min)
+    s = np.nan_to_num(s, nan=0.0)
+    idx = np.clip(np.round(s * (_LUT_SIZE - 1)), 0, _LUT_SIZE - 1).astype(np.intp)
+    return TENSION_LUT[idx]
+
+
+def quaternions_xyzw(angles: np.ndarray) -> np.ndarray:
+    """Unit quaternions [x, y, z, w] (n, 4) of R = Rz(rz) Ry(ry) Rx(rx) (eq. 12), rows of
+    ``angles`` (n, 3) = [rx, ry, rz]: q = q_z ⊗ q_y ⊗ q_x."""
+    half = 0.5 * np.asarray(angles, dtype=float)
+    cx, sx = np.cos(half[:, 0]), np.sin(half[:, 0])
+    cy, sy = np.cos(half[:, 1]), np.sin(half[:, 1])
+    cz, sz = np.cos(half[:, 2]), np.sin(half[:, 2])
+    q = np.empty((half.shape[0], 4))
+    q[:, 0] = cz * cy * sx - sz * sy * cx
+    q[:, 1] = cz * sy * cx + sz * cy * sx
+    q[:, 2] = sz * cy * cx - cz * sy * sx
+    q[:, 3] = cz * cy * cx + sz * sy * sx
+    return q
+
+
+def rotation_matrices(angles: np.ndarray) -> np.ndarray:
+    """R = Rz Ry Rx (eq. 12) for each row of ``angles`` (n, 3): (n, 3, 3)."""
+    a = np.asarray(angles, dtype=float)
+    cx, sx = np.cos(a[:, 0]), np.sin(a[:, 0])
+    cy, sy = np.cos(a[:, 1]), np.sin(a[:, 1])
+    cz, sz = np.cos(a[:, 2]), np.sin(a[:, 2])
+    r = np.empty((a.shape[0], 3, 3))
+    r[:, 0, 0] = cz * cy
+    r[:, 0, 1] = cz * sy * sx - sz * cx
+    r[:, 0, 2] = cz * sy * cx + sz * sx
+    r[:, 1, 0] = sz * cy
+    r[:, 1, 1] = sz * sy * sx + cz * cx
+    r[:, 1, 2] = sz * sy * cx - cz * sx
+    r[:, 2, 0] = -sy
+    r[:, 2, 1] = cy * sx
+    r[:, 2, 2] = cy * cx
+    return r
+
+
+def cable_segments(anchors: np.ndarray, cable_points: np.ndarray,
+                   poses: np.ndarray) -> np.ndarray:
+    """Cable end points (n, 8, 2, 3): [B_i, x + R p_j(i)] in frame B for each pose row (eq. 2,
+    the same vectors as `RobotModel.cable_state`, vectorised over the batch)."""
+    poses = np.asarray(poses, dtype=float)
+    r = rotation_matrices(poses[:, 3:6])
+    attach = poses[:, None, :3] + np.einsum("nij,kj->nki", r, cable_points)
+    seg = np.empty((poses.shape[0], anchors.shape[0], 2, 3))
+    seg[:, :, 0] = anchors
+    seg[:, :, 1] = attach
+    return seg
+
+
+@dataclass(frozen=True)
+class BoxGeometry:
+    """The end-effector drawn as a box in frame P."""
+
+    half_size: np.ndarray  # (3,)
+    center: np.ndarray     # (3,) in frame P
+
+
+def platform_box(robot: RobotConfig, height: float | None = None) -> BoxGeometry:
+    """Box spanning the platform points' x/y extents; along z from O_P's plane to the
+    attachment points' plane (the prototype: 0.180 × 0.480 × 0.098 m). ``height`` overrides
+    the z extent, centred on the points' mid-plane; if the points lie in O_P's plane and no
+    height is given, it is a fifth of the smaller x/y extent."""
+    pts = np.asarray(robot.platform_points, dtype=float)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    half = 0.5 * (hi - lo)
+    center = 0.5 * (hi + lo)
+    if height is not None:
+        if not np.isfinite(height) or height <= 0.0:
+            raise ValueError(f"box height: must be a positive number of metres, got {height!r}")
+        half[2] = 0.5 * height
+    else:
+        z_lo, z_hi = min(0.0, lo[2]), max(0.0, hi[2])
+        if z_hi - z_lo < 1e-3:
+            z_half = 0.1 * min(hi[0] - lo[0], hi[1] - lo[1])
+            z_lo, z_hi = center[2] - z_half, center[2] + z_half
+        half[2] = 0.5 * (z_hi - z_lo)
+        center[2] = 0.5 * (z_hi + z_lo)
+    return BoxGeometry(half_size=half, center=center)
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped into [−π, π)."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
