@@ -214,9 +214,12 @@ class Trajectory(ABC):
         pos, vel, acc = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
         tb = self.blend_duration
         in_blend = t < tb
-        if np.any(in_blend):
-            s = np.zeros(int(in_blend.sum())) if tb == 0.0 else t[in_blend] / tb
-            h, dh, ddh = smoothstep5_many(s)
+        if tb == 0.0:          # no blend: before t = 0 the start pose, at rest
+            pos[in_blend] = self.start_pose
+            vel[in_blend] = 0.0
+            acc[in_blend] = 0.0
+        elif np.any(in_blend):
+            h, dh, ddh = smoothstep5_many(t[in_blend] / tb)
             d = self.entry_pose - self.start_pose
             pos[in_blend] = self.start_pose + h[:, None] * d
             vel[in_blend] = (dh / tb)[:, None] * d
