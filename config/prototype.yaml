@@ -69,3 +69,79 @@ encoder:
   # 0.1 mm of cable per count.
   metres_per_count: [1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4]
   length_at_zero: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+emulator:
+  # The emulated prototype (sim/): physics of the plant on the other side of the bus. Nothing
+  # here is read by the controller. Every key is optional; the values below are the defaults.
+  # Physics rate (Hz): fixed-step RK4; must be an integer multiple of loop.rate_hz.
+  physics_rate_hz: 2000
+  # Start pose [x, y, z, rx, ry, rz] (m, rad); null: robot.home_pose. The plant starts at rest
+  # there in static equilibrium (a distribution of the gravity wrench within the tension limits).
+  initial_pose: null
+  cable:
+    # Axial spring constant per cable (N/m), taken constant over the workspace: steel wire rope
+    # of ~2 mm (EA ~ 3e5 N) at ~1.5 m length. Slack cables pull nothing (unilateral).
+    stiffness: 2.0e+5
+    # Axial damping (N s/m): a few percent of critical on the cable-winch mode.
+    damping: 50.0
+  winch:
+    # Inertia at the drum shaft (kg m^2): geared servo rotor reflected through the gearbox plus
+    # the drum. Assumed; the paper gives none. Reflected cable-side mass J / r^2 ~ 1.1 kg.
+    rotor_inertia: 1.0e-3
+    # Viscous friction (N m s/rad) and Coulomb friction (N m) at the drum shaft: 0.1 N m is
+    # ~3.3 N of cable tension at r = 0.03 m (the paper blames friction for its largest errors).
+    viscous_friction: 5.0e-3
+    coulomb_friction: 0.1
+    # The Coulomb sign is smoothed as tanh(speed / band) (rad/s); RK4 needs the band's slope
+    # coulomb_friction / band / rotor_inertia well below 2.8 x physics_rate_hz (checked).
+    friction_velocity_band: 0.05
+    # Motor torque limit at the drum shaft (N m): 5 N m holds ~167 N of tension.
+    torque_limit: 5.0
+  drive:
+    # First-order torque loop of the servo drive (s).
+    torque_time_constant: 1.5e-3
+    # A disabled drive's power stage is off (zero torque). With a holding brake it clamps its
+    # winch instead (stick-slip: holds up to brake_torque N m, slips against it beyond).
+    holding_brake: false
+    brake_torque: 5.0
+  encoder:
+    # Extra jitter of the absolute encoders (+- counts, uniform); 0: exact quantisation at
+    # encoder.metres_per_count.
+    noise_counts: 0
+  tension_sensor:
+    # Load cells: white noise (N, standard deviation), constant offset (N, scalar or 8 values),
+    # first-order low-pass cut-off (Hz; 0: none), range [0, full_scale] N.
+    noise_std: 0.2
+    offset: 0.0
+    cutoff_hz: 200.0
+    full_scale: 500.0
+  disturbance:
+    # Wave-induced force (axis x, y, z: N) and moment (rx, ry, rz: N m) on the end-effector,
+    # frame B, at the centre of mass: a sum of A sin(2 pi t / period + phase). Off by default.
+    enabled: false
+    components:
+      - {axis: z, amplitude: 8.0, period: 6.0, phase: 0.0}
+      - {axis: x, amplitude: 3.0, period: 9.0, phase: 1.0}
+      - {axis: rx, amplitude: 0.5, period: 7.0, phase: 0.5}
+  mismatch:
+    # The true plant against the controller's model: mass = robot.mass x mass_scale,
+    # inertia = robot.inertia x inertia_scale.
+    mass_scale: 1.0
+    inertia_scale: 1.0
+  payload:
+    # Extra mass (kg) picked up at `time` (s; null: never) at `offset` (frame P, m; null: the
+    # centre of mass). The composite centre of mass and inertia follow (parallel axes).
+    mass: 0.0
+    time: null
+    offset: null
+  floor:
+    # The floor under the robot (assumed; the paper gives no frame height): penalty contact at
+    # the platform's contact points (null: the four corners at z_P = 0), so a dropped platform
+    # lands and its cables go slack. Stiffness (N/m) and damping (N s/m) per contact point,
+    # Coulomb friction coefficient.
+    enabled: true
+    height: -1.6
+    stiffness: 2.0e+4
+    damping: 300.0
+    friction: 0.5
+    contact_points: null

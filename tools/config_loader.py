@@ -9,8 +9,10 @@ from typing import Any
 from cdrpr.config import DEFAULT_CONFIG, config_path
 from cdrpr.controller import schema
 from cdrpr.controller.config import ROBOT_SECTIONS, RobotConfig, parse_robot_config
+from cdrpr.sim.config import SECTION as EMULATOR_SECTION
+from cdrpr.sim.config import EmulatorConfig, parse_emulator_config
 
-KNOWN_SECTIONS = frozenset(ROBOT_SECTIONS)
+KNOWN_SECTIONS = frozenset(ROBOT_SECTIONS | {EMULATOR_SECTION})
 
 
 @dataclass(frozen=True)
@@ -19,6 +21,7 @@ class Config:
 
     path: Path
     robot: RobotConfig
+    emulator: EmulatorConfig
     raw: dict[str, Any]
 
 
@@ -31,4 +34,5 @@ def load_config(path: str | Path | None = None) -> Config:
     p = Path(path) if path is not None else default_config_path()
     doc = schema.load_yaml(p)
     schema.reject_unknown(doc, KNOWN_SECTIONS, "")
-    return Config(path=p, robot=parse_robot_config(doc), raw=doc)
+    return Config(path=p, robot=parse_robot_config(doc), emulator=parse_emulator_config(doc),
+                  raw=doc)
