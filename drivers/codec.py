@@ -136,9 +136,18 @@ def _is_int(v: object) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 
-def _is_real(v: object) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(
-        v, (bool, np.bool_))
+def _as_int(v: object, what: str, name: str) -> int:
+    """An int from a Python or NumPy integer (bool and float refused)."""
+    if _is_int(v):
+        return int(v)  # type: ignore[call-overload]
+    raise EncodeError(f"{what}: {name} must be an integer, got {type(v).__name__} {v!r}")
+
+
+def _as_float(v: object, what: str, name: str) -> float:
+    if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(
+            v, (bool, np.bool_)):
+        return float(v)
+    raise EncodeError(f"{what}: {name} must be a number, got {type(v).__name__} {v!r}")
 
 
 class Codec:
@@ -179,6 +188,12 @@ class Codec:
         self._state_values = frozenset(self._st_state.choices)
         self._nmt_values = frozenset(sig(FrameKind.HEARTBEAT, "NmtState").choices)
         self._s = dict(STRUCTS)
+        self._pack_enc = STRUCTS[FrameKind.ENCODER].pack
+        self._pack_ten = STRUCTS[FrameKind.TENSION].pack
+        self._pack_cmd = STRUCTS[FrameKind.DRIVE_CMD].pack
+        self._enc_names = tuple(f"ENCODER_{k + 1}" for k in range(8))
+        self._ten_names = tuple(f"TENSION_{k + 1}" for k in range(8))
+        self._cmd_names = tuple(f"DRIVE_CMD_{k + 1}" for k in range(8))
         self._enc_ids = fm.encoder_ids
         self._ten_ids = fm.tension_ids
         self._cmd_ids = fm.drive_cmd_ids
@@ -191,37 +206,45 @@ class Codec:
 
     # -- helpers -------------------------------------------------------------------------
     def _msg(self, frame_id: int, data: bytes) -> can.Message:
+        fd = self.fd
         return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False,
-                           is_fd=self.fd, bitrate_switch=self.fd)
+                           is_fd=fd, bitrate_switch=fd)
 
     @staticmethod
     def _index(i: object, what: str) -> int:
-        if not _is_int(i) or not 0 <= int(i) < 8:  # type: ignore[call-overload]
-            raise EncodeError(f"{what}: device index must be an integer 0..7, got {i!r}")
-        return int(i)  # type: ignore[call-overload]
+        if type(i) is not int:
+            i = _as_int(i, what, "device index")
+        if not 0 <= i < 8:
+            raise EncodeError(f"{what}: device index must be 0..7, got {i}")
+        return i
 
     @staticmethod
     def _cycle(cycle: object, what: str) -> int:
-        if not _is_int(cycle) or not 0 <= int(cycle) <= 255:  # type: ignore[call-overload]
-            raise EncodeError(f"{what}: cycle must be an integer 0..255 (the SYNC counter, "
-                              f"cycle & 0xFF), got {cycle!r}")
-        return int(cycle)  # type: ignore[call-overload]
+        if type(cycle) is not int:
+            cycle = _as_int(cycle, what, "cycle")
+        if not 0 <= cycle <= 255:
+            raise EncodeError(f"{what}: cycle must be 0..255 (the SYNC counter, cycle & 0xFF), "
+                              f"got {cycle}")
+        return cycle
 
     @staticmethod
     def _status(status: object, what: str) -> int:
-        if not _is_int(status) or not 0 <= int(status) <= 255 \
-                or int(status) & _STATUS_MASK:  # type: ignore[call-overload]
+        if type(status) is not int:
+            status = _as_int(status, what, "status")
+        if not 0 <= status <= 255 or status & _STATUS_MASK:
             raise EncodeError(f"{what}: status must be 0..3 (bit 0 error, bit 1 warning), "
-                              f"got {status!r}")
-        return int(status)  # type: ignore[call-overload]
+                              f"got {status}")
+        return status
 
     @staticmethod
     def _raw(value: object, sig: SignalInfo, what: str, unit: str) -> int:
-        if not _is_real(value) or not math.isfinite(float(value)):  # type: ignore[arg-type]
-            raise EncodeError(f"{what}: {sig.name} must be a finite number, got {value!r}")
-        raw = round(float(value) / sig.scale)  # type: ignore[arg-type]
+        if type(value) is not float:
+            value = _as_float(value, what, sig.name)
+        if value != value or value in (math.inf, -math.inf):
+            raise EncodeError(f"{what}: {sig.name} must be finite, got {value}")
+        raw = round(value / sig.scale)
         if not sig.raw_min <= raw <= sig.raw_max:
-            raise EncodeError(f"{what}: {sig.name} {float(value):g} {unit} outside the frame "  # type: ignore[arg-type]
+            raise EncodeError(f"{what}: {sig.name} {value:g} {unit} outside the frame "
                               f"range [{sig.raw_min * sig.scale:g}, "
                               f"{sig.raw_max * sig.scale:g}] {unit}")
         return raw
@@ -239,39 +262,37 @@ class Codec:
         return self._msg(self.frame_map.sync_id, self._s[FrameKind.SYNC].pack(c))
 
     def encoder(self, i: int, counts: int, cycle: int, status: int = 0) -> can.Message:
-        what = "ENCODER"
-        k = self._index(i, what)
-        what = f"ENCODER_{k + 1}"
-        if not _is_int(counts):
-            raise EncodeError(f"{what}: counts must be an integer, got {counts!r}")
+        k = self._index(i, "ENCODER")
+        what = self._enc_names[k]
+        if type(counts) is not int:
+            counts = _as_int(counts, what, "counts")
         sig = self._enc_counts
-        if not sig.raw_min <= int(counts) <= sig.raw_max:
+        if not sig.raw_min <= counts <= sig.raw_max:
             raise EncodeError(f"{what}: counts {counts} outside [{sig.raw_min}, {sig.raw_max}]")
-        data = self._s[FrameKind.ENCODER].pack(int(counts), self._cycle(cycle, what),
-                                               self._status(status, what))
+        data = self._pack_enc(counts, self._cycle(cycle, what), self._status(status, what))
         return self._msg(self._enc_ids[k], data)
 
     def tension(self, i: int, tension_n: float, cycle: int, status: int = 0) -> can.Message:
         k = self._index(i, "TENSION")
-        what = f"TENSION_{k + 1}"
+        what = self._ten_names[k]
         raw = self._raw(tension_n, self._ten, what, "N")
-        data = self._s[FrameKind.TENSION].pack(raw, self._cycle(cycle, what),
+        data = self._pack_ten(raw, self._cycle(cycle, what),
                                                self._status(status, what))
         return self._msg(self._ten_ids[k], data)
 
     def drive_command(self, i: int, torque_nm: float, control: int, cycle: int) -> can.Message:
         """Target torque (N·m) and controlword; the wire tension stays inside the limits."""
         k = self._index(i, "DRIVE_CMD")
-        what = f"DRIVE_CMD_{k + 1}"
-        if not _is_int(control) or not 0 <= int(control) <= 255 \
-                or int(control) & cia402.CW_RESERVED:
+        what = self._cmd_names[k]
+        if type(control) is not int:
+            control = _as_int(control, what, "controlword")
+        if not 0 <= control <= 255 or control & cia402.CW_RESERVED:
             raise EncodeError(f"{what}: controlword must be 0..255 with bits 4-6 clear, "
-                              f"got {control!r}")
-        ctl = int(control)
+                              f"got 0x{control:X}")
         raw = self._raw(torque_nm, self._cmd_torque, what, "N·m")
-        if not (raw == 0 and float(torque_nm) == 0.0 and not cia402.is_enable_operation(ctl)):
-            raw = self._inside_limits(k, float(torque_nm), raw, what, ctl)
-        data = self._s[FrameKind.DRIVE_CMD].pack(raw, ctl, self._cycle(cycle, what))
+        if not (raw == 0 and torque_nm == 0 and (control & 0x8F) != cia402.ENABLE_OPERATION):
+            raw = self._inside_limits(k, float(torque_nm), raw, what, control)
+        data = self._pack_cmd(raw, control, self._cycle(cycle, what))
         return self._msg(self._cmd_ids[k], data)
 
     def _inside_limits(self, k: int, torque: float, raw: int, what: str, ctl: int) -> int:

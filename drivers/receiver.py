@@ -1,0 +1,317 @@
+"""The controller side's per-cycle receiver: frames in as they arrive, cable lengths and
+tensions out, every bad or late frame counted per device and per kind.
+
+One cycle: ``start_cycle(k)`` (k the loop's own, strictly increasing cycle number; SYNC carries
+``k & 0xFF``), then ``feed(msg)`` for each received frame, ``complete()`` once all 8 encoders
+and 8 tension sensors answered this SYNC. A frame is applied only when it decodes cleanly,
+answers the current SYNC (encoder/tension), is the device's first of the cycle and the device
+does not flag it invalid; otherwise it is counted under its `ErrorKind` and dropped — the
+previous value stays, the fresh mask says it is not current and the age grows.
+
+Encoder counts become cable lengths: L_i = length_at_zero_i + metres_per_count_i · counts_i.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import NamedTuple
+
+import can
+import numpy as np
+from cdrpr.drivers import cia402
+from cdrpr.drivers.codec import (
+    Codec,
+    DecodeError,
+    DriveCommandFrame,
+    DriveStatusFrame,
+    EmcyFrame,
+    EncoderFrame,
+    ErrorKind,
+    HeartbeatFrame,
+    SyncFrame,
+    TensionFrame,
+)
+from cdrpr.drivers.frames import FrameKind, FrameMap
+
+NEVER = 1 << 60   # ages >= NEVER: the device was never heard from
+_MAX_UNKNOWN_IDS = 256                 # distinct unknown ids remembered (the rest summed)
+N = 8
+# plain ints for list indexing on the hot path
+_E_OLDER, _E_FUTURE = int(ErrorKind.OLDER_CYCLE), int(ErrorKind.FUTURE_CYCLE)
+_E_DUPLICATE, _E_GAP = int(ErrorKind.DUPLICATE), int(ErrorKind.COUNTER_GAP)
+_E_DEVICE, _E_UNEXPECTED = int(ErrorKind.DEVICE_ERROR), int(ErrorKind.UNEXPECTED)
+_K_ENC, _K_TEN = int(FrameKind.ENCODER), int(FrameKind.TENSION)
+_K_STATUS, _K_HB = int(FrameKind.DRIVE_STATUS), int(FrameKind.HEARTBEAT)
+_K_EMCY = int(FrameKind.EMCY)
+_STATUS_ERROR = cia402.STATUS_ERROR
+
+
+class EmcyEvent(NamedTuple):
+    cycle: int       # the receiver's cycle when it arrived
+    node_id: int
+    error_code: int
+    register: int
+    data: bytes
+
+
+class FrameStats:
+    """Frame counters: accepted frames per kind, errors per node and per `ErrorKind`."""
+
+    def __init__(self, frame_map: FrameMap) -> None:
+        self._names = dict(frame_map.node_names)
+        self._names[0] = "SYNC"
+        self.received = [0] * len(FrameKind)                     # accepted, per FrameKind
+        self.errors = [[0] * 128 for _ in ErrorKind]             # [ErrorKind][node id]
+        self.unknown_node_errors = [0] * len(ErrorKind)          # errors of unknown ids
+        self.missed = [0] * 128                                  # cycles lost (counter gaps)
+        self.unknown_ids: dict[int, int] = {}
+        self.unknown_ids_other = 0
+
+    def count_error(self, kind: ErrorKind, node_id: int | None, frame_id: int) -> None:
+        if node_id is None:
+            self.unknown_node_errors[kind] += 1
+            ids = self.unknown_ids
+            if frame_id in ids:
+                ids[frame_id] += 1
+            elif len(ids) < _MAX_UNKNOWN_IDS:
+                ids[frame_id] = 1
+            else:
+                self.unknown_ids_other += 1
+        else:
+            self.errors[kind][node_id] += 1
+
+    def total(self, kind: ErrorKind) -> int:
+        return sum(self.errors[kind]) + self.unknown_node_errors[kind]
+
+    def node_errors(self, node_id: int) -> dict[str, int]:
+        return {k.name.lower(): self.errors[k][node_id] for k in ErrorKind
+                if self.errors[k][node_id]}
+
+    def to_dict(self) -> dict[str, object]:
+        per_node: dict[str, dict[str, int]] = {}
+        for node, name in sorted(self._names.items()):
+            errs = self.node_errors(node)
+            if self.missed[node]:
+                errs["missed_cycles"] = self.missed[node]
+            if errs:
+                per_node[name] = errs
+        return {
+            "received": {k.name.lower(): self.received[k] for k in FrameKind},
+            "errors": {k.name.lower(): self.total(k) for k in ErrorKind},
+            "per_device": per_node,
+            "unknown_ids": {f"0x{i:X}": n for i, n in sorted(self.unknown_ids.items())},
+            "unknown_ids_other": self.unknown_ids_other,
+        }
+
+
+class CycleReceiver:
+    """Per-cycle state of the bus as the controller sees it (all arrays length 8 unless noted).
+
+    Public state (read it, do not write it): ``lengths`` (m), ``tensions`` (N), ``counts``;
+    ``encoder_fresh``, ``tension_fresh``, ``status_fresh`` (this cycle); ``encoder_age``,
+    ``tension_age``, ``status_age`` (cycles since the last accepted frame, `NEVER` if none);
+    ``encoder_status``, ``tension_status`` (last Status bytes); ``drive_states`` (CiA 402,
+    -1 = never heard), ``drive_torques`` (N·m), ``drive_errors``; heartbeats per node in
+    ``heartbeat_nodes`` order: ``heartbeat_seen``, ``heartbeat_state`` (-1 = never),
+    ``heartbeat_age``; ``emcy_events`` (the last 64) and ``emcy_count``; ``stats``.
+    """
+
+    def __init__(self, codec: Codec, metres_per_count: np.ndarray,
+                 length_at_zero: np.ndarray) -> None:
+        mpc = np.asarray(metres_per_count, dtype=float)
+        l0 = np.asarray(length_at_zero, dtype=float)
+        if mpc.shape != (N,) or l0.shape != (N,):
+            raise ValueError(f"metres_per_count and length_at_zero must have shape (8,), got "
+                             f"{mpc.shape} and {l0.shape}")
+        if not (np.all(np.isfinite(mpc)) and np.all(mpc != 0) and np.all(np.isfinite(l0))):
+            raise ValueError("metres_per_count must be finite and non-zero, length_at_zero "
+                             "finite")
+        self.codec = codec
+        fm = codec.frame_map
+        self._decode = codec.decode
+        self._mpc = tuple(float(v) for v in mpc)
+        self._l0 = tuple(float(v) for v in l0)
+        self.heartbeat_nodes: tuple[int, ...] = tuple(sorted(fm.heartbeat_node_ids))
+        self._hb_slot = {n: s for s, n in enumerate(self.heartbeat_nodes)}
+        self.stats = FrameStats(fm)
+        self.emcy_events: deque[EmcyEvent] = deque(maxlen=64)
+        self.emcy_count = 0
+        self._enc_nodes = fm.encoder_node_ids
+        self._ten_nodes = fm.tension_node_ids
+        self._drv_nodes = fm.drive_node_ids
+        self._build_table()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything but the counters (a new run on the same bus)."""
+        self.lengths = np.full(N, np.nan)
+        self.tensions = np.full(N, np.nan)
+        self.counts = np.zeros(N, dtype=np.int64)
+        self.encoder_status = np.zeros(N, dtype=np.uint8)
+        self.tension_status = np.zeros(N, dtype=np.uint8)
+        self.drive_states = np.full(N, -1, dtype=np.int16)
+        self.drive_torques = np.zeros(N)
+        self.drive_errors = np.zeros(N, dtype=np.int64)
+        nh = len(self.heartbeat_nodes)
+        self.heartbeat_seen = np.zeros(nh, dtype=np.int64)
+        self.heartbeat_state = np.full(nh, -1, dtype=np.int16)
+        # One block for the loop cycle of the last accepted frame of every device, so a
+        # cycle's ages are one subtraction: [encoders 8 | tensions 8 | drive status 8 | nodes].
+        self._last = np.full(3 * N + nh, -NEVER, dtype=np.int64)
+        self._age = np.full(3 * N + nh, NEVER, dtype=np.int64)
+        self._enc_last, self._ten_last = self._last[:N], self._last[N:2 * N]
+        self._st_last, self._hb_last = self._last[2 * N:3 * N], self._last[3 * N:]
+        self.encoder_age, self.tension_age = self._age[:N], self._age[N:2 * N]
+        self.status_age, self.heartbeat_age = self._age[2 * N:3 * N], self._age[3 * N:]
+        self._fresh = np.zeros(3 * N, dtype=bool)
+        self.encoder_fresh, self.tension_fresh = self._fresh[:N], self._fresh[N:2 * N]
+        self.status_fresh = self._fresh[2 * N:]
+        self._fresh_bits = 0                               # bit i encoder i, bit 8+i tension i
+        self._enc_seq = [-1] * N                           # start_cycle sequence numbers
+        self._ten_seq = [-1] * N
+        self.cycle = -1
+        self._c8 = -1
+        self._seq = -1
+
+    # -- per cycle -----------------------------------------------------------------------
+    def start_cycle(self, cycle: int) -> None:
+        """Begin cycle ``cycle`` (strictly increasing); its SYNC carries ``cycle & 0xFF``."""
+        if cycle <= self.cycle:
+            raise ValueError(f"start_cycle: cycle {cycle} must be greater than the previous "
+                             f"{self.cycle} (use the loop's own counter, not the 8-bit one)")
+        self.cycle = cycle
+        self._c8 = cycle & 0xFF
+        self._seq += 1
+        self._fresh_bits = 0
+        self._fresh.fill(False)
+        np.subtract(cycle, self._last, out=self._age)
+
+    def complete(self) -> bool:
+        """All 8 encoders and all 8 tension sensors answered this cycle's SYNC."""
+        return self._fresh_bits == 0xFFFF
+
+    def feed(self, msg: can.Message) -> None:
+        """Take one received frame (O(1); counts it and drops it if it is bad or late)."""
+        entry = self._table.get(msg.arbitration_id)
+        if entry is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            try:
+                self._decode(msg)  # classifies the error
+            except DecodeError as exc:
+                self._count(exc)
+                return
+            raise AssertionError("unreachable: a frame outside the table decoded")
+        dec, handler = entry
+        try:
+            d = dec(msg.data)
+        except DecodeError as exc:
+            self._count(exc)
+            return
+        handler(d)
+
+    def _count(self, exc: DecodeError) -> None:
+        info = exc.info
+        self.stats.count_error(exc.kind, info.node_id if info is not None else None,
+                               exc.frame_id)
+
+    def _build_table(self) -> None:
+        fm = self.codec.frame_map
+        decoders = self.codec._decoders
+        handlers = {FrameKind.ENCODER: self._on_encoder, FrameKind.TENSION: self._on_tension,
+                    FrameKind.DRIVE_STATUS: self._on_status,
+                    FrameKind.HEARTBEAT: self._on_heartbeat, FrameKind.EMCY: self._on_emcy,
+                    FrameKind.SYNC: self._on_unexpected, FrameKind.DRIVE_CMD: self._on_unexpected}
+        self._table = {f.frame_id: (decoders[f.frame_id], handlers[f.kind]) for f in fm.frames}
+
+    def _on_sensor(self, i: int, slot: int, node: int, cycle: int, status: int,
+                   status_arr: np.ndarray, seqs: list[int]) -> bool:
+        """Shared checks of an encoder (slot i) or tension (slot 8 + i) frame."""
+        errors = self.stats.errors
+        delta = (self._c8 - cycle) & 0xFF
+        if delta:
+            errors[_E_OLDER if delta < 128 else _E_FUTURE][node] += 1
+            return False
+        bit = 1 << slot
+        if self._fresh_bits & bit:
+            errors[_E_DUPLICATE][node] += 1
+            return False
+        if status or status_arr[i]:
+            status_arr[i] = status
+            if status & _STATUS_ERROR:
+                errors[_E_DEVICE][node] += 1
+                return False
+        seq = self._seq
+        last_seq = seqs[i]
+        if 0 <= last_seq < seq - 1:
+            errors[_E_GAP][node] += 1
+            self.stats.missed[node] += seq - 1 - last_seq
+        seqs[i] = seq
+        self._fresh_bits |= bit
+        self._last[slot] = self.cycle
+        self._age[slot] = 0
+        self._fresh[slot] = True
+        return True
+
+    def _on_encoder(self, d: EncoderFrame) -> None:
+        i = d.index
+        if self._on_sensor(i, i, self._enc_nodes[i], d.cycle, d.status, self.encoder_status,
+                           self._enc_seq):
+            counts = d.counts
+            self.counts[i] = counts
+            self.lengths[i] = self._l0[i] + self._mpc[i] * counts
+            self.stats.received[_K_ENC] += 1
+
+    def _on_tension(self, d: TensionFrame) -> None:
+        i = d.index
+        if self._on_sensor(i, N + i, self._ten_nodes[i], d.cycle, d.status,
+                           self.tension_status, self._ten_seq):
+            self.tensions[i] = d.tension_n
+            self.stats.received[_K_TEN] += 1
+
+    def _on_status(self, d: DriveStatusFrame) -> None:
+        i = d.index
+        errors = self.stats.errors
+        if self.cycle < 0:  # before the first SYNC: answers no cycle of this run
+            errors[_E_OLDER][self._drv_nodes[i]] += 1
+            return
+        delta = (self._c8 - d.cycle) & 0xFF
+        if delta >= 128:
+            errors[_E_FUTURE][self._drv_nodes[i]] += 1
+            return
+        self.drive_states[i] = d.state
+        self.drive_torques[i] = d.torque_nm
+        self.drive_errors[i] = d.error_code
+        self._last[2 * N + i] = self.cycle - delta
+        self._age[2 * N + i] = delta
+        self._fresh[2 * N + i] = True
+        self.stats.received[_K_STATUS] += 1
+
+    def _on_heartbeat(self, d: HeartbeatFrame) -> None:
+        s = self._hb_slot[d.node_id]
+        self.heartbeat_seen[s] += 1
+        self.heartbeat_state[s] = d.nmt_state
+        self._last[3 * N + s] = self.cycle
+        self._age[3 * N + s] = 0
+        self.stats.received[_K_HB] += 1
+
+    def _on_emcy(self, d: EmcyFrame) -> None:
+        self.emcy_events.append(EmcyEvent(self.cycle, d.node_id, d.error_code, d.register,
+                                          d.data))
+        self.emcy_count += 1
+        self.stats.received[_K_EMCY] += 1
+
+    def _on_unexpected(self, d: SyncFrame | DriveCommandFrame) -> None:
+        """SYNC or DRIVE_CMD seen by the controller: another master is on the bus."""
+        node = 0 if isinstance(d, SyncFrame) else self._drv_nodes[d.index]
+        self.stats.errors[_E_UNEXPECTED][node] += 1
+
+    # -- convenience ---------------------------------------------------------------------
+    def heartbeat_of(self, node_id: int) -> tuple[int, int, int]:
+        """(frames seen, last NMT state or -1, age in cycles) of ``node_id``."""
+        s = self._hb_slot[node_id]
+        return (int(self.heartbeat_seen[s]), int(self.heartbeat_state[s]),
+                int(self.heartbeat_age[s]))
+
+    def missing(self) -> tuple[list[int], list[int]]:
+        """Device indices (0..7) whose encoder / tension frame is not in for this cycle."""
+        return ([i for i in range(N) if not self.encoder_fresh[i]],
+                [i for i in range(N) if not self.tension_fresh[i]])
