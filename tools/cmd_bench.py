@@ -8,7 +8,9 @@ import argparse
 import importlib
 
 # target name -> module (imported only when that target runs: benchmarks pull in heavy parts)
-TARGETS: dict[str, str] = {}
+TARGETS: dict[str, str] = {
+    "trajectory": "cdrpr.tools.bench_trajectory",
+}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
