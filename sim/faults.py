@@ -201,8 +201,9 @@ def parse_faults(items: Any, path: str = "emulator.faults") -> tuple[FaultSpec, 
 
 @dataclass(frozen=True)
 class FaultState:
-    """Which faults act in one control cycle: per-winch flags (tuples of 8 bools) and the
-    events that start in this cycle (one-shot actions: a drive fault, a cable break)."""
+    """Which faults act on the frames of one control cycle: per-winch flags (tuples of 8
+    bools) and bus silence. Latched faults (drive-fault, cable-break) are events instead:
+    `FaultSchedule.due_events`."""
 
     drop: tuple[bool, ...]
     delay: tuple[bool, ...]
@@ -212,7 +213,6 @@ class FaultState:
     tension_dead: tuple[bool, ...]
     tension_bias: tuple[bool, ...]
     bus_silence: bool
-    starting: tuple[FaultSpec, ...]
 
     @property
     def any_active(self) -> bool:
@@ -222,24 +222,30 @@ class FaultState:
 
 
 _NONE = (False,) * N_DEVICES
-NO_FAULTS = FaultState(_NONE, _NONE, _NONE, _NONE, _NONE, _NONE, _NONE, False, ())
+NO_FAULTS = FaultState(_NONE, _NONE, _NONE, _NONE, _NONE, _NONE, _NONE, False)
 
 
 class FaultSchedule:
     """The faults of a run, looked up by control cycle: fault times are turned into cycle
-    numbers once (cycle k is at time k / rate), so lockstep runs are exact and reproducible.
+    numbers once (cycle k is at emulator time k / rate), so lockstep runs are exact.
 
-    ``state(k)`` is called once per cycle with increasing k; it caches and returns the same
-    `FaultState` object while nothing changes (no allocation on the hot path)."""
+    `state(k)` gives the frame faults acting in cycle k; it returns the same `FaultState`
+    object while nothing changes (no allocation on the hot path). `due_events(k)` hands out
+    each latched fault (drive-fault, cable-break) once, at the first call with k at or after
+    its start cycle."""
 
     def __init__(self, faults: Sequence[FaultSpec], rate_hz: float) -> None:
-        if rate_hz <= 0 or not math.isfinite(rate_hz):
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"fault schedule: rate must be a positive number, got {rate_hz!r}")
         self.faults = tuple(faults)
         self.rate_hz = float(rate_hz)
-        # cycle interval [start, end) of each fault
-        self._spans = [(self.cycle_of(f.at), math.inf if f.duration is None
-                        else self.cycle_of(f.at + f.duration)) for f in self.faults]
+        self._frame_faults = tuple(
+            (f, self.cycle_of(f.at), math.inf if f.duration is None
+             else self.cycle_of(f.at + f.duration))
+            for f in self.faults if f.kind not in LATCHED_KINDS)
+        self._events = sorted(((self.cycle_of(f.at), i, f) for i, f in enumerate(self.faults)
+                               if f.kind in LATCHED_KINDS), key=lambda e: (e[0], e[1]))
+        self._next_event = 0
         self._cached_key: tuple[bool, ...] | None = None
         self._cached = NO_FAULTS
 
@@ -248,31 +254,38 @@ class FaultSchedule:
         return math.ceil(round(t * self.rate_hz, 9))
 
     def state(self, k: int) -> FaultState:
-        if not self.faults:
+        if not self._frame_faults:
             return NO_FAULTS
-        active = tuple(a <= k < b for a, b in self._spans)
-        starting = tuple(f for f, (a, _) in zip(self.faults, self._spans, strict=True) if a == k)
-        if not starting and active == self._cached_key:
+        active = tuple(a <= k < b for _, a, b in self._frame_faults)
+        if active == self._cached_key:
             return self._cached
         flags: dict[str, list[bool]] = {}
         silence = False
-        for f, on in zip(self.faults, active, strict=True):
-            if not on or f.kind in LATCHED_KINDS:
+        for (f, _, _), on in zip(self._frame_faults, active, strict=True):
+            if not on:
                 continue
             if f.kind == "bus-silence":
                 silence = True
-                continue
-            flags.setdefault(f.kind, [False] * N_DEVICES)[f.index] = True
+            else:
+                flags.setdefault(f.kind, [False] * N_DEVICES)[f.index] = True
 
         def get(kind: str) -> tuple[bool, ...]:
             return tuple(flags.get(kind, _NONE))
 
         st = FaultState(get("drop"), get("delay"), get("corrupt"), get("stuck-encoder"),
                         get("encoder-jump"), get("tension-dead"), get("tension-bias"),
-                        silence, starting)
-        if starting:
-            # a one-shot cycle is not cached: the next cycle has no "starting" events
-            self._cached_key = None
-        else:
-            self._cached_key, self._cached = active, st
+                        silence)
+        self._cached_key, self._cached = active, st
         return st
+
+    def due_events(self, k: int) -> tuple[FaultSpec, ...]:
+        """Latched faults whose start cycle is <= k and that were not handed out yet."""
+        events = self._events
+        start = self._next_event
+        end = start
+        while end < len(events) and events[end][0] <= k:
+            end += 1
+        if end == start:
+            return ()
+        self._next_event = end
+        return tuple(e[2] for e in events[start:end])

@@ -103,17 +103,22 @@ def test_yaml_errors_name_the_key(items: object, needle: str) -> None:
 
 def test_schedule_by_cycle() -> None:
     sched = FaultSchedule([parse_fault("drop:2@0.01+0.01"), parse_fault("cable-break:5@0.02"),
-                           parse_fault("bus-silence@0.03")], rate_hz=200.0)
-    # 0.01 s = cycle 2 .. 4 (exclusive); break at cycle 4; silence from cycle 6
+                           parse_fault("bus-silence@0.03"), parse_fault("drive-fault:1@0.02")],
+                          rate_hz=200.0)
+    # 0.01 s = cycle 2 .. 4 (exclusive); break and drive fault at cycle 4; silence from 6
     assert not sched.state(0).any_active
     assert not sched.state(1).drop[1]
     s2 = sched.state(2)
     assert s2.drop == (False, True) + (False,) * 6
-    assert s2.starting == (FaultSpec("drop", 2, 0.01, 0.01),)
-    s3 = sched.state(3)
-    assert s3.drop[1] and s3.starting == ()
-    assert sched.state(3) is s3  # cached while nothing changes
-    s4 = sched.state(4)
-    assert not s4.drop[1] and [f.kind for f in s4.starting] == ["cable-break"]
+    assert sched.state(3) is s2  # cached while nothing changes
+    assert not sched.state(4).drop[1]
     assert not sched.state(5).any_active
     assert sched.state(6).bus_silence and sched.state(10_000).bus_silence
+    assert sched.due_events(3) == ()
+    assert [f.kind for f in sched.due_events(7)] == ["cable-break", "drive-fault"]
+    assert sched.due_events(8) == ()  # handed out once
+
+
+def test_schedule_rejects_bad_rate() -> None:
+    with pytest.raises(ValueError, match="rate must be a positive number"):
+        FaultSchedule([], 0.0)
