@@ -645,6 +645,20 @@ class Plant:
             mass=self._mass,
         )
 
+    def mass_properties(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """The true (mass kg, centre of mass (3,) frame P, inertia about it (3, 3) frame P)."""
+        return self._mass, self._com.copy(), np.array(self._ip).reshape(3, 3)
+
+    def state_vector(self) -> np.ndarray:
+        """The integrator's state: [p_c (3), v_c (3), q (4: w, x, y, z), ω in frame P (3),
+        winch angles (8), winch velocities (8)] — a copy."""
+        return np.array(self._y)
+
+    @property
+    def cable_intact(self) -> np.ndarray:
+        """(8,) bool: False for a broken cable."""
+        return np.array(self._alive)
+
     def static_tensions(self, pose: np.ndarray | None = None) -> np.ndarray:
         """Cable tensions (N) that hold ``pose`` (default: the current pose) still against
         gravity with the plant's true mass: a distribution of the gravity wrench within
