@@ -442,3 +442,30 @@ def test_first_infeasible_agrees_with_per_sample_lp(robot: RobotConfig) -> None:
     assert feas.first_infeasible(at, w, lo, hi) == expected
     ok = [k for k in range(60) if exact[k]]
     assert feas.first_infeasible(at[ok], w[ok], lo, hi) is None
+
+
+# -- the CLI --------------------------------------------------------------------------------
+
+def test_cli_checks_and_exports(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                robot: RobotConfig) -> None:
+    import json
+
+    from cdrpr.tools.cli import main
+
+    out_csv = tmp_path / "wave.csv"
+    assert main(["trajectory", "wave", "--duration", "12", "--export", str(out_csv)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["check"] == "ok" and summary["duration_s"] is None
+    assert summary["range"]["x"] == [0.0, 0.0]
+    # the export is a valid trajectory file holding the reference's poses
+    exported = load_csv_trajectory(out_csv)
+    assert exported.duration == pytest.approx(12.0)
+    wave = make_trajectory("wave", robot.home_pose, robot)
+    for t in (0.0, 2.5, 7.05, 12.0):
+        np.testing.assert_allclose(exported.sample(t)[0], wave.sample(t)[0], atol=1e-8)
+    assert main(["trajectory", str(out_csv)]) == 0
+    capsys.readouterr()
+    assert main(["trajectory", "roll", "--start", "0.28", "0", "-1.19", "0", "0", "0"]) == 2
+    assert "refused at t = 0.000 s: wrench infeasible" in capsys.readouterr().err
+    assert main(["trajectory", "swing"]) == 2
+    assert "unknown name" in capsys.readouterr().err

@@ -8,10 +8,10 @@ import sys
 from collections.abc import Sequence
 
 from cdrpr.controller.schema import ConfigError
-from cdrpr.tools import cmd_bench, cmd_ik
+from cdrpr.tools import cmd_bench, cmd_ik, cmd_trajectory
 from cdrpr.tools.errors import UsageError
 
-COMMANDS = (cmd_ik, cmd_bench)
+COMMANDS = (cmd_ik, cmd_bench, cmd_trajectory)
 
 
 class _Parser(argparse.ArgumentParser):
