@@ -10,6 +10,7 @@ import importlib
 # target name -> module (imported only when that target runs: benchmarks pull in heavy parts)
 TARGETS: dict[str, str] = {
     "trajectory": "cdrpr.tools.bench_trajectory",
+    "plant": "cdrpr.tools.bench_plant",
 }
 
 
