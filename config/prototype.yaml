@@ -70,6 +70,17 @@ encoder:
   metres_per_count: [1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4]
   length_at_zero: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 
+can:
+  # The bus (drivers/config.py). interface and channel are left unset so python-can's own
+  # config decides (CAN_INTERFACE / CAN_CHANNEL, ~/.canrc); with none of them: the in-process
+  # virtual bus, channel "cdrpr". On a rig e.g. interface: socketcan, channel: can0.
+  # CLI flags --interface/--channel/--bitrate override this section.
+  bitrate: 1000000          # nominal bit rate (bit/s); the budget (cdrpr can-map) uses it
+  fd: false                 # CAN FD; with fd: true set data_bitrate for the data phase
+  load_limit: 0.6           # a loop rate above this bus load is refused
+  receive_own_messages: false
+  # dbc: cdrpr.dbc          # frame map (default: the shipped config/cdrpr.dbc)
+
 emulator:
   # The emulated prototype (sim/): physics of the plant on the other side of the bus. Nothing
   # here is read by the controller. Every key is optional; the values below are the defaults.

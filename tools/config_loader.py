@@ -9,10 +9,12 @@ from typing import Any
 from cdrpr.config import DEFAULT_CONFIG, config_path
 from cdrpr.controller import schema
 from cdrpr.controller.config import ROBOT_SECTIONS, RobotConfig, parse_robot_config
+from cdrpr.drivers.config import SECTION as CAN_SECTION
+from cdrpr.drivers.config import BusSettings, parse_can_config
 from cdrpr.sim.config import SECTION as EMULATOR_SECTION
 from cdrpr.sim.config import EmulatorConfig, parse_emulator_config
 
-KNOWN_SECTIONS = frozenset(ROBOT_SECTIONS | {EMULATOR_SECTION})
+KNOWN_SECTIONS = frozenset(ROBOT_SECTIONS | {EMULATOR_SECTION, CAN_SECTION})
 
 
 @dataclass(frozen=True)
@@ -22,6 +24,7 @@ class Config:
     path: Path
     robot: RobotConfig
     emulator: EmulatorConfig
+    can: BusSettings
     raw: dict[str, Any]
 
 
@@ -35,4 +38,4 @@ def load_config(path: str | Path | None = None) -> Config:
     doc = schema.load_yaml(p)
     schema.reject_unknown(doc, KNOWN_SECTIONS, "")
     return Config(path=p, robot=parse_robot_config(doc), emulator=parse_emulator_config(doc),
-                  raw=doc)
+                  can=parse_can_config(doc, p.parent), raw=doc)
