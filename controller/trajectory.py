@@ -6,8 +6,9 @@ at, so the reference never jumps at start; what follows the blend is one of:
 
 * ``hold`` — the start pose, forever;
 * ``heave-step`` — the paper's step of section 5 (Figs. 9–10): z from −1.19 m to −1.04 m (home
-  pose + 0.15 m). The step itself is a true step (Ẋ_d = Ẍ_d = 0 on both sides), as the paper
-  uses for its c3/q3 sweeps; ``step_s > 0`` turns it into a minimum-jerk rise of that length;
+  pose + 0.15 m), 1 s after the blend (``step_time``). The step itself is a true step
+  (Ẋ_d = Ẍ_d = 0 on both sides), as the paper uses for its c3/q3 sweeps; ``step_s > 0`` turns
+  it into a minimum-jerk rise of that length;
 * ``sway`` … ``yaw`` — the single-axis periodic motions of Figs. 11–16 about the home pose raised
   by the heave offset, with a C² amplitude envelope at both ends;
 * ``wave`` — a multi-sine ship heave (three components, scaled 1:10), forever;
@@ -51,7 +52,8 @@ _SAME_POSE = 1e-9             # m / rad: closer than this, no blend is needed
 # -- section 5's motions (docs/trajectories.md says how these were read off the figures) ------
 HEAVE_STEP_M = 0.15           # −1.19 → −1.04 m (section 5, Figs. 9–10)
 HEAVE_OFFSET_M = 0.15         # the other five motions run about the raised pose z = −1.04 m
-PRE_STEP_HOLD_S = 1.0         # after a non-trivial blend, settle this long before the step
+PRE_STEP_HOLD_S = 1.0         # hold the step's low pose this long before the step (t = 0 is
+                              # the start pose, and the platform settles after a blend)
 STEP_AFTER_S = 10.0           # Figs. 9–10 plot 10 s after the step
 AXIS_PERIOD_S = 5.0           # two periods in the 10 s window of Figs. 11–16
 AXIS_CYCLES = 2               # full-amplitude periods
@@ -275,12 +277,10 @@ class StepTrajectory(Trajectory):
 
     def __init__(self, name: str, start_pose: np.ndarray, low: np.ndarray, high: np.ndarray,
                  *, blend_s: float = BLEND_S, step_s: float = 0.0,
-                 pre_s: float | None = None, after_s: float = STEP_AFTER_S) -> None:
+                 pre_s: float = PRE_STEP_HOLD_S, after_s: float = STEP_AFTER_S) -> None:
         super().__init__(name, start_pose, low, blend_s)
         self.high = _pose(high, f"{name}: step target")
         self.step_s = _duration_arg(step_s, "step_s")
-        if pre_s is None:
-            pre_s = PRE_STEP_HOLD_S if self.blend_duration > 0.0 else 0.0
         self.pre_s = _duration_arg(pre_s, "pre_step_s")
         self.step_time = self.blend_duration + self.pre_s
         self.duration = self.step_time + self.step_s + _duration_arg(after_s, "after_s")

@@ -45,15 +45,17 @@ def _grid(traj: tj.Trajectory, step: float = 1e-3) -> np.ndarray:
 # -- start and smoothness -------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", NAMES)
-def test_starts_at_the_start_pose_at_rest(name: str, robot: RobotConfig) -> None:
-    start = np.asarray(robot.home_pose) + OFF_HOME
+@pytest.mark.parametrize("offset", [np.zeros(6), OFF_HOME])
+def test_starts_at_the_start_pose_at_rest(name: str, offset: np.ndarray,
+                                          robot: RobotConfig) -> None:
+    start = np.asarray(robot.home_pose) + offset
     traj = make_trajectory(name, start, robot)
     for t in (-1.0, 0.0):
         pos, vel, acc = traj.sample(t)
         np.testing.assert_allclose(pos, start, atol=1e-15)
         np.testing.assert_array_equal(vel, 0.0)
         np.testing.assert_array_equal(acc, 0.0)
-    if name != "hold":
+    if name != "hold" and offset.any():
         assert traj.blend_duration >= tj.BLEND_S
 
 
@@ -164,14 +166,16 @@ def test_single_axis_motion_moves_its_axis_about_the_raised_home(name: str,
 def test_heave_step_is_the_papers_true_step(robot: RobotConfig) -> None:
     home = np.asarray(robot.home_pose, dtype=float)
     traj = make_trajectory("heave-step", home, robot)
-    assert traj.blend_duration == 0.0 and traj.step_time == 0.0
-    pos, vel, acc = traj.sample(-1e-9)
-    assert pos[2] == pytest.approx(-1.19)
-    for t in (0.0, 1e-9, 5.0, traj.duration, traj.duration + 3.0):
+    assert traj.blend_duration == 0.0 and traj.step_time == pytest.approx(tj.PRE_STEP_HOLD_S)
+    for t in (0.0, traj.step_time - 1e-9):
+        pos, vel, acc = traj.sample(t)
+        np.testing.assert_allclose(pos, [0.0, 0.0, -1.19, 0.0, 0.0, 0.0], atol=1e-12)
+        assert not vel.any() and not acc.any()
+    for t in (traj.step_time, traj.step_time + 1e-9, 5.0, traj.duration, traj.duration + 3.0):
         pos, vel, acc = traj.sample(t)
         np.testing.assert_allclose(pos, [0.0, 0.0, -1.04, 0.0, 0.0, 0.0], atol=1e-12)
         assert not vel.any() and not acc.any()
-    assert traj.duration == pytest.approx(tj.STEP_AFTER_S)
+    assert traj.duration == pytest.approx(tj.PRE_STEP_HOLD_S + tj.STEP_AFTER_S)
 
 
 def test_heave_step_from_elsewhere_blends_settles_then_steps(robot: RobotConfig) -> None:
@@ -185,7 +189,7 @@ def test_heave_step_from_elsewhere_blends_settles_then_steps(robot: RobotConfig)
 def test_heave_step_with_a_rise_time_is_smooth(robot: RobotConfig) -> None:
     home = np.asarray(robot.home_pose, dtype=float)
     traj = make_trajectory("heave-step", home, robot, step_s=0.5)
-    t = np.linspace(0.0, 1.0, 10001)
+    t = np.linspace(0.0, 2.0, 20001)
     pos, vel, _ = traj.sample_many(t)
     assert pos[0, 2] == pytest.approx(-1.19) and pos[-1, 2] == pytest.approx(-1.04)
     assert vel[:, 2].max() == pytest.approx(1.875 * 0.15 / 0.5, rel=1e-4)
