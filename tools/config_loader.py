@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +13,11 @@ from cdrpr.drivers.config import SECTION as CAN_SECTION
 from cdrpr.drivers.config import BusSettings, parse_can_config
 from cdrpr.sim.config import SECTION as EMULATOR_SECTION
 from cdrpr.sim.config import EmulatorConfig, parse_emulator_config
+from cdrpr.sim.run_config import (
+    EmulatorRunConfig,
+    parse_emulator_run_config,
+    without_run_keys,
+)
 
 KNOWN_SECTIONS = frozenset(ROBOT_SECTIONS | {EMULATOR_SECTION, CAN_SECTION})
 
@@ -26,6 +31,7 @@ class Config:
     emulator: EmulatorConfig
     can: BusSettings
     raw: dict[str, Any]
+    emulator_run: EmulatorRunConfig = field(default_factory=EmulatorRunConfig)  # faults, ...
 
 
 def default_config_path() -> Path:
@@ -37,5 +43,7 @@ def load_config(path: str | Path | None = None) -> Config:
     p = Path(path) if path is not None else default_config_path()
     doc = schema.load_yaml(p)
     schema.reject_unknown(doc, KNOWN_SECTIONS, "")
-    return Config(path=p, robot=parse_robot_config(doc), emulator=parse_emulator_config(doc),
-                  can=parse_can_config(doc, p.parent), raw=doc)
+    return Config(path=p, robot=parse_robot_config(doc),
+                  emulator=parse_emulator_config(without_run_keys(doc)),
+                  can=parse_can_config(doc, p.parent), raw=doc,
+                  emulator_run=parse_emulator_run_config(doc))
