@@ -1,0 +1,77 @@
+"""The pose rate X̂̇ = [ẋ, ẏ, ż, ṙx, ṙy, ṙz] (Euler-angle rates, the controller's coordinates)
+for the sliding surface, from the FK poses of consecutive cycles, filtered.
+
+Choice: differentiate consecutive FK poses (default, ``source="pose"``), not the length rates
+through the Jacobian. The FK pose is the least-squares fit of the eight lengths, so to first
+order X̂_k − X̂_{k−1} = J⁺(L_k − L_{k−1}) — the Jacobian route's very estimate — without a 6×8
+least-squares solve per cycle (the pose Jacobian, ~100 µs here, for no new information), and it
+yields exactly the rates of the coordinates the controller differences against its reference.
+Either way the raw difference is noise: 0.1 mm of encoder quantisation at 200 Hz is 2 cm/s
+of length rate per count, so it is filtered by a first-order low-pass (the "dirty
+derivative" s/(τs + 1), τ = 1/(2π f_c), discretised with the exact pole exp(−dt/τ)); it passes
+a ramp's rate exactly once settled and lags by about τ. ``source="jacobian"`` gives the
+other route, L̇ filtered the same way and mapped by the least-squares inverse of the pose
+Jacobian at the current pose (eq. 2's J_X, `RobotModel.pose_jacobian`), for comparison.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from cdrpr.controller.model import RobotModel
+
+SOURCES = ("pose", "jacobian")
+DEFAULT_CUTOFF_HZ = 20.0
+
+
+class VelocityEstimator:
+    """Filtered pose-rate estimate (module docstring). Call ``update`` once per cycle."""
+
+    def __init__(self, model: RobotModel, dt: float, cutoff_hz: float = DEFAULT_CUTOFF_HZ, *,
+                 source: str = "pose") -> None:
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt: must be a positive finite number of seconds, got {dt!r}")
+        if not (math.isfinite(cutoff_hz) and 0.0 < cutoff_hz < 0.5 / dt):
+            raise ValueError(f"cutoff_hz: must be in (0, {0.5 / dt:g}) Hz (Nyquist at dt = "
+                             f"{dt:g} s), got {cutoff_hz!r}")
+        if source not in SOURCES:
+            raise ValueError(f"source: unknown {source!r}, expected one of {', '.join(SOURCES)}")
+        self.model = model
+        self.dt = dt
+        self.cutoff_hz = cutoff_hz
+        self.source = source
+        self._alpha = math.exp(-2.0 * math.pi * cutoff_hz * dt)
+        self._gain = (1.0 - self._alpha) / dt
+        self._previous: np.ndarray | None = None
+        self._rate = np.zeros(6 if source == "pose" else model.n_cables)
+
+    def reset(self, pose: np.ndarray) -> None:
+        """Start again at rest at ``pose`` (the next update differences against it)."""
+        pose = np.asarray(pose, dtype=float)
+        if pose.shape != (6,) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"pose: expected 6 finite numbers, got {pose!r}")
+        self._previous = pose.copy() if self.source == "pose" else self.model.lengths(pose)
+        self._rate[:] = 0.0
+
+    def update(self, pose: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+        """The filtered rate (6,) after this cycle's FK ``pose`` and measured ``lengths``.
+
+        The first call without a ``reset`` starts at rest at ``pose``."""
+        pose = np.asarray(pose, dtype=float)
+        if self.source == "pose":
+            sample = pose
+        else:
+            sample = np.asarray(lengths, dtype=float)
+        if self._previous is None:
+            self._previous = sample.copy()
+        delta = sample - self._previous
+        if self.source == "pose":     # an angle that wrapped by 2π did not turn by 2π
+            delta[3:] = (delta[3:] + math.pi) % (2.0 * math.pi) - math.pi
+        self._rate *= self._alpha
+        self._rate += self._gain * delta
+        self._previous[:] = sample
+        if self.source == "pose":
+            return self._rate.copy()
+        jx = self.model.pose_jacobian(pose)
+        return np.linalg.lstsq(jx, self._rate, rcond=None)[0]
