@@ -9,6 +9,12 @@ from typing import Any
 from cdrpr.config import DEFAULT_CONFIG, config_path
 from cdrpr.controller import schema
 from cdrpr.controller.config import ROBOT_SECTIONS, RobotConfig, parse_robot_config
+from cdrpr.controller.loop_config import (
+    LoopConfig,
+    SafetyConfig,
+    parse_loop_config,
+    parse_safety_config,
+)
 from cdrpr.drivers.config import SECTION as CAN_SECTION
 from cdrpr.drivers.config import BusSettings, parse_can_config
 from cdrpr.sim.config import SECTION as EMULATOR_SECTION
@@ -19,7 +25,7 @@ from cdrpr.sim.run_config import (
     without_run_keys,
 )
 
-KNOWN_SECTIONS = frozenset(ROBOT_SECTIONS | {EMULATOR_SECTION, CAN_SECTION})
+KNOWN_SECTIONS = frozenset(ROBOT_SECTIONS | {EMULATOR_SECTION, CAN_SECTION, "loop", "safety"})
 
 
 @dataclass(frozen=True)
@@ -31,6 +37,8 @@ class Config:
     emulator: EmulatorConfig
     can: BusSettings
     raw: dict[str, Any]
+    loop: LoopConfig = field(default_factory=lambda: parse_loop_config({}))
+    safety: SafetyConfig = field(default_factory=lambda: parse_safety_config({}))
     emulator_run: EmulatorRunConfig = field(default_factory=EmulatorRunConfig)  # faults, ...
 
 
@@ -46,4 +54,5 @@ def load_config(path: str | Path | None = None) -> Config:
     return Config(path=p, robot=parse_robot_config(doc),
                   emulator=parse_emulator_config(without_run_keys(doc)),
                   can=parse_can_config(doc, p.parent), raw=doc,
-                  emulator_run=parse_emulator_run_config(doc))
+                  emulator_run=parse_emulator_run_config(doc),
+                  loop=parse_loop_config(doc), safety=parse_safety_config(doc))
