@@ -156,3 +156,32 @@ emulator:
     damping: 300.0
     friction: 0.5
     contact_points: null
+
+loop:
+  # Control rate (Hz): one SYNC per cycle. The bus budget refuses a rate the bus cannot carry.
+  rate_hz: 200.0
+  # Wall clock: wait for this cycle's sensor frames up to this fraction of a period after SYNC.
+  receive_fraction: 0.5
+  # Lockstep: give up waiting for sensor frames after this long (s).
+  lockstep_timeout_s: 2.0
+  # Freeze and disable the garbage collector while the loop runs (no collection pauses).
+  gc_freeze: true
+  # Tracking statistics in the report start this long after tracking begins (s).
+  settling_s: 1.0
+
+safety:
+  stale_cycles: 3               # a sensor frame missing or stale this many cycles in a row
+  fk_failures: 2                # FK failures in a row
+  fk_residual_jump_m: 0.005     # a jump of the FK length residual between two cycles (m)
+  infeasible_cycles: 10         # infeasible tension distributions in a row
+  overruns_in_a_row: 5          # deadline misses in a row
+  heartbeat_timeout_s: 1.0      # start-up: every node's heartbeat within this (s)
+  enable_timeout_s: 1.0         # start-up: every drive in operation enabled within this (s)
+  ramp_s: 0.5                   # start-up tension ramp (s)
+  stop_ramp_s: 0.5              # controlled stop: ramp to the static tensions, then disable (s)
+  hold_s: 0.5                   # safe hold after a fault, before the controlled stop (s)
+  max_position_error_m: 0.05    # tracking: |X_d - X| position limit (m)
+  max_angle_error_rad: 0.1      # tracking: per-axis angle error limit (rad)
+  max_speed_m_s: 1.0            # estimated speed limit (m/s)
+  max_angular_rate_rad_s: 3.0   # estimated Euler-rate limit (rad/s)
+  tension_rate_limit_n_per_cycle: 10.0  # largest change of a commanded tension per cycle (N)
