@@ -8,7 +8,8 @@ Model (SI units, frame B; see ``config/prototype.yaml`` for every parameter):
   The centre of mass c (frame P) is ``robot.center_of_mass`` — the paper gives none; its eqs. take
   O_P as the centroid, which is the shipped default. A non-zero offset is handled exactly: the
   state is the centre of mass; the pose of O_P is ``x = p_c − R c``.
-  State: p_c, v_c (frame B), unit quaternion q (P→B, renormalised every step), ω in frame P.
+  State: p_c, v_c (frame B), unit quaternion q (P→B, renormalised every step), ω in frame P,
+  and per winch the paid-out length L_w and its rate (the drum angle is (L_w − L_0) / r).
 - Cables: massless, unilateral springs ``T = max(0, k s + c ṡ)`` while the stretch
   ``s = L_geo − L_w > 0`` (else 0): L_geo = |B_i − x − R p_j| (eq. 2), L_w the paid-out length.
 - Winches: ``L_w = length_at_zero + r θ`` (θ grows as cable pays out, the encoder's direction);
@@ -45,7 +46,7 @@ from cdrpr.sim.sensors import AbsoluteEncoders, TensionSensors
 from scipy.optimize import lsq_linear
 
 # State layout (a flat list of floats).
-_PC, _VC, _Q, _WB, _TH, _THD = 0, 3, 6, 10, 13, 13 + N_CABLES
+_PC, _VC, _Q, _WB, _LW, _LWD = 0, 3, 6, 10, 13, 13 + N_CABLES
 N_STATE = 13 + 2 * N_CABLES
 _FLOOR_FRICTION_BAND = 0.01   # m/s: regularisation of the floor's Coulomb friction
 _RK4_LIMIT = 1.0 + 1e-9       # |amplification| allowed for every linearised mode
@@ -137,13 +138,15 @@ class Plant:
         self._corner_points_p = np.array(robot.platform_points, dtype=float)  # (4, 3)
         self._r = float(robot.drum_radius)
         self._zero = tuple(float(v) for v in robot.length_at_zero)
+        self._zero_arr = np.array(self._zero)
         self._k = cfg.cable.stiffness
         self._c = cfg.cable.damping
         w = cfg.winch
         self._inv_j = 1.0 / w.rotor_inertia
-        self._b = w.viscous_friction
-        self._fc = w.coulomb_friction
-        self._inv_band = 1.0 / w.friction_velocity_band
+        r, inv_j = self._r, self._inv_j
+        self._winch_coeffs = (r * r * inv_j, r * inv_j, w.viscous_friction * inv_j,
+                              r * w.coulomb_friction * inv_j,
+                              1.0 / (r * w.friction_velocity_band))
         self._tau_max = w.torque_limit
         self._g = tuple(float(v) for v in robot.gravity)
         td = cfg.drive.torque_time_constant
@@ -186,7 +189,7 @@ class Plant:
         self._tau = [0.0] * N_CABLES          # actual motor torque
         self._tau_cmd = [0.0] * N_CABLES      # saturated command
         self._locked = [False] * N_CABLES     # brake clamped
-        self._winch_inv_j = [self._inv_j] * N_CABLES  # 1/J, 0 while clamped
+        self._winch_free = [1.0] * N_CABLES   # 0.0 while the brake clamps the drum
         self._brake = [0.0] * N_CABLES        # slipping brake torque (constant over a step)
         self._tensions = [0.0] * N_CABLES     # at the current state
         self._k1: list[float] | None = None   # derivative at the current state (FSAL)
@@ -238,7 +241,7 @@ class Plant:
         corners = []
         for j in range(len(self._corner_points_p)):
             members = tuple(
-                (i, *self._anchors[i], self._zero[i],
+                (i, *self._anchors[i],
                  self._k if self._alive[i] else 0.0, self._c if self._alive[i] else 0.0)
                 for i in range(N_CABLES) if self.robot.cable_corners[i] == j)
             arm = tuple(float(v) for v in self._corner_points_p[j] - self._com)
@@ -266,8 +269,8 @@ class Plant:
         y[_Q:_Q + 4] = quaternion_from_matrix(r)
         y[_WB:_WB + 3] = [0.0, 0.0, 0.0]
         for i in range(N_CABLES):
-            y[_TH + i] = (float(paid[i]) - self._zero[i]) / self._r
-            y[_THD + i] = 0.0
+            y[_LW + i] = float(paid[i])
+            y[_LWD + i] = 0.0
         torques = self._r * tensions
         self._tau = [float(v) for v in torques]
         self._tau_cmd = list(self._tau)
@@ -302,7 +305,8 @@ class Plant:
     def _deriv(self, y: list[float], k: list[float], hs: float, t: float,
                tau: list[float]) -> list[float]:
         """dy/dt at the stage state ``y + hs·k`` (eqs. 2, 23, 24 plus the winch and contact
-        models); records the tensions. Fusing the stage sum saves a list pass per stage."""
+        models); records the tensions. ``tau``: net shaft torque of motor and brake (N·m,
+        reeling in). Fusing the stage sum saves a list pass per stage."""
         pcx = y[0] + hs * k[0]
         pcy = y[1] + hs * k[1]
         pcz = y[2] + hs * k[2]
@@ -332,21 +336,19 @@ class Plant:
         wz = r20 * wbx + r21 * wby + r22 * wbz
         fx, fy, fz = self._weight
         mx = my = mz = 0.0
-        rd = self._r
-        b = self._b
-        fc = self._fc
-        inv_band = self._inv_band
+        # winch in cable units (L_w = length_at_zero + r θ): L̈_w = r θ̈ =
+        # (r² T − r τ − b L̇_w − r τ_c tanh(L̇_w / (r v_band))) / J
+        a_t, a_m, a_v, a_c, inv_band = self._winch_coeffs
         sqrt = math.sqrt
         tanh = math.tanh
-        th_y = y[13:21]
-        th_k = k[13:21]
-        thd_y = y[21:29]
-        thd_k = k[21:29]
+        lw_y = y[13:21]
+        lw_k = k[13:21]
+        lwd_y = y[21:29]
+        lwd_k = k[21:29]
         tensions = [0.0] * N_CABLES
         vel = [0.0] * N_CABLES
         acc = [0.0] * N_CABLES
-        inv_js = self._winch_inv_j
-        brakes = self._brake
+        free = self._winch_free
         for px, py, pz, cables in self._corners:
             # attachment point relative to the centre of mass, and its velocity (frame B)
             ax = r00 * px + r01 * py + r02 * pz
@@ -359,21 +361,21 @@ class Plant:
             pvy = vy + wz * ax - wx * az
             pvz = vz + wx * ay - wy * ax
             cfx = cfy = cfz = 0.0
-            for i, bx, by, bz, z0, kc, cc in cables:
-                th = th_y[i] + hs * th_k[i]
-                thd = thd_y[i] + hs * thd_k[i]
-                vel[i] = thd
+            for i, bx, by, bz, kc, cc in cables:
+                lw = lw_y[i] + hs * lw_k[i]
+                lwd = lwd_y[i] + hs * lwd_k[i]
+                vel[i] = lwd
                 dx = bx - ox
                 dy = by - oy
                 dz = bz - oz
                 length = sqrt(dx * dx + dy * dy + dz * dz)
-                stretch = length - z0 - rd * th
+                stretch = length - lw
                 tension = 0.0
                 if stretch > 0.0:
                     inv_l = 1.0 / length
                     # L̇ = −e · (v_c + ω × a), e = d / L
                     ldot = -(dx * pvx + dy * pvy + dz * pvz) * inv_l
-                    tension = kc * stretch + cc * (ldot - rd * thd)
+                    tension = kc * stretch + cc * (ldot - lwd)
                     if tension > 0.0:
                         s = tension * inv_l
                         cfx += s * dx
@@ -382,8 +384,8 @@ class Plant:
                     else:
                         tension = 0.0
                 tensions[i] = tension
-                acc[i] = (rd * tension - tau[i] - b * thd - fc * tanh(thd * inv_band)
-                          + brakes[i]) * inv_js[i]
+                acc[i] = (a_t * tension - a_m * tau[i] - a_v * lwd
+                          - a_c * tanh(lwd * inv_band)) * free[i]
             fx += cfx
             fy += cfy
             fz += cfz
@@ -456,12 +458,13 @@ class Plant:
 
     def _refresh(self) -> None:
         """Derivative (and tensions) at the current state, kept for the next step's k1."""
-        self._k1 = self._deriv(self._y, self._zeros, 0.0, self.time, self._tau)
+        net = [a - b for a, b in zip(self._tau, self._brake, strict=True)]
+        self._k1 = self._deriv(self._y, self._zeros, 0.0, self.time, net)
 
     def _update_brakes(self) -> None:
         """Stick–slip holding brakes of disabled drives (decided once per step)."""
         brake_t = self.cfg.drive.brake_torque
-        stop_speed = brake_t * self.physics_dt * self._inv_j
+        stop_speed = brake_t * self.physics_dt * self._inv_j * self._r   # of L̇_w
         y = self._y
         changed = False
         for i in range(N_CABLES):
@@ -477,19 +480,19 @@ class Plant:
                     self._locked[i] = False
                     self._brake[i] = -math.copysign(brake_t, load)
                     changed = True
-            elif abs(y[_THD + i]) <= stop_speed and abs(load) <= brake_t:
+            elif abs(y[_LWD + i]) <= stop_speed and abs(load) <= brake_t:
                 self._locked[i] = True
                 self._brake[i] = 0.0
-                y[_THD + i] = 0.0
+                y[_LWD + i] = 0.0
                 changed = True
             else:
-                thd = y[_THD + i]
-                new = -math.copysign(brake_t, thd if thd != 0.0 else load)
+                speed = y[_LWD + i]
+                new = -math.copysign(brake_t, speed if speed != 0.0 else load)
                 if new != self._brake[i]:
                     self._brake[i] = new
                     changed = True
         if changed:
-            self._winch_inv_j = [0.0 if lk else self._inv_j for lk in self._locked]
+            self._winch_free = [0.0 if lk else 1.0 for lk in self._locked]
             self._k1 = None
 
     def step(self, n: int = 1) -> None:
@@ -511,16 +514,24 @@ class Plant:
                 self._update_brakes()
             y = self._y
             t = self._steps * h
-            k1 = self._k1 if self._k1 is not None else deriv(y, zeros, 0.0, t, self._tau)
             tau = self._tau
             cmd = self._tau_cmd
-            tau_half = [cmd[i] + (tau[i] - cmd[i]) * dh for i in range(N_CABLES)]
-            tau_full = [cmd[i] + (tau[i] - cmd[i]) * df for i in range(N_CABLES)]
+            tau_full = [c + (a - c) * df for a, c in zip(tau, cmd, strict=False)]
+            if brakes:   # the brake's (constant) torque joins the motor's on the shaft
+                br = self._brake
+                tau_net = [a - b for a, b in zip(tau, br, strict=False)]
+                tau_half = [c + (a - c) * dh - b for a, c, b in zip(tau, cmd, br, strict=False)]
+                tau_end = [a - b for a, b in zip(tau_full, br, strict=False)]
+            else:
+                tau_net = tau
+                tau_half = [c + (a - c) * dh for a, c in zip(tau, cmd, strict=False)]
+                tau_end = tau_full
+            k1 = self._k1 if self._k1 is not None else deriv(y, zeros, 0.0, t, tau_net)
             k2 = deriv(y, k1, h2, t + h2, tau_half)
             k3 = deriv(y, k2, h2, t + h2, tau_half)
-            k4 = deriv(y, k3, h, t + h, tau_full)
+            k4 = deriv(y, k3, h, t + h, tau_end)
             y = [a + h6 * (d1 + 2.0 * (d2 + d3) + d4)
-                 for a, d1, d2, d3, d4 in zip(y, k1, k2, k3, k4, strict=True)]
+                 for a, d1, d2, d3, d4 in zip(y, k1, k2, k3, k4, strict=False)]
             qw, qx, qy, qz = y[6:10]
             inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             y[6] = qw * inv
@@ -530,11 +541,11 @@ class Plant:
             if brakes:
                 for i in range(N_CABLES):
                     if self._locked[i]:
-                        y[_THD + i] = 0.0
+                        y[_LWD + i] = 0.0
             self._y = y
             self._tau = tau_full
             self._steps += 1
-            self._k1 = deriv(y, zeros, 0.0, self._steps * h, tau_full)
+            self._k1 = deriv(y, zeros, 0.0, self._steps * h, tau_end)
             sensors.update(self._tensions)
 
     # ------------------------------------------------------------------ inputs
@@ -602,8 +613,7 @@ class Plant:
         return self._steps
 
     def paid_out_lengths(self) -> np.ndarray:
-        th = self._y[_TH:_TH + N_CABLES]
-        return np.array([self._zero[i] + self._r * th[i] for i in range(N_CABLES)])
+        return np.array(self._y[_LW:_LW + N_CABLES])
 
     def encoder_counts(self) -> np.ndarray:
         """Absolute encoder readings (int64, (8,)) of the paid-out lengths."""
@@ -639,8 +649,8 @@ class Plant:
             tensions=np.array(self._tensions),
             cable_lengths=self.model.lengths(pose),
             paid_out=self.paid_out_lengths(),
-            winch_angles=np.array(y[_TH:_TH + N_CABLES]),
-            winch_velocities=np.array(y[_THD:_THD + N_CABLES]),
+            winch_angles=(np.array(y[_LW:_LW + N_CABLES]) - self._zero_arr) / self._r,
+            winch_velocities=np.array(y[_LWD:_LWD + N_CABLES]) / self._r,
             motor_torques=np.array(self._tau),
             mass=self._mass,
         )
@@ -651,7 +661,7 @@ class Plant:
 
     def state_vector(self) -> np.ndarray:
         """The integrator's state: [p_c (3), v_c (3), q (4: w, x, y, z), ω in frame P (3),
-        winch angles (8), winch velocities (8)] — a copy."""
+        paid-out lengths L_w (8), their rates (8)] — a copy."""
         return np.array(self._y)
 
     @property

@@ -110,8 +110,8 @@ def test_fast_right_hand_side_matches_the_plain_numpy_one(robot, emu) -> None:
         y[3:6] = rng.normal(0, 0.3, 3)
         y[6:10] += rng.normal(0, 0.05, 4)
         y[10:13] = rng.normal(0, 0.5, 3)
-        y[13:21] -= rng.uniform(0.0, 0.002, 8) / robot.drum_radius
-        y[21:29] = rng.normal(0, 2.0, 8)
+        y[13:21] -= rng.uniform(0.0, 0.002, 8)
+        y[21:29] = rng.normal(0, 0.06, 8)
         tau = rng.uniform(0.0, 1.0, 8)
         fast = np.array(p._deriv(y.tolist(), [0.0] * y.size, 0.0, 1.3, tau.tolist()))
         ref = reference_derivative(p, y, 1.3, tau, dist)

@@ -32,7 +32,7 @@ def reference_derivative(plant: Plant, y: np.ndarray, t: float, tau: np.ndarray,
     robot, cfg = plant.robot, plant.cfg
     mass, com, inertia_p = plant.mass_properties()
     pc, vc, q, wb = y[0:3], y[3:6], y[6:10], y[10:13]
-    th, thd = y[13:13 + N], y[13 + N:13 + 2 * N]
+    paid, paid_rate = y[13:13 + N], y[13 + N:13 + 2 * N]
     r = matrix_from_quaternion(q)
     w = r @ wb
     arms = (np.asarray(robot.cable_points) - com) @ r.T
@@ -42,9 +42,9 @@ def reference_derivative(plant: Plant, y: np.ndarray, t: float, tau: np.ndarray,
     v_att = vc + np.cross(w, arms)
     ldot = -np.sum(e * v_att, axis=1)
     rd = robot.drum_radius
-    paid = np.asarray(robot.length_at_zero) + rd * th
+    thd = paid_rate / rd          # drum speed (rad/s), L_w = length_at_zero + r θ
     stretch = length - paid
-    tension = cfg.cable.stiffness * stretch + cfg.cable.damping * (ldot - rd * thd)
+    tension = cfg.cable.stiffness * stretch + cfg.cable.damping * (ldot - paid_rate)
     tension = np.where((stretch > 0) & (tension > 0) & plant.cable_intact, tension, 0.0)
     f_cables = e * tension[:, None]
     force = f_cables.sum(axis=0) + mass * np.asarray(robot.gravity)
@@ -76,7 +76,7 @@ def reference_derivative(plant: Plant, y: np.ndarray, t: float, tau: np.ndarray,
     wc = cfg.winch
     th_dd = (rd * tension - tau - wc.viscous_friction * thd
              - wc.coulomb_friction * np.tanh(thd / wc.friction_velocity_band)) / wc.rotor_inertia
-    return np.concatenate([vc, force / mass, q_dot, wb_dot, thd, th_dd])
+    return np.concatenate([vc, force / mass, q_dot, wb_dot, paid_rate, rd * th_dd])
 
 
 class ReferenceStepper:
