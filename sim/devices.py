@@ -1,0 +1,414 @@
+"""The emulated prototype's CAN devices, speaking exactly the frame map (`config/cdrpr.dbc`).
+
+Per winch i (1..8): an absolute encoder (node 0x10 + i), a tension sensor (node 0x20 + i) and
+a drive (node i). All 24 nodes sit behind one bus object: `Devices.receive` dispatches an
+incoming frame by id, and every outgoing frame is queued in `Devices.outbox` for the emulator
+to send (many python-can buses on one virtual channel slow the virtual bus down).
+
+- Encoder / tension sensor: answer SYNC with the plant's reading and the SYNC's Cycle.
+  A tension reading beyond the frame's range is clipped to it with Status WARNING (the cell
+  saturates at what its frame can carry).
+- Drive: the CiA 402 state machine (`Drive`). The target torque is taken only in OPERATION
+  ENABLED; in QUICK STOP ACTIVE the drive keeps the torque it had when the quick stop began;
+  every other state leaves the power stage off. No command for more than
+  ``command_timeout_cycles`` control periods while enabled: FAULT with error 0x8250
+  (command timeout) and an EMCY. Status frames on every change and every
+  ``GenMsgCycleTime`` of DRIVE_STATUS (100 ms in the shipped map).
+- Every node: a boot-up heartbeat (NMT state 0) at start, then OPERATIONAL heartbeats every
+  ``GenMsgCycleTime`` of its HEARTBEAT frame (200 ms).
+- EMCY: on a drive fault (its error code, error register bit 0 and, for a timeout, bit 4),
+  and with error code 0 when the fault is reset (CiA 301).
+
+Faults of `sim.faults` act here, on the frames (drop, delay, corrupt, bus-silence) and on the
+readings (stuck-encoder, encoder-jump, tension-dead, tension-bias); drive-fault and cable-break
+are events (`Devices.apply_event`).
+
+Time is the plant's physics step counter, never the wall clock: the same inputs give the same
+frames, in the same order.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+import numpy as np
+from cdrpr.drivers import cia402
+from cdrpr.drivers.cia402 import DriveState, NmtState
+from cdrpr.drivers.codec import (
+    STRUCTS,
+    Codec,
+    DecodeError,
+    DriveCommandFrame,
+    SyncFrame,
+)
+from cdrpr.drivers.frames import FrameKind, FrameMap
+from cdrpr.sim.faults import ENCODER_JUMP_M, NO_FAULTS, TENSION_BIAS_FACTOR, FaultSpec, FaultState
+from cdrpr.sim.run_config import DEFAULT_COMMAND_TIMEOUT_CYCLES
+
+N = 8
+DRIVE_FAULT_ERROR = cia402.ERROR_HARDWARE   # the error code of an injected drive-fault
+_ERR_REG_GENERIC = 0x01
+_ERR_REG_COMMUNICATION = 0x10
+
+_S = DriveState
+_POWERED = frozenset({_S.READY_TO_SWITCH_ON, _S.SWITCHED_ON, _S.OPERATION_ENABLED,
+                      _S.QUICK_STOP_ACTIVE})
+
+
+@dataclass(frozen=True)
+class DeviceTiming:
+    """Periods of the devices' periodic frames, in physics steps (from the frame map)."""
+
+    steps_per_cycle: int
+    command_timeout_steps: int
+    status_period_steps: int
+    heartbeat_period_steps: int
+
+    @classmethod
+    def from_map(cls, frame_map: FrameMap, physics_rate_hz: float, steps_per_cycle: int,
+                 command_timeout_cycles: int = DEFAULT_COMMAND_TIMEOUT_CYCLES) -> DeviceTiming:
+        if command_timeout_cycles < 1:
+            raise ValueError(f"command timeout must be >= 1 cycle, got {command_timeout_cycles}")
+        st = frame_map.by_id[frame_map.drive_status_ids[0]].period_s
+        hb = frame_map.by_id[frame_map.heartbeat_ids["drive"][0]].period_s
+        if st is None or hb is None:
+            raise ValueError(f"{frame_map.path}: DRIVE_STATUS and HEARTBEAT frames need a "
+                             "GenMsgCycleTime")
+        return cls(steps_per_cycle, command_timeout_cycles * steps_per_cycle,
+                   max(1, round(st * physics_rate_hz)), max(1, round(hb * physics_rate_hz)))
+
+
+class Drive:
+    """The CiA 402 power drive state machine of one winch (torque mode).
+
+    Controlword decoding (bits 0-3 and 7), in CiA 402's priority: fault reset (a 0→1 edge of
+    bit 7, only in FAULT) → disable voltage (bit 1 clear) → quick stop (bit 2 clear) →
+    shutdown / switch on / enable operation. "Switch on + enable operation" (0x0F) from
+    READY TO SWITCH ON goes through SWITCHED ON to OPERATION ENABLED at once (3 + 4).
+    """
+
+    def __init__(self, index: int, timeout_steps: int) -> None:
+        self.index = index
+        self.timeout_steps = timeout_steps
+        self.state = _S.SWITCH_ON_DISABLED
+        self.error_code = cia402.ERROR_NONE
+        self.error_register = 0
+        self.target = 0.0          # N·m, accepted only in OPERATION ENABLED
+        self.hold = 0.0            # N·m kept in QUICK STOP ACTIVE
+        self.last_command_step = 0
+        self.last_cycle = 0        # the Cycle of the last SYNC seen
+        self.commands = 0          # command frames received
+        self.ignored = 0           # command torques ignored (drive not enabled)
+        self._reset_bit = False
+
+    @property
+    def enabled(self) -> bool:
+        """The power stage is on (torque flows)."""
+        return self.state == _S.OPERATION_ENABLED or self.state == _S.QUICK_STOP_ACTIVE
+
+    @property
+    def torque(self) -> float:
+        if self.state == _S.OPERATION_ENABLED:
+            return self.target
+        if self.state == _S.QUICK_STOP_ACTIVE:
+            return self.hold
+        return 0.0
+
+    def _enter(self, state: DriveState, step: int) -> None:
+        if state == _S.OPERATION_ENABLED and self.state != _S.OPERATION_ENABLED:
+            self.last_command_step = step
+        if state == _S.QUICK_STOP_ACTIVE and self.state == _S.OPERATION_ENABLED:
+            self.hold = self.target
+        if state != _S.OPERATION_ENABLED:
+            self.target = 0.0
+        self.state = state
+
+    def command(self, torque: float, control: int, step: int) -> None:
+        """One DRIVE_CMD frame at physics step ``step``."""
+        self.commands += 1
+        self.last_command_step = step
+        s = self.state
+        edge = bool(control & cia402.CW_FAULT_RESET) and not self._reset_bit
+        self._reset_bit = bool(control & cia402.CW_FAULT_RESET)
+        if s == _S.FAULT:
+            if edge:
+                self.error_code = cia402.ERROR_NONE
+                self.error_register = 0
+                self._enter(_S.SWITCH_ON_DISABLED, step)            # 15
+        elif not control & cia402.CW_ENABLE_VOLTAGE:
+            if s in _POWERED:
+                self._enter(_S.SWITCH_ON_DISABLED, step)            # 7, 9, 10, 12
+        elif not control & cia402.CW_QUICK_STOP:
+            if s == _S.OPERATION_ENABLED:
+                self._enter(_S.QUICK_STOP_ACTIVE, step)             # 11
+            elif s in (_S.READY_TO_SWITCH_ON, _S.SWITCHED_ON):
+                self._enter(_S.SWITCH_ON_DISABLED, step)            # 7, 10
+        elif not control & cia402.CW_SWITCH_ON:                     # shutdown
+            if s in (_S.SWITCH_ON_DISABLED, _S.SWITCHED_ON, _S.OPERATION_ENABLED):
+                self._enter(_S.READY_TO_SWITCH_ON, step)            # 2, 6, 8
+        elif not control & cia402.CW_ENABLE_OPERATION:              # switch on / disable op.
+            if s in (_S.READY_TO_SWITCH_ON, _S.OPERATION_ENABLED):
+                self._enter(_S.SWITCHED_ON, step)                   # 3, 5
+        else:                                                       # enable operation
+            if s in (_S.READY_TO_SWITCH_ON, _S.SWITCHED_ON, _S.QUICK_STOP_ACTIVE):
+                self._enter(_S.OPERATION_ENABLED, step)             # (3 +) 4, 16
+        if self.state == _S.OPERATION_ENABLED:
+            self.target = torque
+        elif torque != 0.0:
+            self.ignored += 1
+
+    def timed_out(self, step: int) -> bool:
+        """True once the drive has been enabled without a command for longer than allowed."""
+        return (self.state == _S.OPERATION_ENABLED
+                and step - self.last_command_step > self.timeout_steps)
+
+    def fault(self, error_code: int, register: int = _ERR_REG_GENERIC) -> None:
+        """Fault reaction: the power stage goes off, the state is FAULT until a reset."""
+        self.error_code = error_code
+        self.error_register = register
+        self.target = 0.0
+        self.hold = 0.0
+        self.state = _S.FAULT
+
+
+class Devices:
+    """Every device of the 8 winches, behind one bus (see the module docstring).
+
+    The emulator calls, per control cycle: `receive` for each incoming frame (commands act
+    at once on the drives' state machines), `drive_inputs` before the physics advances,
+    `after_physics` when it has, `answer_sync` on SYNC; `periodic` whenever the physics time
+    advanced; then sends and clears `outbox`.
+    """
+
+    def __init__(self, codec: Codec, frame_map: FrameMap, timing: DeviceTiming,
+                 metres_per_count: np.ndarray) -> None:
+        self.codec = codec
+        self.frame_map = frame_map
+        self.timing = timing
+        self.drives = [Drive(i, timing.command_timeout_steps) for i in range(N)]
+        self.outbox: list[can.Message] = []
+        self.faults: FaultState = NO_FAULTS
+        fm = frame_map
+        self._sync_id = fm.sync_id
+        self._cmd_index = {fid: i for i, fid in enumerate(fm.drive_cmd_ids)}
+        # node id -> winch index (for drop), heartbeat nodes in a fixed order
+        self._node_winch: dict[int, int] = {}
+        for i in range(N):
+            for nodes in (fm.drive_node_ids, fm.encoder_node_ids, fm.tension_node_ids):
+                self._node_winch[nodes[i]] = i
+        self._device_nodes = tuple(n for n in fm.node_ids if n in self._node_winch)
+        self._jump_counts = [round(ENCODER_JUMP_M / float(m)) for m in metres_per_count]
+        ten = fm.signal(FrameKind.TENSION, "Tension")
+        self._ten_lo = ten.raw_min * ten.scale
+        self._ten_hi = ten.raw_max * ten.scale
+        tq = fm.signal(FrameKind.DRIVE_STATUS, "ActualTorque")
+        self._tq_lo = tq.raw_min * tq.scale
+        self._tq_hi = tq.raw_max * tq.scale
+        enc = fm.signal(FrameKind.ENCODER, "Counts")
+        self._enc_lo, self._enc_hi = enc.raw_min, enc.raw_max
+        self._enc_struct = STRUCTS[FrameKind.ENCODER]
+        self._ten_struct = STRUCTS[FrameKind.TENSION]
+        self._enc_bad_raw = enc.raw_min - 1          # just outside the DBC range
+        self._ten_bad_raw = ten.raw_max + 1
+        self._stuck: list[int | None] = [None] * N
+        self._delayed: list[deque[can.Message]] = [deque() for _ in range(N)]
+        self._sent_state = [-1] * N                  # last state put in a status frame
+        self._next_status = 0
+        self._next_heartbeat = 0
+        self._last_cycle = 0
+        #: counters: frames received per kind, bad and unexpected frames, frames suppressed
+        self.stats = {"sync": 0, "drive_cmd": 0, "bad_frames": 0, "ignored_frames": 0,
+                      "dropped": 0, "delayed": 0, "corrupted": 0, "emcy": 0,
+                      "command_timeouts": 0}
+        self.last_error: str | None = None
+
+    # -- output funnel -------------------------------------------------------------------
+    def _emit(self, msg: can.Message, winch: int) -> None:
+        """Queue a frame of winch ``winch``'s devices unless a fault silences them."""
+        f = self.faults
+        if f.bus_silence or f.drop[winch]:
+            self.stats["dropped"] += 1
+            return
+        self.outbox.append(msg)
+
+    # -- input ---------------------------------------------------------------------------
+    def receive(self, msg: can.Message, step: int) -> SyncFrame | None:
+        """Handle one incoming frame at physics step ``step``; a SYNC is returned (the
+        emulator's clock acts on it), everything else is handled here."""
+        fid = msg.arbitration_id
+        if fid == self._sync_id or fid in self._cmd_index:
+            try:
+                frame = self.codec.decode(msg)
+            except DecodeError as exc:
+                self.stats["bad_frames"] += 1
+                self.last_error = str(exc)
+                return None
+            if isinstance(frame, SyncFrame):
+                self.stats["sync"] += 1
+                return frame
+            assert isinstance(frame, DriveCommandFrame)
+            self.stats["drive_cmd"] += 1
+            self._on_command(frame, step)
+            return None
+        self.stats["ignored_frames"] += 1
+        return None
+
+    def _on_command(self, cmd: DriveCommandFrame, step: int) -> None:
+        d = self.drives[cmd.index]
+        was_fault = d.state == _S.FAULT
+        d.command(cmd.torque_nm, cmd.control, step)
+        if was_fault and d.state != _S.FAULT:
+            self._emcy(cmd.index, cia402.ERROR_NONE, 0)
+        self._status_if_changed(cmd.index)
+
+    # -- plant coupling ------------------------------------------------------------------
+    def drive_inputs(self, torque: np.ndarray, enabled: np.ndarray) -> None:
+        """Fill the plant's inputs (torque command N·m, power stage on) from the drives."""
+        for i, d in enumerate(self.drives):
+            torque[i] = d.torque
+            enabled[i] = d.enabled
+
+    def after_physics(self, step: int) -> None:
+        """Command timeouts, checked whenever the physics advanced to ``step``."""
+        for i, d in enumerate(self.drives):
+            if d.timed_out(step):
+                d.fault(cia402.ERROR_COMMAND_TIMEOUT,
+                        _ERR_REG_GENERIC | _ERR_REG_COMMUNICATION)
+                self.stats["command_timeouts"] += 1
+                self._emcy(i, d.error_code, d.error_register)
+                self._status_if_changed(i)
+
+    def apply_event(self, fault: FaultSpec) -> None:
+        """A latched fault on the device side (drive-fault); cable-break is the plant's."""
+        if fault.kind == "drive-fault":
+            i = fault.index
+            d = self.drives[i]
+            d.fault(DRIVE_FAULT_ERROR)
+            self._emcy(i, d.error_code, d.error_register)
+            self._status_if_changed(i)
+
+    def _emcy(self, i: int, code: int, register: int) -> None:
+        self.stats["emcy"] += 1
+        self._emit(self.codec.emcy(self.frame_map.drive_node_ids[i], code, register), i)
+
+    def _status(self, i: int, torque: float) -> None:
+        d = self.drives[i]
+        t = min(self._tq_hi, max(self._tq_lo, torque if d.enabled else 0.0))
+        self._sent_state[i] = int(d.state)
+        self._emit(self.codec.drive_status(i, int(d.state), t, d.error_code, d.last_cycle), i)
+
+    def _status_if_changed(self, i: int) -> None:
+        if self._sent_state[i] != int(self.drives[i].state):
+            self._status(i, self.drives[i].torque)
+
+    # -- periodic frames -----------------------------------------------------------------
+    def boot(self) -> None:
+        """Boot-up heartbeats of every node and a first status of every drive."""
+        for node in self._device_nodes:
+            self._emit(self.codec.heartbeat(node, NmtState.BOOT_UP), self._node_winch[node])
+        for i in range(N):
+            self._status(i, 0.0)
+
+    def heartbeats(self) -> None:
+        for node in self._device_nodes:
+            self._emit(self.codec.heartbeat(node, NmtState.OPERATIONAL),
+                       self._node_winch[node])
+
+    def periodic(self, step: int, motor_torques: Callable[[], np.ndarray] | None) -> None:
+        """Heartbeats and drive status frames whose period came due by ``step``
+        (``motor_torques`` gives the actual torques for the status frames)."""
+        tm = self.timing
+        if step >= self._next_heartbeat:
+            self.heartbeats()
+            self._next_heartbeat = (step // tm.heartbeat_period_steps + 1) \
+                * tm.heartbeat_period_steps
+        if step >= self._next_status:
+            torques = motor_torques() if motor_torques is not None else np.zeros(N)
+            for i in range(N):
+                self._status(i, float(torques[i]))
+            self._next_status = (step // tm.status_period_steps + 1) * tm.status_period_steps
+
+    # -- SYNC ----------------------------------------------------------------------------
+    def set_faults(self, faults: FaultState) -> None:
+        self.faults = faults
+
+    def answer_sync(self, cycle: int, counts: np.ndarray, tensions: np.ndarray) -> None:
+        """The 8 encoder and 8 tension frames answering SYNC ``cycle`` (0..255), with the
+        readings of this instant and the active faults applied."""
+        for d in self.drives:
+            d.last_cycle = cycle
+        f = self.faults
+        codec = self.codec
+        for i in range(N):
+            c = int(counts[i])
+            if f.stuck_encoder[i]:
+                held = self._stuck[i]
+                if held is None:
+                    self._stuck[i] = held = c
+                c = held
+            elif self._stuck[i] is not None:
+                self._stuck[i] = None
+            if f.encoder_jump[i]:
+                c += self._jump_counts[i]
+            c = min(self._enc_hi, max(self._enc_lo, c))
+            if f.corrupt[i]:
+                msg = self._corrupt_encoder(i, c, cycle)
+            else:
+                msg = codec.encoder(i, c, cycle)
+            self._sensor(msg, i)
+        for i in range(N):
+            t = float(tensions[i])
+            if f.tension_dead[i]:
+                t = 0.0
+            elif f.tension_bias[i]:
+                t *= TENSION_BIAS_FACTOR
+            status = cia402.STATUS_OK
+            if not self._ten_lo <= t <= self._ten_hi:
+                t = min(self._ten_hi, max(self._ten_lo, t))
+                status = cia402.STATUS_WARNING
+            if f.corrupt[i]:
+                msg = self._corrupt_tension(i, t, cycle)
+            else:
+                msg = codec.tension(i, t, cycle, status)
+            self._sensor(msg, i)
+
+    def _sensor(self, msg: can.Message, i: int) -> None:
+        """A sensor frame, held back one SYNC while winch i's frames are delayed."""
+        q = self._delayed[i]
+        if self.faults.delay[i]:
+            q.append(msg)
+            self.stats["delayed"] += 1
+            if len(q) > 2:  # only encoder + tension of the previous cycle wait
+                self._emit(q.popleft(), i)
+            return
+        while q:
+            self._emit(q.popleft(), i)
+        self._emit(msg, i)
+
+    def _corrupt_encoder(self, i: int, counts: int, cycle: int) -> can.Message:
+        self.stats["corrupted"] += 1
+        fid = self.frame_map.encoder_ids[i]
+        if cycle % 2 == 0:   # wrong length: one byte short
+            data = self._enc_struct.pack(counts, cycle, 0)[:-1]
+        else:                # a raw count outside the DBC range
+            data = self._enc_struct.pack(self._enc_bad_raw, cycle, 0)
+        return can.Message(arbitration_id=fid, data=data, is_extended_id=False,
+                           is_fd=self.codec.fd, bitrate_switch=self.codec.fd)
+
+    def _corrupt_tension(self, i: int, tension: float, cycle: int) -> can.Message:
+        self.stats["corrupted"] += 1
+        fid = self.frame_map.tension_ids[i]
+        raw = round(tension / self.frame_map.signal(FrameKind.TENSION, "Tension").scale)
+        if cycle % 2 == 0:
+            data = self._ten_struct.pack(raw, cycle, 0)[:-1]
+        else:
+            data = self._ten_struct.pack(self._ten_bad_raw, cycle, 0)
+        return can.Message(arbitration_id=fid, data=data, is_extended_id=False,
+                           is_fd=self.codec.fd, bitrate_switch=self.codec.fd)
+
+    def states(self) -> tuple[int, ...]:
+        return tuple(int(d.state) for d in self.drives)
+

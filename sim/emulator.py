@@ -1,0 +1,587 @@
+"""The emulator runner: the plant and its CAN devices behind one bus, on one of two clocks.
+
+Lockstep (``lockstep=True``, the mode tests use): the physics advances exactly one control
+period (``physics_rate / rate`` RK4 steps, an integer) per SYNC. On SYNC k the emulator
+
+1. applies the drive commands received so far (their CiA 402 transitions happened on
+   arrival; the torques and power stages reach the plant now) and advances the physics one
+   period — except on the very first SYNC, which starts the emulator's time at 0;
+2. hands out latched fault events due by then (cable-break, drive-fault), checks the
+   drives' command timeouts, queues the status / EMCY / heartbeat frames due;
+3. samples the encoders and tension sensors and sends their frames with SYNC k's Cycle,
+   after every other queued frame, so a controller that waits for the 16 sensor frames has
+   everything else of the cycle already;
+4. records the ground truth of that instant (`truth_at`).
+
+Nothing in lockstep reads a clock (only the idle heartbeats before the first SYNC do, and
+they touch no state), so two runs with the same inputs are bit-identical at any load.
+
+Wall clock (``lockstep=False``): the physics runs in real time from the first SYNC, on
+absolute deadlines ``t0 + j · physics_dt`` of `time.perf_counter_ns` (no drift: a late step
+is caught up, the later deadlines do not move). A SYNC is answered at once with the
+readings of the latest step; a command acts on the plant the moment it arrives.
+
+Runs in-process as a thread (`Emulator.start` / `stop`, a context manager) on any python-can
+bus — the virtual bus in tests, the loopback bridge (`sim.bridge`) between processes, a real
+adapter — or in the calling thread (`run`, used by ``cdrpr emulate``).
+
+Ground truth never goes on the bus: `truth_at(cycle)` / `truth_arrays()` in-process and a
+truth log file (``.npz`` or ``.jsonl``) in process mode.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+import can
+import numpy as np
+from cdrpr.controller.config import N_CABLES, RobotConfig
+from cdrpr.drivers.codec import Codec
+from cdrpr.drivers.frames import FrameMap
+from cdrpr.drivers.recording import BusRecorder
+from cdrpr.sim.config import EmulatorConfig, steps_per_cycle
+from cdrpr.sim.devices import Devices, DeviceTiming
+from cdrpr.sim.faults import FaultSchedule, FaultSpec
+from cdrpr.sim.plant import Plant, Truth
+from cdrpr.sim.run_config import DEFAULT_COMMAND_TIMEOUT_CYCLES
+
+DEFAULT_RATE_HZ = 200.0
+_LOCKSTEP_POLL_S = 0.05          # how often a waiting lockstep thread looks at its stop flag
+_COST_RING = 1 << 16             # per-period physics costs kept for statistics
+
+# One truth record = one row of floats; the layout of `truth_arrays`.
+TRUTH_FIELDS: tuple[tuple[str, int], ...] = (
+    ("cycle", 1), ("sync", 1), ("time", 1), ("pose", 6), ("twist", 6), ("pose_rate", 6),
+    ("tensions", 8), ("cable_lengths", 8), ("paid_out", 8), ("winch_angles", 8),
+    ("winch_velocities", 8), ("motor_torques", 8), ("mass", 1), ("drive_states", 8),
+)
+_SLICES: dict[str, slice] = {}
+_o = 0
+for _name, _n in TRUTH_FIELDS:
+    _SLICES[_name] = slice(_o, _o + _n)
+    _o += _n
+TRUTH_WIDTH = _o
+
+
+@dataclass(frozen=True)
+class TruthRecord:
+    """The ground truth when SYNC ``cycle`` was answered (the un-wrapped SYNC count)."""
+
+    cycle: int
+    sync: int                  # the SYNC's Cycle byte (cycle & 0xFF when counted from 0)
+    truth: Truth
+    drive_states: tuple[int, ...]
+
+
+class TruthStore:
+    """Per-cycle truth rows in a growing float64 array (thread-safe append / read)."""
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self._rows = np.empty((capacity, TRUTH_WIDTH))
+        self._n = 0
+        self._first_cycle: int | None = None
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, row: np.ndarray) -> None:
+        with self._lock:
+            if self._n == self._rows.shape[0]:
+                grown = np.empty((2 * self._n, TRUTH_WIDTH))
+                grown[:self._n] = self._rows
+                self._rows = grown
+            self._rows[self._n] = row
+            if self._first_cycle is None:
+                self._first_cycle = int(row[0])
+            self._n += 1
+
+    def rows(self) -> np.ndarray:
+        with self._lock:
+            return self._rows[:self._n].copy()
+
+    def row_of(self, cycle: int) -> np.ndarray:
+        with self._lock:
+            if self._first_cycle is None:
+                raise KeyError(f"no truth recorded yet (cycle {cycle} asked)")
+            j = cycle - self._first_cycle
+            if not 0 <= j < self._n or int(self._rows[j, 0]) != cycle:
+                # cycles are contiguous unless SYNC counters jumped: search
+                hits = np.nonzero(self._rows[:self._n, 0] == cycle)[0]
+                if hits.size == 0:
+                    last = int(self._rows[self._n - 1, 0])
+                    raise KeyError(f"no truth for cycle {cycle} (recorded "
+                                   f"{self._first_cycle}..{last})")
+                j = int(hits[0])
+            return self._rows[j].copy()
+
+
+def truth_row(cycle: int, sync: int, t: Truth, states: Sequence[int], out: np.ndarray) -> None:
+    out[0] = cycle
+    out[1] = sync
+    out[2] = t.time
+    out[_SLICES["pose"]] = t.pose
+    out[_SLICES["twist"]] = t.twist
+    out[_SLICES["pose_rate"]] = t.pose_rate
+    out[_SLICES["tensions"]] = t.tensions
+    out[_SLICES["cable_lengths"]] = t.cable_lengths
+    out[_SLICES["paid_out"]] = t.paid_out
+    out[_SLICES["winch_angles"]] = t.winch_angles
+    out[_SLICES["winch_velocities"]] = t.winch_velocities
+    out[_SLICES["motor_torques"]] = t.motor_torques
+    out[_SLICES["mass"]] = t.mass
+    out[_SLICES["drive_states"]] = states
+
+
+def split_rows(rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Truth rows as named arrays (``cycle`` and ``sync`` as int64)."""
+    out: dict[str, np.ndarray] = {}
+    for name, n in TRUTH_FIELDS:
+        col = rows[:, _SLICES[name]]
+        if n == 1:
+            col = col[:, 0]
+        if name in ("cycle", "sync", "drive_states"):
+            col = col.astype(np.int64)
+        out[name] = col
+    return out
+
+
+def record_from_row(row: np.ndarray) -> TruthRecord:
+    a = {name: row[_SLICES[name]].copy() for name, _ in TRUTH_FIELDS}
+    truth = Truth(time=float(a["time"][0]), pose=a["pose"], twist=a["twist"],
+                  pose_rate=a["pose_rate"], tensions=a["tensions"],
+                  cable_lengths=a["cable_lengths"], paid_out=a["paid_out"],
+                  winch_angles=a["winch_angles"], winch_velocities=a["winch_velocities"],
+                  motor_torques=a["motor_torques"], mass=float(a["mass"][0]))
+    return TruthRecord(int(row[0]), int(row[1]), truth,
+                       tuple(int(v) for v in a["drive_states"]))
+
+
+class TruthLogWriter:
+    """The truth log of process mode: ``.jsonl`` streams one JSON object per cycle (with the
+    wall time), ``.npz`` writes every row at the end (``truth_arrays`` + ``wall_time``)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        suffix = self.path.suffix.lower()
+        if suffix not in (".npz", ".jsonl"):
+            raise ValueError(f"{self.path}: truth log must be .npz or .jsonl, got {suffix!r}")
+        self.jsonl = suffix == ".jsonl"
+        self._file: IO[str] | None = None
+        self._rows: list[np.ndarray] = []
+        self._wall: list[float] = []
+        try:
+            if self.jsonl:
+                self._file = open(self.path, "w", encoding="utf-8")
+            else:
+                self.path.touch()
+        except OSError as exc:
+            raise ValueError(f"{self.path}: cannot write the truth log "
+                             f"({exc.strerror or exc})") from exc
+
+    def write(self, row: np.ndarray, wall: float) -> None:
+        if self._file is not None:
+            rec: dict[str, Any] = {"wall_time": wall}
+            for name, n in TRUTH_FIELDS:
+                v = row[_SLICES[name]]
+                if name in ("cycle", "sync", "drive_states"):
+                    rec[name] = int(v[0]) if n == 1 else [int(x) for x in v]
+                else:
+                    rec[name] = float(v[0]) if n == 1 else v.tolist()
+            self._file.write(json.dumps(rec, separators=(",", ":")) + "\n")
+        else:
+            self._rows.append(row.copy())
+            self._wall.append(wall)
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+            return
+        rows = np.array(self._rows).reshape(-1, TRUTH_WIDTH)
+        arrays = split_rows(rows)
+        np.savez_compressed(self.path, wall_time=np.array(self._wall), **arrays)
+
+
+def read_truth_log(path: str | Path) -> dict[str, np.ndarray]:
+    """A truth log (either format) as named arrays, as `Emulator.truth_arrays` gives them."""
+    p = Path(path)
+    if p.suffix.lower() == ".npz":
+        with np.load(p) as z:
+            return {k: z[k] for k in z.files}
+    recs = [json.loads(line) for line in p.read_text(encoding="utf-8").splitlines() if line]
+    out: dict[str, np.ndarray] = {"wall_time": np.array([r["wall_time"] for r in recs])}
+    for name, _ in TRUTH_FIELDS:
+        dtype = np.int64 if name in ("cycle", "sync", "drive_states") else float
+        out[name] = np.array([r[name] for r in recs], dtype=dtype)
+    return out
+
+
+@dataclass
+class EmulatorStats:
+    """Counters of a run (read them any time; they are updated by the emulator thread)."""
+
+    syncs: int = 0
+    physics_steps: int = 0
+    busy_ns: int = 0             # time spent working (not waiting for frames)
+    physics_ns: int = 0          # of which in the plant's RK4 steps
+    started_ns: int = 0          # perf_counter_ns of the first SYNC (wall clock)
+    max_lag_ns: int = 0          # wall clock: the largest lateness of a physics deadline
+    late_steps: int = 0          # wall clock: steps that ran more than one period late
+    frames_sent: int = 0
+    frames_received: int = 0
+    send_errors: int = 0
+
+
+class Emulator:
+    """The emulated prototype on a python-can bus (see the module docstring)."""
+
+    def __init__(self, robot: RobotConfig, config: EmulatorConfig, bus: can.BusABC, *,
+                 rate_hz: float = DEFAULT_RATE_HZ, lockstep: bool = True,
+                 faults: Sequence[FaultSpec] = (),
+                 command_timeout_cycles: int = DEFAULT_COMMAND_TIMEOUT_CYCLES,
+                 frame_map: FrameMap | None = None, fd: bool = False, seed: int = 0,
+                 can_log: str | Path | None = None, truth_log: str | Path | None = None,
+                 keep_truth: bool = True) -> None:
+        self.robot = robot
+        self.config = config
+        self.bus = bus
+        self.rate_hz = float(rate_hz)
+        self.lockstep = lockstep
+        self.steps_per_cycle = steps_per_cycle(config.physics_rate_hz, self.rate_hz)
+        self.frame_map = frame_map if frame_map is not None else FrameMap.load()
+        self.codec = Codec(self.frame_map, robot.tension_min, robot.tension_max,
+                           robot.drum_radius, fd=fd)
+        self.plant = Plant(robot, config, seed=seed)
+        self.timing = DeviceTiming.from_map(self.frame_map, config.physics_rate_hz,
+                                            self.steps_per_cycle, command_timeout_cycles)
+        self.devices = Devices(self.codec, self.frame_map, self.timing,
+                               robot.metres_per_count)
+        self.faults = tuple(faults)
+        self.schedule = FaultSchedule(self.faults, self.rate_hz)
+        self.stats = EmulatorStats()
+        self.error: BaseException | None = None
+        self.period_costs_ns = np.zeros(_COST_RING, dtype=np.int64)
+        self._keep_truth = keep_truth
+        self._truth = TruthStore()
+        self._row = np.empty(TRUTH_WIDTH)
+        self._truth_log = TruthLogWriter(truth_log) if truth_log is not None else None
+        self._wall0 = time.time()
+        self._recorder = (BusRecorder(can_log, clock=self._log_clock)
+                          if can_log is not None else None)
+        self._torque = np.zeros(N_CABLES)
+        self._enabled = np.zeros(N_CABLES, dtype=bool)
+        self._started = False
+        self._cycle = -1             # un-wrapped SYNC count
+        self._last_sync = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._cycle_event = threading.Condition()
+        self._period_acc_ns = 0
+        self._closed = False
+
+    # -- construction from a whole config ------------------------------------------------
+    @classmethod
+    def from_config(cls, cfg: Any, bus: can.BusABC, **kwargs: Any) -> Emulator:
+        """From a `tools.config_loader.Config`: the robot, the emulator section, the runner
+        keys (faults, command timeout, seed; keyword arguments override), the frame map."""
+        run = cfg.emulator_run
+        kwargs.setdefault("faults", run.faults)
+        kwargs.setdefault("command_timeout_cycles", run.command_timeout_cycles)
+        kwargs.setdefault("seed", run.seed)
+        kwargs.setdefault("fd", bool(cfg.can.fd))
+        if "frame_map" not in kwargs:
+            kwargs["frame_map"] = FrameMap.load(cfg.can.dbc)
+        return cls(cfg.robot, cfg.emulator, bus, **kwargs)
+
+    # -- accessors -----------------------------------------------------------------------
+    @property
+    def cycle(self) -> int:
+        """The un-wrapped count of the last SYNC answered (-1 before the first)."""
+        return self._cycle
+
+    @property
+    def time(self) -> float:
+        """Emulator time (s): physics steps × physics_dt since the first SYNC."""
+        return self.plant.time
+
+    def truth_at(self, cycle: int) -> TruthRecord:
+        """The ground truth when SYNC ``cycle`` (un-wrapped count) was answered."""
+        return record_from_row(self._truth.row_of(cycle))
+
+    def truth_arrays(self) -> dict[str, np.ndarray]:
+        """Every recorded cycle's truth as named arrays (see `TRUTH_FIELDS`)."""
+        return split_rows(self._truth.rows())
+
+    def wait_for_cycle(self, cycle: int, timeout: float) -> bool:
+        """Block until SYNC ``cycle`` was answered (True) or ``timeout`` s passed."""
+        with self._cycle_event:
+            return self._cycle_event.wait_for(
+                lambda: self._cycle >= cycle or self.error is not None, timeout) \
+                and self._cycle >= cycle
+
+    def period_costs(self) -> np.ndarray:
+        """Physics cost (ns) of each control period so far (the last 65536)."""
+        n = min(self.stats.syncs if self.lockstep else self._periods_done(), _COST_RING)
+        return self.period_costs_ns[:n].copy()
+
+    def _periods_done(self) -> int:
+        return self.plant.steps // self.steps_per_cycle
+
+    # -- thread control ------------------------------------------------------------------
+    def start(self) -> Emulator:
+        """Run in a background thread (the devices boot at once)."""
+        if self._thread is not None:
+            raise RuntimeError("emulator already started")
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._thread_main, name="cdrpr-emulator",
+                                        daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the thread, close the logs (the bus stays open: it is the caller's)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                raise RuntimeError("emulator thread did not stop")
+            self._thread = None
+        self.close()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self._truth_log is not None:
+            self._truth_log.close()
+        if self._recorder is not None:
+            self._recorder.stop()
+
+    def __enter__(self) -> Emulator:
+        return self.start()
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+
+    def _thread_main(self) -> None:
+        try:
+            self.run()
+        except BaseException as exc:  # surfaced through .error and wait_for_cycle
+            self.error = exc
+            with self._cycle_event:
+                self._cycle_event.notify_all()
+
+    def run(self, duration: float | None = None, wall_timeout: float | None = None) -> None:
+        """Run in the calling thread until `stop` (from another thread), ``duration``
+        seconds of emulator time, or ``wall_timeout`` seconds of wall time."""
+        self._duration = duration
+        self._wall_deadline = (None if wall_timeout is None
+                               else time.monotonic() + wall_timeout)
+        self.devices.boot()
+        self._flush()
+        if self.lockstep:
+            self._run_lockstep()
+        else:
+            self._run_wall()
+
+    def _should_stop(self) -> bool:
+        if self._stop.is_set():
+            return True
+        if self._duration is not None and self.plant.time >= self._duration - 1e-12:
+            return True
+        return self._wall_deadline is not None and time.monotonic() > self._wall_deadline
+
+    # -- I/O -----------------------------------------------------------------------------
+    def _log_clock(self) -> float:
+        """Log timestamps: emulator time in lockstep (deterministic), else wall time."""
+        if self.lockstep:
+            return self._wall0 + self.plant.time
+        return time.time()
+
+    def _flush(self) -> None:
+        out = self.devices.outbox
+        if not out:
+            return
+        bus = self.bus
+        rec = self._recorder
+        for msg in out:
+            try:
+                bus.send(msg)
+            except can.CanError:
+                self.stats.send_errors += 1
+                continue
+            if rec is not None:
+                rec.tx(msg)
+        self.stats.frames_sent += len(out)
+        out.clear()
+
+    def _received(self, msg: can.Message) -> None:
+        self.stats.frames_received += 1
+        if self._recorder is not None:
+            if self.lockstep:
+                msg.timestamp = self._log_clock()
+            self._recorder.rx(msg)
+
+    def _idle_heartbeats(self, next_ns: int) -> int:
+        """Before the first SYNC: heartbeats on the wall clock (the controller waits for
+        them before it starts); returns the next due time."""
+        now = time.perf_counter_ns()
+        if now >= next_ns:
+            out = self.devices.outbox
+            pending = list(out)      # frames queued for the first SYNC stay queued
+            out.clear()
+            self.devices.heartbeats()
+            self._flush()
+            out.extend(pending)
+            next_ns = now + self.timing.heartbeat_period_steps * round(
+                1e9 / self.config.physics_rate_hz)
+        return next_ns
+
+    # -- the cycle -----------------------------------------------------------------------
+    def _apply_inputs(self) -> None:
+        self.devices.drive_inputs(self._torque, self._enabled)
+        self.plant.set_drive_inputs(self._torque, self._enabled)
+
+    def _advance(self, steps: int) -> None:
+        """``steps`` physics steps, in chunks that end on control-period boundaries, with the
+        drives' timeouts and the due periodic frames and fault events after each chunk."""
+        n = self.steps_per_cycle
+        plant = self.plant
+        while steps > 0:
+            chunk = min(steps, n - plant.steps % n)
+            t0 = time.perf_counter_ns()
+            plant.step(chunk)
+            dt = time.perf_counter_ns() - t0
+            self.stats.physics_ns += dt
+            self.stats.physics_steps += chunk
+            self._period_acc_ns += dt
+            steps -= chunk
+            if plant.steps % n == 0:
+                k = plant.steps // n
+                self.period_costs_ns[(k - 1) % _COST_RING] = self._period_acc_ns
+                self._period_acc_ns = 0
+            self.devices.after_physics(plant.steps)
+            self._events()
+            self.devices.periodic(plant.steps, plant.motor_torques)
+
+    def _events(self) -> None:
+        k = self.plant.steps // self.steps_per_cycle
+        for ev in self.schedule.due_events(k):
+            if ev.kind == "cable-break":
+                self.plant.break_cable(ev.index)
+            else:
+                self.devices.apply_event(ev)
+
+    def _count_sync(self, raw: int) -> None:
+        if self._cycle < 0:
+            self._cycle = raw
+        else:
+            self._cycle += ((raw - self._last_sync - 1) & 0xFF) + 1
+        self._last_sync = raw
+
+    def _answer(self, raw: int) -> None:
+        """Sample and send the 16 sensor frames answering SYNC ``raw``; record the truth."""
+        plant = self.plant
+        dev = self.devices
+        k = plant.steps // self.steps_per_cycle
+        self._events()
+        dev.set_faults(self.schedule.state(k))
+        dev.periodic(plant.steps, plant.motor_torques)
+        dev.answer_sync(raw, plant.encoder_counts(), plant.measured_tensions())
+        self._flush()
+        self._count_sync(raw)
+        self.stats.syncs += 1
+        if self._keep_truth or self._truth_log is not None:
+            truth_row(self._cycle, raw, plant.truth(), dev.states(), self._row)
+            if self._keep_truth:
+                self._truth.append(self._row)
+            if self._truth_log is not None:
+                self._truth_log.write(self._row, time.time())
+        with self._cycle_event:
+            self._cycle_event.notify_all()
+
+    # -- lockstep ------------------------------------------------------------------------
+    def _run_lockstep(self) -> None:
+        bus = self.bus
+        dev = self.devices
+        next_hb = time.perf_counter_ns()
+        n = self.steps_per_cycle
+        while not self._should_stop():
+            if not self._started:
+                next_hb = self._idle_heartbeats(next_hb)
+            msg = bus.recv(_LOCKSTEP_POLL_S)
+            if msg is None:
+                continue
+            t_busy = time.perf_counter_ns()
+            self._received(msg)
+            sync = dev.receive(msg, self.plant.steps)
+            if sync is not None:
+                if self._started:
+                    self._apply_inputs()
+                    self._advance(n)
+                else:
+                    self._started = True
+                    self.stats.started_ns = t_busy
+                    self.devices.periodic(0, None)
+                self._answer(sync.cycle)
+            self.stats.busy_ns += time.perf_counter_ns() - t_busy
+
+    # -- wall clock ----------------------------------------------------------------------
+    def _run_wall(self) -> None:
+        bus = self.bus
+        dev = self.devices
+        plant = self.plant
+        dt_ns = round(1e9 / self.config.physics_rate_hz)
+        n = self.steps_per_cycle
+        next_hb = time.perf_counter_ns()
+        t0 = 0
+        while not self._should_stop():
+            if not self._started:
+                next_hb = self._idle_heartbeats(next_hb)
+                timeout = max(0.0, min(_LOCKSTEP_POLL_S,
+                                       (next_hb - time.perf_counter_ns()) * 1e-9))
+            else:
+                now = time.perf_counter_ns()
+                due = (now - t0) // dt_ns
+                if due > plant.steps:
+                    t_busy = now
+                    lag = now - (t0 + (plant.steps + 1) * dt_ns)
+                    if lag > self.stats.max_lag_ns:
+                        self.stats.max_lag_ns = lag
+                    if lag > n * dt_ns:
+                        self.stats.late_steps += int(due - plant.steps)
+                    self._advance(int(due - plant.steps))
+                    self._flush()
+                    self.stats.busy_ns += time.perf_counter_ns() - t_busy
+                timeout = max(0.0, (t0 + (plant.steps + 1) * dt_ns
+                                    - time.perf_counter_ns()) * 1e-9)
+            msg = bus.recv(timeout)
+            if msg is None:
+                continue
+            t_busy = time.perf_counter_ns()
+            self._received(msg)
+            sync = dev.receive(msg, plant.steps)
+            if sync is not None:
+                if not self._started:
+                    self._started = True
+                    t0 = t_busy
+                    self.stats.started_ns = t0
+                    self.devices.periodic(0, None)
+                else:
+                    due = (t_busy - t0) // dt_ns
+                    if due > plant.steps:
+                        self._advance(int(due - plant.steps))
+                self._answer(sync.cycle)
+            if self._started:
+                self._apply_inputs()
+            self._flush()
+            self.stats.busy_ns += time.perf_counter_ns() - t_busy
