@@ -123,9 +123,11 @@ class Budget:
         t = self.timing
         bus = f"{t.bitrate} bit/s" + (f" CAN FD (data {t.data_bitrate or t.bitrate} bit/s)"
                                        if t.fd else "")
+        fix = ("lower the rate, raise the data bitrate or split the devices over two buses"
+               if t.fd else "lower the rate, raise the bitrate or use CAN FD")
         return (f"loop rate {self.rate_hz:g} Hz gives a bus load of {self.bus_load:.1%} on "
                 f"{bus}, above the limit {self.load_limit:.0%} (at most "
-                f"{self.max_rate_hz:.1f} Hz; lower the rate, raise the bitrate or use CAN FD)")
+                f"{self.max_rate_hz:.1f} Hz; {fix})")
 
     def check(self) -> None:
         """Refuse a configuration over the load limit (raises `BudgetError`)."""
