@@ -92,8 +92,10 @@ emulator:
   cable:
     # Axial spring constant per cable (N/m), taken constant over the workspace: steel wire rope
     # of ~2 mm (EA ~ 3e5 N) at ~1.5 m length. Slack cables pull nothing (unilateral).
+    # RK4 at 2 kHz: the cable-winch modes sit at 440-580 rad/s (|lambda h| <= 0.3 against RK4's
+    # stability limit of ~2.8, so k could grow ~80x); the start-up check refuses unstable values.
     stiffness: 2.0e+5
-    # Axial damping (N s/m): a few percent of critical on the cable-winch mode.
+    # Axial damping (N s/m): 5-8 % of critical on the cable-winch modes.
     damping: 50.0
   winch:
     # Inertia at the drum shaft (kg m^2): geared servo rotor reflected through the gearbox plus
@@ -103,8 +105,9 @@ emulator:
     # ~3.3 N of cable tension at r = 0.03 m (the paper blames friction for its largest errors).
     viscous_friction: 5.0e-3
     coulomb_friction: 0.1
-    # The Coulomb sign is smoothed as tanh(speed / band) (rad/s); RK4 needs the band's slope
-    # coulomb_friction / band / rotor_inertia well below 2.8 x physics_rate_hz (checked).
+    # The Coulomb sign is smoothed as tanh(speed / band) (rad/s; 0.05 rad/s = 1.5 mm/s of cable).
+    # Its slope makes the fastest mode of the plant, coulomb_friction / band / rotor_inertia =
+    # 2000 1/s (|lambda h| = 1.0 at 2 kHz, RK4's limit ~2.8); a narrower band is refused.
     friction_velocity_band: 0.05
     # Motor torque limit at the drum shaft (N m): 5 N m holds ~167 N of tension.
     torque_limit: 5.0

@@ -25,7 +25,12 @@ Model (SI units, frame B; see ``config/prototype.yaml`` for every parameter):
   platform, so a dropped platform lands and its cables go slack.
 - Integration: classical RK4 at a fixed step (``emulator.physics_rate_hz``). At construction the
   linearisation at the initial state is checked to lie inside RK4's stability region; a
-  configuration that would blow up is refused with a message.
+  configuration that would blow up is refused with a message. With the shipped values the
+  fastest mode is the friction band's (λ ≈ −1960 1/s, |λh| = 0.98 at 2 kHz) and the cable–winch
+  oscillations are at 440–580 rad/s (|λh| ≤ 0.3): RK4's limit is |λh| ≈ 2.8.
+- Start: at rest at ``emulator.initial_pose`` (default ``robot.home_pose``) in static
+  equilibrium: tensions from a bounded least-squares distribution of the gravity wrench, cables
+  pre-stretched by T/k, every drive enabled and commanding r·T until told otherwise.
 
 The hot path is scalar Python on lists (eight cables: far cheaper than NumPy's per-call cost).
 """

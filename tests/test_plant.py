@@ -138,11 +138,17 @@ def test_starts_in_static_equilibrium_at_the_papers_pose(robot, emu, model) -> N
     assert np.abs(k1[21:29]).max() < 1e-8
 
 
-def test_static_torques_hold_the_home_pose_for_10_s_with_friction(robot, emu) -> None:
+def test_static_torques_hold_the_home_pose_for_10_s_with_friction(robot, emu, model) -> None:
     assert emu.winch.coulomb_friction > 0 and emu.winch.viscous_friction > 0
     p = Plant(robot, emu)
-    p.set_drive_inputs(p.static_torques(robot.home_pose), ON)
-    tensions0 = p.truth().tensions
+    # Not the plant's own start distribution: another one of the same gravity wrench (more
+    # pretension along the null space of Aᵀ), so the winches must move to a new balance.
+    at = RobotModel.structure_matrix(model.cable_state(robot.home_pose))
+    null = np.linalg.svd(at)[2][6:].T
+    tensions = p.static_tensions(robot.home_pose) + 15.0 * null[:, 0]
+    assert np.all(tensions > robot.tension_min)
+    np.testing.assert_allclose(at @ tensions, model.gravity_wrench(robot.home_pose), atol=1e-9)
+    p.set_drive_inputs(robot.drum_radius * tensions, ON)
     worst = 0.0
     for _ in range(20):
         p.step(1000)
@@ -151,7 +157,12 @@ def test_static_torques_hold_the_home_pose_for_10_s_with_friction(robot, emu) ->
         assert np.abs(t.pose[3:]).max() < 1e-3
     assert p.time == pytest.approx(10.0)
     assert worst < 1e-3
-    np.testing.assert_allclose(p.truth().tensions, tensions0, atol=1e-3)
+    np.testing.assert_allclose(p.truth().tensions, tensions, atol=1e-3)
+    # the plant's own holding torques keep the start pose to the micrometre
+    q = Plant(robot, emu)
+    q.set_drive_inputs(q.static_torques(robot.home_pose), ON)
+    q.step(2000)
+    assert np.linalg.norm(q.truth().pose[:3] - robot.home_pose[:3]) < 1e-6
 
 
 def test_static_torques_with_an_offset_centre_of_mass_and_another_pose(robot, emu) -> None:
