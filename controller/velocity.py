@@ -4,8 +4,9 @@ for the sliding surface, from the FK poses of consecutive cycles, filtered.
 Choice: differentiate consecutive FK poses (default, ``source="pose"``), not the length rates
 through the Jacobian. The FK pose is the least-squares fit of the eight lengths, so to first
 order X̂_k − X̂_{k−1} = J⁺(L_k − L_{k−1}) — the Jacobian route's very estimate — without a 6×8
-least-squares solve per cycle (the pose Jacobian, ~100 µs here, for no new information), and it
-yields exactly the rates of the coordinates the controller differences against its reference.
+least-squares solve per cycle (the pose Jacobian and its least-squares solve cost ~0.2 ms per
+cycle on the 2-core development machine, for no new information), and it yields exactly
+the rates of the coordinates the controller differences against its reference.
 Either way the raw difference is noise: 0.1 mm of encoder quantisation at 200 Hz is 2 cm/s
 of length rate per count, so it is filtered by a first-order low-pass (the "dirty
 derivative" s/(τs + 1), τ = 1/(2π f_c), discretised with the exact pole exp(−dt/τ)); it passes
