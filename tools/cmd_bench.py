@@ -11,6 +11,7 @@ import importlib
 TARGETS: dict[str, str] = {
     "trajectory": "cdrpr.tools.bench_trajectory",
     "plant": "cdrpr.tools.bench_plant",
+    "fk": "cdrpr.tools.bench_fk",
 }
 
 
