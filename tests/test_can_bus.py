@@ -1,0 +1,236 @@
+"""The bus factory (config, precedence, virtual round trip, clear errors) and recording."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+from cdrpr.controller.schema import ConfigError
+from cdrpr.drivers import cia402
+from cdrpr.drivers.bus import BusError, open_bus, resolve
+from cdrpr.drivers.codec import Codec
+from cdrpr.drivers.config import BusSettings, parse_can_config
+from cdrpr.drivers.frames import FrameMap
+from cdrpr.drivers.receiver import CycleReceiver
+from cdrpr.drivers.recording import BusRecorder, RecordingError, read_log
+
+
+@pytest.fixture(autouse=True)
+def _no_python_can_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    for key in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(key, raising=False)
+    monkeypatch.setattr(can, "rc", {})
+    monkeypatch.setattr("cdrpr.drivers.bus.load_file_config", lambda *a, **k: {})
+
+
+@pytest.fixture(scope="module")
+def codec() -> Codec:
+    return Codec(FrameMap.load(), np.full(8, 5.0), np.full(8, 120.0), 0.03)
+
+
+# -- config ------------------------------------------------------------------------------
+def test_can_section_defaults_and_values(tmp_path: Path) -> None:
+    assert parse_can_config({}) == BusSettings()
+    dbc = tmp_path / "m.dbc"
+    dbc.write_text("")
+    s = parse_can_config({"can": {"interface": "socketcan", "channel": "can0",
+                                  "bitrate": 500000, "fd": True, "data_bitrate": 2000000,
+                                  "load_limit": 0.5, "dbc": "m.dbc",
+                                  "options": {"state": "ACTIVE"}}}, tmp_path)
+    assert (s.interface, s.channel, s.bitrate, s.fd, s.data_bitrate, s.load_limit) == (
+        "socketcan", "can0", 500000, True, 2000000, 0.5)
+    assert s.dbc == dbc and s.options == {"state": "ACTIVE"}
+
+
+@pytest.mark.parametrize(("section", "needle"), [
+    ({"interfce": "virtual"}, "can.interfce: unknown key"),
+    ({"interface": "nosuch"}, "can.interface: unknown python-can interface 'nosuch'"),
+    ({"bitrate": "fast"}, "can.bitrate: must be an integer"),
+    ({"bitrate": 2_000_000}, "can.bitrate: must be <= 1000000"),
+    ({"data_bitrate": 2_000_000}, "can.data_bitrate: set only with can.fd: true"),
+    ({"fd": True, "bitrate": 1_000_000, "data_bitrate": 500_000}, "can.data_bitrate: must be >="),
+    ({"load_limit": 0}, "can.load_limit: must be > 0"),
+    ({"load_limit": 1.5}, "can.load_limit: must be <= 1"),
+    ({"channel": [1]}, "can.channel: must be a string or an integer"),
+    ({"dbc": "nope.dbc"}, "can.dbc: file not found"),
+    ({"options": {"bitrate": 5}}, "can.options.bitrate: set by its own key"),
+])
+def test_can_section_errors_name_the_key(section: dict[str, Any], needle: str) -> None:
+    with pytest.raises(ConfigError, match=needle):
+        parse_can_config({"can": section})
+
+
+def test_shipped_config_has_a_can_section() -> None:
+    from cdrpr.tools.config_loader import load_config
+
+    s = load_config().can
+    assert s.interface is None and s.channel is None  # left to python-can's config
+    assert s.bitrate == 1_000_000 and s.fd is False and s.load_limit == 0.6
+
+
+# -- precedence ----------------------------------------------------------------------------
+def test_defaults_are_the_virtual_bus() -> None:
+    r = resolve(BusSettings())
+    assert (r.interface, r.channel, r.bitrate, r.fd) == ("virtual", "cdrpr", 1_000_000, False)
+    assert r.sources["interface"] == "default"
+
+
+def test_python_can_environment_fills_what_the_yaml_leaves_unset(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "socketcan")
+    monkeypatch.setenv("CAN_CHANNEL", "can1")
+    monkeypatch.setenv("CAN_BITRATE", "500000")
+    r = resolve(BusSettings())
+    assert (r.interface, r.channel, r.bitrate) == ("socketcan", "can1", 500_000)
+    assert r.sources == {"interface": "environment", "channel": "environment",
+                         "bitrate": "environment", "fd": "default"}
+    # YAML beats the environment; CLI beats YAML
+    r = resolve(BusSettings(bitrate=250_000))
+    assert r.bitrate == 250_000 and r.interface == "socketcan"
+    cli = BusSettings(bitrate=250_000).with_overrides(bitrate=125_000, interface=None)
+    assert resolve(cli).bitrate == 125_000
+    # another interface chosen above: the environment's channel is not taken for it
+    r = resolve(BusSettings(interface="virtual"))
+    assert (r.interface, r.channel) == ("virtual", "cdrpr")
+    # and python-can's config can be switched off
+    assert resolve(BusSettings(), python_can_config=False).interface == "virtual"
+
+
+def test_can_rc_comes_before_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(can, "rc", {"interface": "virtual", "channel": "from-rc"})
+    monkeypatch.setenv("CAN_INTERFACE", "socketcan")
+    r = resolve(BusSettings())
+    assert (r.interface, r.channel, r.sources["interface"]) == ("virtual", "from-rc", "can.rc")
+
+
+def test_bad_python_can_values_are_named(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "nosuch")
+    with pytest.raises(BusError, match=r"'nosuch' .*from environment.* not a python-can"):
+        resolve(BusSettings())
+    monkeypatch.delenv("CAN_INTERFACE")
+    monkeypatch.setenv("CAN_BITRATE", "fast")
+    with pytest.raises(BusError, match=r"bitrate 'fast' .*environment"):
+        resolve(BusSettings())
+
+
+# -- opening ------------------------------------------------------------------------------
+def test_virtual_round_trip_through_open_bus(codec: Codec) -> None:
+    settings = BusSettings(channel="test-round-trip")
+    ctl, dev = open_bus(settings), open_bus(settings)
+    try:
+        rx = CycleReceiver(codec, np.full(8, 1e-4), np.zeros(8))
+
+        def devices() -> None:  # answer one SYNC like the encoders and sensors would
+            msg = dev.recv(2.0)
+            assert msg is not None
+            k = codec.decode(msg).cycle  # type: ignore[union-attr]
+            for i in range(8):
+                dev.send(codec.encoder(i, 1000 * (i + 1), k))
+                dev.send(codec.tension(i, 10.0 + i, k))
+            cmd = [codec.decode(dev.recv(2.0)) for _ in range(8)]  # type: ignore[arg-type]
+            assert [c.index for c in cmd] == list(range(8))  # type: ignore[union-attr]
+
+        t = threading.Thread(target=devices)
+        t.start()
+        rx.start_cycle(7)
+        ctl.send(codec.sync(7))
+        while not rx.complete():
+            msg = ctl.recv(2.0)
+            assert msg is not None, "timed out"
+            rx.feed(msg)
+        for i in range(8):
+            ctl.send(codec.drive_command(i, 20.0 * 0.03, cia402.ENABLE_OPERATION, 7))
+        t.join(5)
+        np.testing.assert_allclose(rx.lengths, 0.1 * np.arange(1, 9))
+        np.testing.assert_allclose(rx.tensions, 10.0 + np.arange(8))
+    finally:
+        ctl.shutdown()
+        dev.shutdown()
+
+
+def test_an_unavailable_interface_gives_a_clear_error() -> None:
+    with pytest.raises(BusError) as exc:
+        open_bus(BusSettings(interface="socketcan", channel="cdrpr-no-such-can9"))
+    text = str(exc.value)
+    assert "interface 'socketcan'" in text and "channel 'cdrpr-no-such-can9'" in text
+    # the kernel here has no AF_CAN (errno 97) or lacks the device: either way, what to do
+    assert "virtual" in text or "ip link" in text
+
+
+def test_a_missing_back_end_gives_a_clear_error() -> None:
+    with pytest.raises(BusError, match=r"interface 'pcan'.*install"):
+        open_bus(BusSettings(interface="pcan", channel="PCAN_USBBUS1"))
+
+
+def test_a_bridge_that_does_not_answer_gives_a_clear_error() -> None:
+    with pytest.raises(BusError, match="python-can-remote server"):
+        open_bus(BusSettings(interface="remote", channel="ws://127.0.0.1:9/"))
+
+
+# -- recording ------------------------------------------------------------------------------
+@pytest.mark.parametrize("ext", [".blf", ".asc", ".log", ".trc"])
+def test_recording_round_trip(tmp_path: Path, codec: Codec, ext: str) -> None:
+    sent = [codec.sync(1), codec.drive_command(3, 0.6, cia402.ENABLE_OPERATION, 1)]
+    received = [codec.encoder(0, -5, 1), codec.tension(7, 12.5, 1),
+                codec.emcy(0x21, cia402.ERROR_SENSOR, 1, b"ab")]
+    path = tmp_path / f"bus{ext}"
+    with BusRecorder(path) as rec:
+        rec.tx(sent[0])
+        for m in received:
+            rec.rx(m)
+        rec.tx(sent[1])
+    assert rec.frames == 5
+    back = read_log(path)
+    expect = [sent[0], *received, sent[1]]
+    assert [(m.arbitration_id, bytes(m.data), m.is_extended_id) for m in back] == [
+        (m.arbitration_id, bytes(m.data), False) for m in expect]
+    assert [m.is_rx for m in back] == [False, True, True, True, False]
+    for m in back:
+        codec.decode(m)  # every recorded frame still decodes
+
+
+def test_recorder_as_a_notifier_listener(tmp_path: Path, codec: Codec) -> None:
+    a = open_bus(BusSettings(channel="rec-listener"))
+    b = open_bus(BusSettings(channel="rec-listener"))
+    path = tmp_path / "n.asc"
+    rec = BusRecorder(path)
+    notifier = can.Notifier(b, [rec])
+    try:
+        for k in range(10):
+            rec.send(a, codec.sync(k))  # the sending side records Tx
+        deadline = time.monotonic() + 5
+        while rec.frames < 20 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        notifier.stop()
+        rec.stop()
+        a.shutdown()
+        b.shutdown()
+    back = read_log(path)
+    assert len(back) == 20  # 10 sent + 10 received through the listener
+    assert sum(not m.is_rx for m in back) == 10
+
+
+def test_recorder_refuses_an_unknown_format(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match=r"unknown CAN log format '\.mp3'"):
+        BusRecorder(tmp_path / "x.mp3")
+    with pytest.raises(RecordingError, match="cannot write"):
+        BusRecorder(tmp_path / "no" / "such" / "dir.asc")
+
+
+def test_recording_replays_with_the_python_can_player(tmp_path: Path, codec: Codec) -> None:
+    path = tmp_path / "replay.blf"
+    with BusRecorder(path) as rec:
+        for k in range(5):
+            rec.tx(codec.sync(k))
+    out = subprocess.run([sys.executable, "-m", "can.player", "-i", "virtual", "-c", "replay",
+                          "--ignore-timestamps", str(path)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
