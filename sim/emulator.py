@@ -346,6 +346,10 @@ class Emulator:
         self._thread.start()
         return self
 
+    def request_stop(self) -> None:
+        """Ask `run` / the thread to return (safe from signal handlers and other threads)."""
+        self._stop.set()
+
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the thread, close the logs (the bus stays open: it is the caller's)."""
         self._stop.set()

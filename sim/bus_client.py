@@ -1,0 +1,140 @@
+"""A minimal controller stand-in on the bus, for tests and benchmarks of the emulator: it sends
+SYNC k, collects the answers (8 encoder + 8 tension frames of cycle k, anything else on the
+side), and sends the 8 drive commands of the cycle. No control law, no safety logic.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import can
+from cdrpr.drivers.codec import (
+    Codec,
+    Decoded,
+    DecodeError,
+    EncoderFrame,
+    HeartbeatFrame,
+    TensionFrame,
+)
+
+N = 8
+
+
+@dataclass
+class CycleAnswer:
+    """What arrived for one SYNC."""
+
+    cycle: int                                   # the client's un-wrapped cycle number
+    counts: list[int | None] = field(default_factory=lambda: [None] * N)
+    tensions: list[float | None] = field(default_factory=lambda: [None] * N)
+    status: list[int] = field(default_factory=lambda: [0] * (2 * N))  # encoders, tensions
+    stale: list[Decoded] = field(default_factory=list)    # sensor frames of other cycles
+    other: list[Decoded] = field(default_factory=list)    # status, heartbeat, EMCY, ...
+    bad: list[DecodeError] = field(default_factory=list)  # frames that do not decode
+
+    @property
+    def complete(self) -> bool:
+        return all(c is not None for c in self.counts) and all(
+            t is not None for t in self.tensions)
+
+    def of_kind(self, kind: type) -> list[Decoded]:
+        return [d for d in self.other if isinstance(d, kind)]
+
+
+class BusClient:
+    """Plays the controller's side of the frame map on ``bus``.
+
+    ``answered(k)``: optional; returns True once the emulator has sent everything of cycle
+    k (in-process: `Emulator.wait_for_cycle`), so an incomplete answer (a fault) is known
+    at once instead of after ``timeout``.
+    """
+
+    def __init__(self, bus: can.BusABC, codec: Codec, *, timeout: float = 2.0,
+                 answered: Callable[[int], bool] | None = None) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.timeout = timeout
+        self.answered = answered
+        self.k = 0
+        self._sync_id = codec.frame_map.sync_id
+
+    def wait_for_heartbeat(self, timeout: float = 10.0) -> list[Decoded]:
+        """Frames until the first heartbeat arrives (the devices are up); raises on timeout."""
+        seen: list[Decoded] = []
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.bus.recv(0.05)
+            if msg is None:
+                continue
+            d = self.codec.decode(msg)
+            seen.append(d)
+            if isinstance(d, HeartbeatFrame):
+                return seen
+        raise TimeoutError(f"no heartbeat within {timeout:g} s")
+
+    def drain(self) -> list[can.Message]:
+        out = []
+        while (msg := self.bus.recv(0.0)) is not None:
+            out.append(msg)
+        return out
+
+    def _take(self, msg: can.Message, ans: CycleAnswer) -> None:
+        try:
+            d = self.codec.decode(msg)
+        except DecodeError as exc:
+            ans.bad.append(exc)
+            return
+        raw = ans.cycle & 0xFF
+        if isinstance(d, EncoderFrame):
+            if d.cycle != raw:
+                ans.stale.append(d)
+            else:
+                ans.counts[d.index] = d.counts
+                ans.status[d.index] = d.status
+        elif isinstance(d, TensionFrame):
+            if d.cycle != raw:
+                ans.stale.append(d)
+            else:
+                ans.tensions[d.index] = d.tension_n
+                ans.status[N + d.index] = d.status
+        else:
+            ans.other.append(d)
+
+    def sync(self) -> CycleAnswer:
+        """Send SYNC k and collect its answer (until complete, answered, or the timeout)."""
+        k = self.k
+        self.k += 1
+        ans = CycleAnswer(k)
+        self.bus.send(self.codec.sync(k & 0xFF))
+        deadline = time.monotonic() + self.timeout
+        if self.answered is not None:
+            if not self.answered(k):
+                raise TimeoutError(f"cycle {k}: the emulator did not answer")
+            for msg in self.drain():
+                self._take(msg, ans)
+            return ans
+        while not ans.complete:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            msg = self.bus.recv(left)
+            if msg is None:
+                break
+            self._take(msg, ans)
+        return ans
+
+    def command(self, torques: Sequence[float], control: int | Sequence[int]) -> None:
+        """The 8 drive commands answering the last SYNC."""
+        raw = (self.k - 1) & 0xFF
+        codec = self.codec
+        ctl = [control] * N if isinstance(control, int) else list(control)
+        for i in range(N):
+            self.bus.send(codec.drive_command(i, float(torques[i]), ctl[i], raw))
+
+    def cycle(self, torques: Sequence[float], control: int | Sequence[int]) -> CycleAnswer:
+        """One full cycle: SYNC, its answer, then the commands."""
+        ans = self.sync()
+        self.command(torques, control)
+        return ans

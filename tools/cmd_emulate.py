@@ -1,0 +1,166 @@
+"""`cdrpr emulate`: the emulated prototype as its own process, on a CAN bus.
+
+    cdrpr emulate [--interface I --channel C] [--config FILE] [--lockstep] [--rate HZ]
+                  [--fault KIND[:N]@T[+D]]... [--truth-log FILE.npz|.jsonl]
+                  [--can-log FILE.blf|.asc|.log] [--duration S] [--wall-timeout S] [--bridge]
+
+Two processes share a bus through a python-can-remote bridge (``--interface remote
+--channel ws://127.0.0.1:PORT/``), or ``--bridge`` starts one on 127.0.0.1 and a free port
+and prints its URL. stdout carries JSON lines: ``{"event": "ready", ...}`` once the devices
+have booted on the open bus (a peer may start sending SYNC), ``{"event": "done", ...}`` with
+the run's counters at the end. SIGINT / SIGTERM end the run cleanly (logs are closed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import threading
+from types import FrameType
+from typing import TYPE_CHECKING
+
+from cdrpr.controller.loop_config import parse_loop_config
+from cdrpr.drivers.bus import BusError, open_bus
+from cdrpr.drivers.frames import FrameMap, FrameMapError
+from cdrpr.drivers.recording import RecordingError
+from cdrpr.sim.bridge import Bridge, BridgeError
+from cdrpr.sim.faults import FaultSpecError, parse_fault
+from cdrpr.tools.can_args import add_bus_arguments, bus_settings, positive_int
+from cdrpr.tools.config_loader import load_config
+from cdrpr.tools.errors import UsageError
+
+if TYPE_CHECKING:  # the emulator pulls in the plant (scipy): imported when the command runs
+    import can
+    from cdrpr.sim.emulator import Emulator
+    from cdrpr.sim.faults import FaultSpec
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return v
+
+
+def _rate(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number of Hz, got {text}")
+    return v
+
+
+def _fault(text: str) -> FaultSpec:
+    try:
+        return parse_fault(text)
+    except FaultSpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("emulate", help="the emulated prototype on a CAN bus (own process)")
+    add_bus_arguments(p)
+    p.add_argument("--config", help="config YAML (default: the shipped prototype)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance the physics one control period per SYNC (deterministic); "
+                        "default: wall clock (real time)")
+    p.add_argument("--rate", type=_rate,
+                   help="control (SYNC) rate in Hz (default: loop.rate_hz of the config)")
+    p.add_argument("--fault", type=_fault, action="append", default=[], metavar="KIND[:N]@T",
+                   help="inject a fault (repeatable): KIND[:N]@T[+D], N = device 1..8, T and "
+                        "D seconds; kinds: drop, delay, corrupt, stuck-encoder, encoder-jump, "
+                        "tension-dead, tension-bias, drive-fault, cable-break, bus-silence")
+    p.add_argument("--truth-log", metavar="FILE",
+                   help="ground truth per cycle (.npz at the end, or .jsonl streamed)")
+    p.add_argument("--duration", type=_seconds, help="stop after this much emulator time (s)")
+    p.add_argument("--wall-timeout", type=_seconds, help="stop after this much wall time (s)")
+    p.add_argument("--command-timeout", type=positive_int, metavar="CYCLES",
+                   help="drive command timeout in control periods "
+                        "(default: emulator.command_timeout_cycles)")
+    p.add_argument("--seed", type=int, help="sensor noise seed (default: emulator.seed)")
+    p.add_argument("--bridge", action="store_true",
+                   help="start a loopback bridge (python-can-remote on 127.0.0.1, free port) "
+                        "and run on it; its URL is in the ready line")
+    p.set_defaults(handler=run)
+
+
+def _emit(event: dict[str, object]) -> None:
+    print(json.dumps(event), flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from cdrpr.sim.emulator import Emulator
+
+    cfg = load_config(args.config)
+    loop = getattr(cfg, "loop", None) or parse_loop_config(cfg.raw)
+    rate = args.rate or loop.rate_hz
+    settings = bus_settings(cfg.can, args)
+    bridge: Bridge | None = None
+    if args.bridge:
+        if args.interface not in (None, "remote") or args.channel is not None:
+            raise UsageError("--bridge chooses the bus itself: drop --interface / --channel")
+        try:
+            bridge = Bridge().start()
+        except BridgeError as exc:
+            raise UsageError(f"--bridge: {exc}") from None
+        settings = settings.with_overrides(interface="remote", channel=bridge.url)
+    try:
+        try:
+            frame_map = FrameMap.load(cfg.can.dbc)
+        except FrameMapError as exc:
+            raise UsageError(str(exc)) from None
+        try:
+            bus = open_bus(settings)
+        except BusError as exc:
+            raise UsageError(str(exc)) from None
+        try:
+            faults = tuple(cfg.emulator_run.faults) + tuple(args.fault)
+            kwargs: dict[str, object] = {"faults": faults, "frame_map": frame_map}
+            if args.command_timeout is not None:
+                kwargs["command_timeout_cycles"] = args.command_timeout
+            if args.seed is not None:
+                kwargs["seed"] = args.seed
+            try:
+                emu = Emulator.from_config(cfg, bus, rate_hz=rate, lockstep=args.lockstep,
+                                           can_log=args.can_log, truth_log=args.truth_log,
+                                           keep_truth=False, **kwargs)
+            except (ValueError, RecordingError) as exc:
+                raise UsageError(str(exc)) from None
+            return _serve(emu, args, bus, bridge, rate, faults)
+        finally:
+            bus.shutdown()
+    finally:
+        if bridge is not None:
+            bridge.stop()
+
+
+def _serve(emu: Emulator, args: argparse.Namespace, bus: can.BusABC, bridge: Bridge | None,
+           rate: float, faults: tuple[FaultSpec, ...]) -> int:
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        emu.request_stop()
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+    _emit({"event": "ready", "channel_info": getattr(bus, "channel_info", None),
+           "bridge_url": bridge.url if bridge is not None else None,
+           "lockstep": emu.lockstep, "rate_hz": rate,
+           "physics_rate_hz": emu.config.physics_rate_hz,
+           "faults": [str(f) for f in faults]})
+    try:
+        emu.run(duration=args.duration, wall_timeout=args.wall_timeout)
+    finally:
+        emu.close()
+    st = emu.stats
+    _emit({"event": "done", "syncs": st.syncs, "last_cycle": emu.cycle,
+           "emulator_time_s": emu.time, "physics_steps": st.physics_steps,
+           "frames_sent": st.frames_sent, "frames_received": st.frames_received,
+           "devices": emu.devices.stats, "drive_states": list(emu.devices.states())})
+    return 0
