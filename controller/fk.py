@@ -24,10 +24,17 @@ on the mirror branch, or non-convergence give ``converged=False``, a NaN pose an
 
 Residual (``FKResult.residual_m``): the RMS of the eight length residuals at the returned
 pose, √(Σ r_i²/8), r_i = |B_i − x − R p_j| − L_i (m). Lengths are "inconsistent" when it exceeds
-``residual_limit_m`` (default 1 mm). That tolerates the encoders' 0.1 mm quantisation (RMS
-residual ≈ 0.015 mm) and sensor noise up to ~1 mm RMS per cable, and catches one cable off by
-+5 cm anywhere in the workspace (RMS residual ≥ 4 mm, see docs/kinematics.md): the smallest
-single-cable error it flags is ≤ 1.2 cm over the prototype's workspace.
+``residual_limit_m``, by default 0.5 mm. With two redundant cables, independent noise of σ per
+cable leaves an RMS residual of about σ/2 (√(χ²₂/8)·σ): the encoders' 0.1 mm quantisation
+(σ = 0.029 mm) gives ~0.015 mm, and noise up to σ = 0.3 mm per cable crosses the limit with a
+probability of ~2e-5 per solve. One cable off by δ leaves an RMS residual of
+δ·√(1 − h_ii)/√8, h_ii the cable's leverage (the diagonal of J J⁺): +5 cm on the least observable
+cable of a pose leaves 5.3 mm at the median pose of the workspace (x, y ±0.25 m, z in
+[−1.3, −0.7] m, angles ±20°) and at least 0.83 mm at 20 000 random poses, so +5 cm is caught
+at every one of them. No residual test can
+do better where h_ii → 1: near some corners of that box (e.g. x = 0.25, y = −0.25,
+z = −0.71 m, rx = ry = 20°) the other seven cables no longer fix the pose, and an error of that
+cable is indistinguishable from a motion (docs/kinematics.md).
 """
 
 from __future__ import annotations
@@ -45,7 +52,7 @@ METHODS: tuple[str, ...] = ("direct", "ta")
 DEFAULT_METHOD = "direct"
 DEFAULT_TOL = 1e-8
 DEFAULT_MAX_ITERATIONS = 30
-DEFAULT_RESIDUAL_LIMIT_M = 1e-3
+DEFAULT_RESIDUAL_LIMIT_M = 5e-4
 _COLD_DAMPING = 1e-3
 
 
