@@ -20,6 +20,8 @@ SECTION = "emulator"
 DEFAULT_CONTROL_RATE_HZ = 200.0   # the loop section's default rate (loop.rate_hz)
 
 _AXES = ("x", "y", "z", "rx", "ry", "rz")
+_NO_OFFSET = np.zeros(N_CABLES)
+_NO_OFFSET.setflags(write=False)
 
 _TOP_KEYS = frozenset({
     "physics_rate_hz", "initial_pose", "cable", "winch", "drive", "encoder", "tension_sensor",
@@ -110,7 +112,7 @@ class EmulatorConfig:
     drive: DriveParams = DriveParams(1.5e-3, False, 5.0)
     encoder: EncoderParams = EncoderParams(0)
     tension_sensor: TensionSensorParams = TensionSensorParams(
-        0.2, np.zeros(N_CABLES), 200.0, 500.0)
+        0.2, _NO_OFFSET, 200.0, 500.0)
     disturbance: DisturbanceParams = DisturbanceParams(False, ())
     mismatch: MismatchParams = MismatchParams(1.0, 1.0)
     payload: PayloadParams = PayloadParams(0.0, None, None)

@@ -98,6 +98,54 @@ def test_tumbling_free_body_conserves_angular_momentum_and_energy(robot, no_floo
     np.testing.assert_allclose(t.pose[:3], y[0:3] - r @ r2.center_of_mass, atol=1e-14)
 
 
+def _conservative(emu: EmulatorConfig, rate: float) -> EmulatorConfig:
+    return replace(emu, physics_rate_hz=rate, cable={"damping": 0.0},
+                   winch={"viscous_friction": 0.0, "coulomb_friction": 0.0},
+                   drive={"torque_time_constant": 0.0}, floor={"enabled": False})
+
+
+def _energy_drift(robot: RobotConfig, cfg: EmulatorConfig) -> tuple[float, float]:
+    """Largest |E(t) − E(0)| over 1 s of small taut oscillations, and the largest kinetic
+    energy. E = body and drum kinetic energy + gravity + cable strain + the motors' work."""
+    p = Plant(robot, cfg)
+    tau = p.motor_torques()
+    p.set_drive_inputs(tau, ON)
+    p._y[0] += 5e-5   # 0.05 mm and 2 mrad/s: every cable stays taut (stretch ~0.12 mm)
+    p._y[2] += 3e-5
+    p._y[10] += 2e-3
+    p._k1 = None
+    r, j, k = robot.drum_radius, cfg.winch.rotor_inertia, cfg.cable.stiffness
+
+    def energy() -> tuple[float, float]:
+        y = p.state_vector()
+        m, _, inertia = p.mass_properties()
+        t = p.truth()
+        assert np.all(t.tensions > 0.0)
+        ke = (0.5 * m * y[3:6] @ y[3:6] + 0.5 * y[10:13] @ inertia @ y[10:13]
+              + 0.5 * j * np.sum((y[21:29] / r) ** 2))
+        strain = 0.5 * k * np.sum((t.cable_lengths - y[13:21]) ** 2)
+        return ke - m * robot.gravity @ y[0:3] + strain + np.sum(tau * y[13:21] / r), ke
+
+    e0, _ = energy()
+    drift = ke_max = 0.0
+    per = round(cfg.physics_rate_hz / 20)
+    for _ in range(20):
+        p.step(per)
+        e, ke = energy()
+        drift = max(drift, abs(e - e0))
+        ke_max = max(ke_max, ke)
+    return drift, ke_max
+
+
+def test_energy_is_conserved_without_dissipation(robot, emu) -> None:
+    """Forces, moments and winch torques all derive from one potential: only RK4's own
+    (4th-order) error remains, ~0.6 % of the oscillation energy per second at 2 kHz."""
+    drift2, ke2 = _energy_drift(robot, _conservative(emu, 2000.0))
+    drift4, _ = _energy_drift(robot, _conservative(emu, 4000.0))
+    assert drift2 < 0.02 * ke2
+    assert drift4 < drift2 / 16.0
+
+
 def test_fast_right_hand_side_matches_the_plain_numpy_one(robot, emu) -> None:
     cfg = replace(emu, disturbance={"enabled": True})
     p = Plant(robot, cfg)
