@@ -37,6 +37,12 @@ class WallClock:
     def deadline_ns(self, k: int) -> int:
         return self._t0 + k * self.period_ns
 
+    def resync(self, k: int) -> None:
+        """Re-anchor the schedule so cycle k is one period from now (after a deliberate
+        pause outside the control phase, e.g. checking the trajectory at start-up; a late
+        cycle otherwise never shifts the schedule)."""
+        self._t0 = time.perf_counter_ns() + self.period_ns - k * self.period_ns
+
     def wait_until(self, k: int) -> int:
         """Wait for cycle k's deadline; returns the wake-up time (ns, perf_counter clock)."""
         deadline = self._t0 + k * self.period_ns
@@ -69,6 +75,9 @@ class LockstepClock:
 
     def deadline_ns(self, k: int) -> int:
         return time.perf_counter_ns()
+
+    def resync(self, k: int) -> None:
+        pass
 
     def wait_until(self, k: int) -> int:
         return time.perf_counter_ns()

@@ -8,10 +8,18 @@ import sys
 from collections.abc import Sequence
 
 from cdrpr.controller.schema import ConfigError
-from cdrpr.tools import cmd_bench, cmd_can_map, cmd_emulate, cmd_fk, cmd_ik, cmd_trajectory
+from cdrpr.tools import (
+    cmd_bench,
+    cmd_can_map,
+    cmd_emulate,
+    cmd_fk,
+    cmd_ik,
+    cmd_run,
+    cmd_trajectory,
+)
 from cdrpr.tools.errors import UsageError
 
-COMMANDS = (cmd_ik, cmd_fk, cmd_bench, cmd_trajectory, cmd_can_map, cmd_emulate)
+COMMANDS = (cmd_run, cmd_ik, cmd_fk, cmd_bench, cmd_trajectory, cmd_can_map, cmd_emulate)
 
 
 class _Parser(argparse.ArgumentParser):

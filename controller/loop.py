@@ -1,0 +1,491 @@
+"""The real-time loop: one cycle is SYNC → sensor frames → FK → SMC → distribution → safety →
+drive commands, at the configured rate, with the supervisor deciding what is commanded.
+
+The loop owns time (`controller/timing.py`): wall clock with absolute deadlines, or lockstep with
+the emulator; the code path is the same. The hardware interface (the bus, the codec, the
+receiver) is passed in, so the rig and the emulator differ by configuration only. Nothing heavy
+on the hot path: arrays are preallocated, the garbage collector is frozen while the loop runs,
+telemetry is a copy into a ring buffer, and nothing is logged per cycle.
+
+Safety: every commanded tension passes `_command` — clipped to [u_min, u_max], its change per
+cycle limited — and the codec refuses to encode anything outside the limits besides.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+import numpy as np
+from cdrpr.controller.config import RobotConfig
+from cdrpr.controller.dynamics import TaskSpaceDynamics
+from cdrpr.controller.fk import ForwardKinematics
+from cdrpr.controller.loop_config import LoopConfig, SafetyConfig
+from cdrpr.controller.model import RobotModel
+from cdrpr.controller.smc import SlidingModeController
+from cdrpr.controller.supervisor import State, Supervisor
+from cdrpr.controller.tension import TensionDistributor
+from cdrpr.controller.timing import Clock, CycleTimer
+from cdrpr.controller.trajectory import Trajectory
+from cdrpr.controller.velocity import VelocityEstimator
+from cdrpr.drivers import cia402
+from cdrpr.drivers.codec import Codec
+from cdrpr.drivers.receiver import NEVER, CycleReceiver
+
+STAGES = ("decode", "fk", "smc", "distribution", "encode", "telemetry")
+_DECODE, _FK, _SMC, _DIST, _ENCODE, _TELEMETRY = range(len(STAGES))
+
+
+class TelemetrySink:
+    """What the loop needs of telemetry (controller/telemetry.py's Telemetry is one)."""
+
+    def log_cycle(self, t: float, desired: np.ndarray, estimate: np.ndarray,
+                  truth: np.ndarray | None, tensions_cmd: np.ndarray,
+                  tensions_meas: np.ndarray, lengths: np.ndarray, sliding: np.ndarray,
+                  compute_us: float, jitter_us: float, state: int) -> None: ...
+
+    def log_event(self, t: float, kind: str, detail: str) -> None: ...
+
+
+@dataclass
+class RunRecord:
+    """Per-cycle history of a run (preallocated; rows 0..cycles-1 are valid)."""
+
+    t: np.ndarray            # (n,) s
+    cycle: np.ndarray        # (n,) the loop's un-wrapped cycle number
+    state: np.ndarray        # (n,) supervisor state
+    desired: np.ndarray      # (n, 6)
+    estimate: np.ndarray     # (n, 6)
+    tensions_cmd: np.ndarray  # (n, 8)
+    tensions_meas: np.ndarray  # (n, 8)
+    lengths: np.ndarray      # (n, 8)
+    cycles: int = 0
+    tracking_start_t: float = math.nan
+
+    @classmethod
+    def allocate(cls, n: int) -> RunRecord:
+        return cls(np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int8),
+                   np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 8)), np.zeros((n, 8)),
+                   np.zeros((n, 8)))
+
+    @property
+    def capacity(self) -> int:
+        return self.t.shape[0]
+
+
+class ControlLoop:
+    """One controller instance on one bus."""
+
+    def __init__(self, robot: RobotConfig, *, bus: can.BusABC, codec: Codec,
+                 receiver: CycleReceiver, clock: Clock, loop_cfg: LoopConfig,
+                 safety_cfg: SafetyConfig, smc: SlidingModeController,
+                 distributor: TensionDistributor, fk: ForwardKinematics,
+                 velocity: VelocityEstimator,
+                 trajectory_factory: Callable[[np.ndarray], Trajectory],
+                 duration_s: float,
+                 telemetry: TelemetrySink | None = None,
+                 truth: Callable[[int], np.ndarray | None] | None = None,
+                 max_cycles: int | None = None) -> None:
+        self.robot = robot
+        self.model = RobotModel(robot)
+        self.dynamics = TaskSpaceDynamics(robot)
+        self.bus, self.codec, self.receiver, self.clock = bus, codec, receiver, clock
+        self.loop_cfg, self.safety_cfg = loop_cfg, safety_cfg
+        self.smc, self.distributor, self.fk, self.velocity = smc, distributor, fk, velocity
+        self.trajectory_factory = trajectory_factory
+        self.duration_s = duration_s
+        self.telemetry = telemetry
+        self.truth = truth
+        self.period = loop_cfg.period_s
+        self.supervisor = Supervisor(safety_cfg, self.period)
+        self.timer = CycleTimer()
+        self.timer.set_breakdown(STAGES)
+        n = max_cycles if max_cycles is not None else self._cycles_for(duration_s)
+        self.record = RunRecord.allocate(n)
+        self._stop_request: str | None = None
+
+        self.u_min = np.array(robot.tension_min)
+        self.u_max = np.array(robot.tension_max)
+        self.u_cmd = np.clip(0.5 * (self.u_min + self.u_max), self.u_min, self.u_max)
+        self.u_start = self.u_cmd.copy()
+        self.u_target = self.u_cmd.copy()
+        self.controlword = np.full(8, cia402.SHUTDOWN, dtype=np.int64)
+        self.drives_on = False
+        self.pose = np.array(robot.home_pose, dtype=float)
+        self.pose_rate = np.zeros(6)
+        self.pose_ok = False
+        self.hold_pose = self.pose.copy()
+        self.desired = self.pose.copy()
+        self.desired_rate = np.zeros(6)
+        self.desired_acc = np.zeros(6)
+        self.trajectory: Trajectory | None = None
+        self.tracking_t0 = 0.0
+        self.residual = 0.0
+        self._have_pose = False
+        self._emcy_seen = 0
+        fm = codec.frame_map
+        self._required_nodes = np.array([s for s, n in enumerate(receiver.heartbeat_nodes)
+                                         if n != fm.controller_node_id])
+
+    def _cycles_for(self, duration_s: float) -> int:
+        # start-up, tracking for the duration, the stop sequence, and margin
+        c = self.safety_cfg
+        extra = (c.heartbeat_timeout_s + c.enable_timeout_s + c.ramp_s + c.hold_s
+                 + c.stop_ramp_s + 1.0)
+        return math.ceil((duration_s + extra) / self.period) + 16
+
+    # -- control from outside (signal handlers) ----------------------------------------
+    def request_stop(self, why: str) -> None:
+        """Ask for a controlled shutdown (safe from a signal handler: one attribute write)."""
+        self._stop_request = why
+
+    # -- the loop ------------------------------------------------------------------------
+    def run(self) -> RunRecord:
+        """Run until the supervisor reaches STOPPED (or the record is full)."""
+        gc_was_enabled = gc.isenabled()
+        if self.loop_cfg.gc_freeze:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+        try:
+            self.clock.start()
+            k = 0
+            while self.supervisor.state != State.STOPPED and k < self.record.capacity:
+                self._cycle(k)
+                k += 1
+            if self.supervisor.state != State.STOPPED:
+                self._send_disable(k)
+                self.supervisor.event(k * self.period, "record_full",
+                                      "the run record is full: drives disabled")
+        finally:
+            if self.loop_cfg.gc_freeze:
+                gc.unfreeze()
+                if gc_was_enabled:
+                    gc.enable()
+        return self.record
+
+    def _cycle(self, k: int) -> None:
+        clock, sup, rec = self.clock, self.supervisor, self.receiver
+        wake = clock.wait_until(k)
+        jitter_us = 0.0 if clock.lockstep else (wake - clock.deadline_ns(k)) * 1e-3
+        t = k * self.period
+        rec.start_cycle(k)
+        self.bus.send(self.codec.sync(k & 0xFF))
+        decode_ns = self._receive(clock.receive_deadline_ns(k, self.loop_cfg.receive_fraction))
+        t0 = time.perf_counter_ns()
+        self.timer.record_stage(_DECODE, decode_ns * 1e-3)
+
+        if self._stop_request is not None:
+            sup.interrupt(t, self._stop_request)
+            self._stop_request = None
+        if t >= self.duration_s + self._tracking_offset() and sup.state == State.TRACKING:
+            sup.complete(t)
+
+        self._estimate(t)
+        t1 = time.perf_counter_ns()
+        self.timer.record_stage(_FK, (t1 - t0) * 1e-3)
+        self._watch(t)
+        self._decide(t)
+        t2 = time.perf_counter_ns()
+        self.timer.record_stage(_SMC, (t2 - t1) * 1e-3)
+        t3 = time.perf_counter_ns()
+        self._send_commands(k)
+        t4 = time.perf_counter_ns()
+        self.timer.record_stage(_ENCODE, (t4 - t3) * 1e-3)
+
+        compute_us = (t4 - t0 + decode_ns) * 1e-3
+        if clock.lockstep:
+            missed = False
+        else:
+            missed = time.perf_counter_ns() > clock.deadline_ns(k + 1)
+        self.timer.record(compute_us, jitter_us, missed)
+        self._store(k, t)
+        if self.telemetry is not None:
+            truth = self.truth(k) if self.truth is not None else None
+            self.telemetry.log_cycle(t, self.desired, self.pose, truth, self.u_cmd,
+                                     rec.tensions, rec.lengths, self.smc.sliding, compute_us,
+                                     jitter_us, int(sup.state))
+        self.timer.record_stage(_TELEMETRY, (time.perf_counter_ns() - t4) * 1e-3)
+
+    def _tracking_offset(self) -> float:
+        return self.tracking_t0 if self.supervisor.state == State.TRACKING else math.inf
+
+    def _receive(self, deadline_ns: int) -> int:
+        """Feed frames to the receiver until this cycle is complete or the deadline passes;
+        then drain what is already queued. Returns the ns spent decoding."""
+        bus, rec = self.bus, self.receiver
+        decode_ns = 0
+        while not rec.complete():
+            remaining = deadline_ns - time.perf_counter_ns()
+            if remaining <= 0:
+                break
+            msg = bus.recv(remaining * 1e-9)
+            if msg is None:
+                break
+            a = time.perf_counter_ns()
+            rec.feed(msg)
+            decode_ns += time.perf_counter_ns() - a
+        while (msg := bus.recv(0.0)) is not None:
+            a = time.perf_counter_ns()
+            rec.feed(msg)
+            decode_ns += time.perf_counter_ns() - a
+        return decode_ns
+
+    # -- estimation -----------------------------------------------------------------------
+    def _estimate(self, t: float) -> None:
+        """FK on this cycle's lengths, warm-started from the last pose; velocity from it."""
+        rec, sup = self.receiver, self.supervisor
+        if not bool(np.all(rec.encoder_fresh)):
+            self.pose_ok = False
+            return
+        result = self.fk.solve(rec.lengths, self.pose if self._have_pose else None)
+        self.residual = result.residual_m
+        reason = sup.watch_fk(result.converged, result.residual_m, result.failure)
+        if not result.converged:
+            self.pose_ok = False
+            if reason is not None and sup.state not in (State.WAIT_NODES,):
+                sup.trip(t, "fk", reason, estimate_ok=False)
+            return
+        if reason is not None:
+            sup.trip(t, "fk", reason, estimate_ok=False)
+        if not self.pose_ok:
+            self.velocity.reset(result.pose)
+        self._have_pose = True
+        self.pose[:] = result.pose
+        self.pose_rate[:] = self.velocity.update(self.pose, rec.lengths)
+        self.pose_ok = reason is None
+
+    # -- watchdogs ------------------------------------------------------------------------
+    def _watch(self, t: float) -> None:
+        sup, rec, cfg = self.supervisor, self.receiver, self.safety_cfg
+        if sup.state in (State.WAIT_NODES, State.STOPPING, State.STOPPED):
+            return
+        worst = int(np.argmax(rec.encoder_age))
+        if rec.encoder_age[worst] >= cfg.stale_cycles:
+            sup.trip(t, "sensor_stale", f"encoder {worst + 1}: no fresh frame for "
+                     f"{_age(rec.encoder_age[worst])} cycles", estimate_ok=False)
+            return
+        worst = int(np.argmax(rec.tension_age))
+        if rec.tension_age[worst] >= cfg.stale_cycles:
+            sup.trip(t, "sensor_stale", f"tension sensor {worst + 1}: no fresh frame for "
+                     f"{_age(rec.tension_age[worst])} cycles", estimate_ok=self.pose_ok)
+        faulted = np.flatnonzero(rec.drive_states == cia402.DriveState.FAULT)
+        if self.drives_on and faulted.size:
+            i = int(faulted[0])
+            sup.trip(t, "drive_fault", f"drive {i + 1} in fault (error code "
+                     f"0x{int(rec.drive_errors[i]):04X})", estimate_ok=self.pose_ok)
+        if rec.emcy_count != self._emcy_seen:
+            self._emcy_seen = rec.emcy_count
+            e = rec.emcy_events[-1]
+            sup.trip(t, "emcy", f"EMCY from node 0x{e.node_id:02X}: error code "
+                     f"0x{e.error_code:04X}", estimate_ok=self.pose_ok)
+        reason = sup.watch_overruns(self.timer.overruns_in_a_row)
+        if reason is not None:
+            sup.trip(t, "overrun", reason, estimate_ok=self.pose_ok)
+        if sup.state == State.TRACKING and self.pose_ok:
+            self._watch_tracking(t)
+
+    def _watch_tracking(self, t: float) -> None:
+        cfg, sup = self.safety_cfg, self.supervisor
+        e = self.desired - self.pose
+        pos_err = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        if pos_err > cfg.max_position_error_m:
+            sup.trip(t, "tracking", f"position error {pos_err * 1e3:.1f} mm over the "
+                     f"{cfg.max_position_error_m * 1e3:.1f} mm limit", estimate_ok=True)
+            return
+        ang_err = float(np.max(np.abs(e[3:])))
+        if ang_err > cfg.max_angle_error_rad:
+            sup.trip(t, "tracking", f"angle error {math.degrees(ang_err):.2f}° over the "
+                     f"{math.degrees(cfg.max_angle_error_rad):.2f}° limit", estimate_ok=True)
+            return
+        v = self.pose_rate
+        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        if speed > cfg.max_speed_m_s:
+            sup.trip(t, "velocity", f"speed {speed:.2f} m/s over the {cfg.max_speed_m_s} m/s "
+                     "limit", estimate_ok=True)
+        elif float(np.max(np.abs(v[3:]))) > cfg.max_angular_rate_rad_s:
+            sup.trip(t, "velocity", f"angular rate {float(np.max(np.abs(v[3:]))):.2f} rad/s "
+                     f"over the {cfg.max_angular_rate_rad_s} rad/s limit", estimate_ok=True)
+        pose, lo, hi = self.pose, self.robot.position_min, self.robot.position_max
+        for i in range(3):
+            if not lo[i] <= pose[i] <= hi[i]:
+                sup.trip(t, "workspace", f"{'xyz'[i]} = {pose[i]:.3f} m outside the workspace "
+                         f"[{lo[i]}, {hi[i]}]", estimate_ok=True)
+                return
+
+    # -- what to command --------------------------------------------------------------------
+    def _static_tensions(self, pose: np.ndarray) -> np.ndarray:
+        state = self.model.cable_state(pose)
+        at = self.model.structure_matrix(state)
+        return self.distributor.solve(at, self.dynamics.static_wrench(pose)).tensions
+
+    def _decide(self, t: float) -> None:
+        sup = self.supervisor
+        st = sup.state
+        if st == State.WAIT_NODES:
+            self._wait_nodes(t)
+        elif st == State.ENABLING:
+            self._enabling(t)
+        elif st == State.RAMP:
+            s = 1.0 if self.safety_cfg.ramp_s <= 0 else min(
+                1.0, sup.time_in_state(t) / self.safety_cfg.ramp_s)
+            self._blend(_smoothstep(s))
+            if s >= 1.0:
+                self._start_tracking(t)
+        elif st == State.TRACKING:
+            assert self.trajectory is not None
+            self.trajectory.sample_into(t - self.tracking_t0, self.desired, self.desired_rate,
+                                        self.desired_acc)
+            self._regulate(t)
+        elif st == State.HOLD:
+            if sup.time_in_state(t) < self.period * 0.5:
+                self.hold_pose[:] = self.pose
+                self.smc.freeze_integrator(True)
+            self.desired[:] = self.hold_pose
+            self.desired_rate[:] = 0.0
+            self.desired_acc[:] = 0.0
+            if self.pose_ok:
+                self._regulate(t)
+            if sup.time_in_state(t) >= self.safety_cfg.hold_s:
+                sup.hold_done(t)
+        elif st == State.STOPPING:
+            self._stopping(t)
+
+    def _wait_nodes(self, t: float) -> None:
+        sup, rec = self.supervisor, self.receiver
+        seen = rec.heartbeat_seen[self._required_nodes]
+        missing = [rec.heartbeat_nodes[s] for s, c in zip(self._required_nodes, seen,
+                                                          strict=True) if c == 0]
+        if not missing and self.pose_ok:
+            sup.nodes_ready(t)
+            try:  # build and check the trajectory from the pose the platform is at
+                self.trajectory = self.trajectory_factory(self.pose.copy())
+            except ValueError as exc:
+                sup.abort_startup(t, "trajectory", str(exc))
+                return
+            finally:
+                self.clock.resync(round(t / self.period) + 1)
+            self.hold_pose[:] = self.pose
+            self.u_start[:] = np.clip(rec.tensions, self.u_min, self.u_max)
+            self.u_cmd[:] = self.u_start
+            self.u_target[:] = self._static_tensions(self.pose)
+            return
+        if t >= self.safety_cfg.heartbeat_timeout_s:
+            if missing:
+                names = ", ".join(self.codec.frame_map.node_names.get(n, f"0x{n:02X}")
+                                  for n in missing[:4])
+                more = f" and {len(missing) - 4} more" if len(missing) > 4 else ""
+                sup.abort_startup(t, "startup", f"no heartbeat from {names}{more} within "
+                                  f"{self.safety_cfg.heartbeat_timeout_s} s")
+            else:
+                sup.abort_startup(t, "startup", "FK did not converge on the first lengths "
+                                  f"(residual {self.residual * 1e3:.2f} mm)")
+
+    def _enabling(self, t: float) -> None:
+        sup, rec = self.supervisor, self.receiver
+        states = rec.drive_states
+        for i in range(8):
+            self.controlword[i] = cia402.command_towards_enabled(int(states[i]))
+        self.drives_on = True
+        if bool(np.all(states == cia402.DriveState.OPERATION_ENABLED)):
+            sup.drives_enabled(t)
+        elif sup.time_in_state(t) >= self.safety_cfg.enable_timeout_s:
+            stuck = int(np.flatnonzero(states != cia402.DriveState.OPERATION_ENABLED)[0])
+            name = cia402.DriveState(int(states[stuck])).name.lower()
+            sup.abort_startup(t, "startup", f"drive {stuck + 1} did not reach operation "
+                              f"enabled within {self.safety_cfg.enable_timeout_s} s "
+                              f"(state {name})")
+
+    def _start_tracking(self, t: float) -> None:
+        self.supervisor.ramp_done(t)
+        self.smc.reset(self.pose)
+        self.tracking_t0 = t
+        self.record.tracking_start_t = t
+        assert self.trajectory is not None
+        self.trajectory.sample_into(0.0, self.desired, self.desired_rate, self.desired_acc)
+
+    def _regulate(self, t: float) -> None:
+        state = self.model.cable_state(self.pose)
+        at = self.model.structure_matrix(state)
+        w = self.smc.update(self.desired, self.desired_rate, self.desired_acc, self.pose,
+                            self.pose_rate)
+        a = time.perf_counter_ns()
+        dist = self.distributor.solve(at, w)
+        self.timer.record_stage(_DIST, (time.perf_counter_ns() - a) * 1e-3)
+        reason = self.supervisor.watch_distribution(dist.feasible, dist.wrench_error)
+        if reason is not None:
+            self.supervisor.trip(t, "infeasible", reason, estimate_ok=True)
+        self._command(dist.tensions)
+
+    def _stopping(self, t: float) -> None:
+        sup = self.supervisor
+        if sup.time_in_state(t) < self.period * 0.5:
+            self.u_start[:] = self.u_cmd
+            pose = self.pose if self.pose_ok else self.hold_pose
+            self.u_target[:] = self._static_tensions(pose) if self.drives_on else self.u_cmd
+        ramp = self.safety_cfg.stop_ramp_s
+        s = 1.0 if ramp <= 0 else min(1.0, sup.time_in_state(t) / ramp)
+        self._blend(_smoothstep(s))
+        if s >= 1.0:
+            self.controlword[:] = cia402.DISABLE_OPERATION
+            if not self.drives_on or not bool(np.any(
+                    self.receiver.drive_states == cia402.DriveState.OPERATION_ENABLED)):
+                self.drives_on = False
+                sup.stopped(t)
+            elif sup.time_in_state(t) >= ramp + 0.2:
+                self.drives_on = False
+                sup.stopped(t)
+
+    def _blend(self, s: float) -> None:
+        self._command(self.u_start + s * (self.u_target - self.u_start))
+
+    def _command(self, u: np.ndarray) -> None:
+        """The one gate every commanded tension passes: rate limit, then the hard limits."""
+        step = self.safety_cfg.tension_rate_limit_n_per_cycle
+        np.clip(u, self.u_cmd - step, self.u_cmd + step, out=self.u_cmd)
+        np.clip(self.u_cmd, self.u_min, self.u_max, out=self.u_cmd)
+
+    # -- bus output -----------------------------------------------------------------------
+    def _send_commands(self, k: int) -> None:
+        if self.supervisor.state == State.WAIT_NODES:
+            return
+        codec, bus, r = self.codec, self.bus, self.robot.drum_radius
+        cycle = k & 0xFF
+        for i in range(8):
+            cw = int(self.controlword[i])
+            if self.drives_on or cia402.is_enable_operation(cw):
+                torque = float(self.u_cmd[i]) * r
+            else:
+                torque = 0.0
+            bus.send(codec.drive_command(i, torque, cw, cycle))
+
+    def _send_disable(self, k: int) -> None:
+        for i in range(8):
+            self.bus.send(self.codec.drive_command(i, 0.0, cia402.DISABLE_OPERATION, k & 0xFF))
+
+    def _store(self, k: int, t: float) -> None:
+        rec, r = self.record, self.receiver
+        if k >= rec.capacity:
+            return
+        rec.t[k] = t
+        rec.cycle[k] = k
+        rec.state[k] = int(self.supervisor.state)
+        rec.desired[k] = self.desired
+        rec.estimate[k] = self.pose
+        rec.tensions_cmd[k] = self.u_cmd
+        rec.tensions_meas[k] = r.tensions
+        rec.lengths[k] = r.lengths
+        rec.cycles = k + 1
+
+
+def _age(age: int) -> str:
+    return "all" if age >= NEVER else str(int(age))
+
+
+def _smoothstep(s: float) -> float:
+    """C¹ ramp 0 → 1."""
+    return s * s * (3.0 - 2.0 * s)

@@ -1,0 +1,484 @@
+"""`cdrpr run`: the controller service — against the emulated prototype or on a rig.
+
+    cdrpr run --emulate [--trajectory NAME|FILE.csv] [--duration S] [--rate HZ] [--lockstep]
+              [--report FILE.json] [--rerun-save F.rrd | --rerun-spawn | --rerun-connect URL |
+              --rerun-serve [ADDR]] [--fault KIND[:N]@T] [--config FILE] [--can-log FILE]
+    cdrpr run --interface I --channel C --arm [...]
+
+With ``--emulate`` and ``--lockstep`` the emulator runs in-process on python-can's virtual bus
+and the physics advances one period per SYNC (deterministic). With ``--emulate`` alone (wall
+clock) the emulator runs as its own process over a loopback bridge on 127.0.0.1, so the
+controller's timing is real. Without ``--emulate`` the bus is the rig's, and the drives are
+enabled only with ``--arm``.
+
+Exit status: 0 for a completed run; 1 for a safe stop or an aborted run, with a one-line
+reason on stderr; 2 for bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import can
+import numpy as np
+from cdrpr.controller.dynamics import TaskSpaceDynamics
+from cdrpr.controller.feasibility import check_trajectory
+from cdrpr.controller.loop import STAGES, ControlLoop
+from cdrpr.controller.supervisor import STATE_NAMES, Outcome
+from cdrpr.controller.trajectory import NAMES, make_trajectory
+from cdrpr.drivers.budget import compute_budget
+from cdrpr.drivers.bus import BusError, open_bus
+from cdrpr.drivers.frames import FrameMap, FrameMapError
+from cdrpr.drivers.recording import BusRecorder, RecordingError
+from cdrpr.sim.faults import FaultSpecError, parse_fault
+from cdrpr.tools import report as reports
+from cdrpr.tools.can_args import add_bus_arguments, bus_settings
+from cdrpr.tools.config_loader import Config, load_config
+from cdrpr.tools.errors import UsageError
+from cdrpr.tools.service import ControllerChoice, RecordedBus, build_loop
+
+DEFAULT_TRAJECTORY = "wave"
+DEFAULT_DURATION_S = 20.0
+DEFAULT_RECORDING = "cdrpr-run.rrd"
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return v
+
+
+def _fault(text: str) -> Any:
+    try:
+        return parse_fault(text)
+    except FaultSpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="the controller service (against the emulator or a rig)")
+    p.add_argument("--emulate", action="store_true",
+                   help="run against the emulated prototype (default: the bus of a rig)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="with --emulate: in-process emulator, one physics period per SYNC "
+                        "(deterministic); default: wall clock, emulator in its own process")
+    p.add_argument("--arm", action="store_true",
+                   help="allow enabling the drives on a real bus (not needed with --emulate)")
+    p.add_argument("--trajectory", default=None, metavar="NAME|FILE.csv",
+                   help=f"reference: {', '.join(NAMES)} or a CSV t,x,y,z,rx,ry,rz "
+                        f"(default: {DEFAULT_TRAJECTORY})")
+    p.add_argument("--duration", type=_positive, metavar="S",
+                   help="tracking time in seconds (default: the trajectory's own length, "
+                        f"or {DEFAULT_DURATION_S:g} s for endless ones)")
+    p.add_argument("--rate", type=_positive, metavar="HZ",
+                   help="control rate (default: loop.rate_hz of the config); refused when the "
+                        "CAN bus budget cannot carry it")
+    p.add_argument("--preset", default=None,
+                   help="SMC gains preset (default: control.preset of the config; 'paper' = "
+                        "the paper's gains for the trajectory)")
+    p.add_argument("--no-disturbance-estimate", action="store_true",
+                   help="switch the online disturbance estimate off (the paper's controller)")
+    p.add_argument("--fault", type=_fault, action="append", default=[], metavar="KIND[:N]@T",
+                   help="with --emulate: inject a fault (repeatable); see cdrpr emulate --help")
+    p.add_argument("--report", metavar="FILE.json", help="write the run report")
+    p.add_argument("--config", help="config YAML (default: the shipped prototype)")
+    p.add_argument("--seed", type=int, default=None, help="emulator sensor-noise seed")
+    g = p.add_argument_group("telemetry (Rerun)")
+    g.add_argument("--rerun-save", metavar="FILE.rrd", help="save a recording")
+    g.add_argument("--rerun-spawn", action="store_true", help="spawn a local viewer")
+    g.add_argument("--rerun-connect", metavar="URL", help="stream to a viewer (gRPC URL)")
+    g.add_argument("--rerun-serve", nargs="?", const="127.0.0.1", metavar="ADDR",
+                   help="serve gRPC for a remote viewer (127.0.0.1 unless ADDR is given)")
+    g.add_argument("--no-rerun", action="store_true",
+                   help="no telemetry at all (not even the default recording)")
+    add_bus_arguments(p)
+    p.set_defaults(handler=run)
+
+
+# -- the run --------------------------------------------------------------------------------
+def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    _check_args(args)
+    trajectory = args.trajectory or DEFAULT_TRAJECTORY
+    preset = args.preset or _config_preset(cfg)
+    rate = args.rate or cfg.loop.rate_hz
+    frame_map = _frame_map(cfg)
+    settings = bus_settings(cfg.can, args)
+    budget = compute_budget(frame_map, rate, timing=_timing(settings),
+                            load_limit=settings.load_limit)
+    if not budget.ok:
+        raise UsageError(budget.message())
+    duration = _duration(args, cfg, trajectory)
+    _precheck_trajectory(cfg, trajectory)
+    choice = ControllerChoice(trajectory=trajectory, preset=preset, rate_hz=rate,
+                              disturbance_estimate=False if args.no_disturbance_estimate
+                              else None)
+    sinks = _sinks(args)
+    if args.emulate and args.lockstep:
+        result = _run_lockstep(cfg, args, choice, duration, frame_map, sinks)
+    elif args.emulate:
+        result = _run_wall_emulated(cfg, args, choice, duration, frame_map, sinks)
+    else:
+        result = _run_rig(cfg, args, choice, duration, frame_map, settings, sinks)
+    return _finish(args, cfg, result, trajectory, duration, rate)
+
+
+def _config_preset(cfg: Config) -> str:
+    from cdrpr.tools.service import control_config
+
+    return control_config(cfg).preset
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    if args.lockstep and not args.emulate:
+        raise UsageError("--lockstep needs --emulate (a rig runs on the wall clock)")
+    if args.fault and not args.emulate:
+        raise UsageError("--fault needs --emulate (faults are injected by the emulator)")
+    if args.emulate and (args.interface or args.channel):
+        raise UsageError("--emulate chooses the bus itself: drop --interface / --channel")
+    if args.emulate and args.arm:
+        raise UsageError("--arm is for a real bus; the emulator needs no arming")
+    if args.rerun_save and not str(args.rerun_save).endswith(".rrd"):
+        raise UsageError(f"--rerun-save: the file must end in .rrd, got {args.rerun_save!r}")
+
+
+def _frame_map(cfg: Config) -> FrameMap:
+    try:
+        return FrameMap.load(cfg.can.dbc)
+    except FrameMapError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _timing(settings: Any) -> Any:
+    from cdrpr.drivers.budget import BusTiming
+
+    kwargs: dict[str, Any] = {}
+    if settings.bitrate:
+        kwargs["bitrate"] = settings.bitrate
+    if settings.fd:
+        kwargs["fd"] = True
+        if settings.data_bitrate:
+            kwargs["data_bitrate"] = settings.data_bitrate
+    return BusTiming(**kwargs)
+
+
+def _duration(args: argparse.Namespace, cfg: Config, trajectory: str) -> float:
+    if args.duration is not None:
+        return float(args.duration)
+    traj = make_trajectory(trajectory, np.array(cfg.robot.home_pose), cfg.robot)
+    natural = float(traj.duration)
+    return natural if math.isfinite(natural) else DEFAULT_DURATION_S
+
+
+def _precheck_trajectory(cfg: Config, trajectory: str) -> None:
+    """Refuse a trajectory that leaves the workspace or the wrench-feasible set before
+    anything starts (from the configured start pose; the loop checks again from the pose
+    the platform is really at)."""
+    traj = make_trajectory(trajectory, np.array(cfg.robot.home_pose), cfg.robot)
+    check_trajectory(traj, cfg.robot, TaskSpaceDynamics(cfg.robot))
+
+
+def _sinks(args: argparse.Namespace) -> Any:
+    from cdrpr.controller.telemetry import TelemetrySinks
+
+    if args.no_rerun:
+        if args.rerun_save or args.rerun_spawn or args.rerun_connect or args.rerun_serve:
+            raise UsageError("--no-rerun contradicts the other --rerun-* flags")
+        return None
+    save = args.rerun_save
+    if not (save or args.rerun_spawn or args.rerun_connect or args.rerun_serve):
+        save = DEFAULT_RECORDING  # the main job works with no display: save a recording
+    return TelemetrySinks(save=Path(save) if save else None, spawn=args.rerun_spawn,
+                          connect=args.rerun_connect, serve=args.rerun_serve)
+
+
+class RunResult:
+    """What a run leaves behind for the report."""
+
+    def __init__(self, loop: ControlLoop, truth: np.ndarray | None, mode: str,
+                 extra: dict[str, Any]) -> None:
+        self.loop = loop
+        self.truth = truth
+        self.mode = mode
+        self.extra = extra
+
+
+@contextlib.contextmanager
+def _telemetry(cfg: Config, sinks: Any, rate: float) -> Iterator[Any]:
+    if sinks is None:
+        yield None
+        return
+    from cdrpr.controller.telemetry import Telemetry, TelemetryError
+
+    try:
+        tel = Telemetry(cfg.robot, sinks, rate_hz=rate)
+    except TelemetryError as exc:
+        raise UsageError(str(exc)) from None
+    tel.set_state_names(STATE_NAMES)
+    try:
+        yield tel
+    finally:
+        tel.close()
+
+
+@contextlib.contextmanager
+def _signals(loop: ControlLoop) -> Iterator[None]:
+    """SIGINT/SIGTERM → a controlled shutdown of the loop (not an exception mid-cycle)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        loop.request_stop(f"signal {signal.Signals(signum).name}")
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _recorded(bus: can.BusABC, path: str | None) -> tuple[Any, BusRecorder | None]:
+    if path is None:
+        return bus, None
+    try:
+        recorder = BusRecorder(path)
+    except RecordingError as exc:
+        raise UsageError(str(exc)) from None
+    return RecordedBus(bus, recorder), recorder
+
+
+def _run_lockstep(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,
+                  duration: float, frame_map: FrameMap, sinks: Any) -> RunResult:
+    from cdrpr.sim.emulator import Emulator
+
+    channel = f"cdrpr-lockstep-{os.getpid()}-{time.monotonic_ns()}"
+    ctrl_bus = can.Bus(interface="virtual", channel=channel)
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    faults = tuple(cfg.emulator_run.faults) + tuple(args.fault)
+    kwargs: dict[str, Any] = {"faults": faults, "frame_map": frame_map}
+    if args.seed is not None:
+        kwargs["seed"] = args.seed
+    emu = Emulator.from_config(cfg, emu_bus, rate_hz=choice.rate_hz or cfg.loop.rate_hz,
+                               lockstep=True, **kwargs)
+    bus, recorder = _recorded(ctrl_bus, args.can_log)
+    try:
+        with _telemetry(cfg, sinks, choice.rate_hz or cfg.loop.rate_hz) as tel:
+            def truth(k: int) -> np.ndarray | None:
+                try:
+                    return emu.truth_at(k).truth.pose
+                except KeyError:
+                    return None
+
+            loop = build_loop(cfg, bus, choice=choice, lockstep=True, duration_s=duration,
+                              telemetry=tel, truth=truth if tel is not None else None,
+                              frame_map=frame_map)
+            emu.start()
+            try:
+                with _signals(loop):
+                    loop.run()
+            finally:
+                emu.stop()
+        arrays = emu.truth_arrays()
+    finally:
+        if recorder is not None:
+            recorder.stop()
+        ctrl_bus.shutdown()
+        emu_bus.shutdown()
+    truth_poses = _align_truth(loop, arrays)
+    extra = {"emulator": {"syncs": emu.stats.syncs, "devices": emu.devices.stats}}
+    return RunResult(loop, truth_poses, "lockstep", extra)
+
+
+def _align_truth(loop: ControlLoop, arrays: dict[str, np.ndarray]) -> np.ndarray:
+    """Truth poses per recorded cycle (NaN where the emulator has none)."""
+    n = loop.record.cycles
+    out = np.full((n, 6), np.nan)
+    if arrays["cycle"].size == 0:
+        return out
+    cycles = arrays["cycle"]
+    ok = (cycles >= 0) & (cycles < n)
+    out[cycles[ok]] = arrays["pose"][ok]
+    return out
+
+
+def _run_wall_emulated(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,
+                       duration: float, frame_map: FrameMap, sinks: Any) -> RunResult:
+    from cdrpr.sim.bridge import Bridge, BridgeError
+    from cdrpr.sim.emulator import read_truth_log
+
+    tmp = Path(tempfile.mkdtemp(prefix="cdrpr-run-"))
+    truth_log = tmp / "truth.npz"
+    try:
+        bridge = Bridge().start()
+    except BridgeError as exc:
+        raise UsageError(f"cannot start the loopback bridge: {exc}") from None
+    emu_proc: subprocess.Popen[str] | None = None
+    try:
+        cmd = [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--interface", "remote",
+               "--channel", bridge.url, "--truth-log", str(truth_log),
+               "--rate", repr(choice.rate_hz or cfg.loop.rate_hz)]
+        if args.config:
+            cmd += ["--config", str(args.config)]
+        if args.seed is not None:
+            cmd += ["--seed", str(args.seed)]
+        for f in args.fault:
+            cmd += ["--fault", str(f)]
+        emu_proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+        ready = _wait_ready(emu_proc, timeout=30.0)
+        ctrl_bus = bridge.connect()
+        bus, recorder = _recorded(ctrl_bus, args.can_log)
+        try:
+            with _telemetry(cfg, sinks, choice.rate_hz or cfg.loop.rate_hz) as tel:
+                loop = build_loop(cfg, bus, choice=choice, lockstep=False,
+                                  duration_s=duration, telemetry=tel, frame_map=frame_map)
+                with _signals(loop):
+                    loop.run()
+        finally:
+            if recorder is not None:
+                recorder.stop()
+            ctrl_bus.shutdown()
+        emu_proc.send_signal(signal.SIGTERM)
+        try:
+            out, _ = emu_proc.communicate(timeout=20.0)
+        except subprocess.TimeoutExpired:
+            emu_proc.kill()
+            out, _ = emu_proc.communicate()
+        done = _last_event(out, "done")
+        truth = _align_truth(loop, read_truth_log(truth_log)) if truth_log.exists() else None
+        extra = {"emulator": {"ready": ready, "done": done}}
+        return RunResult(loop, truth, "wall_clock", extra)
+    finally:
+        if emu_proc is not None and emu_proc.poll() is None:
+            emu_proc.kill()
+            emu_proc.wait()
+        bridge.stop()
+        for f in tmp.iterdir():
+            f.unlink()
+        tmp.rmdir()
+
+
+def _wait_ready(proc: subprocess.Popen[str], timeout: float) -> dict[str, Any]:
+    assert proc.stdout is not None
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            err = proc.stderr.read() if proc.stderr else ""
+            raise UsageError(f"the emulator process ended before it was ready: "
+                             f"{err.strip().splitlines()[-1] if err.strip() else 'no output'}")
+        with contextlib.suppress(json.JSONDecodeError):
+            event = json.loads(line)
+            if event.get("event") == "ready":
+                return event
+    raise UsageError(f"the emulator process was not ready within {timeout:g} s")
+
+
+def _last_event(out: str, name: str) -> dict[str, Any] | None:
+    found = None
+    for line in out.splitlines():
+        with contextlib.suppress(json.JSONDecodeError):
+            event = json.loads(line)
+            if isinstance(event, dict) and event.get("event") == name:
+                found = event
+    return found
+
+
+def _run_rig(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,
+             duration: float, frame_map: FrameMap, settings: Any, sinks: Any) -> RunResult:
+    if not args.arm:
+        raise UsageError("a real bus: the drives are enabled only with --arm (or use "
+                         "--emulate to run against the emulated prototype)")
+    try:
+        raw = open_bus(settings)
+    except BusError as exc:
+        raise UsageError(str(exc)) from None
+    bus, recorder = _recorded(raw, args.can_log)
+    try:
+        with _telemetry(cfg, sinks, choice.rate_hz or cfg.loop.rate_hz) as tel:
+            loop = build_loop(cfg, bus, choice=choice, lockstep=False, duration_s=duration,
+                              telemetry=tel, frame_map=frame_map)
+            with _signals(loop):
+                loop.run()
+    finally:
+        if recorder is not None:
+            recorder.stop()
+        raw.shutdown()
+    return RunResult(loop, None, "rig", {})
+
+
+# -- after the run ------------------------------------------------------------------------
+def _timing_dict(loop: ControlLoop) -> dict[str, Any]:
+    timer = loop.timer
+    return {
+        "compute_us": timer.compute().to_dict(),
+        "period_jitter_us": timer.jitter().to_dict(),
+        "deadline_misses": timer.deadline_misses,
+        "breakdown_us": {name: p.to_dict() for name, p in timer.breakdown().items()
+                         if name in STAGES},
+    }
+
+
+def _finish(args: argparse.Namespace, cfg: Config, result: RunResult, trajectory: str,
+            duration: float, rate: float) -> int:
+    loop = result.loop
+    sup = loop.supervisor
+    outcome = sup.outcome or Outcome.ABORTED
+    events = [e.to_dict() for e in sup.events]
+    extra: dict[str, Any] = {"mode": result.mode,
+                             "frames": loop.receiver.stats.to_dict(), **result.extra}
+    report = reports.build_report(
+        record=loop.record, truth=result.truth, trajectory=trajectory, duration_s=duration,
+        rate_hz=rate, settling_s=cfg.loop.settling_s, tension_min=cfg.robot.tension_min,
+        tension_max=cfg.robot.tension_max, timing=_timing_dict(loop), events=events,
+        exit=outcome.value, extra=extra)
+    if args.report:
+        try:
+            Path(args.report).write_text(json.dumps(report, indent=2, default=_json_default))
+        except OSError as exc:
+            print(f"cdrpr: error: --report: cannot write {args.report}: {exc}",
+                  file=sys.stderr)
+            return 2
+    summary = {k: report[k] for k in ("trajectory", "cycles", "exit")}
+    summary["tracking"] = report["tracking"] or report["tracking_estimate"]
+    print(json.dumps(summary, default=_json_default))
+    if args.rerun_save or (not args.no_rerun and not (args.rerun_spawn or args.rerun_connect
+                                                      or args.rerun_serve)):
+        path = args.rerun_save or "cdrpr-run.rrd"
+        print(f"recording saved: {path}  (open it with: rerun {path})", file=sys.stderr)
+    if outcome is Outcome.COMPLETED:
+        return 0
+    reason = sup.fault.detail if sup.fault is not None else "the run did not complete"
+    kind = sup.fault.kind if sup.fault is not None else outcome.value
+    print(f"cdrpr: {outcome.value}: {kind}: {reason}", file=sys.stderr)
+    return 1
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
