@@ -3,7 +3,9 @@
 `Telemetry.log_cycle` copies one cycle into a preallocated ring buffer (numpy rows, no rerun
 call, never blocks; a full ring drops the sample and counts it). A background thread drains the
 ring every ``drain_interval`` seconds and sends each entity's rows as one `send_columns` call on
-the timelines ``time`` (duration, the cycle's t) and ``cycle`` (sequence). The 3D scene
+the timelines ``time`` (duration, the cycle's t) and ``cycle`` (sequence). Those calls hold the
+GIL for ~0.1–0.5 ms each, so with ``pace`` (the default) the sender runs them in the loop's idle
+time: right after the loop logs a cycle, at most ``pace_budget`` seconds per cycle. The 3D scene
 (anchors, end-effector box, cables coloured by tension, desired pose as a ghost, true pose) is
 decimated to ``scene_hz``. A blueprint goes with the recording so the viewer opens laid out.
 
@@ -25,6 +27,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -38,6 +41,7 @@ from cdrpr.controller.telemetry_blueprint import build_blueprint
 log = logging.getLogger("cdrpr.telemetry")
 
 DEFAULT_GRPC_PORT = 9876
+_PACE_POLL_S = 2e-4
 DEFAULT_SERVE_HOST = "127.0.0.1"
 _URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
 
@@ -155,8 +159,9 @@ class Telemetry:
 
     def __init__(self, robot: RobotConfig, sinks: TelemetrySinks, *, rate_hz: float,
                  scene_hz: float = 30.0, buffer_cycles: int = 4096,
-                 application_id: str = "cdrpr", drain_interval: float = 0.075,
-                 box_height: float | None = None, recording_name: str | None = None) -> None:
+                 application_id: str = "cdrpr", drain_interval: float = 0.1,
+                 box_height: float | None = None, recording_name: str | None = None,
+                 pace: bool = True, pace_budget: float | None = None) -> None:
         for name, value in (("rate_hz", rate_hz), ("scene_hz", scene_hz),
                             ("drain_interval", drain_interval)):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -171,6 +176,17 @@ class Telemetry:
         self.rate_hz = float(rate_hz)
         self.scene_every = max(1, int(rate_hz // scene_hz))
         self.drain_interval = float(drain_interval)
+        self.pace = bool(pace)
+        self.pace_budget = 0.3 / self.rate_hz if pace_budget is None else float(pace_budget)
+        if not (math.isfinite(self.pace_budget) and self.pace_budget > 0):
+            raise ValueError(f"telemetry pace_budget: must be a positive number of seconds, "
+                             f"got {pace_budget!r}")
+        self.sends = 0                # send_columns calls made by the sender
+        self.send_seconds = 0.0       # their total duration
+        self.send_seconds_max = 0.0   # the longest (the longest the sender holds the GIL)
+        self._jobs: collections.deque[tuple[str, list[rr.TimeColumn],
+                                            Callable[[], Iterable[rr.ComponentColumn]]]] = \
+            collections.deque()
         self.warnings: list[str] = []
         self.server_uri: str | None = None
         self.dropped = 0
@@ -206,6 +222,7 @@ class Telemetry:
         if recording_name:
             self._rec.send_recording_name(recording_name)
         self._send_static()
+        self._warm_up()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="cdrpr-telemetry", daemon=True)
         self._thread.start()
@@ -348,15 +365,14 @@ class Telemetry:
     # --- background thread ------------------------------------------------------------------
 
     def _run(self) -> None:
-        while not self._stop.wait(self.drain_interval):
-            self._drain_safely()
-        self._drain_safely()
-
-    def _drain_safely(self) -> None:
-        try:
-            self._drain_once()
-        except Exception as exc:  # telemetry must never take the loop down
-            self._warn(f"telemetry: a batch could not be sent ({type(exc).__name__}: {exc})")
+        stopping = False
+        while not stopping:
+            stopping = self._stop.wait(self.drain_interval)
+            try:
+                self._drain_once(paced=self.pace and not stopping)
+            except Exception as exc:  # telemetry must never take the loop down
+                self._jobs.clear()
+                self._warn(f"telemetry: a batch could not be sent ({type(exc).__name__}: {exc})")
 
     def _take(self) -> np.ndarray:
         """Copy the pending rows out of the ring and free them."""
@@ -372,72 +388,113 @@ class Telemetry:
         self._tail = head
         return batch
 
-    def _drain_once(self) -> None:
+    def _drain_once(self, paced: bool = False) -> None:
+        """Take the pending rows and send them, one `send_columns` job per entity. Paced, the
+        jobs run in the loop's idle time: right after it logs a cycle, for at most
+        ``pace_budget`` seconds per cycle (the sender then holds the GIL while the loop
+        sleeps, not when its deadline comes)."""
         batch = self._take()
         if len(batch):
-            self._send_batch(batch)
+            self._queue_batch(batch)
         if self._events:
-            self._send_events()
+            self._queue_events()
+        window_end = 0.0
+        while self._jobs:
+            if paced and time.perf_counter() > window_end:
+                self._await_cycle()
+                window_end = time.perf_counter() + self.pace_budget
+            path, idx, make_columns = self._jobs.popleft()
+            assert self._rec is not None
+            t0 = time.perf_counter()
+            self._rec.send_columns(path, indexes=idx, columns=make_columns())
+            dt = time.perf_counter() - t0
+            self.sends += 1
+            self.send_seconds += dt
+            self.send_seconds_max = max(self.send_seconds_max, dt)
 
-    def _send_events(self) -> None:
-        assert self._rec is not None
+    def _await_cycle(self) -> None:
+        """Return just after the loop logs its next cycle (or after two periods without one:
+        no live loop to keep out of the way)."""
+        head = self._head
+        give_up = time.perf_counter() + 2.0 / self.rate_hz
+        while self._head == head and time.perf_counter() < give_up and not self._stop.is_set():
+            time.sleep(_PACE_POLL_S)
+
+    def _emit(self, path: str, idx: list[rr.TimeColumn],
+              make_columns: Callable[[], Iterable[rr.ComponentColumn]]) -> None:
+        self._jobs.append((path, idx, make_columns))
+
+    def _queue_events(self) -> None:
         events = []
         while self._events:
             events.append(self._events.popleft())
-        self._rec.send_columns(
-            sc.EVENTS,
-            indexes=self._index([e[0] for e in events], [e[1] for e in events]),
-            columns=rr.TextLog.columns(text=[f"{e[2]}: {e[3]}" for e in events],
-                                       level=[e[4] for e in events]))
+        self._emit(sc.EVENTS, self._index([e[0] for e in events], [e[1] for e in events]),
+                   lambda: rr.TextLog.columns(text=[f"{e[2]}: {e[3]}" for e in events],
+                                              level=[e[4] for e in events]))
 
     @staticmethod
     def _index(t: object, cycle: object) -> list[rr.TimeColumn]:
         return [rr.TimeColumn("time", duration=np.asarray(t, dtype=float)),
                 rr.TimeColumn("cycle", sequence=np.asarray(cycle, dtype=np.int64))]
 
-    def _scalars(self, path: str, idx: list[rr.TimeColumn], values: np.ndarray) -> None:
-        assert self._rec is not None
-        self._rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values))
+    def _scalars(self, path: str, idx: list[rr.TimeColumn], values: np.ndarray,
+                 keep: np.ndarray | None = None) -> None:
+        """One `send_columns` job: row i of ``values`` (n, k) is one row of k instances;
+        with ``keep`` (n, k) bool, only the kept instances (a prefix of each row)."""
+        if keep is None:
+            self._emit(path, idx, lambda: rr.Scalars.columns(scalars=values))
+        else:
+            self._emit(path, idx, lambda: rr.Scalars.columns(scalars=values[keep]).partition(
+                keep.sum(axis=1)))
 
-    def _send_batch(self, b: np.ndarray) -> None:
+    def _with_truth(self, path: str, idx: list[rr.TimeColumn], values: np.ndarray,
+                    has_truth: np.ndarray, n_base: int) -> None:
+        """Rows of [base instances, truth instances]; truth only where the row has one."""
+        if has_truth.all():
+            self._scalars(path, idx, values)
+        elif not has_truth.any():
+            self._scalars(path, idx, values[:, :n_base])
+        else:
+            keep = np.ones(values.shape, dtype=bool)
+            keep[:, n_base:] = has_truth[:, None]
+            self._scalars(path, idx, values, keep)
+
+    def _queue_batch(self, b: np.ndarray) -> None:
+        """Queue one batch: one `send_columns` job per entity."""
+        n = len(b)
         t, cycle = b[:, _T], b[:, _CYCLE].astype(np.int64)
         idx = self._index(t, cycle)
-        truth_rows = b[:, _HAS_TRUTH] > 0.5
-        has_truth = bool(truth_rows.any())
-        bt = b[truth_rows] if has_truth else b[:0]
-        idx_t = self._index(bt[:, _T], bt[:, _CYCLE].astype(np.int64)) if has_truth else idx
-
+        has_truth = b[:, _HAS_TRUTH] > 0.5
         deg = 180.0 / math.pi
         for k, axis in enumerate(sc.AXES):
             scale = 1.0 if k < 3 else deg
-            self._scalars(sc.pose_series(axis, "desired"), idx, b[:, _DES][:, k] * scale)
-            self._scalars(sc.pose_series(axis, "estimate"), idx, b[:, _EST][:, k] * scale)
-            if has_truth:
-                self._scalars(sc.pose_series(axis, "truth"), idx_t, bt[:, _TRU][:, k] * scale)
-        err = b[:, _EST] - b[:, _DES]
-        self._scalars(sc.ERROR_POSITION["estimate"], idx, err[:, :3] * 1e3)
-        self._scalars(sc.ERROR_ANGLE["estimate"], idx, sc.wrap_angle(err[:, 3:]) * deg)
-        if has_truth:
-            err_t = bt[:, _TRU] - bt[:, _DES]
-            self._scalars(sc.ERROR_POSITION["truth"], idx_t, err_t[:, :3] * 1e3)
-            self._scalars(sc.ERROR_ANGLE["truth"], idx_t, sc.wrap_angle(err_t[:, 3:]) * deg)
-        self._scalars(sc.TENSION_COMMANDED, idx, b[:, _UCMD])
-        self._scalars(sc.TENSION_MEASURED, idx, b[:, _UMEAS])
-        self._scalars(sc.TENSION_LIMITS, idx, np.broadcast_to(self._limits, (len(b),
-                                                                            self._limits.size)))
+            three = np.stack([b[:, _DES][:, k], b[:, _EST][:, k], b[:, _TRU][:, k]], axis=1)
+            self._with_truth(sc.pose_series(axis), idx, three * scale, has_truth, 2)
+        for path, part, scale in ((sc.ERROR_POSITION, slice(0, 3), 1e3),
+                                  (sc.ERROR_ANGLE, slice(3, 6), deg)):
+            d = b[:, _DES][:, part]
+            e_est = b[:, _EST][:, part] - d
+            e_tru = b[:, _TRU][:, part] - d
+            if part.start == 3:
+                e_est, e_tru = sc.wrap_angle(e_est), sc.wrap_angle(e_tru)
+            self._with_truth(path, idx, np.hstack([e_est, e_tru]) * scale, has_truth, 3)
+        tension = np.empty((n, 16 + self._limits.size))
+        tension[:, :8] = b[:, _UCMD]
+        tension[:, 8:16] = b[:, _UMEAS]
+        tension[:, 16:] = self._limits
+        self._scalars(sc.TENSION, idx, tension)
         self._scalars(sc.CABLE_LENGTH, idx, b[:, _LEN])
         self._scalars(sc.SLIDING, idx, b[:, _SLIDE])
-        self._scalars(sc.COMPUTE_US, idx, b[:, _COMPUTE])
-        self._scalars(sc.JITTER_US, idx, b[:, _JITTER])
+        self._scalars(sc.TIMING, idx, b[:, _COMPUTE:_JITTER + 1])
         self._scalars(sc.STATE_CODE, idx, b[:, _STATE])
-        self._send_state_changes(b)
-        self._scalars(sc.DROPPED, self._index(t[-1:], cycle[-1:]), np.array([float(self.dropped)]))
-        self._send_scene(b)
-        self.rows_sent += len(b)
+        self._queue_state_changes(b)
+        self._scalars(sc.DROPPED, self._index(t[-1:], cycle[-1:]),
+                      np.array([float(self.dropped)]))
+        self._queue_scene(b)
+        self.rows_sent += n
         self.batches += 1
 
-    def _send_state_changes(self, b: np.ndarray) -> None:
-        assert self._rec is not None
+    def _queue_state_changes(self, b: np.ndarray) -> None:
         state = b[:, _STATE]
         prev = np.empty_like(state)
         prev[0] = np.nan if self._last_state is None else self._last_state
@@ -446,44 +503,39 @@ class Telemetry:
         self._last_state = float(state[-1])
         if changed.any():
             rows = b[changed]
-            self._rec.send_columns(
-                sc.STATE, indexes=self._index(rows[:, _T], rows[:, _CYCLE].astype(np.int64)),
-                columns=rr.StateChange.columns(state=[str(int(s)) for s in rows[:, _STATE]]))
+            labels = [str(int(s)) for s in rows[:, _STATE]]
+            self._emit(sc.STATE, self._index(rows[:, _T], rows[:, _CYCLE].astype(np.int64)),
+                       lambda: rr.StateChange.columns(state=labels))
 
-    def _send_scene(self, b: np.ndarray) -> None:
-        assert self._rec is not None
+    def _queue_transform(self, source: str, rows: np.ndarray, cols: slice) -> None:
+        pose = rows[:, cols]
+        idx = self._index(rows[:, _T], rows[:, _CYCLE].astype(np.int64))
+        q = sc.quaternions_xyzw(pose[:, 3:])
+        self._emit(sc.POSE_FRAME[source], idx,
+                   lambda: rr.Transform3D.columns(translation=pose[:, :3], quaternion=q))
+
+    def _queue_scene(self, b: np.ndarray) -> None:
         rows = b[b[:, _CYCLE].astype(np.int64) % self.scene_every == 0]
         if not len(rows):
             return
         n = len(rows)
-        idx = self._index(rows[:, _T], rows[:, _CYCLE].astype(np.int64))
-        for source, cols in (("estimate", _EST), ("desired", _DES)):
-            pose = rows[:, cols]
-            self._rec.send_columns(
-                sc.POSE_FRAME[source], indexes=idx,
-                columns=rr.Transform3D.columns(translation=pose[:, :3],
-                                               quaternion=sc.quaternions_xyzw(pose[:, 3:])))
+        self._queue_transform("estimate", rows, _EST)
+        self._queue_transform("desired", rows, _DES)
         truth_rows = rows[:, _HAS_TRUTH] > 0.5
         if truth_rows.any():
             if not self._truth_box_sent:
                 self._log_box("truth")
                 self._truth_box_sent = True
-            rt = rows[truth_rows]
-            pose = rt[:, _TRU]
-            self._rec.send_columns(
-                sc.POSE_FRAME["truth"],
-                indexes=self._index(rt[:, _T], rt[:, _CYCLE].astype(np.int64)),
-                columns=rr.Transform3D.columns(translation=pose[:, :3],
-                                               quaternion=sc.quaternions_xyzw(pose[:, 3:])))
+            self._queue_transform("truth", rows[truth_rows], _TRU)
         seg = sc.cable_segments(self._anchors, self._cable_points, rows[:, _EST])
         meas, cmd = rows[:, _UMEAS], rows[:, _UCMD]
-        tension = np.where(np.isfinite(meas), meas, cmd)
-        colors = sc.tension_colors(tension, self._t_min, self._t_max)
+        colors = sc.tension_colors(np.where(np.isfinite(meas), meas, cmd), self._t_min,
+                                   self._t_max)
         m = seg.shape[1]
-        self._rec.send_columns(
-            sc.CABLES, indexes=idx,
-            columns=rr.LineStrips3D.columns(strips=seg.reshape(n * m, 2, 3),
-                                            colors=colors.reshape(n * m, 4)).partition([m] * n))
+        self._emit(sc.CABLES, self._index(rows[:, _T], rows[:, _CYCLE].astype(np.int64)),
+                   lambda: rr.LineStrips3D.columns(
+                       strips=seg.reshape(n * m, 2, 3),
+                       colors=colors.reshape(n * m, 4)).partition([m] * n))
         self.scene_rows_sent += n
 
     # --- static data ------------------------------------------------------------------------
@@ -517,27 +569,44 @@ class Telemetry:
         self._log_box("desired")
         rec.log(sc.CABLES, rr.LineStrips3D.from_fields(radii=[0.003]), static=True)
         for axis in sc.AXES:
-            for source in sc.POSE_SOURCES:
-                rec.log(sc.pose_series(axis, source), rr.SeriesLines(
-                    names=[source], colors=[sc.SOURCE_COLORS[source]],
-                    widths=[1.5 if source == "desired" else 1.0]), static=True)
-        cables = [f"cable {i + 1}" for i in range(robot.base_anchors.shape[0])]
-        for source in ("estimate", "truth"):
-            rec.log(sc.ERROR_POSITION[source], rr.SeriesLines(names=["x", "y", "z"]), static=True)
-            rec.log(sc.ERROR_ANGLE[source], rr.SeriesLines(names=["rx", "ry", "rz"]), static=True)
-        rec.log(sc.TENSION_COMMANDED, rr.SeriesLines(names=[f"cmd {c}" for c in cables]),
+            rec.log(sc.pose_series(axis), rr.SeriesLines(
+                names=list(sc.POSE_SOURCES),
+                colors=[sc.SOURCE_COLORS[source] for source in sc.POSE_SOURCES],
+                widths=[1.5, 1.0, 1.0]), static=True)
+        n_cables = robot.base_anchors.shape[0]
+        for path, axes in ((sc.ERROR_POSITION, ("x", "y", "z")),
+                           (sc.ERROR_ANGLE, ("rx", "ry", "rz"))):
+            rec.log(path, rr.SeriesLines(
+                names=[f"estimate {a}" for a in axes] + [f"true {a}" for a in axes]),
                 static=True)
-        rec.log(sc.TENSION_MEASURED, rr.SeriesLines(names=[f"meas {c}" for c in cables]),
-                static=True)
-        rec.log(sc.TENSION_LIMITS, rr.SeriesLines(
-            names=limit_names, colors=[(0, 0, 0, 255)] * len(limit_names),
-            widths=[2.0] * len(limit_names)), static=True)
-        rec.log(sc.CABLE_LENGTH, rr.SeriesLines(names=cables), static=True)
+        cable_colors = [sc.CABLE_PALETTE[i % len(sc.CABLE_PALETTE)] for i in range(n_cables)]
+        rec.log(sc.TENSION, rr.SeriesLines(
+            names=[f"cmd {i + 1}" for i in range(n_cables)]
+            + [f"meas {i + 1}" for i in range(n_cables)] + limit_names,
+            colors=cable_colors * 2 + [(0, 0, 0, 255)] * len(limit_names),
+            widths=[1.0] * n_cables + [2.0] * n_cables + [2.5] * len(limit_names)), static=True)
+        rec.log(sc.CABLE_LENGTH, rr.SeriesLines(
+            names=[f"cable {i + 1}" for i in range(n_cables)], colors=cable_colors), static=True)
         rec.log(sc.SLIDING, rr.SeriesLines(names=[f"S {a}" for a in sc.AXES]), static=True)
-        rec.log(sc.COMPUTE_US, rr.SeriesLines(names=["compute"]), static=True)
-        rec.log(sc.JITTER_US, rr.SeriesLines(names=["period jitter"]), static=True)
+        rec.log(sc.TIMING, rr.SeriesLines(names=["compute", "period jitter"]), static=True)
         rec.log(sc.STATE_CODE, rr.SeriesLines(names=["state code"]), static=True)
         rec.log(sc.DROPPED, rr.SeriesLines(names=["dropped samples"]), static=True)
+
+    def _warm_up(self) -> None:
+        """Build one column of every kind the sender uses, unsent: the SDK's first-use work
+        (lazy imports, ~10–70 ms holding the GIL) happens now, not while the loop runs."""
+        two = np.zeros((2, 3))
+        idx = self._index([0.0, 0.0], [0, 0])
+        rr.Scalars.columns(scalars=two)
+        rr.Scalars.columns(scalars=two.ravel()).partition([3, 3])
+        rr.Transform3D.columns(translation=two, quaternion=[[0.0, 0.0, 0.0, 1.0]] * 2)
+        rr.LineStrips3D.columns(strips=np.zeros((2, 2, 3)),
+                                colors=np.zeros((2, 4), dtype=np.uint8)).partition([1, 1])
+        rr.TextLog.columns(text=["", ""], level=["INFO", "INFO"])
+        rr.StateChange.columns(state=["0", "0"])
+        sc.cable_segments(self._anchors, self._cable_points, np.zeros((1, 6)))
+        sc.tension_colors(self._t_min, self._t_min, self._t_max)
+        del idx
 
     # --- shutdown ---------------------------------------------------------------------------
 

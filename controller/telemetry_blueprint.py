@@ -16,21 +16,19 @@ def build_blueprint() -> rrb.Blueprint:
         *(rrb.TimeSeriesView(origin=f"pose/{axis}", name=_AXIS_TITLES[axis]) for axis in sc.AXES),
         grid_columns=2, name="pose",
     )
-    errors = rrb.Grid(
-        rrb.TimeSeriesView(origin=sc.ERROR_POSITION["truth"], name="true − desired (mm)"),
-        rrb.TimeSeriesView(origin=sc.ERROR_ANGLE["truth"], name="true − desired (deg)"),
-        rrb.TimeSeriesView(origin=sc.ERROR_POSITION["estimate"], name="estimate − desired (mm)"),
-        rrb.TimeSeriesView(origin=sc.ERROR_ANGLE["estimate"], name="estimate − desired (deg)"),
-        grid_columns=2, name="errors",
+    errors = rrb.Vertical(
+        rrb.TimeSeriesView(origin=sc.ERROR_POSITION, name="position error vs desired (mm)"),
+        rrb.TimeSeriesView(origin=sc.ERROR_ANGLE, name="angle error vs desired (deg)"),
+        name="errors",
     )
     cables = rrb.Vertical(
-        rrb.TimeSeriesView(origin="tension", name="tensions (N), limits"),
+        rrb.TimeSeriesView(origin=sc.TENSION, name="tensions (N): commanded, measured, limits"),
         rrb.TimeSeriesView(origin=sc.CABLE_LENGTH, name="cable lengths (m)"),
         name="cables",
     )
     control = rrb.Grid(
         rrb.TimeSeriesView(origin=sc.SLIDING, name="sliding variables S"),
-        rrb.TimeSeriesView(origin="timing", name="cycle timing (µs)"),
+        rrb.TimeSeriesView(origin=sc.TIMING, name="cycle timing (µs)"),
         rrb.StateTimelineView(origin=sc.STATE, name="supervisor state"),
         rrb.TextLogView(origin=sc.EVENTS, name="events"),
         grid_columns=2, name="control",

@@ -22,20 +22,20 @@ POSE_FRAME = {"estimate": "world/estimate", "desired": "world/desired", "truth":
 BOX = {source: f"{path}/box" for source, path in POSE_FRAME.items()}
 
 
-def pose_series(axis: str, source: str) -> str:
-    """Time series of one pose axis (m for x, y, z; degrees for the angles)."""
-    return f"pose/{axis}/{source}"
+def pose_series(axis: str) -> str:
+    """Time series of one pose axis: instances [desired, estimate, truth] (m for x, y, z;
+    degrees for the angles); rows without a true pose carry the first two only."""
+    return f"pose/{axis}"
 
 
-ERROR_POSITION = {"estimate": "error/estimate/position", "truth": "error/truth/position"}
-ERROR_ANGLE = {"estimate": "error/estimate/angle", "truth": "error/truth/angle"}
-TENSION_COMMANDED = "tension/commanded"
-TENSION_MEASURED = "tension/measured"
-TENSION_LIMITS = "tension/limits"
+# Instances [estimate − desired (x, y, z), truth − desired (x, y, z)]: mm and degrees.
+ERROR_POSITION = "error/position"
+ERROR_ANGLE = "error/angle"
+# Instances [commanded 1..8, measured 1..8, limits (min, max, or per cable)] (N).
+TENSION = "tension"
 CABLE_LENGTH = "cable/length"
 SLIDING = "smc/sliding"
-COMPUTE_US = "timing/compute_us"
-JITTER_US = "timing/jitter_us"
+TIMING = "timing"  # [compute µs, period jitter µs]
 STATE = "supervisor/state"
 STATE_CODE = "supervisor/state_code"
 DROPPED = "telemetry/dropped"
@@ -47,6 +47,10 @@ SOURCE_COLORS = {"desired": (150, 150, 150, 255), "estimate": (40, 110, 230, 255
 BOX_COLORS = {"estimate": (40, 110, 230, 255), "desired": (200, 200, 200, 70),
               "truth": (30, 170, 70, 255)}
 ANCHOR_COLOR = (230, 160, 20, 255)
+# Per-cable series colours (qualitative; in the 3D scene a cable's colour is its tension).
+CABLE_PALETTE = ((31, 119, 180, 255), (255, 127, 14, 255), (44, 160, 44, 255),
+                 (214, 39, 40, 255), (148, 103, 189, 255), (140, 86, 75, 255),
+                 (227, 119, 194, 255), (127, 127, 127, 255))
 
 # Coolwarm end points and midpoint: blue at the lower limit, grey midway, red at the upper.
 _COLORMAP_STOPS = np.array([[59, 76, 192], [221, 221, 221], [180, 4, 38]], dtype=float)

@@ -124,10 +124,9 @@ def test_recording_holds_the_scene_and_every_series(tmp_path, robot, model) -> N
     assert tel.scene_every == 5 and tel.scene_rows_sent == scene_rows
     for entity in ("world/estimate", "world/desired", "world/truth", "world/cables"):
         assert rows[f"/{entity}"] == scene_rows, entity
-    series = [sc.pose_series(a, s) for a in sc.AXES for s in sc.POSE_SOURCES]
-    series += [*sc.ERROR_POSITION.values(), *sc.ERROR_ANGLE.values(), sc.TENSION_COMMANDED,
-               sc.TENSION_MEASURED, sc.TENSION_LIMITS, sc.CABLE_LENGTH, sc.SLIDING,
-               sc.COMPUTE_US, sc.JITTER_US, sc.STATE_CODE]
+    series = [sc.pose_series(a) for a in sc.AXES]
+    series += [sc.ERROR_POSITION, sc.ERROR_ANGLE, sc.TENSION, sc.CABLE_LENGTH, sc.SLIDING,
+               sc.TIMING, sc.STATE_CODE]
     for entity in series:
         assert rows[f"/{entity}"] == N_CYCLES, entity
     assert rows[f"/{sc.EVENTS}"] == 2
@@ -141,13 +140,21 @@ def test_recording_holds_the_scene_and_every_series(tmp_path, robot, model) -> N
     reader = RrdReader(rrd)
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
 
-    # Values: the estimate's pitch in degrees, the measured tensions, 8 cables per scene row.
-    pitch = np.array(_column(rrd, "/pose/rx/estimate", "Scalars:scalars"))[:, 0]
-    np.testing.assert_allclose(pitch, np.degrees(logged["estimate"][:, 3]), rtol=1e-12)
-    meas = np.array(_column(rrd, f"/{sc.TENSION_MEASURED}", "Scalars:scalars"))
-    np.testing.assert_allclose(meas, logged["tensions"] + 0.5)
-    err = np.array(_column(rrd, "/error/truth/position", "Scalars:scalars"))
-    np.testing.assert_allclose(err, -0.2, atol=1e-9)  # truth − desired = −0.2 mm
+    # Values: pitch [desired, estimate, truth] in degrees, the tensions and their limits,
+    # the errors against the desired pose, 8 cables per scene row.
+    pitch = np.array(_column(rrd, "/pose/rx", "Scalars:scalars"))
+    for k, source in enumerate(sc.POSE_SOURCES):
+        np.testing.assert_allclose(pitch[:, k], np.degrees(logged[source][:, 3]), rtol=1e-12)
+    tension = np.array(_column(rrd, f"/{sc.TENSION}", "Scalars:scalars"))
+    np.testing.assert_allclose(tension[:, :8], logged["tensions"])
+    np.testing.assert_allclose(tension[:, 8:16], logged["tensions"] + 0.5)
+    np.testing.assert_allclose(tension[:, 16:], [[robot.tension_min[0], robot.tension_max[0]]]
+                               * N_CYCLES)
+    err = np.array(_column(rrd, f"/{sc.ERROR_POSITION}", "Scalars:scalars"))
+    np.testing.assert_allclose(err[:, :3], 0.1, atol=1e-9)   # estimate − desired = 0.1 mm
+    np.testing.assert_allclose(err[:, 3:], -0.2, atol=1e-9)  # truth − desired = −0.2 mm
+    timing = np.array(_column(rrd, f"/{sc.TIMING}", "Scalars:scalars"))
+    np.testing.assert_allclose(timing[:, 0], 150.0 + np.arange(N_CYCLES))
     strips = _column(rrd, "/world/cables", "LineStrips3D:strips")
     assert all(len(row) == 8 for row in strips)
     first = np.array(strips[0], dtype=float)  # float32 in the file
@@ -162,9 +169,9 @@ def test_log_cycle_never_blocks_when_the_sender_stalls(tmp_path, robot, model,
     gate = threading.Event()
     original = Telemetry._drain_once
 
-    def stalled(self: Telemetry) -> None:
+    def stalled(self: Telemetry, paced: bool = False) -> None:
         gate.wait()
-        original(self)
+        original(self, paced)
 
     monkeypatch.setattr(Telemetry, "_drain_once", stalled)
     cap, extra = 256, 400
@@ -184,8 +191,28 @@ def test_log_cycle_never_blocks_when_the_sender_stalls(tmp_path, robot, model,
     tel.close()
     assert tel.rows_sent == cap
     rows = _rows_per_entity(rrd)
-    assert rows["/pose/x/desired"] == cap
-    assert len(_column(rrd, "/timing/compute_us", "Scalars:scalars")) == cap
+    assert rows["/pose/x"] == cap
+    assert len(_column(rrd, f"/{sc.TIMING}", "Scalars:scalars")) == cap
+
+
+def test_rows_without_a_true_pose_carry_no_truth_instances(tmp_path, robot, model) -> None:
+    rrd = tmp_path / "mixed.rrd"
+    tel = Telemetry(robot, TelemetrySinks(save=rrd), rate_hz=RATE, scene_hz=50.0)
+    x = np.asarray(robot.home_pose)
+    u, lengths, s = np.full(8, 40.0), model.lengths(x), np.zeros(6)
+    n = 60
+    for i in range(n):
+        tel.log_cycle(i / RATE, x, x, x + 0.001 if i % 3 == 0 else None, u, u, lengths, s,
+                      1.0, 1.0, 0)
+    tel.close()
+    z = _column(rrd, "/pose/z", "Scalars:scalars")
+    assert [len(row) for row in z] == [3 if i % 3 == 0 else 2 for i in range(n)]
+    assert all(row[2] == pytest.approx(x[2] + 0.001) for row in z[::3])
+    err = _column(rrd, f"/{sc.ERROR_ANGLE}", "Scalars:scalars")
+    assert [len(row) for row in err] == [6 if i % 3 == 0 else 3 for i in range(n)]
+    rows = _rows_per_entity(rrd)
+    # Scene every 4th cycle; the true pose only where the cycle also has one (every 12th).
+    assert rows["/world/estimate"] == n // 4 and rows["/world/truth"] == n // 12
 
 
 def test_after_close_samples_are_dropped_not_raised(tmp_path, robot) -> None:

@@ -10,6 +10,7 @@ import importlib
 # target name -> module (imported only when that target runs: benchmarks pull in heavy parts)
 TARGETS: dict[str, str] = {
     "can-codec": "cdrpr.tools.bench_can",
+    "telemetry": "cdrpr.tools.bench_telemetry",
     "trajectory": "cdrpr.tools.bench_trajectory",
     "plant": "cdrpr.tools.bench_plant",
     "fk": "cdrpr.tools.bench_fk",
