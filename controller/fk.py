@@ -129,8 +129,8 @@ class ForwardKinematics:
         lengths = np.asarray(lengths, dtype=float)
         if lengths.shape != (self.n_cables,):
             raise ValueError(f"lengths: expected shape ({self.n_cables},), got {lengths.shape}")
-        lo = float(lengths.min())
-        if not (lo > 0.0 and math.isfinite(float(lengths.max()))):
+        values = lengths.tolist()          # scalar checks: cheaper than numpy reductions here
+        if not math.isfinite(sum(values)) or min(values) <= 0.0:
             return self._failure(0, math.nan, self._bad_input(lengths))
         if guess is None:
             return self._cold(lengths, trace, 0)
@@ -140,13 +140,11 @@ class ForwardKinematics:
         if not math.isfinite(sum(start)):
             return self._cold(lengths, trace, 0)
         out = self._run(lengths, start, 0.0, trace)
-        if out.converged:
+        if out.converged and out.cost <= self._limit_ss:
             pose = self._finish(out.pose)
             if pose is not None:
-                ss = float(out.residuals @ out.residuals)
-                if ss <= self._limit_ss:
-                    return FKResult(np.array(pose), True, out.iterations,
-                                    math.sqrt(ss / self.n_cables), None)
+                return FKResult(np.array(pose), True, out.iterations,
+                                math.sqrt(out.cost / self.n_cables), None)
         return self._cold(lengths, trace, out.iterations)
 
     def lengths(self, pose: np.ndarray) -> np.ndarray:
@@ -193,7 +191,7 @@ class ForwardKinematics:
             if pose is None:
                 reasons.append("mirror branch")
                 continue
-            ss = float(out.residuals @ out.residuals)
+            ss = out.cost
             if ss <= self._limit_ss:
                 return FKResult(np.array(pose), True, iterations,
                                 math.sqrt(ss / self.n_cables), None)

@@ -35,13 +35,13 @@ _DAMPING_FIRST = 1e-4
 
 @dataclass(frozen=True)
 class LMOutcome:
-    """What one LM run found. ``residuals`` are predicted at ``pose`` from the last
-    linearisation (exact to O(|δ|²), the last step being ≤ tol)."""
+    """What one LM run found. ``cost`` = Σ r_i² at ``pose``, predicted from the last
+    linearisation when converged (exact to O(|δ|²), the last step being ≤ tol)."""
 
     pose: list[float]
     converged: bool
     iterations: int
-    residuals: np.ndarray
+    cost: float
     reason: str | None = None
 
 
@@ -242,10 +242,9 @@ class DirectLM:
     def _evaluate(self, pose: list[float], lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lengths and the buffer [G; r] (7×n) at ``pose``: G = −Jᵀ (6×n), r = l − L."""
         self._fill(pose)
-        nl = self._a @ self._phi
-        ell = np.sqrt(nl[6])
-        gr = np.empty((7, self._n))
-        np.divide(nl[:6], ell, out=gr[:6])
+        gr = self._a @ self._phi
+        ell = np.sqrt(gr[6])
+        np.divide(gr[:6], ell, out=gr[:6])
         np.subtract(ell, lengths, out=gr[6])
         return ell, gr
 
@@ -264,10 +263,8 @@ class DirectLM:
         stale = cache is not None and mu == 0.0 and cache[0] == x
         if stale:
             _, ell, gr, factor = cache
-            np.subtract(ell, lengths, out=gr[6])
-            r = gr[6]
-            cost = float(r @ r)
-            g = (gr[:6] @ r).tolist()
+            r = np.subtract(ell, lengths, out=gr[6])
+            *g, cost = (gr @ r).tolist()
         else:
             ell, gr = self._evaluate(x, lengths)
             q = (gr @ gr.T).tolist()
@@ -278,7 +275,7 @@ class DirectLM:
                 if factor is None:       # singular normal matrix: damp it
                     mu = _DAMPING_FIRST if mu == 0.0 else mu * _DAMPING_GROWTH
                     if mu > _DAMPING_MAX:
-                        return LMOutcome(x, False, iterations, gr[6].copy(), "singular Jacobian")
+                        return LMOutcome(x, False, iterations, cost, "singular Jacobian")
                     continue
                 g = [q[0][6], q[1][6], q[2][6], q[3][6], q[4][6], q[5][6]]
             step = _solve6(factor, g)
@@ -291,15 +288,18 @@ class DirectLM:
                 trace.append({"stage": stage, "iteration": iterations, "pose": list(x),
                               "rms_m": sqrt(cost / n), "step": size, "damping": mu})
             if size <= tol or size * size <= tol * previous:
-                ell_new = ell - np.array(step) @ gr[:6]
-                r_new = ell_new - lengths
+                # |r − Gᵀδ|² with (H + μD)δ = g: cost − δ·g − μ δᵀDδ
+                cost_new = cost - (step[0] * g[0] + step[1] * g[1] + step[2] * g[2]
+                                   + step[3] * g[3] + step[4] * g[4] + step[5] * g[5])
+                if mu != 0.0:
+                    cost_new -= mu * sum(q[k][k] * step[k] * step[k] for k in range(6))
+                cost_new = max(cost_new, 0.0)
                 if mu == 0.0 and not stale:
-                    self._cache = (new, ell_new, gr, factor)
+                    self._cache = (new, ell - np.array(step) @ gr[:6], gr, factor)
                 if trace is not None:
                     trace.append({"stage": stage, "iteration": iterations + 1, "pose": new,
-                                  "rms_m": sqrt(float(r_new @ r_new) / n), "step": 0.0,
-                                  "damping": mu})
-                return LMOutcome(new, True, iterations, r_new)
+                                  "rms_m": sqrt(cost_new / n), "step": 0.0, "damping": mu})
+                return LMOutcome(new, True, iterations, cost_new)
             ell_new, gr_new = self._evaluate(new, lengths)
             q_new = (gr_new @ gr_new.T).tolist()
             cost_new = q_new[6][6]
@@ -319,6 +319,6 @@ class DirectLM:
                 mu = _DAMPING_FIRST if mu == 0.0 else mu * _DAMPING_GROWTH
                 factor = None
                 if mu > _DAMPING_MAX:
-                    return LMOutcome(x, False, iterations, gr[6].copy(), "no descent direction")
-        return LMOutcome(x, False, iterations, gr[6].copy(),
+                    return LMOutcome(x, False, iterations, cost, "no descent direction")
+        return LMOutcome(x, False, iterations, cost,
                          f"no convergence in {self.max_iterations} iterations")

@@ -232,7 +232,7 @@ class Tetrahedron:
         reason = out.reason
         if not ok and not out.converged:
             reason = f"tetrahedron LM: no convergence in {its} iterations; refine: {reason}"
-        return LMOutcome(out.pose, out.converged, its + out.iterations, out.residuals, reason)
+        return LMOutcome(out.pose, out.converged, its + out.iterations, out.cost, reason)
 
 
 def _reference_point(ba: np.ndarray, bb: np.ndarray, anchors: np.ndarray) -> np.ndarray:
