@@ -188,3 +188,31 @@ safety:
   max_speed_m_s: 1.0            # estimated speed limit (m/s)
   max_angular_rate_rad_s: 3.0   # estimated Euler-rate limit (rad/s)
   tension_rate_limit_n_per_cycle: 10.0  # largest change of a commanded tension per cycle (N)
+
+control:
+  # Sliding-mode gains (controller/smc.py, eqs. 26-35). A preset by name: "default" (tuned,
+  # docs/control.md), the paper's section-5 experiments "paper-heave-step", "paper-sway",
+  # "paper-surge", "paper-heave", "paper-pitch", "paper-roll", "paper-yaw" (K = 2, delta = 5,
+  # Ce and Q as printed), or "paper" = the paper's preset of the trajectory being run.
+  preset: default
+  # Overrides of the preset above, per axis [x, y, z, rx, ry, rz] or one value for all:
+  #   c_e (Ce, 1/s): sliding surface S = de/dt + Ce e
+  #   k (K, m/s^2 | rad/s^2), q (Q, 1/s): reaching law dS/dt = -K sat(S/delta) - Q S
+  #   delta (m/s | rad/s): boundary layer of sat (eq. 35)
+  #   d_lower, d_upper (N | N m): disturbance bounds D_L <= D <= D_U (eqs. 32-34)
+  #   estimator_gain (1/s): rate of the integral disturbance estimate (~1/time constant)
+  gains: {}
+  # Own presets: name: {base: <built-in preset>, <any gain above>: ...}
+  presets: {}
+  # Online disturbance estimate (rejects an unknown payload); false reproduces the paper.
+  disturbance_estimate: true
+  distribution:
+    # auto: the unconstrained optimum when it is inside the bounds, else the fallback QP;
+    # also osqp, daqp-direct, closed-form (Pott), qpsolvers-osqp, daqp, quadprog (benchmarks).
+    method: auto
+    fallback: daqp-direct        # osqp | daqp-direct (see `cdrpr bench tension`)
+    reference: mid               # mid: (u_min + u_max)/2 | previous: last cycle's tensions
+    rate_limit_n: null           # max change of a tension per cycle (N); null: none here
+                                 # (the loop applies safety.tension_rate_limit_n_per_cycle)
+    wrench_weight: 1.0e+4        # rho in rho |A^T u - w|^2 + |u - u_ref|^2
+    eps: 1.0e-7                  # OSQP eps_abs = eps_rel

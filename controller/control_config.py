@@ -26,8 +26,11 @@ import numpy as np
 from cdrpr.controller import schema as s
 from cdrpr.controller.schema import ConfigError
 
+SECTION = "control"
 GAIN_FIELDS = ("c_e", "k", "q", "delta", "d_lower", "d_upper", "estimator_gain")
-DISTRIBUTION_METHODS = ("osqp", "qpsolvers-osqp", "daqp", "quadprog", "closed-form")
+DISTRIBUTION_METHODS = ("auto", "osqp", "daqp-direct", "qpsolvers-osqp", "daqp", "quadprog",
+                        "closed-form")
+FALLBACKS = ("osqp", "daqp-direct")
 REFERENCES = ("mid", "previous")
 
 _D_BOUND = np.array([30.0, 30.0, 60.0, 6.0, 6.0, 6.0])
@@ -131,11 +134,18 @@ PAPER_PRESET_FOR_TRAJECTORY = {
 class DistributionSettings:
     """How the wrench becomes tensions (controller/tension.py)."""
 
-    method: str = "osqp"
+    method: str = "auto"
     reference: str = "mid"               # "mid": (u_min + u_max)/2, "previous": last cycle's u
     rate_limit_n: float | None = None    # max |Δu| per cycle (N), None: unlimited
     wrench_weight: float = 1.0e4         # ρ in ρ‖Aᵀu − w‖² + ‖u − u_ref‖²
     eps: float = 1.0e-7                  # OSQP eps_abs = eps_rel
+    fallback: str = "daqp-direct"        # method "auto": the QP when a bound is active
+
+    def distributor_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of `TensionDistributor` (besides the robot)."""
+        return {"method": self.method, "reference": self.reference,
+                "rate_limit_n": self.rate_limit_n, "wrench_weight": self.wrench_weight,
+                "eps": self.eps, "fallback": self.fallback}
 
 
 @dataclass(frozen=True)
@@ -171,7 +181,8 @@ def resolve_preset_name(name: str, trajectory: str | None = None) -> str:
 
 _CONTROL_KEYS = frozenset({"preset", "gains", "presets", "disturbance_estimate", "distribution"})
 _PRESET_KEYS = frozenset({"base", *GAIN_FIELDS})
-_DIST_KEYS = frozenset({"method", "reference", "rate_limit_n", "wrench_weight", "eps"})
+_DIST_KEYS = frozenset({"method", "reference", "rate_limit_n", "wrench_weight", "eps",
+                        "fallback"})
 
 
 def _gain_overrides(m: Mapping[str, Any], path: str, base: SmcGains) -> SmcGains:
@@ -187,7 +198,8 @@ def _gain_overrides(m: Mapping[str, Any], path: str, base: SmcGains) -> SmcGains
 
 
 def parse_control_config(doc: Mapping[str, Any]) -> ControlConfig:
-    """Parse ``control:`` (optional: absent means the default preset, estimate on, OSQP)."""
+    """Parse ``control:`` (optional: absent means the default preset, the estimate on and the
+    default distribution)."""
     sec = s.section(doc, "control", default={})
     s.reject_unknown(sec, _CONTROL_KEYS, "control")
     presets: dict[str, SmcGains] = dict(PRESETS)
@@ -213,8 +225,10 @@ def parse_control_config(doc: Mapping[str, Any]) -> ControlConfig:
 
     d = s.section(sec, "distribution", "control", default={})
     s.reject_unknown(d, _DIST_KEYS, "control.distribution")
-    method = s.string(d, "method", "control.distribution", default="osqp",
+    method = s.string(d, "method", "control.distribution", default="auto",
                       choices=DISTRIBUTION_METHODS)
+    fallback = s.string(d, "fallback", "control.distribution", default="daqp-direct",
+                        choices=FALLBACKS)
     reference = s.string(d, "reference", "control.distribution", default="mid",
                          choices=REFERENCES)
     rate = None
@@ -226,6 +240,6 @@ def parse_control_config(doc: Mapping[str, Any]) -> ControlConfig:
                    min_exclusive=True, max=1e-2)
     return ControlConfig(
         preset=resolved, gains=gains, disturbance_estimate=estimate,
-        distribution=DistributionSettings(method, reference, rate, weight, eps),
+        distribution=DistributionSettings(method, reference, rate, weight, eps, fallback),
         presets=presets,
     )

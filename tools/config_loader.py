@@ -9,6 +9,8 @@ from typing import Any
 from cdrpr.config import DEFAULT_CONFIG, config_path
 from cdrpr.controller import schema
 from cdrpr.controller.config import ROBOT_SECTIONS, RobotConfig, parse_robot_config
+from cdrpr.controller.control_config import SECTION as CONTROL_SECTION
+from cdrpr.controller.control_config import ControlConfig, parse_control_config
 from cdrpr.controller.loop_config import (
     LoopConfig,
     SafetyConfig,
@@ -25,7 +27,8 @@ from cdrpr.sim.run_config import (
     without_run_keys,
 )
 
-KNOWN_SECTIONS = frozenset(ROBOT_SECTIONS | {EMULATOR_SECTION, CAN_SECTION, "loop", "safety"})
+KNOWN_SECTIONS = frozenset(ROBOT_SECTIONS | {EMULATOR_SECTION, CAN_SECTION, "loop", "safety",
+                                             CONTROL_SECTION})
 
 
 @dataclass(frozen=True)
@@ -40,6 +43,7 @@ class Config:
     loop: LoopConfig = field(default_factory=lambda: parse_loop_config({}))
     safety: SafetyConfig = field(default_factory=lambda: parse_safety_config({}))
     emulator_run: EmulatorRunConfig = field(default_factory=EmulatorRunConfig)  # faults, ...
+    control: ControlConfig = field(default_factory=lambda: parse_control_config({}))
 
 
 def default_config_path() -> Path:
@@ -55,4 +59,5 @@ def load_config(path: str | Path | None = None) -> Config:
                   emulator=parse_emulator_config(without_run_keys(doc)),
                   can=parse_can_config(doc, p.parent), raw=doc,
                   emulator_run=parse_emulator_run_config(doc),
-                  loop=parse_loop_config(doc), safety=parse_safety_config(doc))
+                  loop=parse_loop_config(doc), safety=parse_safety_config(doc),
+                  control=parse_control_config(doc))

@@ -1,0 +1,439 @@
+"""Tension distribution: cable tensions u with Aᵀ(X̂)·u = w and u_min ≤ u ≤ u_max, closest to a
+reference tension; and tensions → drive torques.
+
+The problem solved every cycle (one QP, always feasible, fixed structure):
+
+    min_{u, s}  ‖u − u_ref‖² + ρ‖s‖²   s.t.  Aᵀu − s = w,   lo ≤ u ≤ hi
+
+s is the wrench error. A feasible wrench gets s ≈ 0 (the penalty leaves |s| ~ 1/ρ, which the
+exact correction below removes); an infeasible one gets the bounded tensions that minimise
+‖Aᵀu − w‖ (ρ ≫ 1 makes the ‖u − u_ref‖² term a tie-breaker), flagged ``feasible=False`` with
+the error. lo/hi are [u_min, u_max], narrowed by the optional per-cycle rate limit around the
+last command; a cable marked inactive (`set_active`) gets lo = hi = 0.
+
+After the solver: if the wrench error is within the penalty's reach, the free cables (strictly
+inside their bounds) absorb it by the minimum-norm step δ = B⁺ᵀ... (B = Aᵀ on the free cables:
+δ = Bᵀ(BBᵀ)⁻¹ r), which makes the equality exact to rounding; then u is clipped to [lo, hi]
+as the last line (a QP solver's bounds hold only to its tolerance), so no command ever leaves
+the box.
+
+Methods (benchmarked by ``cdrpr bench tension``, see docs/control.md):
+
+* ``osqp`` — OSQP called directly: set up once, per cycle only the dense Aᵀ block of the
+  constraint matrix (every entry stored, even zeros, so the sparsity pattern never changes),
+  the bounds and q are updated; warm-started, polished.
+* ``qpsolvers-osqp``, ``daqp``, ``quadprog`` — the same QP through qpsolvers' ``solve_qp``
+  (a fresh problem each call).
+* ``closed-form`` — Pott's improved closed form: u = u_ref + B⁺(w − B·u_ref) on the free
+  cables; the worst violator is fixed at its bound and removed, repeated while at least six
+  cables remain. Fast, not optimal, and its failure is no proof of infeasibility (flagged).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from dataclasses import dataclass
+
+import daqp
+import numpy as np
+import osqp
+import qpsolvers
+import scipy.optimize
+import scipy.sparse as sp
+from cdrpr.controller.config import RobotConfig
+from scipy.linalg.lapack import dposv as _dposv
+
+METHODS = ("auto", "osqp", "daqp-direct", "qpsolvers-osqp", "daqp", "quadprog", "closed-form")
+FALLBACKS = ("osqp", "daqp-direct")
+REFERENCES = ("mid", "previous")
+N_DOF = 6
+
+
+@dataclass
+class Distribution:
+    """One cycle's result."""
+
+    tensions: np.ndarray   # (n,) N, within [lo, hi] always
+    feasible: bool
+    wrench_error: float    # ‖Aᵀu − w‖ (N and N·m together)
+    iterations: int        # solver iterations (closed form: cables fixed)
+    status: str
+
+
+class TensionDistributor:
+    """Per-cycle tension distribution for one robot (see the module docstring)."""
+
+    def __init__(self, robot: RobotConfig, method: str = "auto", reference: str = "mid",
+                 rate_limit_n: float | None = None, *, wrench_weight: float = 1.0e4,
+                 eps: float = 1.0e-7, feasibility_tol: float = 1.0e-6,
+                 max_iter: int = 4000, fallback: str = "daqp-direct") -> None:
+        if method not in METHODS:
+            raise ValueError(f"method: must be one of {', '.join(METHODS)}, got {method!r}")
+        if fallback not in FALLBACKS:
+            raise ValueError(f"fallback: must be one of {', '.join(FALLBACKS)}, "
+                             f"got {fallback!r}")
+        if reference not in REFERENCES:
+            raise ValueError(f"reference: must be one of {', '.join(REFERENCES)}, "
+                             f"got {reference!r}")
+        if rate_limit_n is not None and not (math.isfinite(rate_limit_n) and rate_limit_n > 0):
+            raise ValueError(f"rate_limit_n: must be a positive number of newtons or None, "
+                             f"got {rate_limit_n!r}")
+        for name, value in (("wrench_weight", wrench_weight), ("eps", eps),
+                            ("feasibility_tol", feasibility_tol)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
+        self.robot = robot
+        self.method = method
+        self.fallback = fallback
+        self.reference = reference
+        self.rate_limit_n = rate_limit_n
+        self.rho = float(wrench_weight)
+        self.eps = float(eps)
+        self.feasibility_tol = float(feasibility_tol)
+        self.n = robot.base_anchors.shape[0]
+        self.u_min = np.array(robot.tension_min, dtype=float)
+        self.u_max = np.array(robot.tension_max, dtype=float)
+        self.active = np.ones(self.n, dtype=bool)
+        self.previous: np.ndarray | None = None
+        # A correction larger than this is not the penalty's residue but a real wrench error.
+        self._correct_tol = 1.0e4 / self.rho + 1.0e-3
+        self._lo = self.u_min.copy()
+        self._hi = self.u_max.copy()
+        self._mid = 0.5 * (self.u_min + self.u_max)
+        self._static_bounds()
+        n = self.n
+        self._p_diag = np.concatenate([np.full(n, 2.0), np.full(N_DOF, 2.0 * self.rho)])
+        self._q = np.zeros(n + N_DOF)
+        self._osqp: osqp.OSQP | None = None
+        self._daqp_a = np.zeros((0, self.n))
+        self._daqp_sense = np.zeros(self.n, dtype=ctypes.c_int)
+        self._eye2 = 2.0 * np.eye(self.n)
+        self._diag = np.diag_indices(self.n)
+        if method == "osqp" or (method == "auto" and fallback == "osqp"):
+            self._setup_osqp(max_iter)
+        elif method.startswith("qpsolvers") or method in ("daqp", "quadprog"):
+            self._qp_solver = "osqp" if method == "qpsolvers-osqp" else method
+            self._p_dense = np.diag(self._p_diag)
+            self._a_eq = np.zeros((N_DOF, n + N_DOF))
+            self._a_eq[:, n:] = -np.eye(N_DOF)
+            inf = 1.0e9 if method == "quadprog" else np.inf
+            self._qp_lb = np.concatenate([self.u_min, np.full(N_DOF, -inf)])
+            self._qp_ub = np.concatenate([self.u_max, np.full(N_DOF, inf)])
+            self._qp_kwargs: dict = (
+                {"eps_abs": self.eps, "eps_rel": self.eps, "polishing": True,
+                 "max_iter": max_iter} if method == "qpsolvers-osqp" else {})
+
+    # -- set-up -----------------------------------------------------------------------------
+
+    def _setup_osqp(self, max_iter: int) -> None:
+        n, m = self.n, N_DOF
+        # Constraint matrix [[Aᵀ, −I], [I, 0]]: column j < n holds Aᵀ[:, j] (rows 0..5, all
+        # stored) and the identity's 1 (row 6 + j); column n + k holds −1 at row k.
+        rows, cols = [], []
+        for j in range(n):
+            rows += [*range(m), m + j]
+            cols += [j] * (m + 1)
+        for k in range(m):
+            rows.append(k)
+            cols.append(n + k)
+        data = np.ones(len(rows))
+        a = sp.csc_matrix((data, (rows, cols)), shape=(m + n, n + m))
+        a.sort_indices()
+        assert a.nnz == (m + 1) * n + m
+        self._ax = np.array(a.data)
+        self._ax[(m + 1) * n:] = -1.0
+        self._ax_block = self._ax[:(m + 1) * n].reshape(n, m + 1)   # view: [Aᵀ[:, j], 1]
+        self._l = np.concatenate([np.zeros(m), self._lo])
+        self._u = np.concatenate([np.zeros(m), self._hi])
+        a.data[:] = self._ax
+        p = sp.diags(self._p_diag, format="csc")
+        self._q[:n] = -2.0 * self._mid
+        solver = osqp.OSQP()
+        # check_termination=5: along a trajectory the warm-started solve converges in ~30
+        # iterations; checking every 25 (the default) would run 50.
+        solver.setup(p, self._q, a, self._l, self._u, eps_abs=self.eps, eps_rel=self.eps,
+                     polishing=True, warm_starting=True, verbose=False, max_iter=max_iter,
+                     check_termination=5)
+        self._osqp = solver
+
+    def set_active(self, active: np.ndarray) -> None:
+        """Mark cables usable (True) or broken (False): a broken cable's tension is fixed at 0
+        and it carries nothing. At least six cables must stay active."""
+        a = np.asarray(active)
+        if a.shape != (self.n,) or a.dtype != bool:
+            raise ValueError(f"active: must be a bool array of {self.n} entries, "
+                             f"got {a.dtype} shape {a.shape}")
+        if int(a.sum()) < N_DOF:
+            raise ValueError(f"active: at least {N_DOF} cables must stay active for a 6-DOF "
+                             f"wrench, got {int(a.sum())}")
+        self.active = a.copy()
+        self._static_bounds()
+        if self.previous is not None:
+            self.previous = np.where(self.active, self.previous, 0.0)
+
+    def set_warm_start(self, enabled: bool) -> None:
+        """OSQP warm start on (default) or off (for benchmarks)."""
+        if self._osqp is not None:
+            self._osqp.update_settings(warm_starting=bool(enabled))
+
+    def reset(self, tensions: np.ndarray | None = None) -> None:
+        """Forget the last command (rate limit and 'previous' reference restart from it)."""
+        self.previous = None if tensions is None else np.array(tensions, dtype=float)
+
+    # -- per cycle --------------------------------------------------------------------------
+
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """This cycle's lo, hi and u_ref (static unless rate-limited or 'previous')."""
+        prev = self.previous
+        if prev is None or (self.rate_limit_n is None and self.reference == "mid"):
+            return self._lo_static, self._hi_static, self._ref_static
+        lo, hi = self._lo, self._hi
+        if self.rate_limit_n is not None:
+            np.maximum(self._lo_static, prev - self.rate_limit_n, out=lo)
+            np.minimum(self._hi_static, prev + self.rate_limit_n, out=hi)
+            np.minimum(lo, hi, out=lo)   # a previous command outside the box: hi wins
+        else:
+            lo[:] = self._lo_static
+            hi[:] = self._hi_static
+        if self.reference == "previous":
+            return lo, hi, np.minimum(np.maximum(prev, lo), hi)
+        return lo, hi, np.minimum(np.maximum(self._ref_static, lo), hi)
+
+    def _static_bounds(self) -> None:
+        inactive = ~self.active
+        self._lo_static = np.where(inactive, 0.0, self.u_min)
+        self._hi_static = np.where(inactive, 0.0, self.u_max)
+        self._ref_static = np.where(inactive, 0.0, self._mid)
+        self._mask = None if self.active.all() else self.active.astype(float)
+
+    def solve(self, structure_matrix: np.ndarray, wrench: np.ndarray) -> Distribution:
+        """Tensions for ``wrench`` (6,) at the pose whose structure matrix Aᵀ is (6, n)."""
+        at = structure_matrix
+        if at.shape != (N_DOF, self.n):
+            raise ValueError(f"structure_matrix: must be ({N_DOF}, {self.n}), got {at.shape}")
+        if wrench.shape != (N_DOF,):
+            raise ValueError(f"wrench: must have {N_DOF} entries, got shape {wrench.shape}")
+        if not math.isfinite(float(at.sum()) + float(wrench.sum())):
+            raise ValueError("structure_matrix/wrench: every entry must be finite")
+        lo, hi, ref = self._bounds()
+        method = self.method
+        u = None
+        if method in ("auto", "closed-form"):
+            u = self._unconstrained(at, wrench, lo, hi, ref)
+            iters, status = 0, "solved (unconstrained optimum inside the bounds)"
+        if u is None:
+            solver = self.fallback if method == "auto" else method
+            if solver == "osqp":
+                u, iters, status = self._solve_osqp(at, wrench, lo, hi, ref)
+            elif solver == "daqp-direct":
+                u, iters, status = self._solve_daqp(at, wrench, lo, hi, ref)
+            elif method == "closed-form":
+                u, iters, status = self._solve_closed_form(at, wrench, lo, hi, ref)
+            else:
+                u, iters, status = self._solve_qpsolvers(at, wrench, lo, hi, ref)
+        scale = max(1.0, math.sqrt(float(wrench.dot(wrench))))
+        np.minimum(np.maximum(u, lo, out=u), hi, out=u)   # never outside the box
+        r = wrench - at.dot(u)
+        err = math.sqrt(float(r.dot(r)))
+        if 1e-10 * scale < err <= self._correct_tol:
+            fixed = self._correct(at, wrench, u, ref, lo, hi)
+            if fixed is not None:
+                r2 = wrench - at.dot(fixed)
+                err2 = math.sqrt(float(r2.dot(r2)))
+                if err2 < err:
+                    u, err = fixed, err2
+        feasible = err <= self.feasibility_tol * scale
+        if not feasible:
+            best = self._least_squares(at, wrench, lo, hi, ref)
+            if best is not None:
+                r2 = wrench - at.dot(best)
+                err2 = math.sqrt(float(r2.dot(r2)))
+                if err2 < err:
+                    u, err = best, err2
+                    status += "; minimum-error stage"
+                    feasible = err <= self.feasibility_tol * scale
+        self.previous = u.copy()
+        return Distribution(u, feasible, err, iters, status)
+
+    def _unconstrained(self, at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                       ref: np.ndarray) -> np.ndarray | None:
+        """u = u_ref + B⁺(w − B·u_ref), B = Aᵀ on the active cables: the minimiser of
+        ‖u − u_ref‖ with Bu = w; when it lies within [lo, hi] it is the QP's exact optimum.
+        None when it does not."""
+        b = at if self._mask is None else at * self._mask
+        y = _spd_solve(b.dot(b.T), w - b.dot(ref))
+        if y is None:
+            return None
+        u = ref + b.T.dot(y)
+        if float((u - lo).min()) < 0.0 or float((hi - u).min()) < 0.0:
+            return None
+        return u
+
+    def _correct(self, at: np.ndarray, w: np.ndarray, u: np.ndarray, ref: np.ndarray,
+                 lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
+        """Remove the penalty's residue on the QP's active set.
+
+        The cables the solver put on a bound stay there; the free ones (strictly inside) get
+        u_f = ref_f + δ, δ = argmin ‖B·δ − r‖² + ε‖δ‖² with r = w − Aᵀ·(u, free ones at ref_f)
+        and B = Aᵀ on the free cables, i.e. δ = (BᵀB + εE)⁻¹Bᵀr (ε = 1e-9·‖B‖²): with six or
+        more free cables the exact optimum of ‖u − u_ref‖ for that active set (equality to
+        rounding), with fewer the least-squares wrench error, which ρ ≫ 1 only approaches
+        (its ‖u − u_ref‖² term still pulls). If the step leaves the box the active set was
+        not exact and None is returned (the solver's answer stands)."""
+        margin = 1e-9
+        free = ((u > lo + margin) & (u < hi - margin)).astype(float)
+        if not free.any():
+            return None
+        b = at * free                      # the fixed cables' columns zeroed
+        base = free * ref + (1.0 - free) * u
+        r = w - at.dot(base)
+        btb = b.T.dot(b)
+        btb[self._diag] += 1e-9 * float(btb.trace()) + 1e-12
+        delta = _spd_solve(btb, b.T.dot(r))
+        if delta is None:
+            return None
+        out = base + delta * free
+        if float((out - lo).min()) < -margin or float((hi - out).min()) < -margin:
+            # The active set was not exact: the minimum-norm step from u itself instead.
+            delta = _spd_solve(btb, b.T.dot(w - at.dot(u)))
+            if delta is None:
+                return None
+            out = u + delta * free
+        return np.minimum(np.maximum(out, lo, out=out), hi, out=out)
+
+    def _least_squares(self, at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                       ref: np.ndarray) -> np.ndarray | None:
+        """The minimum-error stage for a wrench the first stage could not meet:
+        min ‖Aᵀu − w‖² + ε‖u − u_ref‖² on the box, ε = 1e-8 (a tie-breaker only), by daqp's
+        active set (exact; the penalty QP's ρ = 1e4 would still trade error for ‖u − u_ref‖)."""
+        h = at.T.dot(at)
+        h[self._diag] += 1e-8
+        h *= 2.0
+        f = -2.0 * (at.T.dot(w) + 1e-8 * ref)
+        x, _, flag, _ = daqp.solve(h, f, self._daqp_a, hi.copy(), lo.copy(), self._daqp_sense)
+        if flag < 0:
+            return None
+        x = np.array(x)
+        return np.minimum(np.maximum(x, lo, out=x), hi, out=x)
+
+    def _solve_osqp(self, at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                    ref: np.ndarray) -> tuple[np.ndarray, int, str]:
+        solver = self._osqp
+        assert solver is not None
+        n = self.n
+        self._ax_block[:, :N_DOF] = at.T
+        self._l[:N_DOF] = w
+        self._u[:N_DOF] = w
+        self._l[N_DOF:] = lo
+        self._u[N_DOF:] = hi
+        self._q[:n] = -2.0 * ref
+        # The extension's own calls: the Python wrapper's update()/solve() add ~100 µs per
+        # cycle (bound clamping, a results namespace) for nothing we need. osqp 1.x API.
+        core = solver._solver
+        core.update_data_vec(q=self._q, l=self._l, u=self._u)
+        core.update_data_mat(P_x=None, P_i=None, A_x=self._ax, A_i=None)
+        core.solve()
+        info = core.info
+        x = np.array(core.solution.x[:n])
+        if not math.isfinite(float(x.sum())):
+            return np.clip(ref, lo, hi), int(info.iter), str(info.status)
+        return x, int(info.iter), str(info.status)
+
+    def _solve_daqp(self, at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                    ref: np.ndarray) -> tuple[np.ndarray, int, str]:
+        """daqp's own call (dual active set, exact): the slack eliminated, the same QP reads
+        min ρ‖Aᵀu − w‖² + ‖u − u_ref‖², H = 2(ρ·A·Aᵀ + E), f = −2(ρ·A·w + u_ref), box only."""
+        h = self._eye2 + (2.0 * self.rho) * at.T.dot(at)
+        f = -2.0 * (self.rho * at.T.dot(w) + ref)
+        x, _, flag, info = daqp.solve(h, f, self._daqp_a, hi.copy(), lo.copy(),
+                                      self._daqp_sense)
+        x = np.array(x)
+        iters = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
+        if flag < 0 or not math.isfinite(float(x.sum())):
+            return np.minimum(np.maximum(ref, lo), hi), iters, f"daqp exit flag {flag}"
+        return x, iters, "solved"
+
+    def _solve_qpsolvers(self, at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                         ref: np.ndarray) -> tuple[np.ndarray, int, str]:
+        n = self.n
+        self._a_eq[:, :n] = at
+        self._q[:n] = -2.0 * ref
+        self._qp_lb[:n] = lo
+        self._qp_ub[:n] = hi
+        p = sp.csc_matrix(self._p_dense) if self._qp_solver == "osqp" else self._p_dense
+        a = sp.csc_matrix(self._a_eq) if self._qp_solver == "osqp" else self._a_eq
+        x = qpsolvers.solve_qp(p, self._q, A=a, b=w, lb=self._qp_lb, ub=self._qp_ub,
+                               solver=self._qp_solver, **self._qp_kwargs)
+        if x is None or not np.all(np.isfinite(x[:n])):
+            return np.clip(ref, lo, hi), 0, "failed"
+        return np.array(x[:n]), 0, "solved"
+
+    def _solve_closed_form(self, at: np.ndarray, w: np.ndarray, lo: np.ndarray,
+                           hi: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, int, str]:
+        u = ref.copy()
+        free = self.active.copy()
+        fixed_wrench = np.zeros(N_DOF)
+        u[~free] = 0.0
+        for fixed in range(self.n - N_DOF + 1):
+            b = at[:, free]
+            rhs = w - fixed_wrench - b.dot(ref[free])
+            y = _spd_solve(b.dot(b.T), rhs)
+            if y is None:
+                break
+            uf = ref[free] + b.T.dot(y)
+            u[free] = uf
+            below = lo[free] - uf
+            above = uf - hi[free]
+            viol = np.maximum(below, above)
+            worst = int(np.argmax(viol))
+            if viol[worst] <= 0.0:
+                return u, fixed, "solved"
+            if int(free.sum()) <= N_DOF:
+                break
+            idx = np.flatnonzero(free)[worst]
+            u[idx] = lo[idx] if below[worst] > 0.0 else hi[idx]
+            fixed_wrench += at[:, idx] * u[idx]
+            free[idx] = False
+        return u, self.n - N_DOF, "no feasible closed-form solution"
+
+
+def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """x with a·x = b for a symmetric positive definite a (LAPACK dposv: np.linalg.solve
+    costs ~5× more for 6×6); None when a is not positive definite."""
+    _, x, info = _dposv(a, b)
+    return x if info == 0 else None
+
+
+def is_wrench_feasible(structure_matrix: np.ndarray, wrench: np.ndarray, u_min: np.ndarray,
+                       u_max: np.ndarray) -> bool:
+    """Whether some u_min ≤ u ≤ u_max has Aᵀu = w (an LP solved by HiGHS to its default
+    tolerance ~1e-7; for offline checks such as a trajectory's feasibility, not per cycle)."""
+    at = np.asarray(structure_matrix, dtype=float)
+    n = at.shape[1]
+    lo = np.broadcast_to(np.asarray(u_min, dtype=float), (n,))
+    hi = np.broadcast_to(np.asarray(u_max, dtype=float), (n,))
+    res = scipy.optimize.linprog(np.zeros(n), A_eq=at, b_eq=np.asarray(wrench, dtype=float),
+                                 bounds=list(zip(lo, hi, strict=True)), method="highs")
+    return bool(res.status == 0)
+
+
+def tensions_to_torques(tensions: np.ndarray, drum_radius: float,
+                        friction_ff: np.ndarray | float | None = None,
+                        cable_speed: np.ndarray | None = None) -> np.ndarray:
+    """Drive torques (N·m): τ = u·r, plus an optional friction feed-forward.
+
+    ``friction_ff`` is the winch's friction torque (N·m, per drive or one for all); with
+    ``cable_speed`` (L̇, m/s) it is applied against the motion, sign(L̇)·τ_f (a reeling-in
+    drum, L̇ < 0, needs extra torque in the pulling direction), else added as a constant.
+    """
+    u = np.asarray(tensions, dtype=float)
+    if not (math.isfinite(drum_radius) and drum_radius > 0):
+        raise ValueError(f"drum_radius: must be a positive length in metres, got {drum_radius!r}")
+    tau = u * drum_radius
+    if friction_ff is None:
+        return tau
+    f = np.broadcast_to(np.asarray(friction_ff, dtype=float), u.shape)
+    if cable_speed is None:
+        return tau + f
+    return tau - f * np.sign(np.asarray(cable_speed, dtype=float))
