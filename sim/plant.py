@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from cdrpr.controller.config import N_CABLES, RobotConfig
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.rotation import angles_from_matrix, euler_rate_matrix, rotation_matrix
+from cdrpr.controller.rotation import angles_from_matrix, rotation_matrix
 from cdrpr.controller.schema import ConfigError
 from cdrpr.sim.config import EmulatorConfig
 from cdrpr.sim.disturbance import WaveDisturbance
@@ -141,6 +141,7 @@ class Plant:
         self._anchors = tuple(tuple(float(v) for v in b) for b in robot.base_anchors)
         self._points_p = np.array(robot.cable_points, dtype=float)   # (8, 3) frame P
         self._corner_points_p = np.array(robot.platform_points, dtype=float)  # (4, 3)
+        self._anchors_arr = np.array(robot.base_anchors, dtype=float)        # (8, 3)
         self._r = float(robot.drum_radius)
         self._zero = tuple(float(v) for v in robot.length_at_zero)
         self._zero_arr = np.array(self._zero)
@@ -255,11 +256,27 @@ class Plant:
 
     def _origin_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Position and velocity of O_P (frame B)."""
+        pos, vel, _, _ = self._origin_kinematics()
+        return pos, vel
+
+    def _origin_kinematics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(position of O_P, its velocity, ω, R), all frame B; small-vector math in scalars."""
         y = self._y
         r = matrix_from_quaternion(y[_Q:_Q + 4])
-        rc = r @ self._com
-        w = r @ np.array(y[_WB:_WB + 3])
-        return np.array(y[_PC:_PC + 3]) - rc, np.array(y[_VC:_VC + 3]) - np.cross(w, rc)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
+        cx, cy, cz = self._com.tolist()
+        rcx = r00 * cx + r01 * cy + r02 * cz
+        rcy = r10 * cx + r11 * cy + r12 * cz
+        rcz = r20 * cx + r21 * cy + r22 * cz
+        wbx, wby, wbz = y[_WB:_WB + 3]
+        wx = r00 * wbx + r01 * wby + r02 * wbz
+        wy = r10 * wbx + r11 * wby + r12 * wbz
+        wz = r20 * wbx + r21 * wby + r22 * wbz
+        pos = np.array([y[0] - rcx, y[1] - rcy, y[2] - rcz])
+        # v_O = v_c + ω × (−R c)
+        vel = np.array([y[3] - (wy * rcz - wz * rcy), y[4] - (wz * rcx - wx * rcz),
+                        y[5] - (wx * rcy - wy * rcx)])
+        return pos, vel, np.array([wx, wy, wz]), r
 
     def _init_equilibrium(self, pose: np.ndarray) -> None:
         """Rest at ``pose``: tensions from a distribution of the gravity wrench, cables
@@ -568,16 +585,18 @@ class Plant:
         if not np.all(np.isfinite(cmd)):
             raise ValueError(f"torque_command must be finite, got {cmd.tolist()}")
         lim = self._tau_max
-        for i in range(N_CABLES):
-            on = bool(en[i])
+        cmd_list = cmd.tolist()
+        tau = self._tau
+        tau_cmd = self._tau_cmd
+        for i, on in enumerate(en.tolist()):
             if not on:
-                self._tau_cmd[i] = 0.0
-                if self._tau[i] != 0.0:
-                    self._tau[i] = 0.0
+                tau_cmd[i] = 0.0
+                if tau[i] != 0.0:
+                    tau[i] = 0.0
                     self._k1 = None
             else:
-                self._tau_cmd[i] = min(lim, max(-lim, float(cmd[i])))
-            self._enabled[i] = on
+                tau_cmd[i] = min(lim, max(-lim, cmd_list[i]))
+            self._enabled[i] = bool(on)
 
     def break_cable(self, i: int) -> None:
         """Cable ``i`` (0-based) breaks: its tension is zero for ever."""
@@ -640,19 +659,24 @@ class Plant:
         if self._k1 is None:
             self._refresh()
         y = self._y
-        r = matrix_from_quaternion(y[_Q:_Q + 4])
-        pos, vel = self._origin_state()
+        pos, vel, omega, r = self._origin_kinematics()
         rx, ry, rz = angles_from_matrix(r)
         pose = np.array([pos[0], pos[1], pos[2], rx, ry, rz])
-        omega = r @ np.array(y[_WB:_WB + 3])
-        rates = np.linalg.solve(euler_rate_matrix(rx, ry, rz), omega)
+        # Euler-angle rates: the inverse of ω = T(angles) · rates (controller/rotation.py)
+        wx, wy, wz = omega.tolist()
+        sy, cy = math.sin(ry), math.cos(ry)
+        sz, cz = math.sin(rz), math.cos(rz)
+        drx = (cz * wx + sz * wy) / cy
+        rates = [drx, -sz * wx + cz * wy, wz + sy * drx]
+        # eq. 2 from R itself
+        d = self._anchors_arr - pos - self._points_p @ r.T
         return Truth(
             time=self.time,
             pose=pose,
             twist=np.concatenate([vel, omega]),
             pose_rate=np.concatenate([vel, rates]),
             tensions=np.array(self._tensions),
-            cable_lengths=self.model.lengths(pose),
+            cable_lengths=np.sqrt(np.einsum("ij,ij->i", d, d)),
             paid_out=self.paid_out_lengths(),
             winch_angles=(np.array(y[_LW:_LW + N_CABLES]) - self._zero_arr) / self._r,
             winch_velocities=np.array(y[_LWD:_LWD + N_CABLES]) / self._r,

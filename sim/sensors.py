@@ -52,7 +52,6 @@ class TensionSensors:
         self._std = params.noise_std
         self._full_scale = params.full_scale
         self._rng = rng
-        self._out = np.empty(len(self._state))
 
     def update(self, tensions: list[float]) -> None:
         """One physics step of the filter with the true tensions (N)."""
@@ -67,5 +66,6 @@ class TensionSensors:
         out += self._offset
         if self._std > 0.0:
             out += self._rng.normal(0.0, self._std, size=out.shape)
-        np.clip(out, 0.0, self._full_scale, out=out)
+        np.maximum(out, 0.0, out=out)
+        np.minimum(out, self._full_scale, out=out)
         return out

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from cdrpr.controller.config import RobotConfig, parse_robot_config
 from cdrpr.controller.model import RobotModel
+from cdrpr.controller.rotation import euler_rate_matrix, rotation_matrix
 from cdrpr.controller.schema import ConfigError
 from cdrpr.sim.config import EmulatorConfig, parse_emulator_config, steps_per_cycle
 from cdrpr.sim.disturbance import WaveDisturbance
@@ -96,6 +97,14 @@ def test_tumbling_free_body_conserves_angular_momentum_and_energy(robot, no_floo
     t = p.truth()
     r = matrix_from_quaternion(y[6:10])
     np.testing.assert_allclose(t.pose[:3], y[0:3] - r @ r2.center_of_mass, atol=1e-14)
+    # twist and pose rates: v_O = v_c − ω × R c, ω = T(angles) · angle rates
+    omega = r @ y[10:13]
+    np.testing.assert_allclose(t.twist[3:], omega, atol=1e-14)
+    np.testing.assert_allclose(t.twist[:3], y[3:6] - np.cross(omega, r @ r2.center_of_mass),
+                               atol=1e-14)
+    np.testing.assert_allclose(euler_rate_matrix(*t.pose[3:]) @ t.pose_rate[3:], omega,
+                               atol=1e-12)
+    np.testing.assert_allclose(rotation_matrix(*t.pose[3:]), r, atol=1e-14)
 
 
 def _conservative(emu: EmulatorConfig, rate: float) -> EmulatorConfig:
