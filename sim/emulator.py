@@ -230,7 +230,8 @@ class EmulatorStats:
 
     syncs: int = 0
     physics_steps: int = 0
-    busy_ns: int = 0             # time spent working (not waiting for frames)
+    busy_ns: int = 0             # wall time spent working (not waiting for frames)
+    cpu_ns: int = 0              # CPU time of the emulator's thread since the first SYNC
     physics_ns: int = 0          # of which in the plant's RK4 steps
     started_ns: int = 0          # perf_counter_ns of the first SYNC (wall clock)
     max_lag_ns: int = 0          # wall clock: the largest lateness of a physics deadline
@@ -285,6 +286,7 @@ class Emulator:
         self._thread: threading.Thread | None = None
         self._cycle_event = threading.Condition()
         self._period_acc_ns = 0
+        self._cpu0 = 0
         self._closed = False
 
     # -- construction from a whole config ------------------------------------------------
@@ -392,10 +394,14 @@ class Emulator:
                                else time.monotonic() + wall_timeout)
         self.devices.boot()
         self._flush()
-        if self.lockstep:
-            self._run_lockstep()
-        else:
-            self._run_wall()
+        try:
+            if self.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_wall()
+        finally:
+            if self._started:
+                self.stats.cpu_ns = time.thread_time_ns() - self._cpu0
 
     def _should_stop(self) -> bool:
         if self._stop.is_set():
@@ -504,6 +510,7 @@ class Emulator:
         self._flush()
         self._count_sync(raw)
         self.stats.syncs += 1
+        self.stats.cpu_ns = time.thread_time_ns() - self._cpu0
         if self._keep_truth or self._truth_log is not None:
             truth_row(self._cycle, raw, plant.truth(), dev.states(), self._row)
             if self._keep_truth:
@@ -535,6 +542,7 @@ class Emulator:
                 else:
                     self._started = True
                     self.stats.started_ns = t_busy
+                    self._cpu0 = time.thread_time_ns()
                     self.devices.periodic(0, None)
                 self._answer(sync.cycle)
             self.stats.busy_ns += time.perf_counter_ns() - t_busy
@@ -579,6 +587,7 @@ class Emulator:
                     self._started = True
                     t0 = t_busy
                     self.stats.started_ns = t0
+                    self._cpu0 = time.thread_time_ns()
                     self.devices.periodic(0, None)
                 else:
                     due = (t_busy - t0) // dt_ns

@@ -14,6 +14,7 @@ TARGETS: dict[str, str] = {
     "trajectory": "cdrpr.tools.bench_trajectory",
     "plant": "cdrpr.tools.bench_plant",
     "fk": "cdrpr.tools.bench_fk",
+    "emulator": "cdrpr.tools.bench_emulator",
     "tension": "cdrpr.tools.bench_tension",
 }
 

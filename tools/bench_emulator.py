@@ -1,0 +1,190 @@
+"""Emulator: wall-clock real-time factor and headroom at 2 kHz physics / 200 Hz SYNC, lockstep
+cycles/s, per-period physics cost (median, p99) against the plant alone in the same run.
+
+Three measurements in one process (the shipped prototype unless ``--config``):
+
+- ``plant`` (baseline): `Plant.step` of one control period (physics_rate / rate steps) with
+  the holding torques, no bus.
+- ``lockstep``: the emulator thread on a virtual bus, a `BusClient` in the main thread as
+  fast as the answers come (SYNC, 16 sensor frames, 8 commands): cycles/s.
+- ``wall``: the emulator thread in real time, the client in the main thread sending SYNC
+  on absolute 200 Hz deadlines. Real-time factor = emulator time / wall time since the first
+  SYNC (1.0 when it keeps up); CPU share = the emulator thread's CPU time / wall time;
+  headroom = 1 / CPU share (how many times faster than real time the emulator's own work
+  could go on one core); max lag = the latest a physics deadline was served; SYNC → 16th
+  frame latency as the client sees it.
+
+Both threads share one interpreter (the GIL): latencies and lags include waiting for the
+client's share of the interpreter, a pessimistic bound for the emulator as its own process
+(``cdrpr emulate``). The machine's other load is not controlled: run it on a quiet machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+import uuid
+
+import can
+import numpy as np
+from cdrpr.drivers import cia402
+from cdrpr.sim.bus_client import BusClient
+from cdrpr.sim.emulator import Emulator
+from cdrpr.sim.plant import Plant
+from cdrpr.tools.config_loader import load_config
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="config file (default: the shipped prototype)")
+    p.add_argument("--rate", type=float, default=200.0, help="SYNC rate (Hz, default 200)")
+    p.add_argument("--wall-seconds", type=float, default=5.0,
+                   help="wall-clock run length (s, default 5)")
+    p.add_argument("--lockstep-cycles", type=int, default=1000,
+                   help="lockstep cycles (default 1000)")
+    p.add_argument("--plant-periods", type=int, default=1000,
+                   help="control periods of the plant-alone baseline (default 1000)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _pct(ns: np.ndarray) -> dict[str, float]:
+    us = np.asarray(ns, dtype=float) * 1e-3
+    if us.size == 0:
+        return {"median_us": float("nan"), "p99_us": float("nan"), "max_us": float("nan")}
+    return {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
+            "max_us": float(us.max())}
+
+
+def _plant_alone(cfg: object, rate: float, periods: int) -> dict[str, float]:
+    plant = Plant(cfg.robot, cfg.emulator, seed=0)  # type: ignore[attr-defined]
+    n = cfg.emulator.steps_per_cycle(rate)  # type: ignore[attr-defined]
+    torques = plant.static_torques()
+    enabled = np.ones(8, dtype=bool)
+    costs = np.empty(periods, dtype=np.int64)
+    clock = time.perf_counter_ns
+    for k in range(periods):
+        plant.set_drive_inputs(torques, enabled)
+        t0 = clock()
+        plant.step(n)
+        costs[k] = clock() - t0
+    out = _pct(costs)
+    out["rtf"] = (1.0 / rate) / (costs.mean() * 1e-9)
+    return out
+
+
+def _pair(cfg: object, lockstep: bool, rate: float) -> tuple[Emulator, BusClient, list[can.BusABC]]:
+    channel = f"bench-{uuid.uuid4().hex}"
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(2)]
+    emu = Emulator.from_config(cfg, buses[0], rate_hz=rate, lockstep=lockstep)
+    client = BusClient(buses[1], emu.codec, timeout=1.0)
+    return emu, client, buses
+
+
+def _enable(emu: Emulator, client: BusClient) -> np.ndarray:
+    torques = emu.plant.static_torques()
+    for i in range(8):
+        client.bus.send(emu.codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
+    return torques
+
+
+def _lockstep(cfg: object, rate: float, cycles: int) -> dict[str, object]:
+    emu, client, buses = _pair(cfg, True, rate)
+    try:
+        with emu:
+            client.wait_for_heartbeat(5.0)
+            client.drain()
+            torques = _enable(emu, client)
+            client.cycle(torques, cia402.ENABLE_OPERATION)
+            t0 = time.perf_counter()
+            complete = sum(client.cycle(torques, cia402.ENABLE_OPERATION).complete
+                           for _ in range(cycles))
+            elapsed = time.perf_counter() - t0
+        costs = emu.period_costs()[1:]
+        return {"cycles": cycles, "complete": int(complete),
+                "cycles_per_s": cycles / elapsed,
+                "speed_vs_real_time": cycles / elapsed / rate,
+                "physics_per_period": _pct(costs),
+                "emulator_cpu_per_cycle_us": emu.stats.cpu_ns / emu.stats.syncs * 1e-3}
+    finally:
+        for b in buses:
+            b.shutdown()
+
+
+def _wall(cfg: object, rate: float, seconds: float) -> dict[str, object]:
+    emu, client, buses = _pair(cfg, False, rate)
+    period_ns = round(1e9 / rate)
+    latencies = []
+    complete = 0
+    try:
+        with emu:
+            client.wait_for_heartbeat(5.0)
+            client.drain()
+            torques = _enable(emu, client)
+            cycles = int(seconds * rate)
+            t0 = time.perf_counter_ns()
+            for k in range(cycles):
+                deadline = t0 + k * period_ns
+                while (now := time.perf_counter_ns()) < deadline - 200_000:
+                    time.sleep((deadline - now - 200_000) * 1e-9)
+                while time.perf_counter_ns() < deadline:
+                    pass
+                s0 = time.perf_counter_ns()
+                ans = client.sync()
+                latencies.append(time.perf_counter_ns() - s0)
+                complete += ans.complete
+                client.command(torques, cia402.ENABLE_OPERATION)
+            end_ns = time.perf_counter_ns()
+            sim_time = emu.time
+            wall = (end_ns - emu.stats.started_ns) * 1e-9
+        st = emu.stats
+        cpu = st.cpu_ns * 1e-9 / wall
+        costs = emu.period_costs()
+        return {"cycles": cycles, "complete": complete,
+                "real_time_factor": sim_time / wall,
+                "cpu_fraction": cpu, "headroom_x": 1.0 / cpu if cpu > 0 else float("inf"),
+                "busy_wall_fraction": st.busy_ns * 1e-9 / wall,
+                "physics_fraction": st.physics_ns * 1e-9 / wall,
+                "max_lag_us": st.max_lag_ns * 1e-3, "late_steps": st.late_steps,
+                "physics_per_period": _pct(costs),
+                "sync_to_16th_frame": _pct(np.array(latencies))}
+    finally:
+        for b in buses:
+            b.shutdown()
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    rate = args.rate
+    n = cfg.emulator.steps_per_cycle(rate)
+    out = {"physics_rate_hz": cfg.emulator.physics_rate_hz, "rate_hz": rate,
+           "steps_per_period": n,
+           "plant": _plant_alone(cfg, rate, args.plant_periods),
+           "lockstep": _lockstep(cfg, rate, args.lockstep_cycles),
+           "wall": _wall(cfg, rate, args.wall_seconds)}
+    base = out["plant"]["median_us"]
+    for key in ("lockstep", "wall"):
+        ppp = out[key]["physics_per_period"]  # type: ignore[index]
+        ppp["ratio_to_plant"] = ppp["median_us"] / base
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    p, lk, w = out["plant"], out["lockstep"], out["wall"]
+    print(f"emulator at {cfg.emulator.physics_rate_hz:g} Hz physics, {rate:g} Hz SYNC "
+          f"({n} steps per period)")
+    print(f"{'physics per period':<22} {'median µs':>10} {'p99 µs':>9} {'×plant':>7}")
+    print(f"{'plant alone':<22} {p['median_us']:10.1f} {p['p99_us']:9.1f} {1.0:7.2f}   "
+          f"(plant alone could run {p['rtf']:.2f}× real time)")
+    for name, r in (("lockstep emulator", lk), ("wall-clock emulator", w)):
+        q = r["physics_per_period"]  # type: ignore[index]
+        print(f"{name:<22} {q['median_us']:10.1f} {q['p99_us']:9.1f} "
+              f"{q['ratio_to_plant']:7.2f}")
+    print(f"lockstep: {lk['cycles_per_s']:.0f} cycles/s = {lk['speed_vs_real_time']:.2f}× "
+          f"real time ({lk['complete']}/{lk['cycles']} complete cycles; emulator CPU "
+          f"{lk['emulator_cpu_per_cycle_us']:.0f} µs per cycle)")
+    lat = w["sync_to_16th_frame"]  # type: ignore[index]
+    print(f"wall clock: real-time factor {w['real_time_factor']:.4f}; emulator CPU "
+          f"{100 * w['cpu_fraction']:.1f} % of the wall time -> headroom "
+          f"{w['headroom_x']:.2f}×; max lag {w['max_lag_us']:.0f} µs, late steps "
+          f"{w['late_steps']}; SYNC → 16th frame median {lat['median_us']:.0f} µs, "
+          f"p99 {lat['p99_us']:.0f} µs; {w['complete']}/{w['cycles']} complete cycles")
+    return 0
