@@ -14,24 +14,24 @@ Encoder counts become cable lengths: L_i = length_at_zero_i + metres_per_count_i
 from __future__ import annotations
 
 from collections import deque
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import can
 import numpy as np
 from cdrpr.drivers import cia402
 from cdrpr.drivers.codec import (
+    STRUCTS,
     Codec,
     DecodeError,
     DriveCommandFrame,
     DriveStatusFrame,
     EmcyFrame,
-    EncoderFrame,
     ErrorKind,
     HeartbeatFrame,
     SyncFrame,
-    TensionFrame,
 )
-from cdrpr.drivers.frames import FrameKind, FrameMap
+from cdrpr.drivers.frames import FrameInfo, FrameKind, FrameMap
 
 NEVER = 1 << 60   # ages >= NEVER: the device was never heard from
 _MAX_UNKNOWN_IDS = 256                 # distinct unknown ids remembered (the rest summed)
@@ -44,6 +44,7 @@ _K_ENC, _K_TEN = int(FrameKind.ENCODER), int(FrameKind.TENSION)
 _K_STATUS, _K_HB = int(FrameKind.DRIVE_STATUS), int(FrameKind.HEARTBEAT)
 _K_EMCY = int(FrameKind.EMCY)
 _STATUS_ERROR = cia402.STATUS_ERROR
+_STATUS_RESERVED = 0xFF & ~(cia402.STATUS_ERROR | cia402.STATUS_WARNING)
 
 
 class EmcyEvent(NamedTuple):
@@ -139,7 +140,6 @@ class CycleReceiver:
         self._enc_nodes = fm.encoder_node_ids
         self._ten_nodes = fm.tension_node_ids
         self._drv_nodes = fm.drive_node_ids
-        self._build_table()
         self.reset()
 
     def reset(self) -> None:
@@ -172,6 +172,7 @@ class CycleReceiver:
         self.cycle = -1
         self._c8 = -1
         self._seq = -1
+        self._build_table()  # the sensor closures hold this run's arrays
 
     # -- per cycle -----------------------------------------------------------------------
     def start_cycle(self, cycle: int) -> None:
@@ -201,6 +202,9 @@ class CycleReceiver:
                 return
             raise AssertionError("unreachable: a frame outside the table decoded")
         dec, handler = entry
+        if dec is None:  # encoder / tension: decoded and applied in one closure
+            handler(msg.data)
+            return
         try:
             d = dec(msg.data)
         except DecodeError as exc:
@@ -214,58 +218,90 @@ class CycleReceiver:
                                exc.frame_id)
 
     def _build_table(self) -> None:
+        """id -> (codec decoder, handler); for the 16 per-cycle sensor frames (None, a
+        closure that unpacks, validates exactly like the codec and applies in one call)."""
         fm = self.codec.frame_map
         decoders = self.codec._decoders
-        handlers = {FrameKind.ENCODER: self._on_encoder, FrameKind.TENSION: self._on_tension,
-                    FrameKind.DRIVE_STATUS: self._on_status,
+        handlers = {FrameKind.DRIVE_STATUS: self._on_status,
                     FrameKind.HEARTBEAT: self._on_heartbeat, FrameKind.EMCY: self._on_emcy,
                     FrameKind.SYNC: self._on_unexpected, FrameKind.DRIVE_CMD: self._on_unexpected}
-        self._table = {f.frame_id: (decoders[f.frame_id], handlers[f.kind]) for f in fm.frames}
+        table: dict[int, tuple[Callable[..., Any] | None, Callable[[Any], None]]] = {}
+        for f in fm.frames:
+            if f.kind is FrameKind.ENCODER or f.kind is FrameKind.TENSION:
+                table[f.frame_id] = (None, self._make_sensor(f))
+            else:
+                table[f.frame_id] = (decoders[f.frame_id], handlers[f.kind])
+        self._table = table
 
-    def _on_sensor(self, i: int, slot: int, node: int, cycle: int, status: int,
-                   status_arr: np.ndarray, seqs: list[int]) -> bool:
-        """Shared checks of an encoder (slot i) or tension (slot 8 + i) frame."""
-        errors = self.stats.errors
-        delta = (self._c8 - cycle) & 0xFF
-        if delta:
-            errors[_E_OLDER if delta < 128 else _E_FUTURE][node] += 1
-            return False
+    def _reject(self, dec: Callable[[bytes], object], data: bytes) -> None:
+        """A sensor frame failed the fast checks: let the codec say why, and count it."""
+        try:
+            dec(data)
+        except DecodeError as exc:
+            self._count(exc)
+            return
+        raise AssertionError("the receiver's checks and the codec's disagree")
+
+    def _make_sensor(self, info: FrameInfo) -> Callable[[bytes], None]:
+        enc = info.kind is FrameKind.ENCODER
+        i = info.index
+        slot = i if enc else N + i
         bit = 1 << slot
-        if self._fresh_bits & bit:
-            errors[_E_DUPLICATE][node] += 1
-            return False
-        if status or status_arr[i]:
-            status_arr[i] = status
-            if status & _STATUS_ERROR:
-                errors[_E_DEVICE][node] += 1
-                return False
-        seq = self._seq
-        last_seq = seqs[i]
-        if 0 <= last_seq < seq - 1:
-            errors[_E_GAP][node] += 1
-            self.stats.missed[node] += seq - 1 - last_seq
-        seqs[i] = seq
-        self._fresh_bits |= bit
-        self._last[slot] = self.cycle
-        self._age[slot] = 0
-        self._fresh[slot] = True
-        return True
+        node = info.node_id
+        st = STRUCTS[info.kind]
+        unpack, size = st.unpack, st.size
+        sig = self.codec.frame_map.signal(info.kind, "Counts" if enc else "Tension")
+        lo, hi, scale = sig.raw_min, sig.raw_max, sig.scale
+        dec = self.codec._decoders[info.frame_id]
+        stats = self.stats
+        e_old, e_fut = stats.errors[_E_OLDER], stats.errors[_E_FUTURE]
+        e_dup, e_dev, e_gap = (stats.errors[_E_DUPLICATE], stats.errors[_E_DEVICE],
+                               stats.errors[_E_GAP])
+        received, missed = stats.received, stats.missed
+        k_idx = _K_ENC if enc else _K_TEN
+        seqs = self._enc_seq if enc else self._ten_seq
+        l0, mpc = self._l0[i], self._mpc[i]
+        reject = self._reject
 
-    def _on_encoder(self, d: EncoderFrame) -> None:
-        i = d.index
-        if self._on_sensor(i, i, self._enc_nodes[i], d.cycle, d.status, self.encoder_status,
-                           self._enc_seq):
-            counts = d.counts
-            self.counts[i] = counts
-            self.lengths[i] = self._l0[i] + self._mpc[i] * counts
-            self.stats.received[_K_ENC] += 1
+        def on_frame(data: bytes) -> None:
+            if len(data) != size:
+                reject(dec, data)
+                return
+            raw, cycle, status = unpack(data)
+            if not lo <= raw <= hi or status & _STATUS_RESERVED:
+                reject(dec, data)
+                return
+            delta = (self._c8 - cycle) & 0xFF
+            if delta:
+                (e_old if delta < 128 else e_fut)[node] += 1
+                return
+            if self._fresh_bits & bit:
+                e_dup[node] += 1
+                return
+            status_arr = self.encoder_status if enc else self.tension_status
+            if status or status_arr[i]:
+                status_arr[i] = status
+                if status & _STATUS_ERROR:
+                    e_dev[node] += 1
+                    return
+            seq = self._seq
+            last_seq = seqs[i]
+            if 0 <= last_seq < seq - 1:
+                e_gap[node] += 1
+                missed[node] += seq - 1 - last_seq
+            seqs[i] = seq
+            self._fresh_bits |= bit
+            self._last[slot] = self.cycle
+            self._age[slot] = 0
+            self._fresh[slot] = True
+            if enc:
+                self.counts[i] = raw
+                self.lengths[i] = l0 + mpc * raw
+            else:
+                self.tensions[i] = raw * scale
+            received[k_idx] += 1
 
-    def _on_tension(self, d: TensionFrame) -> None:
-        i = d.index
-        if self._on_sensor(i, N + i, self._ten_nodes[i], d.cycle, d.status,
-                           self.tension_status, self._ten_seq):
-            self.tensions[i] = d.tension_n
-            self.stats.received[_K_TEN] += 1
+        return on_frame
 
     def _on_status(self, d: DriveStatusFrame) -> None:
         i = d.index

@@ -177,3 +177,44 @@ def test_random_traffic_never_crashes_and_never_yields_garbage(rx: CycleReceiver
         assert np.isfinite(rx.lengths).all()
         assert (rx.tensions >= -50).all() and (rx.tensions <= 300).all()
     assert rx.stats.total(ErrorKind.WRONG_LENGTH) > 0
+
+
+def test_fast_sensor_path_accepts_exactly_what_the_codec_accepts(rx: CycleReceiver,
+                                                                  codec: Codec) -> None:
+    """The receiver validates encoder/tension frames inline; it must agree with decode()."""
+    from cdrpr.drivers.codec import DecodeError
+
+    rng = np.random.default_rng(11)
+    fm = codec.frame_map
+    ids = [*fm.encoder_ids, *fm.tension_ids]
+    seen = {True: 0, False: 0}
+    for k in range(3000):
+        rx.start_cycle(k)
+        fid = ids[k % 16]
+        n = 6 if fid in fm.encoder_ids else 4
+        size = n if rng.random() < 0.9 else int(rng.integers(0, 9))
+        data = bytearray(rng.integers(0, 256, size, dtype=np.uint8).tobytes())
+        if size == n:
+            data[n - 2] = k & 0xFF                       # answers this cycle
+            if rng.random() < 0.5:
+                data[n - 1] &= 0x02                      # mostly valid status
+            if rng.random() < 0.5:
+                data[n - 3] = 0                          # mostly in range
+        msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+        try:
+            d = codec.decode(msg)
+            expect = not d.status & cia402.STATUS_ERROR  # type: ignore[union-attr]
+        except DecodeError:
+            expect = False
+        before = rx.stats.received[1] + rx.stats.received[2]
+        rx.feed(msg)
+        accepted = rx.stats.received[1] + rx.stats.received[2] > before
+        assert accepted == expect, (hex(fid), bytes(data).hex())
+        seen[accepted] += 1
+        if accepted:
+            i = ids.index(fid) % 8
+            if fid in fm.encoder_ids:
+                assert rx.counts[i] == d.counts  # type: ignore[union-attr]
+            else:
+                assert rx.tensions[i] == d.tension_n  # type: ignore[union-attr]
+    assert seen[True] > 300 and seen[False] > 300, seen
