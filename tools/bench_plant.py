@@ -19,6 +19,7 @@ import numpy as np
 from cdrpr.sim.disturbance import WaveDisturbance
 from cdrpr.sim.plant import Plant, matrix_from_quaternion
 from cdrpr.tools.config_loader import load_config
+from cdrpr.tools.errors import UsageError
 from scipy.integrate import solve_ivp
 
 N = 8
@@ -134,6 +135,8 @@ def _stats(times_ns: np.ndarray, dt: float) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.steps < 100 or args.baseline_steps < 10:
+        raise UsageError("cdrpr bench plant: --steps must be >= 100 and --baseline-steps >= 10")
     cfg = load_config(args.config)
     plant = Plant(cfg.robot, cfg.emulator, seed=1)
     hold = plant.static_torques(cfg.robot.home_pose)
