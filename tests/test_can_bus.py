@@ -234,3 +234,19 @@ def test_recording_replays_with_the_python_can_player(tmp_path: Path, codec: Cod
                           "--ignore-timestamps", str(path)],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
+
+
+def test_can_fd_is_configuration() -> None:
+    fd_codec = Codec(FrameMap.load(), np.full(8, 5.0), np.full(8, 120.0), 0.03, fd=True)
+    settings = BusSettings(channel="fd-round-trip", fd=True, data_bitrate=5_000_000)
+    r = resolve(settings)
+    assert r.fd and r.timing.data_bitrate == 5_000_000
+    a, b = open_bus(settings), open_bus(settings)
+    try:
+        a.send(fd_codec.encoder(2, -9, 3))
+        msg = b.recv(2.0)
+        assert msg is not None and msg.is_fd and msg.bitrate_switch
+        assert fd_codec.decode(msg).counts == -9  # type: ignore[union-attr]
+    finally:
+        a.shutdown()
+        b.shutdown()

@@ -327,3 +327,17 @@ def _check_random_frame(codec: Codec, fm: FrameMap, fid: int, data: bytes, ext: 
         sig = fm.signal(info.kind, key)
         if sig.scale == 1 and key not in ("MfrData",):
             assert sig.raw_min <= v <= sig.raw_max
+
+
+def test_cantools_decodes_live_traffic_with_names(fm: FrameMap, codec: Codec) -> None:
+    """`cantools decode` (the non-curses twin of `cantools monitor`) reads candump lines."""
+    frames = [codec.encoder(0, 12345, 5), codec.drive_status(0, 4, 1.2, 0, 5),
+              codec.drive_command(1, 0.0, cia402.QUICK_STOP, 5)]
+    lines = "".join(f"  vcan0  {m.arbitration_id:03X}   [{m.dlc}]  "
+                    f"{' '.join(f'{b:02X}' for b in m.data)}\n" for m in frames)
+    out = subprocess.run([sys.executable, "-m", "cantools", "decode", str(fm.path)],
+                         input=lines, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    for needle in ("ENCODER_1(", "Counts: 12345", "State: OPERATION_ENABLED",
+                   "ErrorCode: NO_ERROR", "DRIVE_CMD_2(", "CW_QuickStop: QUICK_STOP"):
+        assert needle in out.stdout
