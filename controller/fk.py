@@ -9,8 +9,9 @@ Two selectable methods, both ending on the least-squares pose of all eight lengt
   λ_j with the two diagonals, a Kabsch fit), then the same LM on all eight residuals.
 
 The default is chosen by ``cdrpr bench fk`` (see docs/kinematics.md): on the prototype the
-direct method's warm solve takes about half the time of the corrected TA, which pays for its
-4-D LM and its SVD and still needs the final 6-D refinement to be the least-squares pose.
+direct method's warm solve (~70 µs, two iterations) takes a fifth of the corrected TA's, which
+pays for its 4-D LM and its SVD and still needs the final 6-D refinement to be the
+least-squares pose of the lengths; both are far faster than scipy's least_squares.
 
 Warm start: ``solve(lengths, guess)`` iterates from ``guess`` (the previous cycle's pose).
 Cold start (``guess=None``): a closed-form estimate, then up to eight LM starts (the estimate,

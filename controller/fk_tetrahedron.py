@@ -136,24 +136,43 @@ class Tetrahedron:
         return pts, tangents
 
     def _residuals(self, lams: list[float], lengths: list[float]
-                   ) -> tuple[list[float], list[list[float]], list[tuple[float, ...]]]:
-        """Corner-distance residuals |P_j − P_k| − C_jk and their Jacobian rows (dense)."""
+                   ) -> tuple[list[float], list[list[float]], list[float],
+                              list[tuple[float, float, float]]]:
+        """Corner-distance residuals f = |P_j − P_k| − C_jk, with JᵀJ and Jᵀf accumulated
+        straight from the sparse rows (each row has two entries, ∂f/∂λ_j and ∂f/∂λ_k)."""
         pts, tan = self.apexes(lams, lengths)
-        res = []
-        rows = []
         n = self.n_corners
+        res = []
+        h = [[0.0] * n for _ in range(n)]
+        g = [0.0] * n
         for (j, k), c in zip(self.pairs, self._pair_dist, strict=True):
             pj, pk = pts[j], pts[k]
             dx, dy, dz = pj[0] - pk[0], pj[1] - pk[1], pj[2] - pk[2]
             dist = sqrt(dx * dx + dy * dy + dz * dz)
-            res.append(dist - c)
-            row = [0.0] * n
+            f = dist - c
+            res.append(f)
             if dist > 0.0:
                 tj, tk = tan[j], tan[k]
-                row[j] = (dx * tj[0] + dy * tj[1] + dz * tj[2]) / dist
-                row[k] = -(dx * tk[0] + dy * tk[1] + dz * tk[2]) / dist
-            rows.append(row)
-        return res, rows, pts
+                aj = (dx * tj[0] + dy * tj[1] + dz * tj[2]) / dist
+                ak = -(dx * tk[0] + dy * tk[1] + dz * tk[2]) / dist
+                h[j][j] += aj * aj
+                h[k][k] += ak * ak
+                h[j][k] += aj * ak
+                h[k][j] += aj * ak
+                g[j] += aj * f
+                g[k] += ak * f
+        return res, h, g, pts
+
+    def jacobian(self, lams: list[float], lengths: list[float]) -> np.ndarray:
+        """The dense Jacobian of the corner-distance residuals (rows: ``pairs``), for analysis."""
+        pts, tan = self.apexes(lams, lengths)
+        out = np.zeros((len(self.pairs), self.n_corners))
+        for row, (j, k) in enumerate(self.pairs):
+            d = np.subtract(pts[j], pts[k])
+            dist = float(np.linalg.norm(d))
+            out[row, j] = float(d @ tan[j]) / dist
+            out[row, k] = -float(d @ tan[k]) / dist
+        return out
 
     def fit(self, apexes: list[tuple[float, float, float]] | np.ndarray) -> list[float]:
         """Kabsch: the rigid motion taking the corners p_j to ``apexes`` (instead of eqs. 10–11)
@@ -175,17 +194,12 @@ class Tetrahedron:
                       ) -> tuple[list[float], bool, int, list[tuple[float, float, float]]]:
         """LM on the corner distances from ``lams``: (λ, converged, iterations, apexes)."""
         lams = list(lams)
-        n = self.n_corners
         mu = damping
-        res, rows, pts = self._residuals(lams, lengths)
+        res, h, g, pts = self._residuals(lams, lengths)
         cost = sum(r * r for r in res)
         previous = 0.0
         iterations = 0
-        h = g = None
         while iterations < self.max_iterations:
-            if h is None:
-                h = [[sum(row[p] * row[q] for row in rows) for q in range(n)] for p in range(n)]
-                g = [sum(row[p] * r for row, r in zip(rows, res, strict=True)) for p in range(n)]
             step = _cholesky_solve(h, g, mu)
             if step is None:
                 mu = _DAMPING_FIRST if mu == 0.0 else mu * _DAMPING_GROWTH
@@ -201,11 +215,10 @@ class Tetrahedron:
             if trace is not None:
                 trace.append({"stage": "ta", "iteration": iterations, "lambdas": list(lams),
                               "rms_m": sqrt(cost / len(res)), "step": size, "damping": mu})
-            res_new, rows_new, pts_new = self._residuals(new, lengths)
+            res_new, h_new, g_new, pts_new = self._residuals(new, lengths)
             cost_new = sum(r * r for r in res_new)
             if cost_new <= cost * (1.0 + 1e-9) + 1e-30:
-                lams, res, rows, pts, cost = new, res_new, rows_new, pts_new, cost_new
-                h = None
+                lams, res, h, g, pts, cost = new, res_new, h_new, g_new, pts_new, cost_new
                 mu = 0.0 if mu < _DAMPING_MIN else mu / _DAMPING_GROWTH
                 if size <= self.tol or size * size <= self.tol * previous:
                     if trace is not None:

@@ -68,8 +68,8 @@ def test_four_edges_leave_the_system_singular_for_single_axis_motions(model, fk)
     for pose in ([0, 0, -1.19, 0, 0, 0], [0.1, 0, -1.19, 0, 0, 0], [0, 0, -1.0, 0.2, 0, 0]):
         lengths = model.lengths(np.array(pose)).tolist()
         lams = four.lambdas(pose)
-        sv4 = np.linalg.svd(np.array(four._residuals(lams, lengths)[1]), compute_uv=False)
-        sv6 = np.linalg.svd(np.array(six._residuals(lams, lengths)[1]), compute_uv=False)
+        sv4 = np.linalg.svd(four.jacobian(lams, lengths), compute_uv=False)
+        sv6 = np.linalg.svd(six.jacobian(lams, lengths), compute_uv=False)
         assert sv4[-1] < 1e-9 and sv6[-1] > 0.5
 
 
