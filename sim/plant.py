@@ -199,7 +199,6 @@ class Plant:
         self._brake = [0.0] * N_CABLES        # slipping brake torque (constant over a step)
         self._tensions = [0.0] * N_CABLES     # at the current state
         self._k1: list[float] | None = None   # derivative at the current state (FSAL)
-        self._tau_stage = [0.0] * N_CABLES
         self._y = [0.0] * N_STATE
         self._zeros = [0.0] * N_STATE
 
@@ -242,8 +241,8 @@ class Plant:
             self._k1 = None
 
     def _rebuild_cables(self) -> None:
-        """Per-cable constants of the hot loop: arm (frame P, from the centre of mass), anchor,
-        length at zero angle, stiffness and damping (both 0 once broken)."""
+        """Constants of the hot loop per corner: its arm (frame P, from the centre of mass) and
+        its cables' index, anchor, stiffness and damping (both 0 once broken)."""
         corners = []
         for j in range(len(self._corner_points_p)):
             members = tuple(
@@ -634,7 +633,13 @@ class Plant:
 
     @property
     def steps(self) -> int:
+        """Physics steps taken since the start."""
         return self._steps
+
+    @property
+    def payload_mass(self) -> float:
+        """The extra mass carried now (kg)."""
+        return self._payload_mass
 
     def paid_out_lengths(self) -> np.ndarray:
         return np.array(self._y[_LW:_LW + N_CABLES])
