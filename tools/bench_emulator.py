@@ -14,6 +14,11 @@ Three measurements in one process (the shipped prototype unless ``--config``):
   could go on one core); max lag = the latest a physics deadline was served; SYNC → 16th
   frame latency as the client sees it.
 
+With ``--bridge`` also two processes over the loopback bridge (`sim.bridge`,
+python-can-remote): ``cdrpr emulate`` as its own process and the client here — lockstep
+cycles/s, and at the wall clock the share of cycles whose 16 sensor frames arrive within
+half a period (the controller's default receive window) with the SYNC → 16th frame latency.
+
 Both threads share one interpreter (the GIL): latencies and lags include waiting for the
 client's share of the interpreter, a pessimistic bound for the emulator as its own process
 (``cdrpr emulate``). The machine's other load is not controlled: run it on a quiet machine.
@@ -29,6 +34,8 @@ import uuid
 import can
 import numpy as np
 from cdrpr.drivers import cia402
+from cdrpr.drivers.codec import Codec
+from cdrpr.drivers.frames import FrameMap
 from cdrpr.sim.bus_client import BusClient
 from cdrpr.sim.emulator import Emulator
 from cdrpr.sim.plant import Plant
@@ -44,6 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="lockstep cycles (default 1000)")
     p.add_argument("--plant-periods", type=int, default=1000,
                    help="control periods of the plant-alone baseline (default 1000)")
+    p.add_argument("--bridge", action="store_true",
+                   help="also measure two processes over the loopback bridge")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -112,27 +121,13 @@ def _lockstep(cfg: object, rate: float, cycles: int) -> dict[str, object]:
 
 def _wall(cfg: object, rate: float, seconds: float) -> dict[str, object]:
     emu, client, buses = _pair(cfg, False, rate)
-    period_ns = round(1e9 / rate)
-    latencies = []
-    complete = 0
     try:
         with emu:
             client.wait_for_heartbeat(5.0)
             client.drain()
             torques = _enable(emu, client)
             cycles = int(seconds * rate)
-            t0 = time.perf_counter_ns()
-            for k in range(cycles):
-                deadline = t0 + k * period_ns
-                while (now := time.perf_counter_ns()) < deadline - 200_000:
-                    time.sleep((deadline - now - 200_000) * 1e-9)
-                while time.perf_counter_ns() < deadline:
-                    pass
-                s0 = time.perf_counter_ns()
-                ans = client.sync()
-                latencies.append(time.perf_counter_ns() - s0)
-                complete += ans.complete
-                client.command(torques, cia402.ENABLE_OPERATION)
+            complete, latencies = _paced(client, torques, rate, cycles)
             end_ns = time.perf_counter_ns()
             sim_time = emu.time
             wall = (end_ns - emu.stats.started_ns) * 1e-9
@@ -146,10 +141,81 @@ def _wall(cfg: object, rate: float, seconds: float) -> dict[str, object]:
                 "physics_fraction": st.physics_ns * 1e-9 / wall,
                 "max_lag_us": st.max_lag_ns * 1e-3, "late_steps": st.late_steps,
                 "physics_per_period": _pct(costs),
-                "sync_to_16th_frame": _pct(np.array(latencies))}
+                "sync_to_16th_frame": _pct(latencies)}
     finally:
         for b in buses:
             b.shutdown()
+
+
+def _paced(client: BusClient, torques: np.ndarray, rate: float, cycles: int
+           ) -> tuple[int, np.ndarray]:
+    """SYNC on absolute deadlines; returns (complete cycles, SYNC → last frame ns)."""
+    period_ns = round(1e9 / rate)
+    latencies = np.empty(cycles, dtype=np.int64)
+    complete = 0
+    t0 = time.perf_counter_ns()
+    for k in range(cycles):
+        deadline = t0 + k * period_ns
+        while (now := time.perf_counter_ns()) < deadline - 200_000:
+            time.sleep((deadline - now - 200_000) * 1e-9)
+        while time.perf_counter_ns() < deadline:
+            pass
+        s0 = time.perf_counter_ns()
+        ans = client.sync()
+        latencies[k] = time.perf_counter_ns() - s0
+        complete += ans.complete
+        client.command(torques, cia402.ENABLE_OPERATION)
+    return complete, latencies
+
+
+def _bridge(cfg: object, rate: float, lockstep: bool, cycles: int) -> dict[str, object]:
+    import subprocess
+    import sys
+
+    from cdrpr.sim.bridge import Bridge
+
+    codec = Codec(FrameMap.load(cfg.can.dbc), cfg.robot.tension_min,  # type: ignore[attr-defined]
+                  cfg.robot.tension_max, cfg.robot.drum_radius)  # type: ignore[attr-defined]
+    cmd = [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--rate", str(rate),
+           "--wall-timeout", "120"] + (["--lockstep"] if lockstep else [])
+    if getattr(cfg, "path", None) is not None:
+        cmd += ["--config", str(cfg.path)]  # type: ignore[attr-defined]
+    with Bridge(channel=f"bench-{uuid.uuid4().hex[:8]}") as bridge:
+        proc = subprocess.Popen([*cmd, "--interface", "remote", "--channel", bridge.url],
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        bus = None
+        try:
+            assert proc.stdout is not None
+            proc.stdout.readline()                       # the ready line
+            bus = bridge.connect()
+            client = BusClient(bus, codec, timeout=2.0 if lockstep else 0.1)
+            client.wait_for_heartbeat(20.0)
+            client.drain()
+            hold = Plant(cfg.robot, cfg.emulator).static_torques()  # type: ignore[attr-defined]
+            for i in range(8):
+                bus.send(codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
+            if lockstep:
+                t0 = time.perf_counter()
+                complete = sum(client.cycle(hold, cia402.ENABLE_OPERATION).complete
+                               for _ in range(cycles))
+                elapsed = time.perf_counter() - t0
+                return {"cycles": cycles, "complete": complete,
+                        "cycles_per_s": cycles / elapsed}
+            complete, lat = _paced(client, hold, rate, cycles)
+            in_window = int(np.sum(lat <= 0.5e9 / rate))
+            return {"cycles": cycles, "complete": complete,
+                    "complete_within_half_period": in_window,
+                    "share_complete": in_window / cycles,
+                    "sync_to_16th_frame": _pct(lat)}
+        finally:
+            if bus is not None:
+                bus.shutdown()
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(10)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -161,6 +227,9 @@ def run(args: argparse.Namespace) -> int:
            "plant": _plant_alone(cfg, rate, args.plant_periods),
            "lockstep": _lockstep(cfg, rate, args.lockstep_cycles),
            "wall": _wall(cfg, rate, args.wall_seconds)}
+    if args.bridge:
+        out["bridge_lockstep"] = _bridge(cfg, rate, True, args.lockstep_cycles // 2)
+        out["bridge_wall"] = _bridge(cfg, rate, False, int(args.wall_seconds * rate))
     base = out["plant"]["median_us"]
     for key in ("lockstep", "wall"):
         ppp = out[key]["physics_per_period"]  # type: ignore[index]
@@ -187,4 +256,11 @@ def run(args: argparse.Namespace) -> int:
           f"{w['headroom_x']:.2f}×; max lag {w['max_lag_us']:.0f} µs, late steps "
           f"{w['late_steps']}; SYNC → 16th frame median {lat['median_us']:.0f} µs, "
           f"p99 {lat['p99_us']:.0f} µs; {w['complete']}/{w['cycles']} complete cycles")
+    if args.bridge:
+        bl, bw = out["bridge_lockstep"], out["bridge_wall"]
+        lat = bw["sync_to_16th_frame"]  # type: ignore[index]
+        print(f"two processes over the bridge: lockstep {bl['cycles_per_s']:.0f} cycles/s; "
+              f"wall clock {100 * bw['share_complete']:.1f} % of cycles complete within "
+              f"half a period, SYNC → 16th frame median {lat['median_us']:.0f} µs, "
+              f"p99 {lat['p99_us']:.0f} µs")
     return 0
