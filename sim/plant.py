@@ -360,7 +360,7 @@ class Plant:
         # winch in cable units (L_w = length_at_zero + r θ): L̈_w = r θ̈ =
         # (r² T − r τ − b L̇_w − r τ_c tanh(L̇_w / (r v_band))) / J
         a_t, a_m, a_v, a_c, inv_band = self._winch_coeffs
-        sqrt = math.sqrt
+        hypot = math.hypot
         tanh = math.tanh
         lw_y = y[13:21]
         lw_k = k[13:21]
@@ -389,7 +389,7 @@ class Plant:
                 dx = bx - ox
                 dy = by - oy
                 dz = bz - oz
-                length = sqrt(dx * dx + dy * dy + dz * dz)
+                length = hypot(dx, dy, dz)
                 stretch = length - lw
                 tension = 0.0
                 if stretch > 0.0:
@@ -440,8 +440,7 @@ class Plant:
                 fn = kf * depth - cf * pvz
                 if fn <= 0.0:
                     continue
-                scale = -mu * fn / sqrt(pvx * pvx + pvy * pvy
-                                        + _FLOOR_FRICTION_BAND * _FLOOR_FRICTION_BAND)
+                scale = -mu * fn / hypot(pvx, pvy, _FLOOR_FRICTION_BAND)
                 cfx = scale * pvx
                 cfy = scale * pvy
                 fx += cfx
