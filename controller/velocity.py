@@ -58,12 +58,17 @@ class VelocityEstimator:
     def update(self, pose: np.ndarray, lengths: np.ndarray) -> np.ndarray:
         """The filtered rate (6,) after this cycle's FK ``pose`` and measured ``lengths``.
 
-        The first call without a ``reset`` starts at rest at ``pose``."""
+        The first call without a ``reset`` starts at rest at ``pose``. A non-finite sample (a
+        failed FK's NaN pose) raises ValueError and leaves the state as it was: the caller
+        decides what a missed cycle means, the filter is not poisoned."""
         pose = np.asarray(pose, dtype=float)
         if self.source == "pose":
             sample = pose
         else:
             sample = np.asarray(lengths, dtype=float)
+        if not math.isfinite(sum(sample.tolist())):
+            what = "pose" if self.source == "pose" else "lengths"
+            raise ValueError(f"{what}: not finite: {sample.tolist()}")
         if self._previous is None:
             self._previous = sample.copy()
         delta = sample - self._previous

@@ -92,3 +92,14 @@ def test_bad_arguments(model, kwargs, message) -> None:
         VelocityEstimator(model, **kwargs)
     with pytest.raises(ValueError, match="pose"):
         VelocityEstimator(model, DT).reset(np.array([0.0, math.nan, -1, 0, 0, 0]))
+
+
+def test_a_failed_fk_pose_is_refused_and_does_not_poison_the_filter(model) -> None:
+    est = VelocityEstimator(model, DT)
+    est.reset(HOME)
+    moved = HOME + 0.001
+    before = est.update(moved, model.lengths(moved))
+    with pytest.raises(ValueError, match="pose: not finite"):
+        est.update(np.full(6, np.nan), model.lengths(HOME))
+    after = est.update(moved, model.lengths(moved))
+    assert np.all(np.isfinite(after)) and np.all(np.abs(after) < np.abs(before) + 1e-12)
