@@ -194,6 +194,7 @@ class Codec:
         self._enc_names = tuple(f"ENCODER_{k + 1}" for k in range(8))
         self._ten_names = tuple(f"TENSION_{k + 1}" for k in range(8))
         self._cmd_names = tuple(f"DRIVE_CMD_{k + 1}" for k in range(8))
+        self._torque_windows()
         self._enc_ids = fm.encoder_ids
         self._ten_ids = fm.tension_ids
         self._cmd_ids = fm.drive_cmd_ids
@@ -282,6 +283,21 @@ class Codec:
 
     def drive_command(self, i: int, torque_nm: float, control: int, cycle: int) -> can.Message:
         """Target torque (N·m) and controlword; the wire tension stays inside the limits."""
+        if (type(i) is int and 0 <= i < 8 and type(control) is int and 0 <= control <= 255
+                and not control & cia402.CW_RESERVED and type(cycle) is int
+                and 0 <= cycle <= 255 and type(torque_nm) is float):
+            # the common case, checked in one go (NaN and inf fail the window test)
+            if self._t_lo[i] <= torque_nm / self.drum_radius <= self._t_hi[i]:
+                raw = round(torque_nm / self._cmd_scale)
+                lo, hi = self._raw_lo[i], self._raw_hi[i]
+                raw = lo if raw < lo else hi if raw > hi else raw
+                return self._msg(self._cmd_ids[i], self._pack_cmd(raw, control, cycle))
+            if torque_nm == 0.0 and (control & 0x8F) != cia402.ENABLE_OPERATION:
+                return self._msg(self._cmd_ids[i], self._pack_cmd(0, control, cycle))
+        return self._drive_command_checked(i, torque_nm, control, cycle)
+
+    def _drive_command_checked(self, i: object, torque_nm: object, control: object,
+                               cycle: object) -> can.Message:
         k = self._index(i, "DRIVE_CMD")
         what = self._cmd_names[k]
         if type(control) is not int:
@@ -290,8 +306,9 @@ class Codec:
             raise EncodeError(f"{what}: controlword must be 0..255 with bits 4-6 clear, "
                               f"got 0x{control:X}")
         raw = self._raw(torque_nm, self._cmd_torque, what, "N·m")
-        if not (raw == 0 and torque_nm == 0 and (control & 0x8F) != cia402.ENABLE_OPERATION):
-            raw = self._inside_limits(k, float(torque_nm), raw, what, control)
+        torque = float(torque_nm)  # type: ignore[arg-type]
+        if not (raw == 0 and torque == 0 and (control & 0x8F) != cia402.ENABLE_OPERATION):
+            raw = self._inside_limits(k, torque, raw, what, control)
         data = self._pack_cmd(raw, control, self._cycle(cycle, what))
         return self._msg(self._cmd_ids[k], data)
 
@@ -299,22 +316,43 @@ class Codec:
         r = self.drum_radius
         lo, hi = self.tension_min[k], self.tension_max[k]
         t = torque / r
-        if not lo - self._tol <= t <= hi + self._tol:
+        if not self._t_lo[k] <= t <= self._t_hi[k]:
             extra = "" if not torque == 0.0 else (
                 " (torque 0 is allowed only with a controlword that is not enable operation)")
             raise EncodeError(f"{what}: tension {t:g} N (torque {torque:g} N·m / drum radius "
                               f"{r:g} m) outside the cable limits [{lo:g}, {hi:g}] N, "
                               f"controlword 0x{ctl:02X}{extra}")
-        s = self._cmd_scale
         # Quantisation must not push the wire value outside the limits: step inwards.
-        if raw * s / r < lo - self._tol:
-            raw += 1
-        if raw * s / r > hi + self._tol:
-            raw -= 1
-        if not lo - self._tol <= raw * s / r <= hi + self._tol:
-            raise EncodeError(f"{what}: the tension window [{lo:g}, {hi:g}] N is narrower "
-                              f"than one torque step ({s:g} N·m)")
-        return raw
+        return min(max(raw, self._raw_lo[k]), self._raw_hi[k])
+
+    def _torque_windows(self) -> None:
+        """Per drive: the requested-tension window (limits ± tolerance) and the raw torques
+        whose wire tension lies inside it (so rounding can step inwards)."""
+        r, s, tol = self.drum_radius, self._cmd_scale, self._tol
+        sig = self._cmd_torque
+        self._t_lo = tuple(lo - tol for lo in self.tension_min)
+        self._t_hi = tuple(hi + tol for hi in self.tension_max)
+        raw_lo, raw_hi = [], []
+        for k in range(8):
+            lo_t, hi_t = self._t_lo[k], self._t_hi[k]
+            a = math.ceil(lo_t * r / s)
+            while a * s / r < lo_t:
+                a += 1
+            while (a - 1) * s / r >= lo_t:
+                a -= 1
+            b = math.floor(hi_t * r / s)
+            while b * s / r > hi_t:
+                b -= 1
+            while (b + 1) * s / r <= hi_t:
+                b += 1
+            a, b = max(a, sig.raw_min), min(b, sig.raw_max)
+            if a > b:
+                raise ValueError(f"drive {k + 1}: the tension window [{self.tension_min[k]:g}, "
+                                 f"{self.tension_max[k]:g}] N holds no torque step of {s:g} N·m "
+                                 f"within the frame range (drum radius {r:g} m)")
+            raw_lo.append(a)
+            raw_hi.append(b)
+        self._raw_lo, self._raw_hi = tuple(raw_lo), tuple(raw_hi)
 
     def drive_status(self, i: int, state: int, torque_nm: float, error_code: int,
                      cycle: int = 0) -> can.Message:

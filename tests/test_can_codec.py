@@ -257,6 +257,20 @@ def test_numpy_scalars_are_accepted(codec: Codec) -> None:
     m = codec.encoder(np.int64(1), np.int32(-7), np.uint8(3), np.int64(0))
     assert codec.decode(m) == EncoderFrame(1, -7, 3, 0)
     assert codec.decode(codec.tension(0, np.float64(10.0), 1)).tension_n == pytest.approx(10)
+    # the checked path (NumPy scalars) and the fast path (Python floats) give the same bytes
+    for t in (5.0, 5.0001, 17.3333, 119.99999, 120.0):
+        fast = codec.drive_command(3, t * R, cia402.ENABLE_OPERATION, 9)
+        slow = codec.drive_command(np.int64(3), np.float64(t * R), np.uint8(0x0F), np.int16(9))
+        assert bytes(fast.data) == bytes(slow.data)
+        assert TMIN - 1e-9 <= codec.decode(fast).torque_nm / R <= TMAX + 1e-9
+
+
+def test_a_tension_window_narrower_than_a_torque_step_is_refused(fm: FrameMap) -> None:
+    lo = np.full(8, 5.0)
+    hi = np.full(8, 120.0)
+    lo[6], hi[6] = 5.01, 5.02  # torques 150.3..150.6 mN.m: no whole 1 mN.m step inside
+    with pytest.raises(ValueError, match=r"drive 7: the tension window \[5.01, 5.02\] N"):
+        Codec(fm, lo, hi, R)
 
 
 # -- invalid frames --------------------------------------------------------------------------
