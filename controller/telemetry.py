@@ -21,6 +21,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import numbers
 import os
 import shutil
 import socket
@@ -164,7 +165,7 @@ class Telemetry:
                  pace: bool = True, pace_budget: float | None = None) -> None:
         for name, value in (("rate_hz", rate_hz), ("scene_hz", scene_hz),
                             ("drain_interval", drain_interval)):
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
                 raise ValueError(f"telemetry {name}: must be a positive number, got {value!r}")
         if scene_hz > rate_hz:
             raise ValueError(f"telemetry scene_hz: {scene_hz} exceeds the loop rate {rate_hz}")
