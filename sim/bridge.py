@@ -36,6 +36,18 @@ class BridgeError(RuntimeError):
     """The bridge server did not start (or died); the message carries its log's tail."""
 
 
+def tune_remote_bus(bus: can.BusABC) -> bool:
+    """Switch Nagle's algorithm off on a python-can-remote client's socket (the server does
+    it on its side; the client does not): without it, bursts of small frames (the 8 drive
+    commands, the 16 sensor answers) wait for TCP acknowledgements, up to tens of ms. Returns
+    False for buses that are not remote clients (nothing to do)."""
+    sock = getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket) or not hasattr(bus, "remote_protocol"):
+        return False
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    return True
+
+
 def free_port(host: str = DEFAULT_HOST) -> int:
     """A TCP port that is free on ``host`` right now (the OS picks it)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
@@ -130,8 +142,10 @@ class Bridge:
         return " | ".join(text.splitlines()[-lines:]) or "(empty)"
 
     def connect(self, **kwargs: object) -> can.BusABC:
-        """A client bus on this bridge."""
-        return can.Bus(interface="remote", channel=self.url, **kwargs)
+        """A client bus on this bridge (with Nagle's algorithm off, see `tune_remote_bus`)."""
+        bus = can.Bus(interface="remote", channel=self.url, **kwargs)
+        tune_remote_bus(bus)
+        return bus
 
     def _kill(self, timeout: float = 5.0) -> None:
         proc, self._proc = self._proc, None

@@ -46,6 +46,7 @@ from cdrpr.controller.config import N_CABLES, RobotConfig
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.recording import BusRecorder
+from cdrpr.sim.bridge import tune_remote_bus
 from cdrpr.sim.config import EmulatorConfig, steps_per_cycle
 from cdrpr.sim.devices import Devices, DeviceTiming
 from cdrpr.sim.faults import FaultSchedule, FaultSpec
@@ -254,6 +255,7 @@ class Emulator:
         self.robot = robot
         self.config = config
         self.bus = bus
+        tune_remote_bus(bus)   # a bridge client: no Nagle delays on bursts of frames
         self.rate_hz = float(rate_hz)
         self.lockstep = lockstep
         self.steps_per_cycle = steps_per_cycle(config.physics_rate_hz, self.rate_hz)
@@ -287,6 +289,10 @@ class Emulator:
         self._cycle_event = threading.Condition()
         self._period_acc_ns = 0
         self._cpu0 = 0
+        self._duration: float | None = None
+        self._wall_deadline: float | None = None
+        self._idle_timeout: float | None = None
+        self._last_sync_wall = 0.0
         self._closed = False
 
     # -- construction from a whole config ------------------------------------------------
@@ -386,12 +392,16 @@ class Emulator:
             with self._cycle_event:
                 self._cycle_event.notify_all()
 
-    def run(self, duration: float | None = None, wall_timeout: float | None = None) -> None:
+    def run(self, duration: float | None = None, wall_timeout: float | None = None,
+            idle_timeout: float | None = None) -> None:
         """Run in the calling thread until `stop` (from another thread), ``duration``
-        seconds of emulator time, or ``wall_timeout`` seconds of wall time."""
+        seconds of emulator time, ``wall_timeout`` seconds of wall time, or ``idle_timeout``
+        seconds of wall time without a SYNC (the controller is gone)."""
         self._duration = duration
         self._wall_deadline = (None if wall_timeout is None
                                else time.monotonic() + wall_timeout)
+        self._idle_timeout = idle_timeout
+        self._last_sync_wall = time.monotonic()
         self.devices.boot()
         self._flush()
         try:
@@ -408,7 +418,13 @@ class Emulator:
             return True
         if self._duration is not None and self.plant.time >= self._duration - 1e-12:
             return True
-        return self._wall_deadline is not None and time.monotonic() > self._wall_deadline
+        if self._wall_deadline is None and self._idle_timeout is None:
+            return False
+        now = time.monotonic()
+        if self._wall_deadline is not None and now > self._wall_deadline:
+            return True
+        return (self._idle_timeout is not None
+                and now - self._last_sync_wall > self._idle_timeout)
 
     # -- I/O -----------------------------------------------------------------------------
     def _log_clock(self) -> float:
@@ -510,6 +526,8 @@ class Emulator:
         self._flush()
         self._count_sync(raw)
         self.stats.syncs += 1
+        if self._idle_timeout is not None:
+            self._last_sync_wall = time.monotonic()
         self.stats.cpu_ns = time.thread_time_ns() - self._cpu0
         if self._keep_truth or self._truth_log is not None:
             truth_row(self._cycle, raw, plant.truth(), dev.states(), self._row)

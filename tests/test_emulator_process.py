@@ -65,6 +65,7 @@ def test_emulate_process_over_the_bridge(tmp_path: Path) -> None:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--lockstep",
                  "--interface", "remote", "--channel", bridge.url, "--wall-timeout", "60",
+                 "--idle-timeout", "30",
                  "--truth-log", str(truth_log), "--can-log", str(can_log)],
                 stdout=subprocess.PIPE, stderr=stderr, text=True)
             lines: queue.Queue[str] = queue.Queue()

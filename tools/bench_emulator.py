@@ -177,7 +177,7 @@ def _bridge(cfg: object, rate: float, lockstep: bool, cycles: int) -> dict[str, 
     codec = Codec(FrameMap.load(cfg.can.dbc), cfg.robot.tension_min,  # type: ignore[attr-defined]
                   cfg.robot.tension_max, cfg.robot.drum_radius)  # type: ignore[attr-defined]
     cmd = [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--rate", str(rate),
-           "--wall-timeout", "120"] + (["--lockstep"] if lockstep else [])
+           "--wall-timeout", "120", "--idle-timeout", "10"] + (["--lockstep"] if lockstep else [])
     if getattr(cfg, "path", None) is not None:
         cmd += ["--config", str(cfg.path)]  # type: ignore[attr-defined]
     with Bridge(channel=f"bench-{uuid.uuid4().hex[:8]}") as bridge:

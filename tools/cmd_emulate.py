@@ -2,7 +2,8 @@
 
     cdrpr emulate [--interface I --channel C] [--config FILE] [--lockstep] [--rate HZ]
                   [--fault KIND[:N]@T[+D]]... [--truth-log FILE.npz|.jsonl]
-                  [--can-log FILE.blf|.asc|.log] [--duration S] [--wall-timeout S] [--bridge]
+                  [--can-log FILE.blf|.asc|.log] [--duration S] [--wall-timeout S]
+                  [--idle-timeout S] [--bridge]
 
 Two processes share a bus through a python-can-remote bridge (``--interface remote
 --channel ws://127.0.0.1:PORT/``), or ``--bridge`` starts one on 127.0.0.1 and a free port
@@ -81,6 +82,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="ground truth per cycle (.npz at the end, or .jsonl streamed)")
     p.add_argument("--duration", type=_seconds, help="stop after this much emulator time (s)")
     p.add_argument("--wall-timeout", type=_seconds, help="stop after this much wall time (s)")
+    p.add_argument("--idle-timeout", type=_seconds,
+                   help="stop when no SYNC came for this much wall time (s): the controller "
+                        "is gone")
     p.add_argument("--command-timeout", type=positive_int, metavar="CYCLES",
                    help="drive command timeout in control periods "
                         "(default: emulator.command_timeout_cycles)")
@@ -155,7 +159,8 @@ def _serve(emu: Emulator, args: argparse.Namespace, bus: can.BusABC, bridge: Bri
            "physics_rate_hz": emu.config.physics_rate_hz,
            "faults": [str(f) for f in faults]})
     try:
-        emu.run(duration=args.duration, wall_timeout=args.wall_timeout)
+        emu.run(duration=args.duration, wall_timeout=args.wall_timeout,
+                idle_timeout=args.idle_timeout)
     finally:
         emu.close()
     st = emu.stats
