@@ -1,32 +1,42 @@
 """Tension distribution: cable tensions u with Aᵀ(X̂)·u = w and u_min ≤ u ≤ u_max, closest to a
 reference tension; and tensions → drive torques.
 
-The problem solved every cycle (one QP, always feasible, fixed structure):
+The problem (the QP every solver here answers):
 
     min_{u, s}  ‖u − u_ref‖² + ρ‖s‖²   s.t.  Aᵀu − s = w,   lo ≤ u ≤ hi
 
-s is the wrench error. A feasible wrench gets s ≈ 0 (the penalty leaves |s| ~ 1/ρ, which the
-exact correction below removes); an infeasible one gets the bounded tensions that minimise
-‖Aᵀu − w‖ (ρ ≫ 1 makes the ‖u − u_ref‖² term a tie-breaker), flagged ``feasible=False`` with
-the error. lo/hi are [u_min, u_max], narrowed by the optional per-cycle rate limit around the
-last command; a cable marked inactive (`set_active`) gets lo = hi = 0.
+s is the wrench error; lo/hi are [u_min, u_max], narrowed by the optional per-cycle rate
+limit around the last command; a cable marked inactive (`set_active`) gets lo = hi = 0 and
+u_ref = 0. u_ref is mid-range or the previous command (``reference``). The QP is always
+feasible, so an infeasible wrench still gets bounded tensions.
 
-After the solver: if the wrench error is within the penalty's reach, the free cables (strictly
-inside their bounds) absorb it by the minimum-norm step δ = B⁺ᵀ... (B = Aᵀ on the free cables:
-δ = Bᵀ(BBᵀ)⁻¹ r), which makes the equality exact to rounding; then u is clipped to [lo, hi]
-as the last line (a QP solver's bounds hold only to its tolerance), so no command ever leaves
-the box.
+One cycle (`TensionDistributor.solve`):
 
-Methods (benchmarked by ``cdrpr bench tension``, see docs/control.md):
+1. ``auto`` and ``closed-form`` first try the unconstrained optimum
+   u = u_ref + Bᵀ(BBᵀ)⁻¹(w − B·u_ref) (B = Aᵀ on the active cables, one 6×6 Cholesky solve).
+   If it lies within [lo, hi] it *is* the QP's exact optimum (s = 0): done. On the paper's
+   trajectories with the mid-range reference this is nearly every cycle.
+2. Otherwise the method's solver: ``auto`` → its ``fallback`` (``daqp-direct`` by default,
+   or ``osqp``); ``osqp`` — OSQP called directly, set up once, per cycle only the dense Aᵀ
+   block of the constraint matrix (every entry stored, even zeros: the sparsity pattern never
+   changes, or ``update`` would silently mis-index), the bounds and q change; warm-started,
+   polished, eps 1e-7; ``daqp-direct`` — daqp's own call on the slack-free form
+   min ρ‖Aᵀu − w‖² + ‖u − u_ref‖² with box bounds (dual active set: exact, no tolerance);
+   ``qpsolvers-osqp``, ``daqp``, ``quadprog`` — the same QP through qpsolvers' ``solve_qp``
+   (a fresh problem per call: benchmark comparisons); ``closed-form`` — Pott's improved
+   closed form: the worst violator is fixed at its bound and removed, the rest recomputed,
+   while at least six cables remain (fast, not optimal, its failure no proof of
+   infeasibility).
+3. The penalty's residue (|s| ~ 1/ρ) is removed on the solver's active set: the free cables
+   get the exact optimum for the bounded ones held (`_correct`), so a feasible wrench is met
+   to rounding (≤ 1e-6 relative is the flag's threshold; measured ~1e-8).
+4. If the wrench is still not met, the minimum-error stage: min ‖Aᵀu − w‖² + 1e-8‖u − u_ref‖²
+   on the box by daqp (exact), so the tensions are those that minimise the wrench error;
+   ``feasible=False`` and the error are reported.
+5. u is clipped to [lo, hi] as the last line: no command ever leaves the box.
 
-* ``osqp`` — OSQP called directly: set up once, per cycle only the dense Aᵀ block of the
-  constraint matrix (every entry stored, even zeros, so the sparsity pattern never changes),
-  the bounds and q are updated; warm-started, polished.
-* ``qpsolvers-osqp``, ``daqp``, ``quadprog`` — the same QP through qpsolvers' ``solve_qp``
-  (a fresh problem each call).
-* ``closed-form`` — Pott's improved closed form: u = u_ref + B⁺(w − B·u_ref) on the free
-  cables; the worst violator is fixed at its bound and removed, repeated while at least six
-  cables remain. Fast, not optimal, and its failure is no proof of infeasibility (flagged).
+`cdrpr bench tension` compares the methods on the same wrenches; the default is ``auto`` with
+the ``daqp-direct`` fallback (docs/control.md has the table and the reasons).
 """
 
 from __future__ import annotations
