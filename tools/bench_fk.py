@@ -189,6 +189,8 @@ def run(args: argparse.Namespace) -> int:
     by = {(r.solver, r.inputs): r for r in rows}
     ratios = {f"{m}/{inputs}": by[(LSQ, inputs)].median_us / by[(m, inputs)].median_us
               for m in METHODS for inputs in ("warm", "cold")}
+    cpu_ratios = {k: by[(LSQ, k.split("/")[1])].cpu_median_us
+                  / by[(k.split("/")[0], k.split("/")[1])].cpu_median_us for k in ratios}
     d = by[(DEFAULT_METHOD, "warm")]
     checks = {
         f"warm median <= {WARM_MEDIAN_US:g} us": d.median_us <= WARM_MEDIAN_US,
@@ -199,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.json:
         print(json.dumps({"rows": [asdict(r) for r in rows], "speedup_vs_lsq": ratios,
+                          "cpu_speedup_vs_lsq": cpu_ratios,
                           "default": DEFAULT_METHOD, "checks": checks}, indent=2))
         return 0 if all(checks.values()) else 1
 
@@ -215,8 +218,8 @@ def run(args: argparse.Namespace) -> int:
               f"{r.cpu_median_us:>8.1f} {r.cpu_p99_us:>8.1f} "
               f"{r.max_position_error_m:>13.2e} {r.max_angle_error_rad:>15.2e} "
               f"{r.mean_iterations:>6.2f} {r.failures:>5d}")
-    print("speed-up against least_squares (median): " + ", ".join(
-        f"{k} {v:.1f}x" for k, v in ratios.items()))
+    print("speed-up against least_squares (median wall / CPU): " + ", ".join(
+        f"{k} {v:.1f}x / {cpu_ratios[k]:.1f}x" for k, v in ratios.items()))
     print("(least_squares 'iter' is function evaluations; the pose errors include the "
           "quantisation's own effect, the same for every solver)")
     for name, ok in checks.items():
