@@ -55,20 +55,35 @@ def free_port(host: str = DEFAULT_HOST) -> int:
         return int(sock.getsockname()[1])
 
 
+def _probe(host: str, port: int) -> bool:
+    """True when ``host:port`` answers HTTP as a python-can-remote server (its Server header
+    names python-can); a port some other program listens on does not pass."""
+    try:
+        with socket.create_connection((host, port), timeout=0.5) as sock:
+            sock.sendall(b"GET /cdrpr-probe HTTP/1.0\r\nHost: x\r\n\r\n")
+            reply = b""
+            while b"\r\n\r\n" not in reply and len(reply) < 4096:
+                chunk = sock.recv(1024)
+                if not chunk:
+                    break
+                reply += chunk
+    except OSError:
+        return False
+    return b"python-can/" in reply
+
+
 def wait_for_port(host: str, port: int, timeout: float,
                   proc: subprocess.Popen[bytes] | None = None) -> None:
-    """Wait until ``host:port`` accepts TCP connections; raise `BridgeError` on timeout or
-    when ``proc`` exits first."""
+    """Wait until a python-can-remote server answers on ``host:port``; raise `BridgeError`
+    on timeout or when ``proc`` exits first."""
     deadline = time.monotonic() + timeout
     while True:
         if proc is not None and proc.poll() is not None:
             raise BridgeError(f"bridge server exited with status {proc.returncode} "
                               f"before accepting connections on {host}:{port}")
-        try:
-            with socket.create_connection((host, port), timeout=0.2):
+        if _probe(host, port):
+            if proc is None or proc.poll() is None:
                 return
-        except OSError:
-            pass
         if time.monotonic() > deadline:
             raise BridgeError(f"bridge server on {host}:{port} did not accept connections "
                               f"within {timeout:g} s")

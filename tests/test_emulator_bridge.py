@@ -1,0 +1,56 @@
+"""The loopback bridge: loopback only, a free port, ready when it returns, frame order kept,
+no echo of a client's own frames, clean stop, and a clear error when it cannot start."""
+
+from __future__ import annotations
+
+import socket
+
+import can
+import pytest
+from cdrpr.sim.bridge import Bridge, BridgeError, free_port, tune_remote_bus
+
+
+def test_bridge_order_no_echo_and_stop() -> None:
+    with Bridge(channel="bridge-test") as bridge:
+        assert bridge.running and bridge.host == "127.0.0.1"
+        assert bridge.url == f"ws://127.0.0.1:{bridge.port}/"
+        a, b = bridge.connect(), bridge.connect()
+        try:
+            assert tune_remote_bus(a)
+            assert a.socket.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
+            for i in range(300):
+                a.send(can.Message(arbitration_id=0x100 + i % 16, data=i.to_bytes(2, "little"),
+                                   is_extended_id=False))
+            got = []
+            while len(got) < 300 and (m := b.recv(2.0)) is not None:
+                got.append(int.from_bytes(m.data, "little"))
+            assert got == list(range(300))
+            assert a.recv(0.2) is None            # a client does not hear itself
+        finally:
+            a.shutdown()
+            b.shutdown()
+        pid = bridge.pid
+    assert not bridge.running and pid is not None
+    with pytest.raises(OSError):                   # the port is closed again
+        socket.create_connection(("127.0.0.1", bridge.port), timeout=0.5).close()
+
+
+def test_bridge_port_taken_is_a_clear_error() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        bridge = Bridge(port=port)
+        with pytest.raises(BridgeError, match=f"127.0.0.1:{port}"):
+            bridge.start(timeout=5.0)
+        assert not bridge.running
+        bridge.stop()
+
+
+def test_bridge_arguments() -> None:
+    with pytest.raises(ValueError, match="port"):
+        Bridge(port=70000)
+    with pytest.raises(BridgeError, match="not started"):
+        _ = Bridge().url
+    assert 0 < free_port() < 65536
+    assert not tune_remote_bus(can.Bus(interface="virtual", channel="bridge-none"))
