@@ -113,9 +113,8 @@ class ForwardKinematics:
         self._side = (float(centre @ normal), *normal.tolist())
         self._init_coarse(model, centre, normal)
         turn = 0.5 * np.asarray(cfg.angle_max, dtype=float)
-        self._turns = [(s * turn[k] if k == axis else 0.0 for k in range(3))
-                       for axis in range(3) for s in (1.0, -1.0)]
-        self._turns = [tuple(t) for t in self._turns]
+        self._turns = [tuple(sign * turn[k] if k == axis else 0.0 for k in range(3))
+                       for axis in range(3) for sign in (1.0, -1.0)]
 
     # ------------------------------------------------------------------ public API
 
