@@ -224,6 +224,8 @@ class Devices:
                       "dropped": 0, "delayed": 0, "corrupted": 0, "emcy": 0,
                       "command_timeouts": 0}
         self.last_error: str | None = None
+        #: a drive's torque or power stage may have changed since `drive_inputs` last ran
+        self.inputs_changed = True
 
     # -- output funnel -------------------------------------------------------------------
     def _emit(self, msg: can.Message, winch: int) -> None:
@@ -258,6 +260,7 @@ class Devices:
 
     def _on_command(self, cmd: DriveCommandFrame, step: int) -> None:
         d = self.drives[cmd.index]
+        self.inputs_changed = True
         was_fault = d.state == _S.FAULT
         d.command(cmd.torque_nm, cmd.control, step)
         if was_fault and d.state != _S.FAULT:
@@ -270,6 +273,7 @@ class Devices:
         for i, d in enumerate(self.drives):
             torque[i] = d.torque
             enabled[i] = d.enabled
+        self.inputs_changed = False
 
     def after_physics(self, step: int) -> None:
         """Command timeouts, checked whenever the physics advanced to ``step``."""
@@ -278,6 +282,7 @@ class Devices:
                 d.fault(cia402.ERROR_COMMAND_TIMEOUT,
                         _ERR_REG_GENERIC | _ERR_REG_COMMUNICATION)
                 self.stats["command_timeouts"] += 1
+                self.inputs_changed = True
                 self._emcy(i, d.error_code, d.error_register)
                 self._status_if_changed(i)
 
@@ -287,6 +292,7 @@ class Devices:
             i = fault.index
             d = self.drives[i]
             d.fault(DRIVE_FAULT_ERROR)
+            self.inputs_changed = True
             self._emcy(i, d.error_code, d.error_register)
             self._status_if_changed(i)
 

@@ -590,6 +590,8 @@ class Emulator:
                     if lag > n * dt_ns:
                         self.stats.late_steps += int(due - plant.steps)
                     self._advance(int(due - plant.steps))
+                    if dev.inputs_changed:        # a timeout or an injected drive fault
+                        self._apply_inputs()
                     self._flush()
                     self.stats.busy_ns += time.perf_counter_ns() - t_busy
                 timeout = max(0.0, (t0 + (plant.steps + 1) * dt_ns
@@ -612,7 +614,7 @@ class Emulator:
                     if due > plant.steps:
                         self._advance(int(due - plant.steps))
                 self._answer(sync.cycle)
-            if self._started:
+            if self._started and dev.inputs_changed:
                 self._apply_inputs()
             self._flush()
             self.stats.busy_ns += time.perf_counter_ns() - t_busy

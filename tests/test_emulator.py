@@ -3,6 +3,8 @@ lockstep determinism."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from cdrpr.drivers import cia402
@@ -220,3 +222,32 @@ def test_lockstep_runs_are_bit_identical() -> None:
         assert np.array_equal(a[key], b[key]), key
     assert fa == fb
     assert np.ptp(a["pose"][:, 2]) > 1e-4              # something actually moved
+
+
+# -- wall clock ----------------------------------------------------------------------------
+def test_wall_clock_runs_in_real_time_and_times_out_commands() -> None:
+    with rig(lockstep=False) as (emu, client):
+        client.answered = None                    # wall clock: wait for the frames themselves
+        client.timeout = 1.0
+        torques = emu.plant.static_torques()
+        for i in range(8):
+            client.bus.send(emu.codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
+        t0 = time.perf_counter()
+        answers = []
+        while time.perf_counter() - t0 < 0.3:     # ~200 Hz, commands every cycle
+            answers.append(client.cycle(torques, cia402.ENABLE_OPERATION))
+            time.sleep(0.004)
+        assert all(a.complete for a in answers)
+        assert emu.devices.states() == (S.OPERATION_ENABLED,) * 8
+        wall = time.perf_counter() - t0
+        assert 0.5 * wall < emu.time < 1.1 * wall  # paced by the wall clock, not by SYNC
+        t1 = time.perf_counter()
+        while time.perf_counter() - t1 < 0.2:     # SYNC only: no command for > 10 periods
+            client.sync()
+            time.sleep(0.004)
+        assert emu.devices.states() == (S.FAULT,) * 8
+        assert emu.devices.stats["command_timeouts"] == 8
+        deadline = time.perf_counter() + 1.0
+        while emu.plant.motor_torques().any() and time.perf_counter() < deadline:
+            time.sleep(0.01)
+        assert not emu.plant.motor_torques().any()  # the faulted drives' torque is off
