@@ -159,6 +159,14 @@ emulator:
     damping: 300.0
     friction: 0.5
     contact_points: null
+  # The emulator runner's keys (sim/run_config.py, docs/emulator.md; read by the whole-file
+  # loader, defaults shown):
+  # - command_timeout_cycles: 10  a drive enabled without a DRIVE_CMD for more than this many
+  #   control periods faults (CiA 402 error 0x8250, EMCY)
+  # - seed: 0  the sensor noise (numpy PCG64): the same seed, the same readings
+  # - faults: []  scheduled faults, e.g. [{kind: tension-dead, device: 3, at: 2.5},
+  #   "bus-silence@4+0.1"]; kinds: drop, delay, corrupt, stuck-encoder, encoder-jump,
+  #   tension-dead, tension-bias, drive-fault, cable-break, bus-silence (CLI: --fault)
 
 loop:
   # Control rate (Hz): one SYNC per cycle. The bus budget refuses a rate the bus cannot carry.
