@@ -195,7 +195,7 @@ class Plant:
         self._tau = [0.0] * N_CABLES          # actual motor torque
         self._tau_cmd = [0.0] * N_CABLES      # saturated command
         self._locked = [False] * N_CABLES     # brake clamped
-        self._winch_free = [1.0] * N_CABLES   # 0.0 while the brake clamps the drum
+        self._clamped: tuple[int, ...] = ()   # drums clamped by their brakes
         self._brake = [0.0] * N_CABLES        # slipping brake torque (constant over a step)
         self._tensions = [0.0] * N_CABLES     # at the current state
         self._k1: list[float] | None = None   # derivative at the current state (FSAL)
@@ -328,19 +328,22 @@ class Plant:
         """dy/dt at the stage state ``y + hs·k`` (eqs. 2, 23, 24 plus the winch and contact
         models); records the tensions. ``tau``: net shaft torque of motor and brake (N·m,
         reeling in). Fusing the stage sum saves a list pass per stage."""
-        pcx = y[0] + hs * k[0]
-        pcy = y[1] + hs * k[1]
-        pcz = y[2] + hs * k[2]
-        vx = y[3] + hs * k[3]
-        vy = y[4] + hs * k[4]
-        vz = y[5] + hs * k[5]
-        qw = y[6] + hs * k[6]
-        qx = y[7] + hs * k[7]
-        qy = y[8] + hs * k[8]
-        qz = y[9] + hs * k[9]
-        wbx = y[10] + hs * k[10]
-        wby = y[11] + hs * k[11]
-        wbz = y[12] + hs * k[12]
+        if hs == 0.0:
+            pcx, pcy, pcz, vx, vy, vz, qw, qx, qy, qz, wbx, wby, wbz = y[:13]
+        else:
+            pcx = y[0] + hs * k[0]
+            pcy = y[1] + hs * k[1]
+            pcz = y[2] + hs * k[2]
+            vx = y[3] + hs * k[3]
+            vy = y[4] + hs * k[4]
+            vz = y[5] + hs * k[5]
+            qw = y[6] + hs * k[6]
+            qx = y[7] + hs * k[7]
+            qy = y[8] + hs * k[8]
+            qz = y[9] + hs * k[9]
+            wbx = y[10] + hs * k[10]
+            wby = y[11] + hs * k[11]
+            wbz = y[12] + hs * k[12]
         s2 = 2.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
         r00 = 1.0 - s2 * (qy * qy + qz * qz)
         r01 = s2 * (qx * qy - qw * qz)
@@ -369,7 +372,6 @@ class Plant:
         tensions = [0.0] * N_CABLES
         vel = [0.0] * N_CABLES
         acc = [0.0] * N_CABLES
-        free = self._winch_free
         for px, py, pz, cables in self._corners:
             # attachment point relative to the centre of mass, and its velocity (frame B)
             ax = r00 * px + r01 * py + r02 * pz
@@ -406,7 +408,7 @@ class Plant:
                         tension = 0.0
                 tensions[i] = tension
                 acc[i] = (a_t * tension - a_m * tau[i] - a_v * lwd
-                          - a_c * tanh(lwd * inv_band)) * free[i]
+                          - a_c * tanh(lwd * inv_band))
             fx += cfx
             fy += cfy
             fz += cfz
@@ -414,6 +416,8 @@ class Plant:
             my += az * cfx - ax * cfz
             mz += ax * cfy - ay * cfx
         self._tensions = tensions
+        for i in self._clamped:   # drums held by their brakes do not accelerate
+            acc[i] = 0.0
         if self._disturbance_on:
             dw = self._disturbance.wrench_list(t)
             fx += dw[0]
@@ -512,7 +516,7 @@ class Plant:
                     self._brake[i] = new
                     changed = True
         if changed:
-            self._winch_free = [0.0 if lk else 1.0 for lk in self._locked]
+            self._clamped = tuple(i for i, lk in enumerate(self._locked) if lk)
             self._k1 = None
 
     def step(self, n: int = 1) -> None:
@@ -552,16 +556,17 @@ class Plant:
             k4 = deriv(y, k3, h, t + h, tau_end)
             y = [a + h6 * (d1 + 2.0 * (d2 + d3) + d4)
                  for a, d1, d2, d3, d4 in zip(y, k1, k2, k3, k4, strict=False)]
-            qw, qx, qy, qz = y[6:10]
-            inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            y[6] = qw * inv
-            y[7] = qx * inv
-            y[8] = qy * inv
-            y[9] = qz * inv
-            if brakes:
-                for i in range(N_CABLES):
-                    if self._locked[i]:
-                        y[_LWD + i] = 0.0
+            if not self._steps & 15:
+                # renormalise q every 16 steps: R is computed scale-free and q̇ is linear in
+                # q, so only |q| drifts meanwhile, by RK4's local error ~(|ω| h)⁵ per step
+                qw, qx, qy, qz = y[6:10]
+                inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+                y[6] = qw * inv
+                y[7] = qx * inv
+                y[8] = qy * inv
+                y[9] = qz * inv
+            for i in self._clamped:
+                y[_LWD + i] = 0.0
             self._y = y
             self._tau = tau_full
             self._steps += 1
