@@ -441,6 +441,18 @@ def test_reruns_are_bit_identical(robot, emu) -> None:
     assert not np.array_equal(a[2], c[2])
 
 
+def test_chunking_does_not_change_the_result(robot, emu) -> None:
+    a, b = Plant(robot, emu), Plant(robot, emu)
+    cmd = a.static_torques(robot.home_pose) + 0.2
+    a.set_drive_inputs(cmd, ON)
+    b.set_drive_inputs(cmd, ON)
+    a.step(37)
+    for n in (1, 5, 16, 15):
+        b.step(n)
+    assert a.state_vector().tobytes() == b.state_vector().tobytes()
+    assert a.steps == b.steps == 37 and a.time == b.time
+
+
 # ------------------------------------------------------------------ config
 def test_defaults_without_a_section_and_the_shipped_values(prototype_doc) -> None:
     d = parse_emulator_config({})
