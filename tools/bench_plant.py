@@ -5,7 +5,8 @@ cycle (as a controller's would), so tensions, winches and the rigid body all mov
 the same run: ``numpy-rk4`` — the same RK4 over a straightforward all-NumPy right-hand side
 (`reference_derivative`, also the tests' independent check of the physics), and ``solve_ivp`` —
 scipy's RK45 over one physics step of that right-hand side. Printed: median / p99 µs per step,
-the real-time factor ``physics_dt / mean step time`` and each method's time ratio to the plant.
+the real-time factor ``physics_dt / mean step time`` (wall clock: a loaded machine's preemptions
+count) and, for the plant, on its own thread CPU time; each method's time ratio to the plant.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 
 import numpy as np
@@ -147,13 +149,16 @@ def run(args: argparse.Namespace) -> int:
 
     times = np.empty(args.steps, dtype=np.int64)
     clock = time.perf_counter_ns
+    cpu0 = time.thread_time_ns()
     for k in range(args.steps):
         if k % per_cycle == 0:
             plant.set_drive_inputs(hold + wiggle[k // per_cycle], enabled)
         t0 = clock()
         plant.step()
         times[k] = clock() - t0
+    cpu_s = (time.thread_time_ns() - cpu0) * 1e-9
     results = {"plant": _stats(times, plant.physics_dt)}
+    cpu_rtf = args.steps * plant.physics_dt / cpu_s
     truth = plant.truth()
     drift_mm = float(np.linalg.norm(truth.pose[:3] - cfg.robot.home_pose[:3]) * 1e3)
 
@@ -173,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
         r["ratio_to_plant"] = r["median_us"] / base
     summary = {"physics_rate_hz": cfg.emulator.physics_rate_hz, "steps": args.steps,
                "max_eigen_step": plant.max_eigen_step, "drift_mm_after_run": drift_mm,
+               "cpu_real_time_factor": cpu_rtf, "load_average_1min": os.getloadavg()[0],
                "results": results}
     if args.json:
         print(json.dumps(summary))
@@ -184,5 +190,7 @@ def run(args: argparse.Namespace) -> int:
     for name, r in results.items():
         print(f"{name:<16} {r['median_us']:10.1f} {r['p99_us']:9.1f} {r['rtf']:12.2f} "
               f"{r['ratio_to_plant']:7.1f}")
+    print(f"plant real-time factor on its own CPU time (commands included): {cpu_rtf:.2f}; "
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     print(f"pose drift after the run: {drift_mm:.3f} mm")
     return 0
