@@ -250,6 +250,7 @@ class Devices:
                 return None
             if isinstance(frame, SyncFrame):
                 self.stats["sync"] += 1
+                self.sync_seen(frame.cycle)
                 return frame
             assert isinstance(frame, DriveCommandFrame)
             self.stats["drive_cmd"] += 1
@@ -341,11 +342,14 @@ class Devices:
     def set_faults(self, faults: FaultState) -> None:
         self.faults = faults
 
+    def sync_seen(self, cycle: int) -> None:
+        """Every node saw SYNC ``cycle`` (0..255): the drives report it in their status."""
+        for d in self.drives:
+            d.last_cycle = cycle
+
     def answer_sync(self, cycle: int, counts: np.ndarray, tensions: np.ndarray) -> None:
         """The 8 encoder and 8 tension frames answering SYNC ``cycle`` (0..255), with the
         readings of this instant and the active faults applied."""
-        for d in self.drives:
-            d.last_cycle = cycle
         f = self.faults
         codec = self.codec
         for i in range(N):

@@ -251,3 +251,13 @@ def test_wall_clock_runs_in_real_time_and_times_out_commands() -> None:
         while emu.plant.motor_torques().any() and time.perf_counter() < deadline:
             time.sleep(0.01)
         assert not emu.plant.motor_torques().any()  # the faulted drives' torque is off
+
+
+def test_drive_status_reports_the_sync_it_answers() -> None:
+    with rig() as (emu, client):
+        answers = enable_and_hold(emu, client, 41)
+    periodic = [d for d in answers[40].of_kind(DriveStatusFrame)]
+    assert len(periodic) == 8 and {d.cycle for d in periodic} == {40}
+    assert {d.state for d in periodic} == {S.OPERATION_ENABLED}
+    assert all(abs(d.torque_nm - t) < 2e-3 for d, t in zip(
+        sorted(periodic), emu.plant.static_torques(config().robot.home_pose), strict=True))
