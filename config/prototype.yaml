@@ -172,7 +172,7 @@ loop:
   # Control rate (Hz): one SYNC per cycle. The bus budget refuses a rate the bus cannot carry.
   rate_hz: 200.0
   # Wall clock: wait for this cycle's sensor frames up to this fraction of a period after SYNC.
-  receive_fraction: 0.5
+  receive_fraction: 0.8
   # Lockstep: give up waiting for sensor frames after this long (s).
   lockstep_timeout_s: 2.0
   # Freeze and disable the garbage collector while the loop runs (no collection pauses).

@@ -55,7 +55,7 @@ def parse_loop_config(doc: Mapping[str, Any]) -> LoopConfig:
     s.reject_unknown(sec, _LOOP_KEYS, "loop")
     return LoopConfig(
         rate_hz=s.number(sec, "rate_hz", "loop", default=200.0, min=1.0, max=10_000.0),
-        receive_fraction=s.number(sec, "receive_fraction", "loop", default=0.5, min=0.05,
+        receive_fraction=s.number(sec, "receive_fraction", "loop", default=0.8, min=0.05,
                                   max=0.9),
         lockstep_timeout_s=s.number(sec, "lockstep_timeout_s", "loop", default=2.0, min=0.01),
         gc_freeze=s.boolean(sec, "gc_freeze", "loop", default=True),

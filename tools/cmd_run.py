@@ -21,35 +21,36 @@ import argparse
 import contextlib
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
-import can
 import numpy as np
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.feasibility import check_trajectory
-from cdrpr.controller.loop import STAGES, ControlLoop
-from cdrpr.controller.supervisor import STATE_NAMES, Outcome
+from cdrpr.controller.supervisor import Outcome
 from cdrpr.controller.trajectory import NAMES, make_trajectory
 from cdrpr.drivers.budget import compute_budget
 from cdrpr.drivers.bus import BusError, open_bus
 from cdrpr.drivers.frames import FrameMap, FrameMapError
-from cdrpr.drivers.recording import BusRecorder, RecordingError
 from cdrpr.sim.faults import FaultSpecError, parse_fault
-from cdrpr.tools import report as reports
 from cdrpr.tools.can_args import add_bus_arguments, bus_settings
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.errors import UsageError
-from cdrpr.tools.service import ControllerChoice, RecordedBus, build_loop
+from cdrpr.tools.service import ControllerChoice, build_loop
+from cdrpr.tools.session import (
+    RunResult,
+    align_truth,
+    make_report,
+    recorded,
+    run_lockstep,
+    stop_on_signals,
+    telemetry,
+)
 
 DEFAULT_TRAJECTORY = "wave"
 DEFAULT_DURATION_S = 20.0
@@ -133,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
                               else None)
     sinks = _sinks(args)
     if args.emulate and args.lockstep:
-        result = _run_lockstep(cfg, args, choice, duration, frame_map, sinks)
+        result = run_lockstep(cfg, choice, duration, faults=args.fault, seed=args.seed,
+                              sinks=sinks, can_log=args.can_log, frame_map=frame_map)
     elif args.emulate:
         result = _run_wall_emulated(cfg, args, choice, duration, frame_map, sinks)
     else:
@@ -210,117 +212,6 @@ def _sinks(args: argparse.Namespace) -> Any:
                           connect=args.rerun_connect, serve=args.rerun_serve)
 
 
-class RunResult:
-    """What a run leaves behind for the report."""
-
-    def __init__(self, loop: ControlLoop, truth: np.ndarray | None, mode: str,
-                 extra: dict[str, Any]) -> None:
-        self.loop = loop
-        self.truth = truth
-        self.mode = mode
-        self.extra = extra
-
-
-@contextlib.contextmanager
-def _telemetry(cfg: Config, sinks: Any, rate: float) -> Iterator[Any]:
-    if sinks is None:
-        yield None
-        return
-    from cdrpr.controller.telemetry import Telemetry, TelemetryError
-
-    try:
-        tel = Telemetry(cfg.robot, sinks, rate_hz=rate)
-    except TelemetryError as exc:
-        raise UsageError(str(exc)) from None
-    tel.set_state_names(STATE_NAMES)
-    try:
-        yield tel
-    finally:
-        tel.close()
-
-
-@contextlib.contextmanager
-def _signals(loop: ControlLoop) -> Iterator[None]:
-    """SIGINT/SIGTERM → a controlled shutdown of the loop (not an exception mid-cycle)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        loop.request_stop(f"signal {signal.Signals(signum).name}")
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
-def _recorded(bus: can.BusABC, path: str | None) -> tuple[Any, BusRecorder | None]:
-    if path is None:
-        return bus, None
-    try:
-        recorder = BusRecorder(path)
-    except RecordingError as exc:
-        raise UsageError(str(exc)) from None
-    return RecordedBus(bus, recorder), recorder
-
-
-def _run_lockstep(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,
-                  duration: float, frame_map: FrameMap, sinks: Any) -> RunResult:
-    from cdrpr.sim.emulator import Emulator
-
-    channel = f"cdrpr-lockstep-{os.getpid()}-{time.monotonic_ns()}"
-    ctrl_bus = can.Bus(interface="virtual", channel=channel)
-    emu_bus = can.Bus(interface="virtual", channel=channel)
-    faults = tuple(cfg.emulator_run.faults) + tuple(args.fault)
-    kwargs: dict[str, Any] = {"faults": faults, "frame_map": frame_map}
-    if args.seed is not None:
-        kwargs["seed"] = args.seed
-    emu = Emulator.from_config(cfg, emu_bus, rate_hz=choice.rate_hz or cfg.loop.rate_hz,
-                               lockstep=True, **kwargs)
-    bus, recorder = _recorded(ctrl_bus, args.can_log)
-    try:
-        with _telemetry(cfg, sinks, choice.rate_hz or cfg.loop.rate_hz) as tel:
-            def truth(k: int) -> np.ndarray | None:
-                try:
-                    return emu.truth_at(k).truth.pose
-                except KeyError:
-                    return None
-
-            loop = build_loop(cfg, bus, choice=choice, lockstep=True, duration_s=duration,
-                              telemetry=tel, truth=truth if tel is not None else None,
-                              frame_map=frame_map)
-            emu.start()
-            try:
-                with _signals(loop):
-                    loop.run()
-            finally:
-                emu.stop()
-        arrays = emu.truth_arrays()
-    finally:
-        if recorder is not None:
-            recorder.stop()
-        ctrl_bus.shutdown()
-        emu_bus.shutdown()
-    truth_poses = _align_truth(loop, arrays)
-    extra = {"emulator": {"syncs": emu.stats.syncs, "devices": emu.devices.stats}}
-    return RunResult(loop, truth_poses, "lockstep", extra)
-
-
-def _align_truth(loop: ControlLoop, arrays: dict[str, np.ndarray]) -> np.ndarray:
-    """Truth poses per recorded cycle (NaN where the emulator has none)."""
-    n = loop.record.cycles
-    out = np.full((n, 6), np.nan)
-    if arrays["cycle"].size == 0:
-        return out
-    cycles = arrays["cycle"]
-    ok = (cycles >= 0) & (cycles < n)
-    out[cycles[ok]] = arrays["pose"][ok]
-    return out
-
-
 def _run_wall_emulated(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,
                        duration: float, frame_map: FrameMap, sinks: Any) -> RunResult:
     from cdrpr.sim.bridge import Bridge, BridgeError
@@ -347,12 +238,12 @@ def _run_wall_emulated(cfg: Config, args: argparse.Namespace, choice: Controller
                                     stderr=subprocess.PIPE, text=True)
         ready = _wait_ready(emu_proc, timeout=30.0)
         ctrl_bus = bridge.connect()
-        bus, recorder = _recorded(ctrl_bus, args.can_log)
+        bus, recorder = recorded(ctrl_bus, args.can_log)
         try:
-            with _telemetry(cfg, sinks, choice.rate_hz or cfg.loop.rate_hz) as tel:
+            with telemetry(cfg, sinks, choice.rate_hz or cfg.loop.rate_hz) as tel:
                 loop = build_loop(cfg, bus, choice=choice, lockstep=False,
                                   duration_s=duration, telemetry=tel, frame_map=frame_map)
-                with _signals(loop):
+                with stop_on_signals(loop):
                     loop.run()
         finally:
             if recorder is not None:
@@ -365,7 +256,7 @@ def _run_wall_emulated(cfg: Config, args: argparse.Namespace, choice: Controller
             emu_proc.kill()
             out, _ = emu_proc.communicate()
         done = _last_event(out, "done")
-        truth = _align_truth(loop, read_truth_log(truth_log)) if truth_log.exists() else None
+        truth = align_truth(loop, read_truth_log(truth_log)) if truth_log.exists() else None
         extra = {"emulator": {"ready": ready, "done": done}}
         return RunResult(loop, truth, "wall_clock", extra)
     finally:
@@ -413,12 +304,12 @@ def _run_rig(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,
         raw = open_bus(settings)
     except BusError as exc:
         raise UsageError(str(exc)) from None
-    bus, recorder = _recorded(raw, args.can_log)
+    bus, recorder = recorded(raw, args.can_log)
     try:
-        with _telemetry(cfg, sinks, choice.rate_hz or cfg.loop.rate_hz) as tel:
+        with telemetry(cfg, sinks, choice.rate_hz or cfg.loop.rate_hz) as tel:
             loop = build_loop(cfg, bus, choice=choice, lockstep=False, duration_s=duration,
                               telemetry=tel, frame_map=frame_map)
-            with _signals(loop):
+            with stop_on_signals(loop):
                 loop.run()
     finally:
         if recorder is not None:
@@ -428,30 +319,12 @@ def _run_rig(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,
 
 
 # -- after the run ------------------------------------------------------------------------
-def _timing_dict(loop: ControlLoop) -> dict[str, Any]:
-    timer = loop.timer
-    return {
-        "compute_us": timer.compute().to_dict(),
-        "period_jitter_us": timer.jitter().to_dict(),
-        "deadline_misses": timer.deadline_misses,
-        "breakdown_us": {name: p.to_dict() for name, p in timer.breakdown().items()
-                         if name in STAGES},
-    }
-
-
 def _finish(args: argparse.Namespace, cfg: Config, result: RunResult, trajectory: str,
             duration: float, rate: float) -> int:
-    loop = result.loop
-    sup = loop.supervisor
-    outcome = sup.outcome or Outcome.ABORTED
-    events = [e.to_dict() for e in sup.events]
-    extra: dict[str, Any] = {"mode": result.mode,
-                             "frames": loop.receiver.stats.to_dict(), **result.extra}
-    report = reports.build_report(
-        record=loop.record, truth=result.truth, trajectory=trajectory, duration_s=duration,
-        rate_hz=rate, settling_s=cfg.loop.settling_s, tension_min=cfg.robot.tension_min,
-        tension_max=cfg.robot.tension_max, timing=_timing_dict(loop), events=events,
-        exit=outcome.value, extra=extra)
+    sup = result.loop.supervisor
+    outcome = result.outcome
+    report = make_report(cfg, result, trajectory=trajectory, duration_s=duration,
+                         rate_hz=rate)
     if args.report:
         try:
             Path(args.report).write_text(json.dumps(report, indent=2, default=_json_default))
