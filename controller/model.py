@@ -34,9 +34,11 @@ class RobotModel:
         """IK at ``pose``: L_i = |B_i − x − R p_j| (eq. 2) with unit vectors and moment arms."""
         r = rotation_matrix(pose[3], pose[4], pose[5])
         arms = self.cable_points @ r.T
-        vec = self.anchors - pose[:3] - arms
-        lengths = np.sqrt(np.einsum("ij,ij->i", vec, vec))
-        return CableState(lengths, vec / lengths[:, None], arms, r)
+        vec = self.anchors - pose[:3]
+        vec -= arms
+        lengths = np.sqrt((vec * vec).sum(axis=1))
+        vec /= lengths[:, None]
+        return CableState(lengths, vec, arms, r)
 
     def lengths(self, pose: np.ndarray) -> np.ndarray:
         """Cable lengths at ``pose`` (eq. 2)."""
@@ -44,10 +46,17 @@ class RobotModel:
 
     @staticmethod
     def structure_matrix(state: CableState) -> np.ndarray:
-        """Aᵀ (6×8): column i is [e_i; (R p_j) × e_i], so the wrench is w = Aᵀ u."""
-        at = np.empty((6, state.units.shape[0]))
-        at[:3] = state.units.T
-        at[3:] = np.cross(state.moment_arms, state.units).T
+        """Aᵀ (6×8): column i is [e_i; (R p_j) × e_i], so the wrench is w = Aᵀ u.
+
+        The cross product is written out per component: np.cross costs ~40 µs at this size,
+        the three rows below ~5 µs."""
+        e = state.units.T          # (3, 8) views
+        a = state.moment_arms.T
+        at = np.empty((6, e.shape[1]))
+        at[:3] = e
+        at[3] = a[1] * e[2] - a[2] * e[1]
+        at[4] = a[2] * e[0] - a[0] * e[2]
+        at[5] = a[0] * e[1] - a[1] * e[0]
         return at
 
     def twist_jacobian(self, state: CableState) -> np.ndarray:

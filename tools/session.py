@@ -24,6 +24,7 @@ from cdrpr.controller.loop import STAGES, ControlLoop
 from cdrpr.controller.supervisor import STATE_NAMES, Outcome
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.recording import BusRecorder, RecordingError
+from cdrpr.drivers.virtual import FastVirtualBus
 from cdrpr.tools import report as reports
 from cdrpr.tools.config_loader import Config
 from cdrpr.tools.errors import UsageError
@@ -117,8 +118,8 @@ def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
     fm = frame_map if frame_map is not None else FrameMap.load(cfg.can.dbc)
     rate = choice.rate_hz or cfg.loop.rate_hz
     channel = f"cdrpr-lockstep-{os.getpid()}-{time.monotonic_ns()}"
-    ctrl_bus = can.Bus(interface="virtual", channel=channel)
-    emu_bus = can.Bus(interface="virtual", channel=channel)
+    ctrl_bus = FastVirtualBus(channel=channel)
+    emu_bus = FastVirtualBus(channel=channel)
     kwargs: dict[str, Any] = {"faults": tuple(cfg.emulator_run.faults) + tuple(faults),
                               "frame_map": fm}
     if seed is not None:
