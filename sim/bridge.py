@@ -1,16 +1,20 @@
-"""A loopback CAN bridge for two processes on a machine without vcan: a python-can-remote
-server (``python -m can_remote -i virtual``) on 127.0.0.1 and a free port.
+"""A loopback CAN bridge for two processes on a machine without vcan: a server that speaks
+python-can-remote's protocol on 127.0.0.1 and a free port; the clients are stock
+python-can-remote clients, ``can.Bus(interface="remote", channel=bridge.url)``.
 
-Every client (``can.Bus(interface="remote", channel=bridge.url)``) gets its own python-can
-virtual bus inside the server, all on one virtual channel, so:
+Two servers (``Bridge(server=...)``):
 
-- a client does not see its own frames (the virtual bus does not echo them);
-- frames from one client arrive at every other client in the order they were sent (one
-  TCP connection each way, one FIFO queue per client);
-- a client hears only frames sent after its own connection was accepted: a sender must wait
-  until its peer is there (the emulator announces itself with boot-up heartbeats);
-- latency: about 0.2 ms one way, 0.35 ms round trip (median, 2-core machine), about 12 000
-  frames/s through one client pair (docs/emulator.md).
+- ``"relay"`` (default): `sim.relay`, one thread relaying the binary frame messages as they
+  are. Measured on the 2-core machine at 200 Hz, two processes: lockstep 363 cycles/s; at the
+  wall clock 99.7 % of SYNC answers (16 frames) complete within half a period, median 1.1 ms.
+- ``"remote"``: python-can-remote's own server (``python -m can_remote -i virtual``), which
+  gives each client a python-can virtual bus and two threads: 214 cycles/s, 83 % within half
+  a period, median 2.2 ms (docs/emulator.md).
+
+Both: a client does not see its own frames; frames from one client arrive at every other
+client in the order they were sent (one TCP stream each way); a client hears only frames sent
+after its own connection was accepted, so a sender must wait until its peer is there (the
+emulator announces itself with heartbeats every 200 ms).
 
 The server binds 127.0.0.1 unless another host is given explicitly; never 0.0.0.0 by default.
 """
@@ -30,6 +34,9 @@ from types import TracebackType
 import can
 
 DEFAULT_HOST = "127.0.0.1"
+#: "relay": `sim.relay`, python-can-remote's protocol from one thread (default);
+#: "remote": python-can-remote's own server. The clients are the same.
+SERVERS = ("relay", "remote")
 
 
 class BridgeError(RuntimeError):
@@ -91,16 +98,22 @@ def wait_for_port(host: str, port: int, timeout: float,
 
 
 class Bridge:
-    """A python-can-remote server on virtual channel ``channel``, bound to ``host``.
+    """A bridge server bound to ``host`` (``channel``: the virtual channel inside
+    python-can-remote's server; the relay has none).
 
     ``port=0`` picks a free port (retried if another process takes it first). Use as a
     context manager, or `start()` / `stop()`; `url` is the channel clients connect to.
     """
 
     def __init__(self, channel: str = "cdrpr", host: str = DEFAULT_HOST, port: int = 0,
-                 python: str = sys.executable, log_path: str | Path | None = None) -> None:
+                 python: str = sys.executable, log_path: str | Path | None = None,
+                 server: str = "relay") -> None:
         if not isinstance(port, int) or not 0 <= port <= 65535:
             raise ValueError(f"bridge port must be an integer 0..65535, got {port!r}")
+        if server not in SERVERS:
+            raise ValueError(f"bridge server must be one of {', '.join(SERVERS)}, "
+                             f"got {server!r}")
+        self.server = server
         self.channel = channel
         self.host = host
         self.port = port
@@ -137,10 +150,14 @@ class Bridge:
             if not self._fixed_port:
                 self.port = free_port(self.host)
             with open(self._log_path, "wb") as log:
-                self._proc = subprocess.Popen(
-                    [self.python, "-m", "can_remote", "-i", "virtual", "-c", self.channel,
-                     "-H", self.host, "-p", str(self.port)],
-                    stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+                if self.server == "relay":
+                    cmd = [self.python, "-m", "cdrpr.sim.relay", "-H", self.host,
+                           "-p", str(self.port)]
+                else:
+                    cmd = [self.python, "-m", "can_remote", "-i", "virtual", "-c",
+                           self.channel, "-H", self.host, "-p", str(self.port)]
+                self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
+                                              stderr=subprocess.STDOUT)
             try:
                 wait_for_port(self.host, self.port, timeout, self._proc)
                 return self

@@ -1,5 +1,6 @@
-"""The loopback bridge: loopback only, a free port, ready when it returns, frame order kept,
-no echo of a client's own frames, clean stop, and a clear error when it cannot start."""
+"""The loopback bridge (both servers): loopback only, a free port, ready when it returns,
+frame order kept, no echo of a client's own frames, clean stop, and a clear error when it
+cannot start; the relay's refusals."""
 
 from __future__ import annotations
 
@@ -10,8 +11,9 @@ import pytest
 from cdrpr.sim.bridge import Bridge, BridgeError, free_port, tune_remote_bus
 
 
-def test_bridge_order_no_echo_and_stop() -> None:
-    with Bridge(channel="bridge-test") as bridge:
+@pytest.mark.parametrize("server", ["relay", "remote"])
+def test_bridge_order_no_echo_and_stop(server: str) -> None:
+    with Bridge(channel="bridge-test", server=server) as bridge:
         assert bridge.running and bridge.host == "127.0.0.1"
         assert bridge.url == f"ws://127.0.0.1:{bridge.port}/"
         a, b = bridge.connect(), bridge.connect()
@@ -50,7 +52,25 @@ def test_bridge_port_taken_is_a_clear_error() -> None:
 def test_bridge_arguments() -> None:
     with pytest.raises(ValueError, match="port"):
         Bridge(port=70000)
+    with pytest.raises(ValueError, match="server must be one of relay, remote"):
+        Bridge(server="udp")
     with pytest.raises(BridgeError, match="not started"):
         _ = Bridge().url
     assert 0 < free_port() < 65536
     assert not tune_remote_bus(can.Bus(interface="virtual", channel="bridge-none"))
+
+
+def test_relay_refuses_plain_http_and_json_only_clients() -> None:
+    with Bridge(server="relay") as bridge:
+        with socket.create_connection(("127.0.0.1", bridge.port), timeout=2.0) as s:
+            s.sendall(b"GET / HTTP/1.0\r\n\r\n")
+            assert s.recv(4096).startswith(b"HTTP/1.1 404")
+        with socket.create_connection(("127.0.0.1", bridge.port), timeout=2.0) as s:
+            s.sendall(b"GET / HTTP/1.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                      b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+                      b"Sec-WebSocket-Protocol: can.json.v1\r\n\r\n")
+            reply = s.recv(4096)
+            assert reply.startswith(b"HTTP/1.1 400") and b"can.binary+json.v1" in reply
+        bus = bridge.connect()                 # the relay keeps serving real clients
+        assert "cdrpr relay" in bus.channel_info
+        bus.shutdown()

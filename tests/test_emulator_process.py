@@ -51,7 +51,8 @@ def _json_line(lines: queue.Queue[str], event: str, timeout: float) -> dict[str,
             return doc
 
 
-def test_emulate_process_over_the_bridge(tmp_path: Path) -> None:
+@pytest.mark.parametrize("server", ["relay", "remote"])
+def test_emulate_process_over_the_bridge(tmp_path: Path, server: str) -> None:
     cfg = config()
     codec = Codec(FrameMap.load(), cfg.robot.tension_min, cfg.robot.tension_max,
                   cfg.robot.drum_radius)
@@ -60,7 +61,8 @@ def test_emulate_process_over_the_bridge(tmp_path: Path) -> None:
     proc: subprocess.Popen[str] | None = None
     bus: can.BusABC | None = None
     stderr_path = tmp_path / "stderr.txt"
-    with stderr_path.open("w") as stderr, Bridge(channel=f"proc-{uuid.uuid4().hex[:8]}") as bridge:
+    with stderr_path.open("w") as stderr, Bridge(channel=f"proc-{uuid.uuid4().hex[:8]}",
+                                                   server=server) as bridge:
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--lockstep",

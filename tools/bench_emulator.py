@@ -14,8 +14,9 @@ Three measurements in one process (the shipped prototype unless ``--config``):
   could go on one core); max lag = the latest a physics deadline was served; SYNC → 16th
   frame latency as the client sees it.
 
-With ``--bridge`` also two processes over the loopback bridge (`sim.bridge`,
-python-can-remote): ``cdrpr emulate`` as its own process and the client here — lockstep
+With ``--bridge`` also two processes over the loopback bridge (`sim.bridge`; with
+python-can-remote's server and with `sim.relay`): ``cdrpr emulate`` as its own process and
+the client here — lockstep
 cycles/s, and at the wall clock the share of cycles whose 16 sensor frames arrive within
 half a period (the controller's default receive window) with the SYNC → 16th frame latency.
 
@@ -168,7 +169,8 @@ def _paced(client: BusClient, torques: np.ndarray, rate: float, cycles: int
     return complete, latencies
 
 
-def _bridge(cfg: object, rate: float, lockstep: bool, cycles: int) -> dict[str, object]:
+def _bridge(cfg: object, rate: float, lockstep: bool, cycles: int, server: str
+            ) -> dict[str, object]:
     import subprocess
     import sys
 
@@ -180,7 +182,7 @@ def _bridge(cfg: object, rate: float, lockstep: bool, cycles: int) -> dict[str, 
            "--wall-timeout", "120", "--idle-timeout", "10"] + (["--lockstep"] if lockstep else [])
     if getattr(cfg, "path", None) is not None:
         cmd += ["--config", str(cfg.path)]  # type: ignore[attr-defined]
-    with Bridge(channel=f"bench-{uuid.uuid4().hex[:8]}") as bridge:
+    with Bridge(channel=f"bench-{uuid.uuid4().hex[:8]}", server=server) as bridge:
         proc = subprocess.Popen([*cmd, "--interface", "remote", "--channel", bridge.url],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         bus = None
@@ -228,8 +230,11 @@ def run(args: argparse.Namespace) -> int:
            "lockstep": _lockstep(cfg, rate, args.lockstep_cycles),
            "wall": _wall(cfg, rate, args.wall_seconds)}
     if args.bridge:
-        out["bridge_lockstep"] = _bridge(cfg, rate, True, args.lockstep_cycles // 2)
-        out["bridge_wall"] = _bridge(cfg, rate, False, int(args.wall_seconds * rate))
+        for server in ("remote", "relay"):
+            out[f"bridge_{server}_lockstep"] = _bridge(cfg, rate, True,
+                                                       args.lockstep_cycles // 2, server)
+            out[f"bridge_{server}_wall"] = _bridge(cfg, rate, False,
+                                                   int(args.wall_seconds * rate), server)
     base = out["plant"]["median_us"]
     for key in ("lockstep", "wall"):
         ppp = out[key]["physics_per_period"]  # type: ignore[index]
@@ -257,10 +262,12 @@ def run(args: argparse.Namespace) -> int:
           f"{w['late_steps']}; SYNC → 16th frame median {lat['median_us']:.0f} µs, "
           f"p99 {lat['p99_us']:.0f} µs; {w['complete']}/{w['cycles']} complete cycles")
     if args.bridge:
-        bl, bw = out["bridge_lockstep"], out["bridge_wall"]
-        lat = bw["sync_to_16th_frame"]  # type: ignore[index]
-        print(f"two processes over the bridge: lockstep {bl['cycles_per_s']:.0f} cycles/s; "
-              f"wall clock {100 * bw['share_complete']:.1f} % of cycles complete within "
-              f"half a period, SYNC → 16th frame median {lat['median_us']:.0f} µs, "
-              f"p99 {lat['p99_us']:.0f} µs")
+        for server in ("remote", "relay"):
+            bl, bw = out[f"bridge_{server}_lockstep"], out[f"bridge_{server}_wall"]
+            lat = bw["sync_to_16th_frame"]  # type: ignore[index]
+            print(f"two processes over the bridge ({server} server): lockstep "
+                  f"{bl['cycles_per_s']:.0f} cycles/s; wall clock "
+                  f"{100 * bw['share_complete']:.1f} % of cycles complete within half a "
+                  f"period, SYNC → 16th frame median {lat['median_us']:.0f} µs, "
+                  f"p99 {lat['p99_us']:.0f} µs")
     return 0

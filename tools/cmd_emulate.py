@@ -3,13 +3,14 @@
     cdrpr emulate [--interface I --channel C] [--config FILE] [--lockstep] [--rate HZ]
                   [--fault KIND[:N]@T[+D]]... [--truth-log FILE.npz|.jsonl]
                   [--can-log FILE.blf|.asc|.log] [--duration S] [--wall-timeout S]
-                  [--idle-timeout S] [--bridge]
+                  [--idle-timeout S] [--bridge [relay|remote]]
 
 Two processes share a bus through a python-can-remote bridge (``--interface remote
 --channel ws://127.0.0.1:PORT/``), or ``--bridge`` starts one on 127.0.0.1 and a free port
-and prints its URL. stdout carries JSON lines: ``{"event": "ready", ...}`` once the devices
-have booted on the open bus (a peer may start sending SYNC), ``{"event": "done", ...}`` with
-the run's counters at the end. SIGINT / SIGTERM end the run cleanly (logs are closed).
+(`sim.bridge`) and prints its URL. stdout carries JSON lines: ``{"event": "ready", ...}``
+once the devices have booted on the open bus (a peer may start sending SYNC), and
+``{"event": "done", ...}`` with the run's counters at the end. SIGINT / SIGTERM end the run
+cleanly (logs are closed).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from cdrpr.controller.loop_config import parse_loop_config
 from cdrpr.drivers.bus import BusError, open_bus
 from cdrpr.drivers.frames import FrameMap, FrameMapError
 from cdrpr.drivers.recording import RecordingError
-from cdrpr.sim.bridge import Bridge, BridgeError
+from cdrpr.sim.bridge import SERVERS, Bridge, BridgeError
 from cdrpr.sim.faults import FaultSpecError, parse_fault
 from cdrpr.tools.can_args import add_bus_arguments, bus_settings, positive_int
 from cdrpr.tools.config_loader import load_config
@@ -89,9 +90,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="drive command timeout in control periods "
                         "(default: emulator.command_timeout_cycles)")
     p.add_argument("--seed", type=int, help="sensor noise seed (default: emulator.seed)")
-    p.add_argument("--bridge", action="store_true",
-                   help="start a loopback bridge (python-can-remote on 127.0.0.1, free port) "
-                        "and run on it; its URL is in the ready line")
+    p.add_argument("--bridge", nargs="?", const="relay", choices=SERVERS, default=None,
+                   help="start a loopback bridge on 127.0.0.1 and a free port and run on it "
+                        "(its URL is in the ready line); the server: relay (default, "
+                        "sim.relay) or remote (python-can-remote's own)")
     p.set_defaults(handler=run)
 
 
@@ -107,11 +109,11 @@ def run(args: argparse.Namespace) -> int:
     rate = args.rate or loop.rate_hz
     settings = bus_settings(cfg.can, args)
     bridge: Bridge | None = None
-    if args.bridge:
+    if args.bridge is not None:
         if args.interface not in (None, "remote") or args.channel is not None:
             raise UsageError("--bridge chooses the bus itself: drop --interface / --channel")
         try:
-            bridge = Bridge().start()
+            bridge = Bridge(server=args.bridge).start()
         except BridgeError as exc:
             raise UsageError(f"--bridge: {exc}") from None
         settings = settings.with_overrides(interface="remote", channel=bridge.url)

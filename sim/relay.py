@@ -1,0 +1,316 @@
+"""A lean loopback CAN relay that speaks python-can-remote's protocol, for two processes.
+
+Clients stay stock python-can-remote clients (``interface="remote"``,
+``channel="ws://127.0.0.1:PORT/"``); only the server differs. python-can-remote's own server
+gives every client a python-can virtual bus and two threads, and turns every frame into a
+`can.Message` and back (deep-copied by the virtual bus): ~0.1 ms of Python per frame, so a
+16-frame SYNC answer takes ~2 ms through it on a loaded 2-core machine. This relay is one
+thread on `selectors`: it takes each binary frame message from one client and writes it to
+every other client as it is (the timestamp re-stamped with the relay's `time.time()`, as the
+virtual bus would) — a few µs of Python per frame.
+
+What it implements of the protocol (``can.binary+json.v1``, which every python-can-remote
+client offers): the websocket handshake, the ``bus_request`` → ``bus_response`` exchange,
+binary frame messages, ping/pong, close. A client that offers only the JSON protocol is
+refused at the handshake; other JSON events (``periodic_start``: the server-side cyclic
+send) are answered with an error event — nothing here uses them.
+
+Like the server: a client does not receive its own frames; frames from one client reach
+every other client in order. A client that cannot keep up is dropped (its send buffer over
+`MAX_BACKLOG` bytes) rather than stall the others.
+
+    python -m cdrpr.sim.relay [-H 127.0.0.1] [-p PORT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import contextlib
+import hashlib
+import json
+import selectors
+import signal
+import socket
+import struct
+import sys
+import time
+from types import FrameType
+
+import can
+
+GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
+BINARY_MSG = struct.Struct(">dIBB")   # timestamp, arbitration id, DLC, flags (python-can-remote)
+_TS = struct.Struct(">d")
+MAX_BACKLOG = 4 << 20
+SERVER_HEADER = f"python-can/{can.__version__} cdrpr-relay"
+
+
+def _frame(opcode: int, payload: bytes) -> bytes:
+    """A server → client websocket frame (unmasked, FIN set)."""
+    n = len(payload)
+    if n <= 125:
+        head = bytes((0x80 | opcode, n))
+    elif n <= 0xFFFF:
+        head = bytes((0x80 | opcode, 126)) + struct.pack(">H", n)
+    else:
+        head = bytes((0x80 | opcode, 127)) + struct.pack(">Q", n)
+    return head + payload
+
+
+def _unmask(data: bytes, mask: bytes) -> bytes:
+    n = len(data)
+    if n == 0:
+        return b""
+    m = (mask * (n // 4 + 1))[:n]
+    return (int.from_bytes(data, "little") ^ int.from_bytes(m, "little")).to_bytes(n, "little")
+
+
+class _Client:
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.inbuf = bytearray()
+        self.outbuf = bytearray()
+        self.upgraded = False
+        self.ready = False        # bus_request answered
+        self.closed = False
+
+
+class Relay:
+    """The relay's event loop (see the module docstring)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.listener.bind((host, port))
+        self.listener.listen(16)
+        self.listener.setblocking(False)
+        self.host = host
+        self.port = int(self.listener.getsockname()[1])
+        self.sel = selectors.DefaultSelector()
+        self.sel.register(self.listener, selectors.EVENT_READ, None)
+        self.clients: list[_Client] = []
+        self.frames = 0
+        self._running = True
+
+    def stop(self) -> None:
+        self._running = False
+
+    # -- loop ----------------------------------------------------------------------------
+    def serve_forever(self) -> None:
+        while self._running:
+            for key, events in self.sel.select(timeout=0.5):
+                if key.data is None:
+                    self._accept()
+                    continue
+                client: _Client = key.data
+                if events & selectors.EVENT_READ:
+                    self._read(client)
+                if events & selectors.EVENT_WRITE and not client.closed:
+                    self._flush(client)
+        for c in list(self.clients):
+            self._drop(c)
+        self.sel.close()
+        self.listener.close()
+
+    def _accept(self) -> None:
+        try:
+            sock, _ = self.listener.accept()
+        except OSError:
+            return
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        client = _Client(sock)
+        self.clients.append(client)
+        self.sel.register(sock, selectors.EVENT_READ, client)
+
+    def _drop(self, c: _Client) -> None:
+        if c.closed:
+            return
+        c.closed = True
+        with contextlib.suppress(KeyError, ValueError):
+            self.sel.unregister(c.sock)
+        with contextlib.suppress(OSError):
+            c.sock.close()
+        with contextlib.suppress(ValueError):
+            self.clients.remove(c)
+
+    def _send(self, c: _Client, data: bytes) -> None:
+        if c.closed:
+            return
+        if not c.outbuf:
+            try:
+                n = c.sock.send(data)
+            except BlockingIOError:
+                n = 0
+            except OSError:
+                self._drop(c)
+                return
+            if n == len(data):
+                return
+            data = data[n:]
+            self.sel.modify(c.sock, selectors.EVENT_READ | selectors.EVENT_WRITE, c)
+        c.outbuf += data
+        if len(c.outbuf) > MAX_BACKLOG:
+            self._drop(c)
+
+    def _flush(self, c: _Client) -> None:
+        try:
+            n = c.sock.send(c.outbuf)
+        except BlockingIOError:
+            return
+        except OSError:
+            self._drop(c)
+            return
+        del c.outbuf[:n]
+        if not c.outbuf:
+            self.sel.modify(c.sock, selectors.EVENT_READ, c)
+
+    # -- input ---------------------------------------------------------------------------
+    def _read(self, c: _Client) -> None:
+        try:
+            data = c.sock.recv(65536)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self._drop(c)
+            return
+        c.inbuf += data
+        if not c.upgraded:
+            self._handshake(c)
+            if not c.upgraded:
+                return
+        self._frames(c)
+
+    def _handshake(self, c: _Client) -> None:
+        end = c.inbuf.find(b"\r\n\r\n")
+        if end < 0:
+            if len(c.inbuf) > 16384:
+                self._drop(c)
+            return
+        head = bytes(c.inbuf[:end]).decode("latin-1")
+        del c.inbuf[:end + 4]
+        lines = head.split("\r\n")
+        headers = {}
+        for line in lines[1:]:
+            k, _, v = line.partition(":")
+            headers[k.strip().lower()] = v.strip()
+        key = headers.get("sec-websocket-key")
+        if headers.get("upgrade", "").lower() != "websocket" or not key:
+            self._refuse(c, "404 Not Found", "cdrpr relay: websocket clients only\n")
+            return
+        protocols = [p.strip() for p in headers.get("sec-websocket-protocol", "").split(",")]
+        if "can.binary+json.v1" not in protocols:
+            self._refuse(c, "400 Bad Request", "cdrpr relay: the client must offer the "
+                                               "can.binary+json.v1 protocol\n")
+            return
+        accept = base64.b64encode(hashlib.sha1(key.encode() + GUID).digest()).decode()
+        self._send(c, (f"HTTP/1.1 101 Switching Protocols\r\nServer: {SERVER_HEADER}\r\n"
+                       "Upgrade: websocket\r\nConnection: Upgrade\r\n"
+                       f"Sec-WebSocket-Accept: {accept}\r\n"
+                       "Sec-WebSocket-Protocol: can.binary+json.v1\r\n\r\n").encode())
+        c.upgraded = True
+
+    def _refuse(self, c: _Client, status: str, text: str) -> None:
+        body = text.encode()
+        self._send(c, (f"HTTP/1.1 {status}\r\nServer: {SERVER_HEADER}\r\n"
+                       f"Content-Length: {len(body)}\r\nConnection: close\r\n\r\n"
+                       ).encode() + body)
+        self._flush(c)
+        self._drop(c)
+
+    def _frames(self, c: _Client) -> None:
+        buf = c.inbuf
+        while not c.closed:
+            if len(buf) < 2:
+                return
+            b1, b2 = buf[0], buf[1]
+            n = b2 & 0x7F
+            pos = 2
+            if n == 126:
+                if len(buf) < 4:
+                    return
+                n = int.from_bytes(buf[2:4], "big")
+                pos = 4
+            elif n == 127:
+                if len(buf) < 10:
+                    return
+                n = int.from_bytes(buf[2:10], "big")
+                pos = 10
+            masked = b2 & 0x80
+            if masked:
+                if len(buf) < pos + 4:
+                    return
+                mask = bytes(buf[pos:pos + 4])
+                pos += 4
+            if len(buf) < pos + n:
+                return
+            payload = bytes(buf[pos:pos + n])
+            del buf[:pos + n]
+            if masked:
+                payload = _unmask(payload, mask)
+            self._message(c, b1 & 0x0F, payload)
+
+    def _message(self, c: _Client, opcode: int, payload: bytes) -> None:
+        if opcode == 0x2:                                    # binary: a CAN frame
+            if payload[:1] == b"\x01" and len(payload) >= 1 + BINARY_MSG.size:
+                self._forward(c, payload)
+        elif opcode == 0x1:                                  # text: a JSON event
+            self._event(c, payload)
+        elif opcode == 0x9:                                  # ping
+            self._send(c, _frame(0xA, payload))
+        elif opcode == 0x8:                                  # close
+            self._send(c, _frame(0x8, payload[:2]))
+            self._flush(c)
+            self._drop(c)
+
+    def _forward(self, sender: _Client, payload: bytes) -> None:
+        data = bytearray(payload)
+        _TS.pack_into(data, 1, time.time())
+        frame = _frame(0x2, bytes(data))
+        self.frames += 1
+        for other in self.clients:
+            if other is not sender and other.ready:
+                self._send(other, frame)
+
+    def _event(self, c: _Client, payload: bytes) -> None:
+        try:
+            event = json.loads(payload.decode("utf-8"))
+            kind = event["type"]
+        except (ValueError, KeyError, TypeError):
+            self._send(c, _frame(0x1, json.dumps(
+                {"type": "error", "payload": "malformed event"}).encode()))
+            return
+        if kind == "bus_request":
+            c.ready = True
+            self._send(c, _frame(0x1, json.dumps(
+                {"type": "bus_response",
+                 "payload": {"channel_info": f"cdrpr relay on 127.0.0.1:{self.port}"}}
+            ).encode()))
+        else:
+            self._send(c, _frame(0x1, json.dumps(
+                {"type": "error", "payload": f"cdrpr relay: {kind} is not supported"}
+            ).encode()))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser("python -m cdrpr.sim.relay", description=__doc__.splitlines()[0])
+    p.add_argument("-H", "--host", default="127.0.0.1", help="address (default 127.0.0.1)")
+    p.add_argument("-p", "--port", type=int, default=0, help="TCP port (default: a free one)")
+    args = p.parse_args(argv)
+    relay = Relay(args.host, args.port)
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        relay.stop()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    print(f"cdrpr relay listening on {relay.host}:{relay.port}", file=sys.stderr, flush=True)
+    relay.serve_forever()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
