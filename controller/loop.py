@@ -18,6 +18,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import can
 import numpy as np
@@ -49,6 +50,22 @@ class TelemetrySink:
                   compute_us: float, jitter_us: float, state: int) -> None: ...
 
     def log_event(self, t: float, kind: str, detail: str) -> None: ...
+
+
+class TensionLaw(Protocol):
+    """A control law that maps the reference and the measured cable lengths straight to
+    tensions, in place of SMC + distribution (e.g. controller/joint_space.py). The loop still
+    runs FK for its watchdogs, and every tension it returns passes `ControlLoop._command`."""
+
+    def reset(self, lengths: np.ndarray) -> None: ...
+
+    def update(self, desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
+               lengths: np.ndarray) -> np.ndarray: ...
+
+
+# (cycle) -> (pose, pose rate) replacing the FK estimate, or None to keep it: an evaluation
+# hook (the emulator's truth as an oracle); a rig has no such source.
+PoseSource = Callable[[int], "tuple[np.ndarray, np.ndarray] | None"]
 
 
 @dataclass
@@ -89,7 +106,9 @@ class ControlLoop:
                  duration_s: float,
                  telemetry: TelemetrySink | None = None,
                  truth: Callable[[int], np.ndarray | None] | None = None,
-                 max_cycles: int | None = None) -> None:
+                 max_cycles: int | None = None,
+                 pose_source: PoseSource | None = None,
+                 tension_law: TensionLaw | None = None) -> None:
         self.robot = robot
         self.model = RobotModel(robot)
         self.dynamics = TaskSpaceDynamics(robot)
@@ -100,6 +119,8 @@ class ControlLoop:
         self.duration_s = duration_s
         self.telemetry = telemetry
         self.truth = truth
+        self.pose_source = pose_source
+        self.tension_law = tension_law
         self.period = loop_cfg.period_s
         self.supervisor = Supervisor(safety_cfg, self.period)
         self.timer = CycleTimer()
@@ -186,6 +207,8 @@ class ControlLoop:
             sup.complete(t)
 
         self._estimate(t)
+        if self.pose_source is not None:
+            self._override_pose(k)
         t1 = time.perf_counter_ns()
         self.timer.record_stage(_FK, (t1 - t0) * 1e-3)
         self._watch(t)
@@ -258,6 +281,13 @@ class ControlLoop:
         self.pose[:] = result.pose
         self.pose_rate[:] = self.velocity.update(self.pose, rec.lengths)
         self.pose_ok = reason is None
+
+    def _override_pose(self, k: int) -> None:
+        """Replace the FK estimate by ``pose_source``'s pose and rate for cycle ``k``."""
+        got = self.pose_source(k) if self.pose_source is not None else None
+        if got is not None:
+            self.pose[:] = got[0]
+            self.pose_rate[:] = got[1]
 
     # -- watchdogs ------------------------------------------------------------------------
     def _watch(self, t: float) -> None:
@@ -403,12 +433,18 @@ class ControlLoop:
     def _start_tracking(self, t: float) -> None:
         self.supervisor.ramp_done(t)
         self.smc.reset(self.pose)
+        if self.tension_law is not None:
+            self.tension_law.reset(self.receiver.lengths)
         self.tracking_t0 = t
         self.record.tracking_start_t = t
         assert self.trajectory is not None
         self.trajectory.sample_into(0.0, self.desired, self.desired_rate, self.desired_acc)
 
     def _regulate(self, t: float) -> None:
+        if self.tension_law is not None:
+            self._command(self.tension_law.update(self.desired, self.desired_rate,
+                                                  self.desired_acc, self.receiver.lengths))
+            return
         state = self.model.cable_state(self.pose)
         at = self.model.structure_matrix(state)
         w = self.smc.update(self.desired, self.desired_rate, self.desired_acc, self.pose,

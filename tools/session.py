@@ -13,7 +13,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from types import FrameType
 from typing import Any
@@ -111,8 +111,12 @@ def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
                  faults: Sequence[Any] = (), seed: int | None = None,
                  sinks: Any = None, can_log: str | None = None,
                  frame_map: FrameMap | None = None,
-                 live_truth: bool = True) -> RunResult:
-    """The controller against the in-process emulator, lockstep on a private virtual bus."""
+                 live_truth: bool = True,
+                 configure: Callable[[ControlLoop, Any], None] | None = None) -> RunResult:
+    """The controller against the in-process emulator, lockstep on a private virtual bus.
+
+    ``configure(loop, emulator)``, when given, is called on the built loop before the run
+    starts (experiments use it to plug in a tension law or an evaluation-only pose source)."""
     from cdrpr.sim.emulator import Emulator
 
     fm = frame_map if frame_map is not None else FrameMap.load(cfg.can.dbc)
@@ -139,6 +143,8 @@ def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
                                   duration_s=duration_s, telemetry=tel,
                                   truth=truth if (tel is not None and live_truth) else None,
                                   frame_map=fm)
+                if configure is not None:
+                    configure(loop, emu)
                 emu.start()
                 try:
                     with stop_on_signals(loop):
