@@ -329,11 +329,14 @@ class Emulator:
         return split_rows(self._truth.rows())
 
     def wait_for_cycle(self, cycle: int, timeout: float) -> bool:
-        """Block until SYNC ``cycle`` was answered (True) or ``timeout`` s passed."""
+        """Block until SYNC ``cycle`` was answered (True) or ``timeout`` s passed (False);
+        raises `RuntimeError` when the emulator thread died."""
         with self._cycle_event:
-            return self._cycle_event.wait_for(
-                lambda: self._cycle >= cycle or self.error is not None, timeout) \
-                and self._cycle >= cycle
+            self._cycle_event.wait_for(
+                lambda: self._cycle >= cycle or self.error is not None, timeout)
+        if self.error is not None:
+            raise RuntimeError(f"the emulator thread failed: {self.error!r}") from self.error
+        return self._cycle >= cycle
 
     def period_costs(self) -> np.ndarray:
         """Physics cost (ns) of each control period so far (the last 65536)."""

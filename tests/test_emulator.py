@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import time
 
+import can
 import numpy as np
 import pytest
 from cdrpr.drivers import cia402
 from cdrpr.drivers.cia402 import DriveState, NmtState
 from cdrpr.drivers.codec import DriveStatusFrame, EmcyFrame, HeartbeatFrame
 from cdrpr.sim.devices import Drive
+from cdrpr.sim.emulator import Emulator
 from emu_rig import config, enable_and_hold, expected_counts, rig
 
 S = DriveState
@@ -261,3 +263,13 @@ def test_drive_status_reports_the_sync_it_answers() -> None:
     assert {d.state for d in periodic} == {S.OPERATION_ENABLED}
     assert all(abs(d.torque_nm - t) < 2e-3 for d, t in zip(
         sorted(periodic), emu.plant.static_torques(config().robot.home_pose), strict=True))
+
+
+def test_a_dying_emulator_thread_is_reported() -> None:
+    bus = can.Bus(interface="virtual", channel="emu-dies")
+    emu = Emulator.from_config(config(), bus)
+    emu.start()
+    bus.shutdown()                                   # the thread's next recv fails
+    with pytest.raises(RuntimeError, match="emulator thread failed"):
+        emu.wait_for_cycle(0, timeout=5.0)
+    emu.stop()
