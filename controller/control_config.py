@@ -111,14 +111,16 @@ PAPER_PRESETS: dict[str, SmcGains] = {
     "paper-yaw": _paper([15, 15, 20, 15, 15, 45], 12.0),      # Fig. 16 (rz)
 }
 
-# The tuned default: a stiffer surface and faster reaching than the paper (whose gains miss
-# the angle bound under winch friction), and a faster disturbance estimate. See docs/control.md.
+# The tuned default (docs/control.md has the comparison): a stiffer surface than the paper's
+# (which misses the angle bound under winch friction), faster reaching, a narrower boundary
+# layer on rx and rz (their D1/Δ stiffness; ry, the axis of least inertia, stays at 0.5
+# where a narrow layer turns encoder quantisation into tension noise) and a faster estimate.
 DEFAULT_PRESET = SmcGains(
-    c_e=np.array([25.0, 25.0, 25.0, 30.0, 30.0, 30.0]),
+    c_e=np.array([30.0, 30.0, 30.0, 40.0, 30.0, 40.0]),
     k=2.0,
     q=20.0,
-    delta=0.5,
-    estimator_gain=3.0,
+    delta=np.array([0.5, 0.5, 0.5, 0.2, 0.5, 0.2]),
+    estimator_gain=5.0,
 )
 
 PRESETS: dict[str, SmcGains] = {"default": DEFAULT_PRESET, **PAPER_PRESETS}
