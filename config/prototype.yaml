@@ -179,6 +179,10 @@ loop:
   gc_freeze: true
   # Tracking statistics in the report start this long after tracking begins (s).
   settling_s: 1.0
+  # Wall clock: SCHED_FIFO priority of the loop thread (and of the emulator and the loopback
+  # bridge when they run as processes); 0 keeps normal scheduling. Needs root or CAP_SYS_NICE,
+  # else the run warns once and goes on with normal scheduling.
+  realtime_priority: 20
 
 safety:
   stale_cycles: 3               # a sensor frame missing or stale this many cycles in a row

@@ -27,6 +27,7 @@ from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.fk import ForwardKinematics
 from cdrpr.controller.loop_config import LoopConfig, SafetyConfig
 from cdrpr.controller.model import RobotModel
+from cdrpr.controller.realtime import set_fifo, set_normal
 from cdrpr.controller.smc import SlidingModeController
 from cdrpr.controller.supervisor import State, Supervisor
 from cdrpr.controller.tension import TensionDistributor
@@ -37,8 +38,8 @@ from cdrpr.drivers import cia402
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.receiver import NEVER, CycleReceiver
 
-STAGES = ("decode", "fk", "smc", "distribution", "encode", "telemetry")
-_DECODE, _FK, _SMC, _DIST, _ENCODE, _TELEMETRY = range(len(STAGES))
+STAGES = ("decode", "fk", "supervisor", "smc", "distribution", "encode", "telemetry")
+_DECODE, _FK, _SUPERVISOR, _SMC, _DIST, _ENCODE, _TELEMETRY = range(len(STAGES))
 
 
 class TelemetrySink:
@@ -128,6 +129,8 @@ class ControlLoop:
         n = max_cycles if max_cycles is not None else self._cycles_for(duration_s)
         self.record = RunRecord.allocate(n)
         self._stop_request: str | None = None
+        self._smc_ns = 0
+        self._dist_ns = 0
 
         self.u_min = np.array(robot.tension_min)
         self.u_max = np.array(robot.tension_max)
@@ -168,6 +171,12 @@ class ControlLoop:
     def run(self) -> RunRecord:
         """Run until the supervisor reaches STOPPED (or the record is full)."""
         gc_was_enabled = gc.isenabled()
+        realtime = not self.clock.lockstep and self.loop_cfg.realtime_priority > 0
+        if realtime:
+            warning = set_fifo(self.loop_cfg.realtime_priority)
+            if warning is not None:
+                self.supervisor.event(0.0, "scheduling", warning)
+                realtime = False
         if self.loop_cfg.gc_freeze:
             gc.collect()
             gc.freeze()
@@ -183,6 +192,8 @@ class ControlLoop:
                 self.supervisor.event(k * self.period, "record_full",
                                       "the run record is full: drives disabled")
         finally:
+            if realtime:
+                set_normal()
             if self.loop_cfg.gc_freeze:
                 gc.unfreeze()
                 if gc_was_enabled:
@@ -211,11 +222,13 @@ class ControlLoop:
             self._override_pose(k)
         t1 = time.perf_counter_ns()
         self.timer.record_stage(_FK, (t1 - t0) * 1e-3)
+        self._smc_ns = self._dist_ns = 0
         self._watch(t)
         self._decide(t)
-        t2 = time.perf_counter_ns()
-        self.timer.record_stage(_SMC, (t2 - t1) * 1e-3)
         t3 = time.perf_counter_ns()
+        self.timer.record_stage(_SMC, self._smc_ns * 1e-3)
+        self.timer.record_stage(_DIST, self._dist_ns * 1e-3)
+        self.timer.record_stage(_SUPERVISOR, (t3 - t1 - self._smc_ns - self._dist_ns) * 1e-3)
         self._send_commands(k)
         t4 = time.perf_counter_ns()
         self.timer.record_stage(_ENCODE, (t4 - t3) * 1e-3)
@@ -445,13 +458,15 @@ class ControlLoop:
             self._command(self.tension_law.update(self.desired, self.desired_rate,
                                                   self.desired_acc, self.receiver.lengths))
             return
+        a = time.perf_counter_ns()
         state = self.model.cable_state(self.pose)
         at = self.model.structure_matrix(state)
         w = self.smc.update(self.desired, self.desired_rate, self.desired_acc, self.pose,
                             self.pose_rate)
-        a = time.perf_counter_ns()
+        b = time.perf_counter_ns()
         dist = self.distributor.solve(at, w)
-        self.timer.record_stage(_DIST, (time.perf_counter_ns() - a) * 1e-3)
+        self._smc_ns = b - a
+        self._dist_ns = time.perf_counter_ns() - b
         reason = self.supervisor.watch_distribution(dist.feasible, dist.wrench_error)
         if reason is not None:
             self.supervisor.trip(t, "infeasible", reason, estimate_ok=True)

@@ -9,7 +9,7 @@ from typing import Any
 from cdrpr.controller import schema as s
 
 _LOOP_KEYS = frozenset({"rate_hz", "receive_fraction", "lockstep_timeout_s", "gc_freeze",
-                        "settling_s"})
+                        "settling_s", "realtime_priority"})
 _SAFETY_KEYS = frozenset({
     "stale_cycles", "fk_failures", "fk_residual_jump_m", "infeasible_cycles",
     "overruns_in_a_row", "heartbeat_timeout_s", "enable_timeout_s", "ramp_s", "stop_ramp_s",
@@ -25,6 +25,7 @@ class LoopConfig:
     lockstep_timeout_s: float  # lockstep: give up waiting for sensor frames after this long
     gc_freeze: bool           # freeze and disable the garbage collector while the loop runs
     settling_s: float         # tracking statistics start this long after tracking begins
+    realtime_priority: int = 0  # wall clock: SCHED_FIFO priority of the loop thread (0: off)
 
     @property
     def period_s(self) -> float:
@@ -60,6 +61,8 @@ def parse_loop_config(doc: Mapping[str, Any]) -> LoopConfig:
         lockstep_timeout_s=s.number(sec, "lockstep_timeout_s", "loop", default=2.0, min=0.01),
         gc_freeze=s.boolean(sec, "gc_freeze", "loop", default=True),
         settling_s=s.number(sec, "settling_s", "loop", default=1.0, min=0.0),
+        realtime_priority=s.integer(sec, "realtime_priority", "loop", default=20, min=0,
+                                    max=99),
     )
 
 

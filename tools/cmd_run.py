@@ -18,14 +18,9 @@ reason on stderr; 2 for bad input.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
-import signal
-import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -44,10 +39,10 @@ from cdrpr.tools.errors import UsageError
 from cdrpr.tools.service import ControllerChoice, build_loop
 from cdrpr.tools.session import (
     RunResult,
-    align_truth,
     make_report,
     recorded,
     run_lockstep,
+    run_wall_emulated,
     stop_on_signals,
     telemetry,
 )
@@ -214,85 +209,9 @@ def _sinks(args: argparse.Namespace) -> Any:
 
 def _run_wall_emulated(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,
                        duration: float, frame_map: FrameMap, sinks: Any) -> RunResult:
-    from cdrpr.sim.bridge import Bridge, BridgeError
-    from cdrpr.sim.emulator import read_truth_log
-
-    tmp = Path(tempfile.mkdtemp(prefix="cdrpr-run-"))
-    truth_log = tmp / "truth.npz"
-    try:
-        bridge = Bridge().start()
-    except BridgeError as exc:
-        raise UsageError(f"cannot start the loopback bridge: {exc}") from None
-    emu_proc: subprocess.Popen[str] | None = None
-    try:
-        cmd = [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--interface", "remote",
-               "--channel", bridge.url, "--truth-log", str(truth_log),
-               "--rate", repr(choice.rate_hz or cfg.loop.rate_hz)]
-        if args.config:
-            cmd += ["--config", str(args.config)]
-        if args.seed is not None:
-            cmd += ["--seed", str(args.seed)]
-        for f in args.fault:
-            cmd += ["--fault", str(f)]
-        emu_proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                    stderr=subprocess.PIPE, text=True)
-        ready = _wait_ready(emu_proc, timeout=30.0)
-        ctrl_bus = bridge.connect()
-        bus, recorder = recorded(ctrl_bus, args.can_log)
-        try:
-            with telemetry(cfg, sinks, choice.rate_hz or cfg.loop.rate_hz) as tel:
-                loop = build_loop(cfg, bus, choice=choice, lockstep=False,
-                                  duration_s=duration, telemetry=tel, frame_map=frame_map)
-                with stop_on_signals(loop):
-                    loop.run()
-        finally:
-            if recorder is not None:
-                recorder.stop()
-            ctrl_bus.shutdown()
-        emu_proc.send_signal(signal.SIGTERM)
-        try:
-            out, _ = emu_proc.communicate(timeout=20.0)
-        except subprocess.TimeoutExpired:
-            emu_proc.kill()
-            out, _ = emu_proc.communicate()
-        done = _last_event(out, "done")
-        truth = align_truth(loop, read_truth_log(truth_log)) if truth_log.exists() else None
-        extra = {"emulator": {"ready": ready, "done": done}}
-        return RunResult(loop, truth, "wall_clock", extra)
-    finally:
-        if emu_proc is not None and emu_proc.poll() is None:
-            emu_proc.kill()
-            emu_proc.wait()
-        bridge.stop()
-        for f in tmp.iterdir():
-            f.unlink()
-        tmp.rmdir()
-
-
-def _wait_ready(proc: subprocess.Popen[str], timeout: float) -> dict[str, Any]:
-    assert proc.stdout is not None
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            err = proc.stderr.read() if proc.stderr else ""
-            raise UsageError(f"the emulator process ended before it was ready: "
-                             f"{err.strip().splitlines()[-1] if err.strip() else 'no output'}")
-        with contextlib.suppress(json.JSONDecodeError):
-            event = json.loads(line)
-            if event.get("event") == "ready":
-                return event
-    raise UsageError(f"the emulator process was not ready within {timeout:g} s")
-
-
-def _last_event(out: str, name: str) -> dict[str, Any] | None:
-    found = None
-    for line in out.splitlines():
-        with contextlib.suppress(json.JSONDecodeError):
-            event = json.loads(line)
-            if isinstance(event, dict) and event.get("event") == name:
-                found = event
-    return found
+    return run_wall_emulated(cfg, choice, duration, config_path=args.config,
+                             faults=args.fault, seed=args.seed, sinks=sinks,
+                             can_log=args.can_log, frame_map=frame_map)
 
 
 def _run_rig(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,

@@ -9,18 +9,24 @@ into the report of `cdrpr run --report`.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
 import can
 import numpy as np
 from cdrpr.controller.loop import STAGES, ControlLoop
+from cdrpr.controller.realtime import set_fifo
 from cdrpr.controller.supervisor import STATE_NAMES, Outcome
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.recording import BusRecorder, RecordingError
@@ -160,6 +166,130 @@ def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
         emu_bus.shutdown()
     extra = {"emulator": {"syncs": emu.stats.syncs, "devices": emu.devices.stats}}
     return RunResult(loop, align_truth(loop, arrays), "lockstep", extra, arrays)
+
+
+@dataclass
+class EmulatorProcess:
+    """`cdrpr emulate` in its own process on a loopback bridge (see `emulator_process`)."""
+
+    bridge: Any
+    proc: subprocess.Popen[str]
+    truth_log: Path
+    ready: dict[str, Any]
+
+    def connect(self) -> can.BusABC:
+        """A controller-side bus on the bridge."""
+        return self.bridge.connect()
+
+    def finish(self, timeout: float = 20.0) -> dict[str, Any] | None:
+        """Stop the emulator (SIGTERM: it closes its logs) and return its "done" line."""
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            out, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        return _last_event(out, "done")
+
+
+@contextlib.contextmanager
+def emulator_process(cfg: Config, *, rate_hz: float, config_path: str | Path | None = None,
+                     faults: Sequence[Any] = (), seed: int | None = None,
+                     ready_timeout_s: float = 30.0) -> Iterator[EmulatorProcess]:
+    """Start a loopback bridge on 127.0.0.1 and `cdrpr emulate` on it (wall clock), wait
+    until it is ready; on exit stop both, whatever happened."""
+    from cdrpr.sim.bridge import Bridge, BridgeError
+
+    tmp = Path(tempfile.mkdtemp(prefix="cdrpr-run-"))
+    try:
+        bridge = Bridge().start()
+    except BridgeError as exc:
+        raise UsageError(f"cannot start the loopback bridge: {exc}") from None
+    proc: subprocess.Popen[str] | None = None
+    try:
+        truth_log = tmp / "truth.npz"
+        cmd = [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--interface", "remote",
+               "--channel", bridge.url, "--truth-log", str(truth_log), "--rate", repr(rate_hz)]
+        if config_path is not None:
+            cmd += ["--config", str(config_path)]
+        if seed is not None:
+            cmd += ["--seed", str(seed)]
+        for f in faults:
+            cmd += ["--fault", str(f)]
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        ready = _wait_ready(proc, ready_timeout_s)
+        # The emulator's physics thread and the bridge are on the data path: the same
+        # real-time class as the loop (controller/realtime.py), when allowed.
+        for pid in (proc.pid, bridge.pid):
+            if pid is not None:
+                set_fifo(cfg.loop.realtime_priority, pid)
+        yield EmulatorProcess(bridge, proc, truth_log, ready)
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        bridge.stop()
+        for f in tmp.iterdir():
+            f.unlink()
+        tmp.rmdir()
+
+
+def _wait_ready(proc: subprocess.Popen[str], timeout: float) -> dict[str, Any]:
+    assert proc.stdout is not None
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            err = proc.stderr.read() if proc.stderr else ""
+            last = err.strip().splitlines()[-1] if err.strip() else "no output"
+            raise UsageError(f"the emulator process ended before it was ready: {last}")
+        with contextlib.suppress(json.JSONDecodeError):
+            event = json.loads(line)
+            if isinstance(event, dict) and event.get("event") == "ready":
+                return event
+    raise UsageError(f"the emulator process was not ready within {timeout:g} s")
+
+
+def _last_event(out: str, name: str) -> dict[str, Any] | None:
+    found = None
+    for line in out.splitlines():
+        with contextlib.suppress(json.JSONDecodeError):
+            event = json.loads(line)
+            if isinstance(event, dict) and event.get("event") == name:
+                found = event
+    return found
+
+
+def run_wall_emulated(cfg: Config, choice: ControllerChoice, duration_s: float, *,
+                      config_path: str | Path | None = None, faults: Sequence[Any] = (),
+                      seed: int | None = None, sinks: Any = None, can_log: str | None = None,
+                      frame_map: FrameMap | None = None) -> RunResult:
+    """The controller on the wall clock against the emulator in its own process over the
+    loopback bridge: real timing, real transport."""
+    from cdrpr.sim.emulator import read_truth_log
+
+    fm = frame_map if frame_map is not None else FrameMap.load(cfg.can.dbc)
+    rate = choice.rate_hz or cfg.loop.rate_hz
+    with emulator_process(cfg, rate_hz=rate, config_path=config_path, faults=faults,
+                          seed=seed) as emu:
+        ctrl_bus = emu.connect()
+        bus, recorder = recorded(ctrl_bus, can_log)
+        try:
+            with telemetry(cfg, sinks, rate) as tel:
+                loop = build_loop(cfg, bus, choice=choice, lockstep=False,
+                                  duration_s=duration_s, telemetry=tel, frame_map=fm)
+                with stop_on_signals(loop):
+                    loop.run()
+        finally:
+            if recorder is not None:
+                recorder.stop()
+            ctrl_bus.shutdown()
+        done = emu.finish()
+        arrays = read_truth_log(emu.truth_log) if emu.truth_log.exists() else None
+    truth = align_truth(loop, arrays) if arrays is not None else None
+    return RunResult(loop, truth, "wall_clock",
+                     {"emulator": {"ready": emu.ready, "done": done}}, arrays)
 
 
 def timing_summary(loop: ControlLoop) -> dict[str, Any]:
