@@ -34,7 +34,10 @@ import signal
 import socket
 import struct
 import sys
+import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from types import FrameType
 
 import can
@@ -79,7 +82,10 @@ class _Client:
 class Relay:
     """The relay's event loop (see the module docstring)."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
+    def __init__(self, host: str = "127.0.0.1", port: int = 0,
+                 on_frame: Callable[[bytes], None] | None = None) -> None:
+        #: called with every binary frame message a client sends (`RelayBus` takes them)
+        self.on_frame = on_frame
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.listener.bind((host, port))
@@ -97,21 +103,37 @@ class Relay:
         self._running = False
 
     # -- loop ----------------------------------------------------------------------------
+    def poll(self, timeout: float | None) -> None:
+        """One round of the event loop: wait up to ``timeout`` s, handle what is ready."""
+        for key, events in self.sel.select(timeout=timeout):
+            if key.data is None:
+                self._accept()
+                continue
+            client: _Client = key.data
+            if events & selectors.EVENT_READ:
+                self._read(client)
+            if events & selectors.EVENT_WRITE and not client.closed:
+                self._flush(client)
+
     def serve_forever(self) -> None:
         while self._running:
-            for key, events in self.sel.select(timeout=0.5):
-                if key.data is None:
-                    self._accept()
-                    continue
-                client: _Client = key.data
-                if events & selectors.EVENT_READ:
-                    self._read(client)
-                if events & selectors.EVENT_WRITE and not client.closed:
-                    self._flush(client)
+            self.poll(0.5)
+        self.close()
+
+    def close(self) -> None:
         for c in list(self.clients):
             self._drop(c)
-        self.sel.close()
-        self.listener.close()
+        with contextlib.suppress(OSError, ValueError, KeyError):
+            self.sel.close()
+        with contextlib.suppress(OSError):
+            self.listener.close()
+
+    def broadcast(self, payload: bytes, sender: _Client | None = None) -> None:
+        """A binary frame message to every ready client but ``sender``."""
+        frame = _frame(0x2, payload)
+        for other in self.clients:
+            if other is not sender and other.ready:
+                self._send(other, frame)
 
     def _accept(self) -> None:
         try:
@@ -269,11 +291,10 @@ class Relay:
     def _forward(self, sender: _Client, payload: bytes) -> None:
         data = bytearray(payload)
         _TS.pack_into(data, 1, time.time())
-        frame = _frame(0x2, bytes(data))
         self.frames += 1
-        for other in self.clients:
-            if other is not sender and other.ready:
-                self._send(other, frame)
+        self.broadcast(bytes(data), sender)
+        if self.on_frame is not None:
+            self.on_frame(bytes(data))
 
     def _event(self, c: _Client, payload: bytes) -> None:
         try:
@@ -293,6 +314,76 @@ class Relay:
             self._send(c, _frame(0x1, json.dumps(
                 {"type": "error", "payload": f"cdrpr relay: {kind} is not supported"}
             ).encode()))
+
+
+_IS_EXT, _IS_RTR, _IS_ERR, _IS_FD, _IS_BRS, _IS_ESI = 0x1, 0x2, 0x4, 0x8, 0x10, 0x20
+
+
+class RelayBus(can.BusABC):
+    """A python-can bus that is itself the relay: python-can-remote clients connect to it
+    (``ws://127.0.0.1:PORT/``), its own frames go straight into their sockets and theirs come
+    out of `recv` — one TCP hop between two processes, no server process. Frames between
+    clients are relayed too. Single-threaded: the socket work happens inside `recv` (and
+    `send`), so the owner must keep calling `recv` (the emulator's loop does).
+
+    ``cdrpr emulate --serve [PORT]`` runs the emulator on one."""
+
+    def __init__(self, channel: str | int | None = None, host: str = "127.0.0.1",
+                 port: int = 0, **kwargs: object) -> None:
+        self._rx: deque[can.Message] = deque()
+        self._lock = threading.Lock()     # send from another thread than recv: serialised
+        self.relay = Relay(host, port, on_frame=self._on_frame)
+        self.host = host
+        self.port = self.relay.port
+        self.channel_info = f"cdrpr relay bus on {self.url}"
+        super().__init__(channel=channel if channel is not None else self.url)
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}/"
+
+    @property
+    def clients(self) -> int:
+        """Connected, ready clients."""
+        return sum(1 for c in self.relay.clients if c.ready)
+
+    def _on_frame(self, payload: bytes) -> None:
+        ts, arb, dlc, flags = BINARY_MSG.unpack_from(payload, 1)
+        self._rx.append(can.Message(
+            timestamp=ts, arbitration_id=arb, dlc=dlc, data=payload[1 + BINARY_MSG.size:],
+            is_extended_id=bool(flags & _IS_EXT), is_remote_frame=bool(flags & _IS_RTR),
+            is_error_frame=bool(flags & _IS_ERR), is_fd=bool(flags & _IS_FD),
+            bitrate_switch=bool(flags & _IS_BRS), error_state_indicator=bool(flags & _IS_ESI),
+            is_rx=True, channel=self.channel_info))
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        rx = self._rx
+        if rx:
+            return rx.popleft(), False
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            with self._lock:
+                self.relay.poll(0.05 if left is None else min(left, 0.05))
+            if rx:
+                return rx.popleft(), False
+            if deadline is not None and time.monotonic() >= deadline:
+                return None, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        flags = ((_IS_EXT if msg.is_extended_id else 0) | (_IS_RTR if msg.is_remote_frame else 0)
+                 | (_IS_ERR if msg.is_error_frame else 0) | (_IS_FD if msg.is_fd else 0)
+                 | (_IS_BRS if msg.bitrate_switch else 0)
+                 | (_IS_ESI if msg.error_state_indicator else 0))
+        payload = b"\x01" + BINARY_MSG.pack(time.time(), msg.arbitration_id, msg.dlc,
+                                            flags) + bytes(msg.data)
+        with self._lock:
+            self.relay.broadcast(payload)
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        with self._lock:
+            self.relay.close()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,6 +5,7 @@ cannot start; the relay's refusals."""
 from __future__ import annotations
 
 import socket
+import time
 
 import can
 import pytest
@@ -74,3 +75,44 @@ def test_relay_refuses_plain_http_and_json_only_clients() -> None:
         bus = bridge.connect()                 # the relay keeps serving real clients
         assert "cdrpr relay" in bus.channel_info
         bus.shutdown()
+
+
+def test_relay_bus_is_a_server_and_a_bus() -> None:
+    import threading
+
+    from cdrpr.sim.relay import RelayBus
+
+    server = RelayBus()
+    stop = threading.Event()
+    got: list[can.Message] = []
+
+    def serve() -> None:                       # the owner keeps calling recv
+        while not stop.is_set():
+            m = server.recv(0.01)
+            if m is not None:
+                got.append(m)
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    a = can.Bus(interface="remote", channel=server.url)
+    b = can.Bus(interface="remote", channel=server.url)
+    try:
+        assert "cdrpr relay" in a.channel_info
+        a.send(can.Message(arbitration_id=0x80, data=b"\x07", is_extended_id=False))
+        m = b.recv(2.0)                        # relayed to the other client
+        assert m is not None and m.arbitration_id == 0x80 and bytes(m.data) == b"\x07"
+        deadline = time.monotonic() + 2.0
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert [(g.arbitration_id, bytes(g.data)) for g in got] == [(0x80, b"\x07")]
+        assert a.recv(0.1) is None             # no echo to the sender
+        server.send(can.Message(arbitration_id=0x191, data=bytes(6), is_extended_id=False))
+        for client in (a, b):
+            m = client.recv(2.0)
+            assert m is not None and m.arbitration_id == 0x191 and len(m.data) == 6
+    finally:
+        a.shutdown()
+        b.shutdown()
+        stop.set()
+        t.join(2.0)
+        server.shutdown()

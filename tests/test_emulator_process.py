@@ -3,6 +3,7 @@ process completing full cycles; its truth log and CAN log (replayed); CLI errors
 
 from __future__ import annotations
 
+import contextlib
 import json
 import queue
 import subprocess
@@ -19,7 +20,7 @@ import yaml
 from cdrpr.drivers import cia402
 from cdrpr.drivers.codec import Codec, EncoderFrame, SyncFrame
 from cdrpr.drivers.frames import FrameMap
-from cdrpr.sim.bridge import Bridge
+from cdrpr.sim.bridge import Bridge, tune_remote_bus
 from cdrpr.sim.bus_client import BusClient
 from cdrpr.sim.emulator import read_truth_log
 from cdrpr.tools.cli import main
@@ -51,8 +52,10 @@ def _json_line(lines: queue.Queue[str], event: str, timeout: float) -> dict[str,
             return doc
 
 
-@pytest.mark.parametrize("server", ["relay", "remote"])
+@pytest.mark.parametrize("server", ["relay", "remote", "serve"])
 def test_emulate_process_over_the_bridge(tmp_path: Path, server: str) -> None:
+    """``server``: the bridge's relay or python-can-remote's server between the processes, or
+    ``emulate --serve`` (the emulator is the server)."""
     cfg = config()
     codec = Codec(FrameMap.load(), cfg.robot.tension_min, cfg.robot.tension_max,
                   cfg.robot.drum_radius)
@@ -61,20 +64,28 @@ def test_emulate_process_over_the_bridge(tmp_path: Path, server: str) -> None:
     proc: subprocess.Popen[str] | None = None
     bus: can.BusABC | None = None
     stderr_path = tmp_path / "stderr.txt"
-    with stderr_path.open("w") as stderr, Bridge(channel=f"proc-{uuid.uuid4().hex[:8]}",
-                                                   server=server) as bridge:
+    cmd = [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--lockstep",
+           "--wall-timeout", "60", "--idle-timeout", "30",
+           "--truth-log", str(truth_log), "--can-log", str(can_log)]
+    with contextlib.ExitStack() as stack:
+        stderr = stack.enter_context(stderr_path.open("w"))
+        if server == "serve":
+            bridge = None
+            cmd.append("--serve")
+        else:
+            bridge = stack.enter_context(Bridge(channel=f"proc-{uuid.uuid4().hex[:8]}",
+                                                server=server))
+            cmd += ["--interface", "remote", "--channel", bridge.url]
         try:
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--lockstep",
-                 "--interface", "remote", "--channel", bridge.url, "--wall-timeout", "60",
-                 "--idle-timeout", "30",
-                 "--truth-log", str(truth_log), "--can-log", str(can_log)],
-                stdout=subprocess.PIPE, stderr=stderr, text=True)
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr, text=True)
             lines: queue.Queue[str] = queue.Queue()
             threading.Thread(target=_lines, args=(proc.stdout, lines), daemon=True).start()
             ready = _json_line(lines, "ready", 30.0)
             assert ready["lockstep"] is True and ready["rate_hz"] == 200.0
-            bus = bridge.connect()
+            url = bridge.url if bridge is not None else str(ready["bridge_url"])
+            assert url.startswith("ws://127.0.0.1:")
+            bus = can.Bus(interface="remote", channel=url)
+            assert tune_remote_bus(bus)
             client = BusClient(bus, codec, timeout=10.0)
             client.wait_for_heartbeat(10.0)
             torques = [0.0] * 8

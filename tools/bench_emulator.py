@@ -14,9 +14,9 @@ Three measurements in one process (the shipped prototype unless ``--config``):
   could go on one core); max lag = the latest a physics deadline was served; SYNC → 16th
   frame latency as the client sees it.
 
-With ``--bridge`` also two processes over the loopback bridge (`sim.bridge`; with
-python-can-remote's server and with `sim.relay`): ``cdrpr emulate`` as its own process and
-the client here — lockstep
+With ``--bridge`` also two processes: ``cdrpr emulate`` as its own process and the client
+here, connected by ``emulate --serve`` (one TCP hop), the relay bridge, or python-can-remote's
+server (`sim.bridge`) — lockstep
 cycles/s, and at the wall clock the share of cycles whose 16 sensor frames arrive within
 half a period (the controller's default receive window) with the SYNC → 16th frame latency.
 
@@ -169,55 +169,69 @@ def _paced(client: BusClient, torques: np.ndarray, rate: float, cycles: int
     return complete, latencies
 
 
-def _bridge(cfg: object, rate: float, lockstep: bool, cycles: int, server: str
-            ) -> dict[str, object]:
+def _two_processes(cfg: object, rate: float, lockstep: bool, cycles: int, server: str
+                   ) -> dict[str, object]:
+    """``cdrpr emulate`` as its own process; ``server``: "relay" / "remote" (a bridge process
+    between the two) or "serve" (the emulator is the server, one TCP hop)."""
+    import json
     import subprocess
     import sys
 
-    from cdrpr.sim.bridge import Bridge
+    from cdrpr.sim.bridge import Bridge, tune_remote_bus
 
     codec = Codec(FrameMap.load(cfg.can.dbc), cfg.robot.tension_min,  # type: ignore[attr-defined]
                   cfg.robot.tension_max, cfg.robot.drum_radius)  # type: ignore[attr-defined]
     cmd = [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--rate", str(rate),
-           "--wall-timeout", "120", "--idle-timeout", "10"] + (["--lockstep"] if lockstep else [])
+           "--wall-timeout", "120", "--idle-timeout", "10"]
+    if lockstep:
+        cmd.append("--lockstep")
     if getattr(cfg, "path", None) is not None:
         cmd += ["--config", str(cfg.path)]  # type: ignore[attr-defined]
-    with Bridge(channel=f"bench-{uuid.uuid4().hex[:8]}", server=server) as bridge:
-        proc = subprocess.Popen([*cmd, "--interface", "remote", "--channel", bridge.url],
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        bus = None
+    bridge = None
+    if server == "serve":
+        cmd.append("--serve")
+    else:
+        bridge = Bridge(channel=f"bench-{uuid.uuid4().hex[:8]}", server=server).start()
+        cmd += ["--interface", "remote", "--channel", bridge.url]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    bus = None
+    try:
+        assert proc.stdout is not None
+        ready = json.loads(proc.stdout.readline())
+        url = bridge.url if bridge is not None else ready["bridge_url"]
+        bus = can.Bus(interface="remote", channel=url)
+        tune_remote_bus(bus)
+        client = BusClient(bus, codec, timeout=2.0 if lockstep else 0.1)
+        client.wait_for_heartbeat(20.0)
+        client.drain()
+        hold = Plant(cfg.robot, cfg.emulator).static_torques()  # type: ignore[attr-defined]
+        for i in range(8):
+            bus.send(codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
+        if lockstep:
+            t0 = time.perf_counter()
+            complete = sum(client.cycle(hold, cia402.ENABLE_OPERATION).complete
+                           for _ in range(cycles))
+            elapsed = time.perf_counter() - t0
+            return {"cycles": cycles, "complete": complete, "cycles_per_s": cycles / elapsed}
+        complete, lat = _paced(client, hold, rate, cycles)
+        in_window = int(np.sum(lat <= 0.5e9 / rate))
+        return {"cycles": cycles, "complete": complete,
+                "complete_within_half_period": in_window,
+                "share_complete": in_window / cycles, "sync_to_16th_frame": _pct(lat)}
+    finally:
+        if bus is not None:
+            bus.shutdown()
+        proc.terminate()
         try:
-            assert proc.stdout is not None
-            proc.stdout.readline()                       # the ready line
-            bus = bridge.connect()
-            client = BusClient(bus, codec, timeout=2.0 if lockstep else 0.1)
-            client.wait_for_heartbeat(20.0)
-            client.drain()
-            hold = Plant(cfg.robot, cfg.emulator).static_torques()  # type: ignore[attr-defined]
-            for i in range(8):
-                bus.send(codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
-            if lockstep:
-                t0 = time.perf_counter()
-                complete = sum(client.cycle(hold, cia402.ENABLE_OPERATION).complete
-                               for _ in range(cycles))
-                elapsed = time.perf_counter() - t0
-                return {"cycles": cycles, "complete": complete,
-                        "cycles_per_s": cycles / elapsed}
-            complete, lat = _paced(client, hold, rate, cycles)
-            in_window = int(np.sum(lat <= 0.5e9 / rate))
-            return {"cycles": cycles, "complete": complete,
-                    "complete_within_half_period": in_window,
-                    "share_complete": in_window / cycles,
-                    "sync_to_16th_frame": _pct(lat)}
-        finally:
-            if bus is not None:
-                bus.shutdown()
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(10)
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+        if bridge is not None:
+            bridge.stop()
+
+
+TRANSPORTS = ("serve", "relay", "remote")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -230,11 +244,11 @@ def run(args: argparse.Namespace) -> int:
            "lockstep": _lockstep(cfg, rate, args.lockstep_cycles),
            "wall": _wall(cfg, rate, args.wall_seconds)}
     if args.bridge:
-        for server in ("remote", "relay"):
-            out[f"bridge_{server}_lockstep"] = _bridge(cfg, rate, True,
-                                                       args.lockstep_cycles // 2, server)
-            out[f"bridge_{server}_wall"] = _bridge(cfg, rate, False,
-                                                   int(args.wall_seconds * rate), server)
+        for server in TRANSPORTS:
+            out[f"bridge_{server}_lockstep"] = _two_processes(
+                cfg, rate, True, args.lockstep_cycles // 2, server)
+            out[f"bridge_{server}_wall"] = _two_processes(
+                cfg, rate, False, int(args.wall_seconds * rate), server)
     base = out["plant"]["median_us"]
     for key in ("lockstep", "wall"):
         ppp = out[key]["physics_per_period"]  # type: ignore[index]
@@ -262,10 +276,12 @@ def run(args: argparse.Namespace) -> int:
           f"{w['late_steps']}; SYNC → 16th frame median {lat['median_us']:.0f} µs, "
           f"p99 {lat['p99_us']:.0f} µs; {w['complete']}/{w['cycles']} complete cycles")
     if args.bridge:
-        for server in ("remote", "relay"):
+        for server in TRANSPORTS:
             bl, bw = out[f"bridge_{server}_lockstep"], out[f"bridge_{server}_wall"]
             lat = bw["sync_to_16th_frame"]  # type: ignore[index]
-            print(f"two processes over the bridge ({server} server): lockstep "
+            how = {"serve": "emulate --serve, one hop", "relay": "relay bridge",
+                   "remote": "python-can-remote bridge"}[server]
+            print(f"two processes ({how}): lockstep "
                   f"{bl['cycles_per_s']:.0f} cycles/s; wall clock "
                   f"{100 * bw['share_complete']:.1f} % of cycles complete within half a "
                   f"period, SYNC → 16th frame median {lat['median_us']:.0f} µs, "

@@ -3,11 +3,12 @@
     cdrpr emulate [--interface I --channel C] [--config FILE] [--lockstep] [--rate HZ]
                   [--fault KIND[:N]@T[+D]]... [--truth-log FILE.npz|.jsonl]
                   [--can-log FILE.blf|.asc|.log] [--duration S] [--wall-timeout S]
-                  [--idle-timeout S] [--bridge [relay|remote]]
+                  [--idle-timeout S] [--bridge [relay|remote]] [--serve [PORT]]
 
 Two processes share a bus through a python-can-remote bridge (``--interface remote
 --channel ws://127.0.0.1:PORT/``), or ``--bridge`` starts one on 127.0.0.1 and a free port
-(`sim.bridge`) and prints its URL. stdout carries JSON lines: ``{"event": "ready", ...}``
+(`sim.bridge`) and prints its URL; ``--serve`` makes the emulator the server itself (one TCP
+hop, no bridge process). stdout carries JSON lines: ``{"event": "ready", ...}``
 once the devices have booted on the open bus (a peer may start sending SYNC), and
 ``{"event": "done", ...}`` with the run's counters at the end. SIGINT / SIGTERM end the run
 cleanly (logs are closed).
@@ -94,6 +95,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="start a loopback bridge on 127.0.0.1 and a free port and run on it "
                         "(its URL is in the ready line); the server: relay (default, "
                         "sim.relay) or remote (python-can-remote's own)")
+    p.add_argument("--serve", nargs="?", const=0, type=int, default=None, metavar="PORT",
+                   help="be the bus server: python-can-remote clients connect to "
+                        "ws://127.0.0.1:PORT/ (default: a free port; the URL is in the ready "
+                        "line); one TCP hop, no bridge process (sim.relay.RelayBus)")
     p.set_defaults(handler=run)
 
 
@@ -109,6 +114,11 @@ def run(args: argparse.Namespace) -> int:
     rate = args.rate or loop.rate_hz
     settings = bus_settings(cfg.can, args)
     bridge: Bridge | None = None
+    if args.serve is not None and (args.bridge is not None or args.interface is not None
+                                   or args.channel is not None):
+        raise UsageError("--serve is the bus itself: drop --bridge / --interface / --channel")
+    if args.serve is not None and not 0 <= args.serve <= 65535:
+        raise UsageError(f"--serve: port must be 0..65535, got {args.serve}")
     if args.bridge is not None:
         if args.interface not in (None, "remote") or args.channel is not None:
             raise UsageError("--bridge chooses the bus itself: drop --interface / --channel")
@@ -123,9 +133,17 @@ def run(args: argparse.Namespace) -> int:
         except FrameMapError as exc:
             raise UsageError(str(exc)) from None
         try:
-            bus = open_bus(settings)
+            if args.serve is not None:
+                from cdrpr.sim.relay import RelayBus
+
+                bus = RelayBus(port=args.serve)
+            else:
+                bus = open_bus(settings)
         except BusError as exc:
             raise UsageError(str(exc)) from None
+        except OSError as exc:
+            raise UsageError(f"--serve: cannot listen on 127.0.0.1:{args.serve} "
+                             f"({exc.strerror or exc})") from None
         try:
             faults = tuple(cfg.emulator_run.faults) + tuple(args.fault)
             kwargs: dict[str, object] = {"faults": faults, "frame_map": frame_map}
@@ -156,7 +174,7 @@ def _serve(emu: Emulator, args: argparse.Namespace, bus: can.BusABC, bridge: Bri
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)
     _emit({"event": "ready", "channel_info": getattr(bus, "channel_info", None),
-           "bridge_url": bridge.url if bridge is not None else None,
+           "bridge_url": bridge.url if bridge is not None else getattr(bus, "url", None),
            "lockstep": emu.lockstep, "rate_hz": rate,
            "physics_rate_hz": emu.config.physics_rate_hz,
            "faults": [str(f) for f in faults]})
