@@ -115,8 +115,10 @@ emulator:
     # First-order torque loop of the servo drive (s).
     torque_time_constant: 1.5e-3
     # A disabled drive's power stage is off (zero torque). With a holding brake it clamps its
-    # winch instead (stick-slip: holds up to brake_torque N m, slips against it beyond).
-    holding_brake: false
+    # winch instead (stick-slip: holds up to brake_torque N m, slips against it beyond). A
+    # crane's winches have one: the platform rests on the brakes until the drives are enabled,
+    # and a safe stop leaves it hanging where it stopped.
+    holding_brake: true
     brake_torque: 5.0
   encoder:
     # Extra jitter of the absolute encoders (+- counts, uniform); 0: exact quantisation at

@@ -24,6 +24,7 @@ import can
 import numpy as np
 from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
+from cdrpr.controller.fault_monitor import CableMonitor, Finding, NodeWatch, drives_not_enabled
 from cdrpr.controller.fk import ForwardKinematics
 from cdrpr.controller.loop_config import LoopConfig, SafetyConfig
 from cdrpr.controller.model import RobotModel
@@ -131,6 +132,7 @@ class ControlLoop:
         self._stop_request: str | None = None
         self._smc_ns = 0
         self._dist_ns = 0
+        self._paused = False
 
         self.u_min = np.array(robot.tension_min)
         self.u_max = np.array(robot.tension_max)
@@ -154,6 +156,11 @@ class ControlLoop:
         fm = codec.frame_map
         self._required_nodes = np.array([s for s, n in enumerate(receiver.heartbeat_nodes)
                                          if n != fm.controller_node_id])
+        # fault detectors beside the watchdogs (controller/fault_monitor.py, docs/faults.md)
+        self.cables = CableMonitor(self.model)
+        self.nodes = NodeWatch(len(receiver.heartbeat_nodes))
+        self.active = np.ones(8, dtype=bool)   # False: a cable found broken (drive off)
+        self._events_sent = 0
 
     def _cycles_for(self, duration_s: float) -> int:
         # start-up, tracking for the duration, the stop sequence, and margin
@@ -238,13 +245,20 @@ class ControlLoop:
             missed = False
         else:
             missed = time.perf_counter_ns() > clock.deadline_ns(k + 1)
-        self.timer.record(compute_us, jitter_us, missed)
+        if self._paused:
+            self._paused = False
+        else:
+            self.timer.record(compute_us, jitter_us, missed)
         self._store(k, t)
         if self.telemetry is not None:
             truth = self.truth(k) if self.truth is not None else None
             self.telemetry.log_cycle(t, self.desired, self.pose, truth, self.u_cmd,
                                      rec.tensions, rec.lengths, self.smc.sliding, compute_us,
                                      jitter_us, int(sup.state))
+            if len(sup.events) != self._events_sent:
+                for e in sup.events[self._events_sent:]:
+                    self.telemetry.log_event(e.t, e.kind, e.detail)
+                self._events_sent = len(sup.events)
         self.timer.record_stage(_TELEMETRY, (time.perf_counter_ns() - t4) * 1e-3)
 
     def _tracking_offset(self) -> float:
@@ -275,6 +289,14 @@ class ControlLoop:
     def _estimate(self, t: float) -> None:
         """FK on this cycle's lengths, warm-started from the last pose; velocity from it."""
         rec, sup = self.receiver, self.supervisor
+        if self.drives_on and sup.state in (State.RAMP, State.TRACKING, State.HOLD):
+            # only cables whose drive pulls: a faulted or disabled drive's cable goes slack
+            watched = rec.tension_fresh & (rec.drive_states == cia402.DriveState.OPERATION_ENABLED)
+            found = self.cables.check(self.u_cmd, rec.tensions, watched,
+                                      rec.lengths, rec.encoder_fresh,
+                                      self.pose if self._have_pose else None)
+            if found is not None and self._on_finding(t, found):
+                return
         if not bool(np.all(rec.encoder_fresh)):
             self.pose_ok = False
             return
@@ -294,6 +316,22 @@ class ControlLoop:
         self.pose[:] = result.pose
         self.pose_rate[:] = self.velocity.update(self.pose, rec.lengths)
         self.pose_ok = reason is None
+
+    def _on_finding(self, t: float, found: Finding) -> bool:
+        """A fault detector's finding; True when the estimate of this cycle is not to be made
+        (a cable broke: the last pose stays the trustworthy one)."""
+        if found.kind != "cable_break":
+            self.supervisor.event(t, found.kind, found.detail)   # ride through
+            return False
+        i = found.index
+        # Seven cables cannot hold the prototype's static wrench within [u_min, u_max] (the
+        # cable opposite the broken one would have to go slack; docs/faults.md): the drive
+        # of the broken cable goes off at once, the distribution excludes it, controlled stop.
+        self.active[i] = False
+        self.distributor.set_active(self.active)
+        self.controlword[i] = cia402.DISABLE_OPERATION
+        self.supervisor.trip(t, "cable_break", found.detail, estimate_ok=False)
+        return True
 
     def _override_pose(self, k: int) -> None:
         """Replace the FK estimate by ``pose_source``'s pose and rate for cycle ``k``."""
@@ -326,6 +364,18 @@ class ControlLoop:
             e = rec.emcy_events[-1]
             sup.trip(t, "emcy", f"EMCY from node 0x{e.node_id:02X}: error code "
                      f"0x{e.error_code:04X}", estimate_ok=self.pose_ok)
+        s = self.nodes.check(rec.heartbeat_boots)
+        if s is not None:
+            node = rec.heartbeat_nodes[s]
+            name = self.codec.frame_map.node_names.get(node, f"0x{node:02X}")
+            sup.trip(t, "node_reset", f"{name} (node 0x{node:02X}) sent a boot-up heartbeat: "
+                     "it restarted", estimate_ok=False)
+        if self.drives_on and sup.state in (State.RAMP, State.TRACKING, State.HOLD):
+            i = drives_not_enabled(rec.drive_states, self.active)
+            if i is not None:
+                name = cia402.DriveState(int(rec.drive_states[i])).name.lower()
+                sup.trip(t, "drive_state", f"drive {i + 1} left operation enabled (state "
+                         f"{name})", estimate_ok=False)
         reason = sup.watch_overruns(self.timer.overruns_in_a_row)
         if reason is not None:
             sup.trip(t, "overrun", reason, estimate_ok=self.pose_ok)
@@ -374,9 +424,16 @@ class ControlLoop:
         elif st == State.ENABLING:
             self._enabling(t)
         elif st == State.RAMP:
+            # Closed loop from the first cycle: the regulator holds the start pose while its
+            # share of the command grows from 0 to 1 (torque-controlled winches do not hold
+            # position by themselves: an open-loop ramp lets the platform drift).
             s = 1.0 if self.safety_cfg.ramp_s <= 0 else min(
                 1.0, sup.time_in_state(t) / self.safety_cfg.ramp_s)
-            self._blend(_smoothstep(s))
+            self.desired[:] = self.hold_pose
+            self.desired_rate[:] = 0.0
+            self.desired_acc[:] = 0.0
+            u = self._control_tensions(t) if self.pose_ok else self.u_target
+            self._command(self.u_start + _smoothstep(s) * (u - self.u_start))
             if s >= 1.0:
                 self._start_tracking(t)
         elif st == State.TRACKING:
@@ -412,6 +469,7 @@ class ControlLoop:
                 return
             finally:
                 self.clock.resync(round(t / self.period) + 1)
+                self._paused = True  # a deliberate pause before the drives are on: not timed
             self.hold_pose[:] = self.pose
             self.u_start[:] = np.clip(rec.tensions, self.u_min, self.u_max)
             self.u_cmd[:] = self.u_start
@@ -435,7 +493,7 @@ class ControlLoop:
             self.controlword[i] = cia402.command_towards_enabled(int(states[i]))
         self.drives_on = True
         if bool(np.all(states == cia402.DriveState.OPERATION_ENABLED)):
-            sup.drives_enabled(t)
+            self._start_ramp(t)
         elif sup.time_in_state(t) >= self.safety_cfg.enable_timeout_s:
             stuck = int(np.flatnonzero(states != cia402.DriveState.OPERATION_ENABLED)[0])
             name = cia402.DriveState(int(states[stuck])).name.lower()
@@ -443,21 +501,27 @@ class ControlLoop:
                               f"enabled within {self.safety_cfg.enable_timeout_s} s "
                               f"(state {name})")
 
-    def _start_tracking(self, t: float) -> None:
-        self.supervisor.ramp_done(t)
+    def _start_ramp(self, t: float) -> None:
+        self.supervisor.drives_enabled(t)
         self.smc.reset(self.pose)
         if self.tension_law is not None:
             self.tension_law.reset(self.receiver.lengths)
+
+    def _start_tracking(self, t: float) -> None:
+        self.supervisor.ramp_done(t)
         self.tracking_t0 = t
         self.record.tracking_start_t = t
         assert self.trajectory is not None
         self.trajectory.sample_into(0.0, self.desired, self.desired_rate, self.desired_acc)
 
     def _regulate(self, t: float) -> None:
+        self._command(self._control_tensions(t))
+
+    def _control_tensions(self, t: float) -> np.ndarray:
+        """This cycle's tensions from the control law (SMC + distribution, or a tension law)."""
         if self.tension_law is not None:
-            self._command(self.tension_law.update(self.desired, self.desired_rate,
-                                                  self.desired_acc, self.receiver.lengths))
-            return
+            return self.tension_law.update(self.desired, self.desired_rate, self.desired_acc,
+                                           self.receiver.lengths)
         a = time.perf_counter_ns()
         state = self.model.cable_state(self.pose)
         at = self.model.structure_matrix(state)
@@ -470,7 +534,7 @@ class ControlLoop:
         reason = self.supervisor.watch_distribution(dist.feasible, dist.wrench_error)
         if reason is not None:
             self.supervisor.trip(t, "infeasible", reason, estimate_ok=True)
-        self._command(dist.tensions)
+        return dist.tensions
 
     def _stopping(self, t: float) -> None:
         sup = self.supervisor

@@ -3,6 +3,7 @@ lockstep determinism."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import can
@@ -13,6 +14,7 @@ from cdrpr.drivers.cia402 import DriveState, NmtState
 from cdrpr.drivers.codec import DriveStatusFrame, EmcyFrame, HeartbeatFrame
 from cdrpr.sim.devices import Drive
 from cdrpr.sim.emulator import Emulator
+from cdrpr.tools.config_loader import Config
 from emu_rig import config, enable_and_hold, expected_counts, rig
 
 S = DriveState
@@ -188,8 +190,14 @@ def test_static_torques_hold_the_platform_for_10_s() -> None:
     assert measured.min() >= 0.0
 
 
+def _without_brakes() -> Config:
+    cfg = config()
+    drive = dataclasses.replace(cfg.emulator.drive, holding_brake=False)
+    return dataclasses.replace(cfg, emulator=dataclasses.replace(cfg.emulator, drive=drive))
+
+
 def test_disabled_drives_the_platform_falls_and_cables_go_slack() -> None:
-    with rig() as (emu, client):
+    with rig(cfg=_without_brakes()) as (emu, client):
         answers = [client.cycle([0.0] * 8, cia402.SHUTDOWN) for _ in range(300)]
         tr = emu.truth_arrays()
     z = tr["pose"][:, 2]

@@ -235,7 +235,7 @@ def test_static_torques_with_an_offset_centre_of_mass_and_another_pose(robot, em
 
 
 def test_disabled_drives_let_it_fall_and_the_cables_go_slack(robot, emu) -> None:
-    p = Plant(robot, emu)
+    p = Plant(robot, replace(emu, drive={"holding_brake": False}))
     p.set_drive_inputs(np.zeros(8), OFF)
     assert np.all(p.motor_torques() == 0.0)
     z0 = p.truth().pose[2]

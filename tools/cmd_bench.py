@@ -16,6 +16,7 @@ TARGETS: dict[str, str] = {
     "fk": "cdrpr.tools.bench_fk",
     "emulator": "cdrpr.tools.bench_emulator",
     "tension": "cdrpr.tools.bench_tension",
+    "loop": "cdrpr.tools.bench_loop",
 }
 
 

@@ -1,0 +1,163 @@
+"""The control loop on the wall clock against the emulator process over the loopback bridge.
+
+Two phases on the same bridge and emulator set-up, in one run:
+
+1. baseline, I/O only: every cycle sends SYNC, waits for the 16 sensor frames, decodes them
+   and sends 8 (disable) drive commands, with no estimation or control: the floor that the
+   transport and the codecs set;
+2. the controller service itself (`cdrpr run --emulate`): the full cycle, with its per-stage
+   breakdown (decode, FK, supervisor, SMC, distribution, encode, telemetry).
+
+Prints compute per cycle (decode → encode) p50/p99/max, period jitter, deadline misses, and the
+ratio of the controller's compute to the baseline's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+from cdrpr.controller.realtime import set_fifo, set_normal
+from cdrpr.controller.timing import CycleTimer, WallClock
+from cdrpr.drivers import cia402
+from cdrpr.drivers.codec import Codec
+from cdrpr.drivers.frames import FrameMap
+from cdrpr.drivers.receiver import CycleReceiver
+from cdrpr.tools.config_loader import Config, load_config
+from cdrpr.tools.service import ControllerChoice
+from cdrpr.tools.session import emulator_process, make_report, run_wall_emulated
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, default=60.0,
+                   help="controller phase length in seconds (default 60)")
+    p.add_argument("--baseline", type=float, default=10.0,
+                   help="I/O-only baseline length in seconds (default 10)")
+    p.add_argument("--trajectory", default="sway", help="trajectory of the controller phase")
+    p.add_argument("--config", help="config YAML (default: the shipped prototype)")
+    p.add_argument("--telemetry", action="store_true",
+                   help="stream telemetry to a throw-away .rrd during the controller phase")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+
+def io_baseline(cfg: Config, duration_s: float) -> dict[str, object]:
+    """SYNC → 16 sensor frames → 8 commands per cycle, nothing else (phase 1)."""
+    rate = cfg.loop.rate_hz
+    fm = FrameMap.load(cfg.can.dbc)
+    r = cfg.robot
+    codec = Codec(fm, r.tension_min, r.tension_max, r.drum_radius)
+    receiver = CycleReceiver(codec, r.metres_per_count, r.length_at_zero)
+    clock = WallClock(1.0 / rate)
+    timer = CycleTimer()
+    incomplete = 0
+    with emulator_process(cfg, rate_hz=rate) as emu:
+        bus = emu.connect()
+        warning = set_fifo(cfg.loop.realtime_priority)
+        try:
+            time.sleep(0.3)  # heartbeats flowing
+            n = math.ceil(duration_s * rate)
+            clock.start()
+            for k in range(n):
+                wake = clock.wait_until(k)
+                receiver.start_cycle(k)
+                bus.send(codec.sync(k & 0xFF))
+                deadline = clock.receive_deadline_ns(k, cfg.loop.receive_fraction)
+                decode_ns = 0
+                while not receiver.complete():
+                    remaining = deadline - time.perf_counter_ns()
+                    if remaining <= 0:
+                        break
+                    msg = bus.recv(remaining * 1e-9)
+                    if msg is None:
+                        break
+                    a = time.perf_counter_ns()
+                    receiver.feed(msg)
+                    decode_ns += time.perf_counter_ns() - a
+                incomplete += not receiver.complete()
+                t0 = time.perf_counter_ns()
+                for i in range(8):
+                    bus.send(codec.drive_command(i, 0.0, cia402.SHUTDOWN, k & 0xFF))
+                t1 = time.perf_counter_ns()
+                missed = time.perf_counter_ns() > clock.deadline_ns(k + 1)
+                timer.record((t1 - t0 + decode_ns) * 1e-3, (wake - clock.deadline_ns(k)) * 1e-3,
+                             missed)
+        finally:
+            set_normal()
+            bus.shutdown()
+        emu.finish()
+    return {"cycles": timer.count, "compute_us": timer.compute().to_dict(),
+            "period_jitter_us": timer.jitter().to_dict(),
+            "deadline_misses": timer.deadline_misses, "incomplete_cycles": incomplete,
+            "scheduling": warning or "SCHED_FIFO"}
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    t_start = time.perf_counter()
+    base = io_baseline(cfg, args.baseline)
+    sinks = None
+    if args.telemetry:
+        import tempfile
+        from pathlib import Path
+
+        from cdrpr.controller.telemetry import TelemetrySinks
+
+        sinks = TelemetrySinks(save=Path(tempfile.mkdtemp()) / "bench-loop.rrd")
+    choice = ControllerChoice(trajectory=args.trajectory)
+    result = run_wall_emulated(cfg, choice, args.duration, config_path=args.config, sinks=sinks)
+    report = make_report(cfg, result, trajectory=args.trajectory, duration_s=args.duration,
+                         rate_hz=cfg.loop.rate_hz)
+    timing = report["timing"]
+    figures = {
+        "rate_hz": cfg.loop.rate_hz,
+        "baseline_io_only": base,
+        "controller": {
+            "cycles": report["cycles"], "exit": report["exit"],
+            "compute_us": timing["compute_us"], "period_jitter_us": timing["period_jitter_us"],
+            "deadline_misses": timing["deadline_misses"], "breakdown_us": timing["breakdown_us"],
+            "tracking": report["tracking"], "events": report["events"],
+        },
+        "ratio_compute_p50": _ratio(timing["compute_us"]["p50"], base["compute_us"]["p50"]),
+        "ratio_compute_p99": _ratio(timing["compute_us"]["p99"], base["compute_us"]["p99"]),
+        "load_average": [round(v, 2) for v in _loadavg()],
+        "wall_s": round(time.perf_counter() - t_start, 1),
+    }
+    if args.json:
+        print(json.dumps(figures, indent=2))
+        return 0
+    _print_table(figures)
+    return 0
+
+
+def _ratio(a: float, b: float) -> float | None:
+    return round(a / b, 2) if b > 0 else None
+
+
+def _loadavg() -> tuple[float, float, float]:
+    import os
+
+    return os.getloadavg()
+
+
+def _print_table(f: dict) -> None:
+    b, c = f["baseline_io_only"], f["controller"]
+    print(f"control loop at {f['rate_hz']:g} Hz, emulator process over the loopback bridge "
+          f"(load average {f['load_average']})")
+    print(f"{'phase':<22}{'cycles':>8}{'compute p50':>13}{'p99':>9}{'max':>9}"
+          f"{'jitter p99':>12}{'misses':>8}")
+    for name, d in (("baseline (I/O only)", b), ("controller", c)):
+        cu, j = d["compute_us"], d["period_jitter_us"]
+        print(f"{name:<22}{d['cycles']:>8}{cu['p50']:>11.1f}µs{cu['p99']:>7.1f}µs"
+              f"{cu['max']:>7.0f}µs{j['p99']:>10.1f}µs{d['deadline_misses']:>8}")
+    print("controller breakdown (µs):")
+    for stage, p in c["breakdown_us"].items():
+        print(f"  {stage:<14} p50 {p['p50']:8.1f}   p99 {p['p99']:8.1f}   max {p['max']:8.1f}")
+    print(f"compute ratio controller / baseline: p50 {f['ratio_compute_p50']}×, "
+          f"p99 {f['ratio_compute_p99']}×")
+    print(f"baseline incomplete cycles: {b['incomplete_cycles']}; scheduling: {b['scheduling']}")
+    print(f"controller exit: {c['exit']}")
+    if c["exit"] != "completed":
+        print("events:", "; ".join(f"{e['t']:.3f} s {e['kind']}: {e['detail']}"
+                                   for e in c["events"]))
