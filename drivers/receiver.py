@@ -155,6 +155,7 @@ class CycleReceiver:
         nh = len(self.heartbeat_nodes)
         self.heartbeat_seen = np.zeros(nh, dtype=np.int64)
         self.heartbeat_state = np.full(nh, -1, dtype=np.int16)
+        self.heartbeat_boots = np.zeros(nh, dtype=np.int64)   # boot-up heartbeats (NMT 0)
         # One block for the loop cycle of the last accepted frame of every device, so a
         # cycle's ages are one subtraction: [encoders 8 | tensions 8 | drive status 8 | nodes].
         self._last = np.full(3 * N + nh, -NEVER, dtype=np.int64)
@@ -325,6 +326,8 @@ class CycleReceiver:
         s = self._hb_slot[d.node_id]
         self.heartbeat_seen[s] += 1
         self.heartbeat_state[s] = d.nmt_state
+        if d.nmt_state == 0:
+            self.heartbeat_boots[s] += 1
         self._last[3 * N + s] = self.cycle
         self._age[3 * N + s] = 0
         self.stats.received[_K_HB] += 1

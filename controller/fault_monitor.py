@@ -1,0 +1,195 @@
+"""Fault detectors beside the supervisor's watchdogs: a broken cable, an implausible tension
+sensor, a node that restarted, a drive that left operation enabled (docs/faults.md).
+
+Cable break (`CableMonitor`). The SMC does not use the tension sensors; this detector does.
+A cable whose measured tension collapses while it is commanded (reading below
+``collapse_n`` and below ``collapse_fraction`` of the commanded tension) is a *suspect*. A
+suspect is confirmed broken when its length reading no longer fits the pose of the other
+seven: the pose is solved from the seven (Levenberg–Marquardt on eq. 3's residuals, the
+same solver as the 8-cable FK) and the suspect's measured length compared with eq. (2)'s
+length at that pose; a broken cable's winch, pulling on nothing, reels in at once: its
+length reads *shorter* than the pose says by more than ``break_length_m`` within a cycle or
+two, with the reading collapsed for `BREAK_CYCLES` cycles in a row. A cable that merely went
+slack for a moment (the tensions of a hard-working loop touch zero now and then) reads
+*longer* than the pose says, and only for a cycle: no break. A suspect whose length keeps fitting
+for ``sensor_cycles`` cycles has a dead tension sensor, not a broken cable: that is reported
+(an event, no stop — nothing in the control law needs the sensor) and the cable is no longer
+watched by tension (a later break of it is caught by the 8-cable FK residual instead).
+A reading far above the command (over ``implausible_factor`` × command + ``implausible_n``)
+for ``sensor_cycles`` cycles is reported the same way.
+
+Node restart (`NodeWatch`): a CiA 301 boot-up heartbeat after start-up (the receiver counts
+them per node). Drive drop-out (`drives_not_enabled`): a drive that should be in operation
+enabled and is in any other state but FAULT (FAULT has its own watchdog).
+
+Everything here is per-cycle and allocation-light; the seven-cable solve runs only while a
+cable is a suspect.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from cdrpr.controller.fk_direct import DirectLM
+from cdrpr.controller.model import RobotModel
+from cdrpr.drivers import cia402
+
+COLLAPSE_N = 1.0            # a reading below this (and below the fraction) has collapsed
+COLLAPSE_FRACTION = 0.2     # ... of the commanded tension
+BREAK_LENGTH_M = 3e-4       # the suspect's length off the seven-cable pose by more: broken
+BREAK_CYCLES = 2            # collapsed this many cycles in a row (a slack transient is one)
+SENSOR_CYCLES = 10          # a collapsed / implausible reading this long with a fitting length
+IMPLAUSIBLE_FACTOR = 3.0    # a reading above factor × command + offset is implausible
+IMPLAUSIBLE_N = 20.0
+RESIDUAL_LIMIT_M = 5e-4     # the seven-cable fit must be consistent to judge the suspect
+
+
+@dataclass(frozen=True)
+class Finding:
+    """What a detector found this cycle: ``kind`` is ``cable_break`` or ``tension_sensor``;
+    ``index`` the 0-based cable."""
+
+    kind: str
+    index: int
+    detail: str
+
+
+class ReducedFK:
+    """The pose from seven cable lengths (cable ``excluded`` left out), warm-started."""
+
+    def __init__(self, model: RobotModel, excluded: int, *, tol: float = 1e-8,
+                 max_iterations: int = 30) -> None:
+        mask = np.ones(model.n_cables, dtype=bool)
+        mask[excluded] = False
+        self.mask = mask
+        self.excluded = excluded
+        self.n = int(mask.sum())
+        self._lm = DirectLM(model.anchors[mask], model.cable_points[mask], tol=tol,
+                            max_iterations=max_iterations)
+        self._full = DirectLM(model.anchors, model.cable_points, tol=tol,
+                              max_iterations=1)
+
+    def solve(self, lengths: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, bool, float]:
+        """(pose, converged, RMS residual of the seven) from ``guess``."""
+        out = self._lm.run(lengths[self.mask], guess.tolist())
+        pose = np.array(out.pose)
+        if not out.converged or not np.all(np.isfinite(pose)):
+            return pose, False, math.nan
+        return pose, True, math.sqrt(max(out.cost, 0.0) / self.n)
+
+    def length_of_excluded(self, pose: np.ndarray) -> float:
+        """Eq. (2): the excluded cable's length at ``pose``."""
+        return float(self._full.lengths(pose.tolist())[self.excluded])
+
+
+class CableMonitor:
+    """Cable-break and tension-sensor plausibility detector (module docstring)."""
+
+    def __init__(self, model: RobotModel, *, collapse_n: float = COLLAPSE_N,
+                 collapse_fraction: float = COLLAPSE_FRACTION,
+                 break_length_m: float = BREAK_LENGTH_M, sensor_cycles: int = SENSOR_CYCLES,
+                 implausible_factor: float = IMPLAUSIBLE_FACTOR,
+                 implausible_n: float = IMPLAUSIBLE_N,
+                 residual_limit_m: float = RESIDUAL_LIMIT_M) -> None:
+        self.n = model.n_cables
+        self.collapse_n = collapse_n
+        self.collapse_fraction = collapse_fraction
+        self.break_length_m = break_length_m
+        self.sensor_cycles = sensor_cycles
+        self.implausible_factor = implausible_factor
+        self.implausible_n = implausible_n
+        self.residual_limit_m = residual_limit_m
+        self._reduced = [ReducedFK(model, i) for i in range(self.n)]
+        self.collapsed = np.zeros(self.n, dtype=np.int64)     # cycles in a row
+        self.implausible = np.zeros(self.n, dtype=np.int64)
+        self.sensor_bad = np.zeros(self.n, dtype=bool)          # reported, no longer watched
+        self.broken: int | None = None
+        self.last_gap_m = math.nan
+
+    def check(self, applied: np.ndarray, tensions: np.ndarray, tension_fresh: np.ndarray,
+              lengths: np.ndarray, encoder_fresh: np.ndarray,
+              guess: np.ndarray | None) -> Finding | None:
+        """One cycle: ``applied`` the tensions the drives were commanded (N), the receiver's
+        readings, ``guess`` the last trustworthy pose (None: no pose to judge lengths by).
+        Returns a new finding (each at most once per cable), or None."""
+        if self.broken is not None:
+            return None
+        thr = np.maximum(self.collapse_n, self.collapse_fraction * applied)
+        low = tension_fresh & (tensions < thr) & ~self.sensor_bad
+        self.collapsed = np.where(low, self.collapsed + 1, 0)
+        high = tension_fresh & (tensions > self.implausible_factor * applied
+                                + self.implausible_n) & ~self.sensor_bad
+        self.implausible = np.where(high, self.implausible + 1, 0)
+        if low.any():
+            for i in np.flatnonzero(low).tolist():
+                found = self._judge(i, applied, tensions, lengths, encoder_fresh, guess)
+                if found is not None:
+                    return found
+        if high.any():
+            i = int(np.argmax(self.implausible))
+            if self.implausible[i] >= self.sensor_cycles:
+                self.sensor_bad[i] = True
+                return Finding("tension_sensor", i,
+                               f"tension sensor {i + 1} implausible: reads "
+                               f"{tensions[i]:.1f} N with {applied[i]:.1f} N commanded for "
+                               f"{self.implausible[i]} cycles; riding through, cable "
+                               f"{i + 1} no longer watched by tension")
+        return None
+
+    def _judge(self, i: int, applied: np.ndarray, tensions: np.ndarray, lengths: np.ndarray,
+               encoder_fresh: np.ndarray, guess: np.ndarray | None) -> Finding | None:
+        red = self._reduced[i]
+        if guess is not None and bool(np.all(encoder_fresh[red.mask])):
+            pose, ok, rms = red.solve(lengths, guess)
+            if ok and rms <= self.residual_limit_m and bool(encoder_fresh[i]):
+                gap = float(lengths[i]) - red.length_of_excluded(pose)
+                self.last_gap_m = gap
+                if gap < -self.break_length_m and self.collapsed[i] >= BREAK_CYCLES:
+                    self.broken = i
+                    return Finding("cable_break", i,
+                                   f"cable {i + 1} broken: tension {tensions[i]:.1f} N with "
+                                   f"{applied[i]:.1f} N commanded, its length "
+                                   f"{gap * 1e3:+.1f} mm off the pose of the other seven")
+        if self.collapsed[i] >= self.sensor_cycles:
+            self.sensor_bad[i] = True
+            return Finding("tension_sensor", i,
+                           f"tension sensor {i + 1} reads {tensions[i]:.1f} N with "
+                           f"{applied[i]:.1f} N commanded for {self.collapsed[i]} cycles while "
+                           f"its cable length fits the others: a sensor fault, riding through; "
+                           f"cable {i + 1} no longer watched by tension")
+        return None
+
+
+class NodeWatch:
+    """Boot-up heartbeats (CiA 301 NMT state 0) after start-up: a node restarted."""
+
+    def __init__(self, n_slots: int) -> None:
+        self._boots = np.zeros(n_slots, dtype=np.int64)
+        self._armed = False
+
+    def arm(self, boots: np.ndarray) -> None:
+        """Start watching: the boot-ups counted so far are the start-up's."""
+        self._boots[:] = boots
+        self._armed = True
+
+    def check(self, boots: np.ndarray) -> int | None:
+        """The slot of a node with a new boot-up heartbeat since the last call, or None."""
+        if not self._armed:
+            self.arm(boots)
+            return None
+        if np.array_equal(boots, self._boots):
+            return None
+        s = int(np.flatnonzero(boots != self._boots)[0])
+        self._boots[:] = boots
+        return s
+
+
+def drives_not_enabled(drive_states: np.ndarray, active: np.ndarray) -> int | None:
+    """The first active drive in neither operation enabled nor fault, or None."""
+    bad = active & (drive_states != cia402.DriveState.OPERATION_ENABLED) \
+        & (drive_states != cia402.DriveState.FAULT)
+    if bad.any():
+        return int(np.flatnonzero(bad)[0])
+    return None

@@ -1,0 +1,303 @@
+"""Fault runs: one lockstep run of the controller against the emulator with faults that the
+emulator injects (`sim.faults`) and faults that act on the controller's side of the bus —
+random frame loss, bursts of junk frames, a stalled loop, a restarted emulator — plus the
+checks every fault run must pass (docs/faults.md, tests/test_faults*.py, `cdrpr soak`).
+
+The controller's bus is wrapped, outermost first: `CommandTap` (every frame the controller
+sends, decoded drive commands kept for the command-bounds check), `Restarter` (swaps the
+emulator for a fresh one before a given SYNC), `JunkInjector` (unknown-id and wrong-length
+frames handed to the receiver before each cycle's frames), `LossyBus` (drops a random share
+of received frames, seeded), `LockstepBarrierBus` (exact lockstep receive, `sim.barrier`).
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+from cdrpr.controller.loop import ControlLoop
+from cdrpr.drivers import cia402
+from cdrpr.drivers.codec import Codec, DecodeError, DriveCommandFrame
+from cdrpr.drivers.frames import FrameKind, FrameMap
+from cdrpr.sim.barrier import LockstepBarrierBus
+from cdrpr.sim.faults import FaultSpec
+from cdrpr.tools.config_loader import Config
+from cdrpr.tools.service import ControllerChoice
+from cdrpr.tools.session import RunResult, run_lockstep
+
+
+class LossyBus:
+    """Drops each received frame with probability ``p`` (seeded: reproducible) once
+    ``start_sync`` SYNCs went out."""
+
+    def __init__(self, bus: Any, p: float, seed: int = 0, start_sync: int = 0,
+                 sync_id: int = 0x080) -> None:
+        if not 0.0 <= p < 1.0:
+            raise ValueError(f"loss probability must be in [0, 1), got {p!r}")
+        self._bus = bus
+        self._p = p
+        self._start = start_sync
+        self._sync_id = sync_id
+        self._syncs = 0
+        self._rng = random.Random(seed)
+        self.dropped = 0
+        self.passed = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id == self._sync_id:
+            self._syncs += 1
+        self._bus.send(msg, timeout)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        while True:
+            msg = self._bus.recv(timeout)
+            if msg is None:
+                return None
+            if self._syncs <= self._start or self._rng.random() >= self._p:
+                self.passed += 1
+                return msg
+            self.dropped += 1
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bus, name)
+
+
+def junk_frames(frame_map: FrameMap, n_unknown: int, n_wrong_length: int,
+                rng: random.Random) -> list[can.Message]:
+    """``n_unknown`` frames on ids outside the map and ``n_wrong_length`` sensor frames of a
+    wrong length (encoder / tension ids, 0..7 bytes but never the right one)."""
+    known = set(frame_map.by_id)
+    free = [i for i in range(0x800) if i not in known]
+    sensors = list(frame_map.encoder_ids) + list(frame_map.tension_ids)
+    out = []
+    for _ in range(n_unknown):
+        fid = rng.choice(free)
+        out.append(can.Message(arbitration_id=fid, is_extended_id=False,
+                               data=bytes(rng.randrange(256) for _ in range(rng.randrange(9)))))
+    for _ in range(n_wrong_length):
+        fid = rng.choice(sensors)
+        size = frame_map.by_id[fid].length
+        n = rng.choice([k for k in range(9) if k != size])
+        out.append(can.Message(arbitration_id=fid, is_extended_id=False,
+                               data=bytes(rng.randrange(256) for _ in range(n))))
+    return out
+
+
+class JunkInjector:
+    """Before each cycle's frames, hands the receiver a burst of junk (`junk_frames`) from
+    cycle ``start`` on: as if another node flooded the bus."""
+
+    def __init__(self, bus: Any, frame_map: FrameMap, *, unknown: int, wrong_length: int,
+                 start: int = 0, seed: int = 0) -> None:
+        self._bus = bus
+        self._fm = frame_map
+        self._unknown, self._wrong = unknown, wrong_length
+        self._start = start
+        self._rng = random.Random(seed)
+        self._pending: list[can.Message] = []
+        self._syncs = 0
+        self.injected_unknown = 0
+        self.injected_wrong_length = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id == self._fm.sync_id:
+            if self._syncs >= self._start:
+                self._pending = junk_frames(self._fm, self._unknown, self._wrong, self._rng)
+                self.injected_unknown += self._unknown
+                self.injected_wrong_length += self._wrong
+            self._syncs += 1
+        self._bus.send(msg, timeout)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self._pending:
+            return self._pending.pop()
+        return self._bus.recv(timeout)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bus, name)
+
+
+class Restarter:
+    """Before SYNC number ``at_sync`` is sent, stops the emulator and starts a fresh one on the
+    same virtual channel (its devices boot again: boot-up heartbeats, drives disabled)."""
+
+    def __init__(self, bus: Any, cfg: Config, emulator: Any, barrier: LockstepBarrierBus,
+                 frame_map: FrameMap, at_sync: int) -> None:
+        self._bus = bus
+        self._cfg = cfg
+        self._emu = emulator
+        self._barrier = barrier
+        self._fm = frame_map
+        self._at = at_sync
+        self._syncs = 0
+        self.spare: Any = None
+        self._spare_bus: can.BusABC | None = None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id == self._fm.sync_id:
+            if self._syncs == self._at and self.spare is None:
+                self._restart()
+            self._syncs += 1
+        self._bus.send(msg, timeout)
+
+    def _restart(self) -> None:
+        from cdrpr.drivers.virtual import FastVirtualBus
+        from cdrpr.sim.emulator import Emulator
+
+        old = self._emu
+        old.stop()
+        self._spare_bus = FastVirtualBus(channel=old.bus.channel_id)
+        self.spare = Emulator.from_config(self._cfg, self._spare_bus, rate_hz=old.rate_hz,
+                                          lockstep=True, frame_map=self._fm,
+                                          faults=())
+        self.spare.start()
+        self._barrier.attach(self.spare)
+
+    def close(self) -> None:
+        if self.spare is not None:
+            self.spare.stop()
+        if self._spare_bus is not None:
+            self._spare_bus.shutdown()
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self._bus.recv(timeout)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bus, name)
+
+
+class CommandTap:
+    """Keeps every drive command the controller sends, decoded: (cycle index, cable, torque
+    N·m, controlword)."""
+
+    def __init__(self, bus: Any, codec: Codec) -> None:
+        self._bus = bus
+        self._codec = codec
+        self._ids = set(codec.frame_map.drive_cmd_ids)
+        self.commands: list[tuple[int, float, int]] = []
+        self.undecodable = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id in self._ids:
+            try:
+                d = self._codec.decode(msg)
+            except DecodeError:
+                self.undecodable += 1
+            else:
+                assert isinstance(d, DriveCommandFrame)
+                self.commands.append((d.index, d.torque_nm, d.control))
+        self._bus.send(msg, timeout)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self._bus.recv(timeout)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bus, name)
+
+
+@dataclass(frozen=True)
+class Extras:
+    """Controller-side faults of one run (all optional)."""
+
+    loss: float = 0.0                 # share of received frames dropped
+    loss_seed: int = 1
+    loss_start_s: float = 1.0
+    junk_unknown: int = 0             # junk frames per cycle: unknown ids ...
+    junk_wrong_length: int = 0        # ... and sensor frames of a wrong length
+    junk_start_s: float = 1.0
+    restart_at_s: float | None = None  # the emulator restarted (fresh) at this loop time
+
+
+@dataclass
+class FaultRun:
+    """A fault run's result and what the wrappers saw."""
+
+    result: RunResult
+    commands: list[tuple[int, float, int]]
+    undecodable_commands: int
+    wrappers: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def loop(self) -> ControlLoop:
+        return self.result.loop
+
+
+def run_fault(cfg: Config, trajectory: str, duration_s: float,
+              faults: Sequence[FaultSpec] = (), extras: Extras = Extras(), *,
+              can_log: str | None = None, sinks: Any = None,
+              seed: int | None = None) -> FaultRun:
+    """One lockstep run with emulator ``faults`` and controller-side ``extras``."""
+    fm = FrameMap.load(cfg.can.dbc)
+    state: dict[str, Any] = {}
+
+    def configure(loop: ControlLoop, emu: Any) -> None:
+        rate = 1.0 / loop.period
+        barrier = LockstepBarrierBus(loop.bus, emu, fm.sync_id)
+        bus: Any = barrier
+        if extras.loss > 0.0:
+            bus = state.setdefault("loss", LossyBus(
+                bus, extras.loss, extras.loss_seed, round(extras.loss_start_s * rate),
+                fm.sync_id))
+        if extras.junk_unknown or extras.junk_wrong_length:
+            bus = state.setdefault("junk", JunkInjector(
+                bus, fm, unknown=extras.junk_unknown, wrong_length=extras.junk_wrong_length,
+                start=round(extras.junk_start_s * rate)))
+        if extras.restart_at_s is not None:
+            bus = state.setdefault("restart", Restarter(bus, cfg, emu, barrier, fm,
+                                                        round(extras.restart_at_s * rate)))
+        tap = CommandTap(bus, loop.codec)
+        state["tap"] = tap
+        loop.bus = tap
+
+    try:
+        result = run_lockstep(cfg, ControllerChoice(trajectory=trajectory), duration_s,
+                              faults=faults, seed=seed, sinks=sinks, can_log=can_log,
+                              frame_map=fm, configure=configure)
+    finally:
+        if "restart" in state:
+            state["restart"].close()
+    tap: CommandTap = state["tap"]
+    return FaultRun(result, tap.commands, tap.undecodable, state)
+
+
+def command_violations(run: FaultRun, u_min: np.ndarray, u_max: np.ndarray,
+                       drum_radius: float) -> list[str]:
+    """Every drive command on the bus whose torque is outside [u_min, u_max] · r — except a
+    zero torque with a controlword that does not enable operation (a drive being disabled) —
+    and every recorded commanded tension outside [u_min, u_max]. Empty when all is well."""
+    bad = []
+    tol = 0.011 * drum_radius + 1e-9     # the frame's torque resolution (0.01 N at the cable)
+    for n, (i, torque, cw) in enumerate(run.commands):
+        if torque == 0.0 and not cia402.is_enable_operation(cw):
+            continue
+        lo, hi = u_min[i] * drum_radius - tol, u_max[i] * drum_radius + tol
+        if not lo <= torque <= hi:
+            bad.append(f"bus command {n}: drive {i + 1} torque {torque} N·m outside "
+                       f"[{lo:.4f}, {hi:.4f}] (controlword 0x{cw:02X})")
+    rec = run.loop.record
+    u = rec.tensions_cmd[:rec.cycles]
+    if u.size and (np.any(u < u_min - 1e-9) or np.any(u > u_max + 1e-9)):
+        k = int(np.flatnonzero(np.any((u < u_min - 1e-9) | (u > u_max + 1e-9), axis=1))[0])
+        bad.append(f"recorded command at cycle {k}: {u[k].tolist()}")
+    if run.undecodable_commands:
+        bad.append(f"{run.undecodable_commands} drive commands did not decode")
+    return bad
+
+
+def detection_cycles(run: FaultRun, fault_time_s: float) -> int | None:
+    """Cycles from the fault (emulator time = loop time: the loop sends SYNC k at
+    t = k · period and the emulator counts time from SYNC 0) to the first fault event."""
+    fault = run.loop.supervisor.fault
+    if fault is None:
+        return None
+    return round((fault.t - fault_time_s) / run.loop.period)
+
+
+def frame_kind_counts(loop: ControlLoop) -> dict[str, int]:
+    """Accepted frames per kind (the receiver's counters), for reports."""
+    stats = loop.receiver.stats
+    return {k.name.lower(): int(stats.received[k]) for k in FrameKind}
