@@ -12,6 +12,7 @@ from cdrpr.tools import (
     cmd_bench,
     cmd_can_map,
     cmd_emulate,
+    cmd_experiment,
     cmd_fk,
     cmd_ik,
     cmd_run,
@@ -19,7 +20,8 @@ from cdrpr.tools import (
 )
 from cdrpr.tools.errors import UsageError
 
-COMMANDS = (cmd_run, cmd_ik, cmd_fk, cmd_bench, cmd_trajectory, cmd_can_map, cmd_emulate)
+COMMANDS = (cmd_run, cmd_ik, cmd_fk, cmd_bench, cmd_trajectory, cmd_can_map, cmd_emulate,
+            cmd_experiment)
 
 
 class _Parser(argparse.ArgumentParser):

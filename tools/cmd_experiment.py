@@ -1,0 +1,105 @@
+"""`cdrpr experiment NAME [--out DIR] [--jobs N] [--rrd]`: reproduce one of the paper's
+experiments (or ``all``) against the emulated prototype — PNG figures, a JSON of metrics per
+experiment, optionally a Rerun recording per closed-loop run (tools/experiments/)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from cdrpr.tools.errors import UsageError
+
+EXPERIMENTS = ("table3", "fk-convergence", "c3-sweep", "q3-sweep", "six-directions",
+               "feedback-comparison")
+HELP = {
+    "table3": "FK of the paper's Table 3 rows, IK back, residuals",
+    "fk-convergence": "Fig. 6: FK error per LM iteration, the printed method vs ours",
+    "c3-sweep": "Fig. 9: the heave step for c3 in 15..40",
+    "q3-sweep": "Fig. 10: the heave step for q3 in 8..28 (c3 = 25)",
+    "six-directions": "Figs. 11-16: the six single-axis motions with the paper's gains",
+    "feedback-comparison": "FK feedback vs joint-space vs true-pose SMC, friction on/off",
+}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    jobs = os.cpu_count() or 1
+    names = "; ".join(f"{k}: {v}" for k, v in HELP.items())
+    p = sub.add_parser("experiment", help="reproduce the paper's experiments (figures, JSON)",
+                       description=f"NAME is one of {', '.join(EXPERIMENTS)}, or all. {names}.")
+    p.add_argument("name", metavar="NAME", help=f"{', '.join(EXPERIMENTS)} or all")
+    p.add_argument("--out", default="out", metavar="DIR",
+                   help="output folder, one sub-folder per experiment (default: out)")
+    p.add_argument("--jobs", type=int, default=jobs, metavar="N",
+                   help=f"worker processes for the closed-loop runs (default: {jobs}, the CPUs)")
+    p.add_argument("--rrd", action="store_true",
+                   help="also save a Rerun recording (.rrd) of every closed-loop run")
+    p.add_argument("--config", help="robot YAML (default: the shipped prototype)")
+    p.set_defaults(handler=run)
+
+
+def runners(args: argparse.Namespace) -> dict[str, Callable[[], dict[str, Any]]]:
+    from cdrpr.tools.experiments import feedback, six_directions, sweeps, table3
+    from cdrpr.tools.experiments.common import base_config
+
+    out = Path(args.out)
+    jobs = args.jobs
+    cfg_path = args.config
+
+    return {
+        "table3": lambda: table3.run_table3(base_config(cfg_path), out),
+        "fk-convergence": lambda: table3.run_fk_convergence(base_config(cfg_path), out),
+        "c3-sweep": lambda: sweeps.run_sweep("c3", out, jobs=jobs, config_path=cfg_path,
+                                             rrd=args.rrd),
+        "q3-sweep": lambda: sweeps.run_sweep("q3", out, jobs=jobs, config_path=cfg_path,
+                                             rrd=args.rrd),
+        "six-directions": lambda: six_directions.run_six_directions(
+            out, jobs=jobs, config_path=cfg_path, rrd=args.rrd),
+        "feedback-comparison": lambda: feedback.run_feedback_comparison(
+            out, jobs=jobs, config_path=cfg_path),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.name != "all" and args.name not in EXPERIMENTS:
+        raise UsageError(f"experiment {args.name!r}: unknown (known: "
+                         f"{', '.join(EXPERIMENTS)}, all)")
+    if args.jobs < 1:
+        raise UsageError(f"--jobs: must be >= 1, got {args.jobs}")
+    if args.config is not None and not Path(args.config).is_file():
+        raise UsageError(f"--config: no such file {args.config!r}")
+    table = runners(args)
+    names = EXPERIMENTS if args.name == "all" else (args.name,)
+    t_all = time.perf_counter()
+    for name in names:
+        t0 = time.perf_counter()
+        doc = table[name]()
+        print(f"{name}: {time.perf_counter() - t0:.1f} s -> "
+              f"{', '.join(doc.get('files', []))}", file=sys.stderr)
+        print(_summary(name, doc))
+    if len(names) > 1:
+        print(f"all: {time.perf_counter() - t_all:.1f} s", file=sys.stderr)
+    return 0
+
+
+def _summary(name: str, doc: dict[str, Any]) -> str:
+    """One line per experiment on stdout: where the JSON went and its headline."""
+    files = doc.get("files", [])
+    head = files[0] if files else ""
+    if name in ("c3-sweep", "q3-sweep"):
+        key = name.split("-")[0]
+        runs = ", ".join(f"{key}={r[key]:g}: rise {_fmt(r['rise_time_s'])} s"
+                         for r in doc["runs"])
+        return f"{name}: {head}: {runs}"
+    if name == "six-directions":
+        runs = ", ".join(f"{r['trajectory']} {r['exit']}" for r in doc["runs"])
+        return f"{name}: {head}: {runs}"
+    return f"{name}: {head}"
+
+
+def _fmt(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.3f}"
