@@ -69,6 +69,7 @@ class Distribution:
     wrench_error: float    # ‖Aᵀu − w‖ (N and N·m together)
     iterations: int        # solver iterations (closed form: cables fixed)
     status: str
+    bound_violation: float = 0.0   # N, how far the solver's raw output left [lo, hi] (clipped)
 
 
 class TensionDistributor:
@@ -243,6 +244,7 @@ class TensionDistributor:
             else:
                 u, iters, status = self._solve_qpsolvers(at, wrench, lo, hi, ref)
         scale = max(1.0, math.sqrt(float(wrench.dot(wrench))))
+        violation = max(0.0, float((lo - u).max()), float((u - hi).max()))
         np.minimum(np.maximum(u, lo, out=u), hi, out=u)   # never outside the box
         r = wrench - at.dot(u)
         err = math.sqrt(float(r.dot(r)))
@@ -264,7 +266,7 @@ class TensionDistributor:
                     status += "; minimum-error stage"
                     feasible = err <= self.feasibility_tol * scale
         self.previous = u.copy()
-        return Distribution(u, feasible, err, iters, status)
+        return Distribution(u, feasible, err, iters, status, violation)
 
     def _unconstrained(self, at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                        ref: np.ndarray) -> np.ndarray | None:

@@ -1,14 +1,16 @@
 """Tension distribution: OSQP (direct and via qpsolvers), daqp, quadprog, Pott's closed form.
 
-Every method gets the same wrenches: (1) ``trajectory`` — the six single-axis motions of the
-paper's Figs. 11–16 at 200 Hz, w from the task-space dynamics (eq. 25) along the path, solved
-in sequence (warm start matters); (2) ``random`` — poses over the workspace with random
-accelerations, about a quarter of them infeasible. Printed per method and scenario: median and
-p99 solve time (µs, the whole `TensionDistributor.solve` call), the largest relative equality
-error ‖Aᵀu − w‖/‖w‖ on wrenches the LP says are feasible, the largest bound violation before
-the final clip (max(lo − u, u − hi) of the raw solver output is what the clip hides; after it
-the violation is 0 by construction and is checked), infeasible cycles flagged vs. the LP's
-verdict, and the time ratio to the baseline (direct OSQP, the default).
+Every method gets the same wrenches: (1) ``trajectory`` — the six single-axis trajectories
+of the paper's Figs. 11–16 at 200 Hz, w from the task-space dynamics (eq. 25) along the path,
+solved in sequence (warm start matters); (2) ``random`` — poses over the workspace with
+random rates and accelerations, about a third of them infeasible. Printed per method and
+scenario: the median and p99 time of the whole `TensionDistributor.solve` call (µs; wall
+clock, and the thread's CPU time, which other processes on the machine do not inflate), the
+CPU median's ratio to the baseline (direct OSQP) measured in the same run, the largest
+relative equality error ‖Aᵀu − w‖/‖w‖ over the wrenches the LP (HiGHS) calls feasible, the
+largest bound violation of the solver's raw output (the final clip removes it; the clipped
+tensions are asserted inside the box), the cycles flagged infeasible against the LP's count,
+and the feasible wrenches wrongly flagged ("missed").
 """
 
 from __future__ import annotations
@@ -21,58 +23,44 @@ from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.tension import FALLBACKS, METHODS, TensionDistributor, is_wrench_feasible
+from cdrpr.controller.trajectory import make_trajectory
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
 
 BASELINE = "osqp"
-# every method, and "auto" with each of its fallbacks ("auto/daqp-direct")
-LABELS = (*METHODS, *(f"auto/{f}" for f in FALLBACKS if f != "osqp"))
+SINGLE_AXIS = ("sway", "surge", "heave", "pitch", "roll", "yaw")
+DEFAULT = "auto/daqp-direct"
+# every method; "auto" with each of its fallbacks ("auto/daqp-direct" is the default)
+LABELS = (*(m for m in METHODS if m != "auto"), *(f"auto/{f}" for f in FALLBACKS))
 
 
 def make(cfg: RobotConfig, label: str) -> TensionDistributor:
     method, _, fallback = label.partition("/")
-    return TensionDistributor(cfg, method=method, fallback=fallback or "osqp")
+    if fallback:
+        return TensionDistributor(cfg, method=method, fallback=fallback)
+    return TensionDistributor(cfg, method=method)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="config file (default: the shipped prototype)")
-    p.add_argument("--duration", type=float, default=5.0,
-                   help="seconds of each single-axis motion at 200 Hz (default 5)")
+    p.add_argument("--duration", type=float, default=18.0,
+                   help="seconds of each single-axis trajectory at 200 Hz (default: all, 18)")
     p.add_argument("--random", type=int, default=1000, help="random wrenches (default 1000)")
     p.add_argument("--methods", default=",".join(LABELS),
                    help=f"comma-separated subset of {', '.join(LABELS)}")
     p.add_argument("--seed", type=int, default=1)
 
 
-def _smooth_start(t: np.ndarray, ramp: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A C² ramp 0 → 1 over ``ramp`` s (value, first and second derivative)."""
-    s = np.clip(t / ramp, 0.0, 1.0)
-    v = s**3 * (10 - 15 * s + 6 * s**2)
-    dv = 30 * s**2 * (1 - s) ** 2 / ramp
-    ddv = 60 * s * (1 - s) * (1 - 2 * s) / ramp**2
-    return v, dv, ddv
-
-
-def trajectory_samples(duration: float, rate: float = 200.0
+def trajectory_samples(cfg: RobotConfig, duration: float, rate: float = 200.0
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Poses, rates, accelerations of the six single-axis motions, one after the other:
-    sway/surge ±0.15 m, heave −1.04 ± 0.12 m, pitch/roll/yaw ±15°, period 5 s."""
-    t = np.arange(0.0, duration, 1.0 / rate)
-    period, om = 5.0, 2 * np.pi / 5.0
-    amp = [0.15, 0.15, 0.12, np.radians(15), np.radians(15), np.radians(15)]
-    del period
-    ramp, dramp, ddramp = _smooth_start(t)
+    """Poses, rates, accelerations of the six single-axis trajectories (controller/trajectory.py,
+    from the home pose), the first ``duration`` s of each, one after the other."""
     poses, rates, accs = [], [], []
-    for axis in range(6):
-        x = np.zeros((t.size, 6))
-        v = np.zeros_like(x)
-        a = np.zeros_like(x)
-        x[:, 2] = -1.04
-        sn, cs = np.sin(om * t), np.cos(om * t)
-        # y = A·r(t)·sin(ωt)
-        x[:, axis] += amp[axis] * ramp * sn
-        v[:, axis] = amp[axis] * (dramp * sn + ramp * om * cs)
-        a[:, axis] = amp[axis] * (ddramp * sn + 2 * dramp * om * cs - ramp * om**2 * sn)
+    home = np.array(cfg.home_pose, dtype=float)
+    for name in SINGLE_AXIS:
+        traj = make_trajectory(name, home, cfg)
+        t = np.arange(0.0, min(duration, traj.duration), 1.0 / rate)
+        x, v, a = traj.sample_many(t)
         poses.append(x)
         rates.append(v)
         accs.append(a)
@@ -81,12 +69,11 @@ def trajectory_samples(duration: float, rate: float = 200.0
 
 def random_samples(model: RobotModel, n: int, rng: np.random.Generator
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Poses over most of the workspace box, random rates (σ 0.2) and accelerations (σ 1.5)."""
     cfg = model.config
-    lo = np.concatenate([cfg.position_min, -cfg.angle_max])
-    hi = np.concatenate([cfg.position_max, cfg.angle_max])
-    poses = rng.uniform(lo, hi, size=(n, 6)) * np.array([0.7, 0.7, 1, 0.6, 0.6, 0.6]) \
-        + np.array([0, 0, 0.0, 0, 0, 0]) * 0
-    poses[:, 2] = rng.uniform(cfg.position_min[2], cfg.position_max[2], n)
+    lo = np.concatenate([0.7 * cfg.position_min[:2], cfg.position_min[2:], -0.6 * cfg.angle_max])
+    hi = np.concatenate([0.7 * cfg.position_max[:2], cfg.position_max[2:], 0.6 * cfg.angle_max])
+    poses = rng.uniform(lo, hi, size=(n, 6))
     rates = rng.normal(0.0, 0.2, size=(n, 6))
     accs = rng.normal(0.0, 1.5, size=(n, 6))
     return poses, rates, accs
@@ -108,17 +95,20 @@ def _cases(model: RobotModel, dyn: TaskSpaceDynamics, poses: np.ndarray, rates: 
 def measure(dist: TensionDistributor, ats: list[np.ndarray], ws: list[np.ndarray],
             feasible: np.ndarray) -> dict[str, float]:
     times = np.empty(len(ws))
+    cpu = np.empty(len(ws))
     rel_err = np.zeros(len(ws))
     flagged = 0
     missed = 0
     worst_violation = 0.0
     lo, hi = dist.u_min, dist.u_max
     for k, (at, w) in enumerate(zip(ats, ws, strict=True)):
+        c0 = time.thread_time_ns()
         t0 = time.perf_counter_ns()
         d = dist.solve(at, w)
         times[k] = (time.perf_counter_ns() - t0) * 1e-3
-        worst_violation = max(worst_violation, float(np.max(lo - d.tensions)),
-                              float(np.max(d.tensions - hi)))
+        cpu[k] = (time.thread_time_ns() - c0) * 1e-3
+        worst_violation = max(worst_violation, d.bound_violation)
+        assert np.all(d.tensions >= lo) and np.all(d.tensions <= hi)   # after the clip: never
         rel_err[k] = d.wrench_error / np.linalg.norm(w)
         if not d.feasible:
             flagged += 1
@@ -126,6 +116,7 @@ def measure(dist: TensionDistributor, ats: list[np.ndarray], ws: list[np.ndarray
                 missed += 1
     return {
         "median_us": float(np.median(times)), "p99_us": float(np.percentile(times, 99)),
+        "cpu_median_us": float(np.median(cpu)), "cpu_p99_us": float(np.percentile(cpu, 99)),
         "max_rel_err": float(rel_err[feasible].max()) if feasible.any() else 0.0,
         "violation": worst_violation, "flagged": flagged, "missed": missed,
     }
@@ -141,10 +132,13 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"bench tension: unknown method {m!r} (known: {', '.join(LABELS)})")
     rng = np.random.default_rng(args.seed)
     scenarios = {
-        "trajectory": _cases(model, dyn, *trajectory_samples(args.duration)),
+        "trajectory": _cases(model, dyn, *trajectory_samples(cfg, args.duration)),
         "random": _cases(model, dyn, *random_samples(model, args.random, rng)),
     }
-    print(f"{'scenario':<11} {'method':<17} {'median µs':>10} {'p99 µs':>9} {'×base':>6} "
+    print("wall: perf_counter around each call; cpu: the thread's CPU time (immune to other "
+          "processes on a shared machine)")
+    print(f"{'scenario':<11} {'method':<17} {'median µs':>10} {'p99 µs':>9} {'cpu med':>8} "
+          f"{'cpu p99':>8} {'×base':>6} "
           f"{'max rel err':>12} {'bound viol N':>13} {'flagged':>8} {'LP infeas':>9} "
           f"{'missed':>6}")
     for name, (ats, ws, feas) in scenarios.items():
@@ -157,9 +151,10 @@ def run(args: argparse.Namespace) -> int:
             dist = make(cfg, m)
             r = measure(dist, ats, ws, feas)
             if base is None:
-                base = r["median_us"]
+                base = r["cpu_median_us"]
             print(f"{name:<11} {m:<17} {r['median_us']:10.1f} {r['p99_us']:9.1f} "
-                  f"{r['median_us'] / base:6.2f} {r['max_rel_err']:12.2e} "
+                  f"{r['cpu_median_us']:8.1f} {r['cpu_p99_us']:8.1f} "
+                  f"{r['cpu_median_us'] / base:6.2f} {r['max_rel_err']:12.2e} "
                   f"{r['violation']:13.2e} {r['flagged']:8d} {int((~feas).sum()):9d} "
-                  f"{r['missed']:6d}")
+                  f"{r['missed']:6d}{'   (default)' if m == DEFAULT else ''}")
     return 0
