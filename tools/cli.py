@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from cdrpr.controller.schema import ConfigError
 from cdrpr.tools import (
     cmd_bench,
+    cmd_calibrate,
     cmd_can_map,
     cmd_emulate,
     cmd_experiment,
@@ -21,7 +22,7 @@ from cdrpr.tools import (
 from cdrpr.tools.errors import UsageError
 
 COMMANDS = (cmd_run, cmd_ik, cmd_fk, cmd_bench, cmd_trajectory, cmd_can_map, cmd_emulate,
-            cmd_experiment)
+            cmd_experiment, cmd_calibrate)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -16,8 +16,10 @@ from typing import Any
 
 import numpy as np
 from cdrpr.controller.control_config import PAPER_PRESETS
+from cdrpr.controller.trajectory import PRE_STEP_HOLD_S
 from cdrpr.tools.experiments import plots
 from cdrpr.tools.experiments.common import (
+    BLEND_S,
     Case,
     CaseResult,
     out_dir,
@@ -34,9 +36,12 @@ STEP_SAFETY: tuple[tuple[str, float], ...] = (
 
 
 def sweep_cases(parameter: str, values: tuple[float, ...] | list[float], *,
-                config_path: str | None = None, rrd_dir: Path | None = None
-                ) -> list[Case]:
-    """The heave-step cases of Fig. 9 (``parameter="c3"``) or Fig. 10 (``"q3"``)."""
+                config_path: str | None = None, rrd_dir: Path | None = None,
+                after_step_s: float | None = None) -> list[Case]:
+    """The heave-step cases of Fig. 9 (``parameter="c3"``) or Fig. 10 (``"q3"``); the run
+    ends ``after_step_s`` after the step (None: the trajectory's 10 s, as the figures)."""
+    duration = (None if after_step_s is None
+                else BLEND_S + PRE_STEP_HOLD_S + float(after_step_s))
     base = PAPER_PRESETS["paper-heave-step"]
     cases = []
     for v in values:
@@ -54,7 +59,7 @@ def sweep_cases(parameter: str, values: tuple[float, ...] | list[float], *,
         cases.append(Case(label=label, trajectory="heave-step", preset="paper-heave-step",
                           gains=(("c_e", tuple(c_e.tolist())), ("q", tuple(q.tolist()))),
                           disturbance_estimate=False, safety=STEP_SAFETY,
-                          config_path=config_path, rrd=rrd))
+                          config_path=config_path, rrd=rrd, duration_s=duration))
     return cases
 
 
@@ -88,14 +93,15 @@ def sweep_doc(parameter: str, values: tuple[float, ...] | list[float],
 
 
 def run_sweep(parameter: str, out: Path, *, jobs: int, values: list[float] | None = None,
-              config_path: str | None = None, rrd: bool = False) -> dict[str, Any]:
+              config_path: str | None = None, rrd: bool = False,
+              after_step_s: float | None = None) -> dict[str, Any]:
     """Run one sweep, write ``<out>/<parameter>-sweep/{<parameter>-sweep.json, .png}``."""
     name = f"{parameter}-sweep"
     d = out_dir(out, name)
     vals = list(values) if values is not None else list(
         C3_VALUES if parameter == "c3" else Q3_VALUES)
     cases = sweep_cases(parameter, vals, config_path=config_path,
-                        rrd_dir=d if rrd else None)
+                        rrd_dir=d if rrd else None, after_step_s=after_step_s)
     results = parallel_map(run_case, cases, jobs=jobs, name=name, label=lambda c: c.label)
     doc = sweep_doc(parameter, vals, results)
     write_json(d / f"{name}.json", doc)
