@@ -60,7 +60,7 @@ class TaskSpaceDynamics:
 
     @staticmethod
     def _trig(pose: np.ndarray) -> tuple[float, float, float, float, float, float]:
-        rx, ry, rz = float(pose[3]), float(pose[4]), float(pose[5])
+        rx, ry, rz = pose[3:6].tolist()
         return math.cos(rx), math.sin(rx), math.cos(ry), math.sin(ry), math.cos(rz), math.sin(rz)
 
     def _frames(self, pose: np.ndarray, rate: np.ndarray
@@ -73,7 +73,7 @@ class TaskSpaceDynamics:
             [-sy, cy * sx, cy * cx],
         ])
         t = np.array([[cz * cy, -sz, 0.0], [sz * cy, cz, 0.0], [-sy, 0.0, 1.0]])
-        drx, dry, drz = float(rate[3]), float(rate[4]), float(rate[5])
+        drx, dry, drz = rate[3:6].tolist()
         # Ṫ·α̇ (controller/rotation.py's euler_rate_matrix_dot applied to α̇), written out.
         tdot_rate = np.array([
             (-sz * drz * cy - cz * sy * dry) * drx - cz * drz * dry,

@@ -82,6 +82,8 @@ class SlidingModeController:
         self.disturbance = self._d2.copy()   # D̂ (the centre D2 when the estimate is off)
         self.compensation = self._d2.copy()  # last Dc
         self._frozen = False
+        self._one = np.ones(6)
+        self._minus_one = -self._one
 
     def reset(self, pose: np.ndarray, disturbance: np.ndarray | None = None) -> None:
         """Forget the last cycle; the estimate restarts from ``disturbance`` (default D2)."""
@@ -108,14 +110,13 @@ class SlidingModeController:
                pose: np.ndarray, pose_rate: np.ndarray) -> np.ndarray:
         """The wrench w (6,) in frame B, moments about O_P, for this cycle (eq. 30)."""
         e = desired - pose
-        for i in (3, 4, 5):                         # wrap the angle differences to (−π, π]
-            a = float(e[i])
+        for i, a in enumerate(e[3:].tolist(), 3):   # wrap the angle differences to (−π, π]
             if a > math.pi or a <= -math.pi:
                 e[i] = a - _TWO_PI * math.floor((a + math.pi) / _TWO_PI)
         edot = desired_rate - pose_rate
         s = edot + self._c_e * e
         sat = s * self._inv_delta
-        np.clip(sat, -1.0, 1.0, out=sat)
+        np.minimum(np.maximum(sat, self._minus_one, out=sat), self._one, out=sat)
         if self.disturbance_estimate:
             if not self._frozen:
                 d = self.disturbance
