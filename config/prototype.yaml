@@ -63,6 +63,14 @@ workspace:
 winch:
   # Drum radius (m): torque = tension x radius.
   drum_radius: 0.03
+  # The controller's model of the winch for a drive-torque feed-forward of friction and rotor
+  # inertia along the reference (controller/winch.py): identify these on the rig. The values
+  # here are the emulator's (emulator.winch). Units: kg m^2, N m s/rad, N m, rad/s.
+  friction_feedforward: true
+  rotor_inertia: 1.0e-3
+  viscous_friction: 5.0e-3
+  coulomb_friction: 0.1
+  friction_velocity_band: 0.05
 
 encoder:
   # Absolute multi-turn encoder per winch: cable length = length_at_zero + metres_per_count * counts.

@@ -33,6 +33,19 @@ _DIMENSION_TOLERANCE_M = 5e-3
 
 
 @dataclass(frozen=True)
+class WinchFriction:
+    """The controller's model of each winch, for the drive-torque feed-forward (identified on
+    the rig; the shipped values are the emulator's). Units as in the emulator's winch model:
+    rotor inertia kg·m², viscous N·m·s/rad, Coulomb N·m, velocity band rad/s."""
+
+    feedforward: bool = False
+    rotor_inertia: float = 0.0
+    viscous_friction: float = 0.0
+    coulomb_friction: float = 0.0
+    friction_velocity_band: float = 0.05
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """Validated robot parameters (SI units). Arrays are read-only."""
 
@@ -51,6 +64,7 @@ class RobotConfig:
     position_max: np.ndarray      # (3,) m
     angle_max: np.ndarray         # (3,) rad, |rx|, |ry|, |rz| bounds
     drum_radius: float            # m
+    winch_friction: WinchFriction  # the controller's model of the winch (feed-forward)
     metres_per_count: np.ndarray  # (8,)
     length_at_zero: np.ndarray    # (8,) m
 
@@ -111,8 +125,18 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
     a_max = s.array(ws, "angle_max", "workspace", (3,), min=0.0, max=np.pi / 2)
 
     winch = s.section(doc, "winch")
-    s.reject_unknown(winch, {"drum_radius"}, "winch")
+    s.reject_unknown(winch, {"drum_radius", "friction_feedforward", "rotor_inertia",
+                             "viscous_friction", "coulomb_friction", "friction_velocity_band"},
+                     "winch")
     radius = s.number(winch, "drum_radius", "winch", min=0.0, min_exclusive=True)
+    friction = WinchFriction(
+        feedforward=s.boolean(winch, "friction_feedforward", "winch", default=False),
+        rotor_inertia=s.number(winch, "rotor_inertia", "winch", default=0.0, min=0.0),
+        viscous_friction=s.number(winch, "viscous_friction", "winch", default=0.0, min=0.0),
+        coulomb_friction=s.number(winch, "coulomb_friction", "winch", default=0.0, min=0.0),
+        friction_velocity_band=s.number(winch, "friction_velocity_band", "winch",
+                                        default=0.05, min=0.0, min_exclusive=True),
+    )
 
     enc = s.section(doc, "encoder")
     s.reject_unknown(enc, {"metres_per_count", "length_at_zero"}, "encoder")
@@ -138,6 +162,7 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
         position_max=_frozen(p_max),
         angle_max=_frozen(a_max),
         drum_radius=radius,
+        winch_friction=friction,
         metres_per_count=_frozen(scale),
         length_at_zero=_frozen(zero),
     )

@@ -35,6 +35,7 @@ from cdrpr.controller.tension import TensionDistributor
 from cdrpr.controller.timing import Clock, CycleTimer
 from cdrpr.controller.trajectory import Trajectory
 from cdrpr.controller.velocity import VelocityEstimator
+from cdrpr.controller.winch import WinchTorques
 from cdrpr.drivers import cia402
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.receiver import NEVER, CycleReceiver
@@ -134,6 +135,8 @@ class ControlLoop:
         self._dist_ns = 0
         self._paused = False
 
+        self.winch = WinchTorques(robot, self.model, self.period)
+        self._torques = np.zeros(len(robot.tension_min))
         self.u_min = np.array(robot.tension_min)
         self.u_max = np.array(robot.tension_max)
         self.u_cmd = np.clip(0.5 * (self.u_min + self.u_max), self.u_min, self.u_max)
@@ -348,12 +351,13 @@ class ControlLoop:
         worst = int(np.argmax(rec.encoder_age))
         if rec.encoder_age[worst] >= cfg.stale_cycles:
             sup.trip(t, "sensor_stale", f"encoder {worst + 1}: no fresh frame for "
-                     f"{_age(rec.encoder_age[worst])} cycles", estimate_ok=False)
+                     f"{_age(rec.encoder_age[worst])} cycles{self._late()}", estimate_ok=False)
             return
         worst = int(np.argmax(rec.tension_age))
         if rec.tension_age[worst] >= cfg.stale_cycles:
             sup.trip(t, "sensor_stale", f"tension sensor {worst + 1}: no fresh frame for "
-                     f"{_age(rec.tension_age[worst])} cycles", estimate_ok=self.pose_ok)
+                     f"{_age(rec.tension_age[worst])} cycles{self._late()}",
+                     estimate_ok=self.pose_ok)
         faulted = np.flatnonzero(rec.drive_states == cia402.DriveState.FAULT)
         if self.drives_on and faulted.size:
             i = int(faulted[0])
@@ -381,6 +385,12 @@ class ControlLoop:
             sup.trip(t, "overrun", reason, estimate_ok=self.pose_ok)
         if sup.state == State.TRACKING and self.pose_ok:
             self._watch_tracking(t)
+
+    def _late(self) -> str:
+        """A note for a stale-sensor reason when the loop itself is behind its deadlines
+        (a stall: the frames were there, the loop came too late for them)."""
+        n = self.timer.overruns_in_a_row
+        return f" (the loop is late: {n} deadline misses in a row)" if n else ""
 
     def _watch_tracking(self, t: float) -> None:
         cfg, sup = self.safety_cfg, self.supervisor
@@ -419,6 +429,8 @@ class ControlLoop:
     def _decide(self, t: float) -> None:
         sup = self.supervisor
         st = sup.state
+        if st != State.TRACKING:
+            self.winch.reset()  # the feed-forward follows the reference only while tracking
         if st == State.WAIT_NODES:
             self._wait_nodes(t)
         elif st == State.ENABLING:
@@ -440,6 +452,7 @@ class ControlLoop:
             assert self.trajectory is not None
             self.trajectory.sample_into(t - self.tracking_t0, self.desired, self.desired_rate,
                                         self.desired_acc)
+            self.winch.update_reference(self.desired, self.desired_rate)
             self._regulate(t)
         elif st == State.HOLD:
             if sup.time_in_state(t) < self.period * 0.5:
@@ -568,12 +581,13 @@ class ControlLoop:
     def _send_commands(self, k: int) -> None:
         if self.supervisor.state == State.WAIT_NODES:
             return
-        codec, bus, r = self.codec, self.bus, self.robot.drum_radius
+        codec, bus = self.codec, self.bus
         cycle = k & 0xFF
+        torques = self.winch.torques(self.u_cmd, self._torques)
         for i in range(8):
             cw = int(self.controlword[i])
             if self.drives_on or cia402.is_enable_operation(cw):
-                torque = float(self.u_cmd[i]) * r
+                torque = float(torques[i])
             else:
                 torque = 0.0
             bus.send(codec.drive_command(i, torque, cw, cycle))

@@ -1,0 +1,68 @@
+"""Drive torques from cable tensions: τ = r·u (the wrench distribution's tensions at the drum),
+plus, optionally, a feed-forward of the winch's own friction and rotor inertia along the
+reference, so the cable — not the motor — carries the commanded tension.
+
+The winch, in cable units (L_w paid out, positive torque reels in):
+    (J/r)·L̈_w = r·T − τ − (b/r)·L̇_w − τ_c·tanh(L̇_w / (r·v_band))
+so the torque that leaves tension T = u in the cable is
+    τ = r·u − (b/r)·L̇ − τ_c·tanh(L̇ / (r·v_band)) − (J/r)·L̈.
+L̇ and L̈ are the reference's cable rates (from the desired pose), not the measured ones:
+the 0.1 mm encoder quantum at 200 Hz is 2 cm/s of length-rate noise, which would flip the
+Coulomb term at rest. Without the feed-forward a reeling-in winch (L̇ < 0) with 0.1 N·m of
+Coulomb friction leaves 3.3 N less in the cable than commanded: near u_min a cable goes
+slack and the platform loses a constraint (the paper blames friction for its worst errors).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from cdrpr.controller.config import RobotConfig
+from cdrpr.controller.model import RobotModel
+
+
+class WinchTorques:
+    """Tensions → drive torques, with the feed-forward along the reference when enabled."""
+
+    def __init__(self, robot: RobotConfig, model: RobotModel, dt: float) -> None:
+        self.radius = robot.drum_radius
+        f = robot.winch_friction
+        self.enabled = f.feedforward
+        self._viscous = f.viscous_friction / self.radius
+        self._coulomb = f.coulomb_friction
+        self._inertia = f.rotor_inertia / self.radius
+        self._inv_band = 1.0 / (self.radius * f.friction_velocity_band)
+        self._model = model
+        self._dt = dt
+        self._tau_min = np.asarray(robot.tension_min) * self.radius
+        self._tau_max = np.asarray(robot.tension_max) * self.radius
+        self._prev_rate: np.ndarray | None = None
+        self.feedforward = np.zeros(len(robot.tension_min))
+
+    def reset(self) -> None:
+        self._prev_rate = None
+        self.feedforward[:] = 0.0
+
+    def update_reference(self, desired: np.ndarray, desired_rate: np.ndarray) -> None:
+        """The feed-forward for this cycle's reference (call once per cycle while tracking)."""
+        if not self.enabled:
+            return
+        rate = self._model.pose_jacobian(desired) @ desired_rate      # L̇_d (eq. 2's J_X)
+        prev = self._prev_rate
+        acc = (rate - prev) / self._dt if prev is not None else np.zeros_like(rate)
+        self._prev_rate = rate
+        c, inv_band = self._coulomb, self._inv_band
+        for i in range(rate.shape[0]):
+            v = float(rate[i])
+            self.feedforward[i] = (-self._viscous * v - c * math.tanh(v * inv_band)
+                                   - self._inertia * float(acc[i]))
+
+    def torques(self, tensions: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """τ = r·u + feed-forward, kept within r·[u_min, u_max] (the drives' torque window
+        that the codec enforces)."""
+        np.multiply(tensions, self.radius, out=out)
+        if self.enabled:
+            out += self.feedforward
+            np.clip(out, self._tau_min, self._tau_max, out=out)
+        return out
