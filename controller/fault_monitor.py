@@ -15,8 +15,8 @@ slack for a moment (the tensions of a hard-working loop touch zero now and then)
 for ``sensor_cycles`` cycles has a dead tension sensor, not a broken cable: that is reported
 (an event, no stop — nothing in the control law needs the sensor) and the cable is no longer
 watched by tension (a later break of it is caught by the 8-cable FK residual instead).
-A reading far above the command (over ``implausible_factor`` × command + ``implausible_n``)
-for ``sensor_cycles`` cycles is reported the same way.
+A reading far above the command (its 5-cycle average over ``implausible_factor`` × the
+command's + ``implausible_n``) for ``sensor_cycles`` cycles is reported the same way.
 
 Node restart (`NodeWatch`): a CiA 301 boot-up heartbeat after start-up (the receiver counts
 them per node). Drive drop-out (`drives_not_enabled`): a drive that should be in operation
@@ -38,11 +38,12 @@ from cdrpr.drivers import cia402
 
 COLLAPSE_N = 1.0            # a reading below this (and below the fraction) has collapsed
 COLLAPSE_FRACTION = 0.2     # ... of the commanded tension
-BREAK_LENGTH_M = 3e-4       # the suspect's length off the seven-cable pose by more: broken
+BREAK_LENGTH_M = 2e-4       # the suspect reads shorter than the seven-cable pose by more: broken
 BREAK_CYCLES = 2            # collapsed this many cycles in a row (a slack transient is one)
 SENSOR_CYCLES = 10          # a collapsed / implausible reading this long with a fitting length
 IMPLAUSIBLE_FACTOR = 3.0    # a reading above factor × command + offset is implausible
 IMPLAUSIBLE_N = 20.0
+AVERAGE = 0.2               # weight of a new sample in the high-reading averages
 RESIDUAL_LIMIT_M = 5e-4     # the seven-cable fit must be consistent to judge the suspect
 
 
@@ -104,6 +105,8 @@ class CableMonitor:
         self._reduced = [ReducedFK(model, i) for i in range(self.n)]
         self.collapsed = np.zeros(self.n, dtype=np.int64)     # cycles in a row
         self.implausible = np.zeros(self.n, dtype=np.int64)
+        self._mean_meas = np.full(self.n, np.nan)              # low-passed reading / command
+        self._mean_cmd = np.zeros(self.n)
         self.sensor_bad = np.zeros(self.n, dtype=bool)          # reported, no longer watched
         self.broken: int | None = None
         self.last_gap_m = math.nan
@@ -119,8 +122,16 @@ class CableMonitor:
         thr = np.maximum(self.collapse_n, self.collapse_fraction * applied)
         low = tension_fresh & (tensions < thr) & ~self.sensor_bad
         self.collapsed = np.where(low, self.collapsed + 1, 0)
-        high = tension_fresh & (tensions > self.implausible_factor * applied
-                                + self.implausible_n) & ~self.sensor_bad
+        # high readings judged on 5-cycle averages: a working loop's tensions swing widely
+        m, c = self._mean_meas, self._mean_cmd
+        first = np.isnan(m) & tension_fresh
+        m[first] = tensions[first]
+        c[first] = applied[first]
+        upd = tension_fresh & ~first
+        m[upd] += AVERAGE * (tensions[upd] - m[upd])
+        c[upd] += AVERAGE * (applied[upd] - c[upd])
+        high = tension_fresh & (m > self.implausible_factor * c + self.implausible_n) \
+            & ~self.sensor_bad
         self.implausible = np.where(high, self.implausible + 1, 0)
         if low.any():
             for i in np.flatnonzero(low).tolist():
@@ -133,7 +144,7 @@ class CableMonitor:
                 self.sensor_bad[i] = True
                 return Finding("tension_sensor", i,
                                f"tension sensor {i + 1} implausible: reads "
-                               f"{tensions[i]:.1f} N with {applied[i]:.1f} N commanded for "
+                               f"{m[i]:.1f} N on average with {c[i]:.1f} N commanded for "
                                f"{self.implausible[i]} cycles; riding through, cable "
                                f"{i + 1} no longer watched by tension")
         return None
