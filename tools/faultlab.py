@@ -236,7 +236,8 @@ def run_fault(cfg: Config, trajectory: str, duration_s: float,
 
     def configure(loop: ControlLoop, emu: Any) -> None:
         rate = 1.0 / loop.period
-        barrier = LockstepBarrierBus(loop.bus, emu, fm.sync_id)
+        barrier = (loop.bus if isinstance(loop.bus, LockstepBarrierBus)
+                   else LockstepBarrierBus(loop.bus, emu, fm.sync_id))
         bus: Any = barrier
         if extras.loss > 0.0:
             bus = state.setdefault("loss", LossyBus(

@@ -31,6 +31,7 @@ from cdrpr.controller.supervisor import STATE_NAMES, Outcome
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.recording import BusRecorder, RecordingError
 from cdrpr.drivers.virtual import FastVirtualBus
+from cdrpr.sim.barrier import LockstepBarrierBus
 from cdrpr.tools import report as reports
 from cdrpr.tools.config_loader import Config
 from cdrpr.tools.errors import UsageError
@@ -149,6 +150,9 @@ def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
                                   duration_s=duration_s, telemetry=tel,
                                   truth=truth if (tel is not None and live_truth) else None,
                                   frame_map=fm)
+                # exact lockstep receive: a frame missing when the emulator answered SYNC k
+                # is missing from cycle k (no per-cycle timeout; sim/barrier.py)
+                loop.bus = LockstepBarrierBus(loop.bus, emu, fm.sync_id)
                 if configure is not None:
                     configure(loop, emu)
                 emu.start()
