@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import uuid
 from collections.abc import Iterator
 from typing import Any
@@ -17,11 +18,16 @@ from cdrpr.tools.config_loader import Config, load_config
 _CFG: Config | None = None
 
 
-def config() -> Config:
+def config(*, brake: bool | None = None) -> Config:
+    """The shipped config; ``brake`` overrides ``emulator.drive.holding_brake`` (tests of a
+    falling platform need the drums free whatever the shipped default is)."""
     global _CFG
     if _CFG is None:
         _CFG = load_config()
-    return _CFG
+    if brake is None or brake == _CFG.emulator.drive.holding_brake:
+        return _CFG
+    drive = dataclasses.replace(_CFG.emulator.drive, holding_brake=brake)
+    return dataclasses.replace(_CFG, emulator=dataclasses.replace(_CFG.emulator, drive=drive))
 
 
 @contextlib.contextmanager

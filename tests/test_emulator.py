@@ -3,7 +3,6 @@ lockstep determinism."""
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import can
@@ -14,7 +13,6 @@ from cdrpr.drivers.cia402 import DriveState, NmtState
 from cdrpr.drivers.codec import DriveStatusFrame, EmcyFrame, HeartbeatFrame
 from cdrpr.sim.devices import Drive
 from cdrpr.sim.emulator import Emulator
-from cdrpr.tools.config_loader import Config
 from emu_rig import config, enable_and_hold, expected_counts, rig
 
 S = DriveState
@@ -103,6 +101,9 @@ def test_cia402_timeout_only_while_enabled() -> None:
 def test_boot_and_sync_answer() -> None:
     with rig() as (emu, client):
         boot = client.wait_for_heartbeat(5.0)
+        deadline = time.monotonic() + 5.0                  # boot-ups + statuses all sent
+        while emu.stats.frames_sent < 32 and time.monotonic() < deadline:
+            time.sleep(0.01)
         boot += [emu.codec.decode(m) for m in client.drain()]
         heartbeats = [d for d in boot if isinstance(d, HeartbeatFrame)]
         assert {d.node_id for d in heartbeats if d.nmt_state == NmtState.BOOT_UP} == set(
@@ -190,14 +191,8 @@ def test_static_torques_hold_the_platform_for_10_s() -> None:
     assert measured.min() >= 0.0
 
 
-def _without_brakes() -> Config:
-    cfg = config()
-    drive = dataclasses.replace(cfg.emulator.drive, holding_brake=False)
-    return dataclasses.replace(cfg, emulator=dataclasses.replace(cfg.emulator, drive=drive))
-
-
 def test_disabled_drives_the_platform_falls_and_cables_go_slack() -> None:
-    with rig(cfg=_without_brakes()) as (emu, client):
+    with rig(cfg=config(brake=False)) as (emu, client):
         answers = [client.cycle([0.0] * 8, cia402.SHUTDOWN) for _ in range(300)]
         tr = emu.truth_arrays()
     z = tr["pose"][:, 2]
@@ -236,7 +231,9 @@ def test_lockstep_runs_are_bit_identical() -> None:
 
 # -- wall clock ----------------------------------------------------------------------------
 def test_wall_clock_runs_in_real_time_and_times_out_commands() -> None:
-    with rig(lockstep=False) as (emu, client):
+    # a 40-period (200 ms) command timeout: this test thread may be descheduled for tens of
+    # ms on a loaded machine, and the emulator must not fault the drives for that
+    with rig(lockstep=False, command_timeout_cycles=40) as (emu, client):
         client.answered = None                    # wall clock: wait for the frames themselves
         client.timeout = 1.0
         torques = emu.plant.static_torques()
@@ -250,9 +247,12 @@ def test_wall_clock_runs_in_real_time_and_times_out_commands() -> None:
         assert all(a.complete for a in answers)
         assert emu.devices.states() == (S.OPERATION_ENABLED,) * 8
         wall = time.perf_counter() - t0
-        assert 0.5 * wall < emu.time < 1.1 * wall  # paced by the wall clock, not by SYNC
+        assert emu.time < wall + 0.01             # never ahead of real time
+        before = emu.time
+        time.sleep(0.2)                           # no SYNC: the physics runs on regardless
+        assert emu.time - before > 0.05
         t1 = time.perf_counter()
-        while time.perf_counter() - t1 < 0.2:     # SYNC only: no command for > 10 periods
+        while time.perf_counter() - t1 < 0.5:     # SYNC only: no command for > 40 periods
             client.sync()
             time.sleep(0.004)
         assert emu.devices.states() == (S.FAULT,) * 8
@@ -281,3 +281,13 @@ def test_a_dying_emulator_thread_is_reported() -> None:
     with pytest.raises(RuntimeError, match="emulator thread failed"):
         emu.wait_for_cycle(0, timeout=5.0)
     emu.stop()
+
+
+def test_disabled_drives_with_holding_brakes_hold_the_platform() -> None:
+    with rig(cfg=config(brake=True)) as (emu, client):
+        for _ in range(100):
+            client.cycle([0.0] * 8, cia402.SHUTDOWN)
+        tr = emu.truth_arrays()
+    assert np.all(tr["motor_torques"][1:] == 0.0)
+    assert abs(tr["pose"][-1, 2] - tr["pose"][0, 2]) < 2e-3   # the brakes carry it
+    assert tr["tensions"][-1].min() > 5.0

@@ -18,7 +18,7 @@ from cdrpr.drivers.codec import (
 from cdrpr.sim.bus_client import CycleAnswer
 from cdrpr.sim.emulator import Emulator
 from cdrpr.sim.faults import TENSION_BIAS_FACTOR, parse_fault
-from emu_rig import enable_and_hold, expected_counts, rig
+from emu_rig import config, enable_and_hold, expected_counts, rig
 
 AT = 10   # the fault's cycle
 
@@ -29,7 +29,7 @@ def _hold(spec: str, cycles: int = 16) -> tuple[Emulator, list[CycleAnswer]]:
 
 
 def _fall(spec: str, cycles: int = 16) -> tuple[Emulator, list[CycleAnswer]]:
-    with rig(faults=[parse_fault(spec)]) as (emu, client):
+    with rig(cfg=config(brake=False), faults=[parse_fault(spec)]) as (emu, client):
         return emu, [client.cycle([0.0] * 8, cia402.SHUTDOWN) for _ in range(cycles)]
 
 

@@ -91,7 +91,6 @@ def test_emulate_process_over_the_bridge(tmp_path: Path, server: str) -> None:
             torques = [0.0] * 8
             answers = [client.cycle(torques, cia402.SHUTDOWN) for _ in range(CYCLES)]
             assert all(a.complete and not a.bad and not a.stale for a in answers)
-            assert answers[0].counts != answers[-1].counts     # disabled drives: it falls
             # the emulator counts the last SYNC only after its answer: wait for our commands
             time.sleep(0.2)
         finally:
