@@ -395,15 +395,18 @@ class ControlLoop:
     def _watch_tracking(self, t: float) -> None:
         cfg, sup = self.safety_cfg, self.supervisor
         e = self.desired - self.pose
+        traj = self.trajectory
+        pos_limit = cfg.max_position_error_m + (traj.jump_m if traj is not None else 0.0)
+        ang_limit = cfg.max_angle_error_rad + (traj.jump_rad if traj is not None else 0.0)
         pos_err = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-        if pos_err > cfg.max_position_error_m:
+        if pos_err > pos_limit:
             sup.trip(t, "tracking", f"position error {pos_err * 1e3:.1f} mm over the "
-                     f"{cfg.max_position_error_m * 1e3:.1f} mm limit", estimate_ok=True)
+                     f"{pos_limit * 1e3:.1f} mm limit", estimate_ok=True)
             return
         ang_err = float(np.max(np.abs(e[3:])))
-        if ang_err > cfg.max_angle_error_rad:
+        if ang_err > ang_limit:
             sup.trip(t, "tracking", f"angle error {math.degrees(ang_err):.2f}° over the "
-                     f"{math.degrees(cfg.max_angle_error_rad):.2f}° limit", estimate_ok=True)
+                     f"{math.degrees(ang_limit):.2f}° limit", estimate_ok=True)
             return
         v = self.pose_rate
         speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])

@@ -166,6 +166,10 @@ class Trajectory(ABC):
     duration: float          # natural length (s), blend included; math.inf if endless
     blend_duration: float    # s; 0 when the start pose is the motion's first pose
     check_horizon: float     # finite length the feasibility check covers (s)
+    # The largest jump of the reference (a true step): position (m) and angle (rad). The
+    # supervisor's tracking-error limits allow for it; 0 for every continuous reference.
+    jump_m: float = 0.0
+    jump_rad: float = 0.0
 
     def __init__(self, name: str, start_pose: np.ndarray, entry_pose: np.ndarray,
                  blend_s: float) -> None:
@@ -289,6 +293,10 @@ class StepTrajectory(Trajectory):
         self._high = self.high.copy()
         self._lo = [float(v) for v in self.entry_pose]
         self._dh = [float(v) for v in self.high - self.entry_pose]
+        if self.step_s == 0.0:
+            jump = self.high - self.entry_pose
+            self.jump_m = float(np.linalg.norm(jump[:3]))
+            self.jump_rad = float(np.max(np.abs(jump[3:])))
 
     def _motion_into(self, tau: float, pos: np.ndarray, vel: np.ndarray,
                      acc: np.ndarray) -> None:
