@@ -35,7 +35,7 @@ M₀·Ṡ = −g·S + (D − D̂), D̂̇ = −λ·g·S, i.e. s² + (g/M₀)·s +
 decays with a time constant ≈ 1/λ. The clip is the anti-windup and keeps Dc within eqs.
 32–34's bounds; `freeze_integrator` holds D̂ (the supervisor does so during faults). Without
 the estimate a payload 20 % heavier than the model leaves S = 0.2·m·g/g_z and a sag e = S/Ce
-in steady state (about 9 mm with the paper's heave-step gains); with it the sag goes to zero.
+in steady state (8.6 mm with the paper's heave-step gains); with it the sag goes to zero.
 Off, the law is the paper's (D̂ ≡ D2).
 """
 
