@@ -278,7 +278,8 @@ def _loop_rate(doc: Mapping[str, Any]) -> float:
     loop = doc.get("loop")
     if isinstance(loop, Mapping):
         rate = loop.get("rate_hz")
-        if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0:
+        if isinstance(rate, (int, float)) and not isinstance(rate, bool) \
+                and 0 < rate < float("inf"):
             return float(rate)
     return DEFAULT_CONTROL_RATE_HZ
 
