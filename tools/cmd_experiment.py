@@ -82,8 +82,18 @@ def run(args: argparse.Namespace) -> int:
               f"{', '.join(doc.get('files', []))}", file=sys.stderr)
         print(_summary(name, doc))
     if len(names) > 1:
-        print(f"all: {time.perf_counter() - t_all:.1f} s", file=sys.stderr)
+        print(f"all: {time.perf_counter() - t_all:.1f} s wall, {_cpu_s():.1f} s CPU "
+              "(this process and its workers)", file=sys.stderr)
     return 0
+
+
+def _cpu_s() -> float:
+    """User + system CPU time of this process and its finished workers (s)."""
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _summary(name: str, doc: dict[str, Any]) -> str:

@@ -32,6 +32,16 @@ from cdrpr.tools.experiments.common import (
 from cdrpr.tools.experiments.six_directions import DIRECTIONS
 
 COMPARISON_DURATION_S = 1.875 + AXIS_RAMP_S + AXIS_PERIOD_S   # blend of 0.15 m + ramp + period
+_ROUTINE = ("nodes", "enabled", "complete", "stopped")
+
+
+def _routine(event: dict[str, Any]) -> bool:
+    """A start-up or end-of-run event, not a fault (a ``tracking`` event is also the
+    tracking-error watchdog's kind)."""
+    return event["kind"] in _ROUTINE or (event["kind"] == "tracking"
+                                         and "tracking starts" in event["detail"])
+
+
 SCHEME_NAMES = {"fk": "(a) SMC, FK feedback", "joint": "(b) joint-space PID",
                 "oracle": "(c) SMC, true pose (oracle)"}
 
@@ -53,6 +63,7 @@ def comparison_cases(*, trajectories: tuple[str, ...] = DIRECTIONS,
 
 def comparison_row(res: CaseResult) -> dict[str, Any]:
     tk = res.report["tracking"] or {}
+    fault = next((e for e in res.events if not _routine(e)), None)
     return {
         "trajectory": res.case.trajectory, "feedback": res.case.feedback,
         "scheme": SCHEME_NAMES[res.case.feedback], "friction": res.case.friction,
@@ -61,9 +72,8 @@ def comparison_row(res: CaseResult) -> dict[str, Any]:
         "rms_angle_deg": tk.get("rms_angle_deg"), "max_angle_deg": tk.get("max_angle_deg"),
         "tension_min_n": res.report["tension"]["min_n"],
         "tension_max_n": res.report["tension"]["max_n"],
-        "reason": next((f"{e['kind']}: {e['detail']}" for e in res.events
-                        if e["kind"] not in ("nodes", "enabled", "tracking", "complete",
-                                             "stopped")), None),
+        "reason": f"{fault['kind']}: {fault['detail']}" if fault is not None else None,
+        "fault_after_s": (fault["t"] - res.tracking_start_t) if fault is not None else None,
         "wall_s": res.wall_s,
     }
 
@@ -88,10 +98,12 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 def _cell(r: dict[str, Any]) -> str:
+    why = (r["reason"] or r["exit"]).split(":")[0]
+    at = f" at {r['fault_after_s']:.1f} s" if r["fault_after_s"] is not None else ""
     if r["rms_position_mm"] is None:
-        return f"stopped ({(r['reason'] or r['exit']).split(':')[0]})"
+        return f"stopped: {why}{at}"
     s = f"{r['rms_position_mm']:.2f} mm / {r['rms_angle_deg']:.3f}°"
-    return s if r["exit"] == "completed" else f"{s} ({r['exit']})"
+    return s if r["exit"] == "completed" else f"{s}, then stopped: {why}{at}"
 
 
 def run_feedback_comparison(out: Path, *, jobs: int, config_path: str | None = None,
