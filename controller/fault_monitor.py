@@ -11,8 +11,12 @@ length at that pose; a broken cable's winch, pulling on nothing, reels in at onc
 length reads *shorter* than the pose says by more than ``break_length_m`` within a cycle or
 two, with the reading collapsed for `BREAK_CYCLES` cycles in a row. A cable that merely went
 slack for a moment (the tensions of a hard-working loop touch zero now and then) reads
-*longer* than the pose says, and only for a cycle: no break. A suspect whose length keeps fitting
-for ``sensor_cycles`` cycles has a dead tension sensor, not a broken cable: that is reported
+*longer* than the pose says, and only for a cycle: no break. The threshold, 0.5 mm, is ~2× the
+largest shortfall an intact cable with a dead sensor showed under the loop's tension swings
+(−0.28 mm: an intact cable reads shorter than the pose by its own stretch T/k, which the
+controller cannot see). A suspect whose length keeps fitting while it is commanded at least
+``sensor_min_n`` for ``sensor_cycles`` cycles has a dead tension sensor, not a broken cable
+(a cable commanded near u_min may be truly slack: friction eats ~3 N), reported
 (an event, no stop — nothing in the control law needs the sensor) and the cable is no longer
 watched by tension (a later break of it is caught by the 8-cable FK residual instead).
 A reading far above the command (its 5-cycle average over ``implausible_factor`` × the
@@ -38,9 +42,10 @@ from cdrpr.drivers import cia402
 
 COLLAPSE_N = 1.0            # a reading below this (and below the fraction) has collapsed
 COLLAPSE_FRACTION = 0.2     # ... of the commanded tension
-BREAK_LENGTH_M = 2e-4       # the suspect reads shorter than the seven-cable pose by more: broken
+BREAK_LENGTH_M = 5e-4       # the suspect reads shorter than the seven-cable pose by more: broken
 BREAK_CYCLES = 2            # collapsed this many cycles in a row (a slack transient is one)
 SENSOR_CYCLES = 10          # a collapsed / implausible reading this long with a fitting length
+SENSOR_MIN_N = 10.0         # a collapsed reading counts against the sensor from this command on
 IMPLAUSIBLE_FACTOR = 3.0    # a reading above factor × command + offset is implausible
 IMPLAUSIBLE_N = 20.0
 AVERAGE = 0.2               # weight of a new sample in the high-reading averages
@@ -93,7 +98,8 @@ class CableMonitor:
                  break_length_m: float = BREAK_LENGTH_M, sensor_cycles: int = SENSOR_CYCLES,
                  implausible_factor: float = IMPLAUSIBLE_FACTOR,
                  implausible_n: float = IMPLAUSIBLE_N,
-                 residual_limit_m: float = RESIDUAL_LIMIT_M) -> None:
+                 residual_limit_m: float = RESIDUAL_LIMIT_M,
+                 sensor_min_n: float = SENSOR_MIN_N) -> None:
         self.n = model.n_cables
         self.collapse_n = collapse_n
         self.collapse_fraction = collapse_fraction
@@ -102,8 +108,10 @@ class CableMonitor:
         self.implausible_factor = implausible_factor
         self.implausible_n = implausible_n
         self.residual_limit_m = residual_limit_m
+        self.sensor_min_n = sensor_min_n
         self._reduced = [ReducedFK(model, i) for i in range(self.n)]
         self.collapsed = np.zeros(self.n, dtype=np.int64)     # cycles in a row
+        self.dead = np.zeros(self.n, dtype=np.int64)          # ... with a fitting length
         self.implausible = np.zeros(self.n, dtype=np.int64)
         self._mean_meas = np.full(self.n, np.nan)              # low-passed reading / command
         self._mean_cmd = np.zeros(self.n)
@@ -122,6 +130,7 @@ class CableMonitor:
         thr = np.maximum(self.collapse_n, self.collapse_fraction * applied)
         low = tension_fresh & (tensions < thr) & ~self.sensor_bad
         self.collapsed = np.where(low, self.collapsed + 1, 0)
+        self.dead = np.where(low, self.dead, 0)
         # high readings judged on 5-cycle averages: a working loop's tensions swing widely
         m, c = self._mean_meas, self._mean_cmd
         first = np.isnan(m) & tension_fresh
@@ -163,7 +172,9 @@ class CableMonitor:
                                    f"cable {i + 1} broken: tension {tensions[i]:.1f} N with "
                                    f"{applied[i]:.1f} N commanded, its length "
                                    f"{gap * 1e3:+.1f} mm off the pose of the other seven")
-        if self.collapsed[i] >= self.sensor_cycles:
+                if abs(gap) <= self.break_length_m and applied[i] >= self.sensor_min_n:
+                    self.dead[i] += 1      # pulled hard, reads nothing, length fits
+        if self.dead[i] >= self.sensor_cycles:
             self.sensor_bad[i] = True
             return Finding("tension_sensor", i,
                            f"tension sensor {i + 1} reads {tensions[i]:.1f} N with "
