@@ -1,0 +1,101 @@
+"""The issue's done-when commands, run as the operator runs them (a `cdrpr` subprocess):
+exit status, the one-line reason, the report, and the recordings complete up to the fault
+and closed cleanly (the CAN log read back to its last frame, the .rrd verified).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from cdrpr.drivers import cia402
+from cdrpr.drivers.codec import Codec, DriveCommandFrame
+from cdrpr.drivers.frames import FrameMap
+from cdrpr.tools.config_loader import load_config
+
+CFG = load_config(None)
+
+
+def _env(tmp: Path) -> dict[str, str]:
+    home = tmp / "home"
+    home.mkdir(exist_ok=True)
+    env = dict(os.environ)
+    env.update({"HOME": str(home), "XDG_CONFIG_HOME": str(home / ".config"),
+                "XDG_DATA_HOME": str(home / ".local/share"),
+                "XDG_CACHE_HOME": str(home / ".cache"), "CI": "1"})
+    return env
+
+
+def _cdrpr(tmp: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "cdrpr.tools.cli", *args], cwd=tmp,
+                          env=_env(tmp), capture_output=True, text=True, timeout=300)
+
+
+def _reason(stderr: str) -> str:
+    lines = [ln for ln in stderr.strip().splitlines() if ln.startswith("cdrpr:")]
+    assert len(lines) == 1, stderr
+    return lines[0]
+
+
+def test_cable_break_at_rest_stops_safely_with_complete_recordings(tmp_path) -> None:
+    p = _cdrpr(tmp_path, "run", "--emulate", "--lockstep", "--trajectory", "hold",
+               "--fault", "cable-break:3@2", "--duration", "4", "--report", "r.json",
+               "--rerun-save", "run.rrd", "--can-log", "run.log")
+    assert p.returncode == 1, p.stderr
+    reason = _reason(p.stderr)
+    assert reason.startswith("cdrpr: safe_stop: cable_break: cable 3 broken"), reason
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["exit"] == "safe_stop"
+    breaks = [e for e in report["events"] if e["kind"] == "cable_break"]
+    assert len(breaks) == 1 and 2.0 <= breaks[0]["t"] <= 2.02, report["events"]
+    ten = report["tension"]
+    assert ten["limit_min_n"] <= ten["min_n"] and ten["max_n"] <= ten["limit_max_n"]
+
+    # the CAN log: every cycle's SYNC, readable to the end, every drive command in bounds,
+    # the run ends with every drive disabled
+    fm = FrameMap.load(CFG.can.dbc)
+    r = CFG.robot
+    codec = Codec(fm, r.tension_min, r.tension_max, r.drum_radius)
+    syncs = 0
+    last_cw: dict[int, int] = {}
+    lo = np.array(r.tension_min) * r.drum_radius - 1e-3
+    hi = np.array(r.tension_max) * r.drum_radius + 1e-3
+    with can.LogReader(str(tmp_path / "run.log")) as reader:
+        for msg in reader:
+            if msg.arbitration_id == fm.sync_id:
+                syncs += 1
+            elif msg.arbitration_id in fm.drive_cmd_ids:
+                d = codec.decode(msg)
+                assert isinstance(d, DriveCommandFrame)
+                if cia402.is_enable_operation(d.control) or d.torque_nm != 0.0:
+                    assert lo[d.index] <= d.torque_nm <= hi[d.index], d
+                last_cw[d.index] = d.control
+    assert syncs == report["cycles"]
+    assert len(last_cw) == 8 and not any(cia402.is_enable_operation(c)
+                                         for c in last_cw.values())
+
+    from cdrpr.controller.telemetry import _viewer_executable
+
+    exe = _viewer_executable()
+    if exe is None:
+        pytest.skip("the rerun CLI is not installed with rerun-sdk")
+    v = subprocess.run([exe, "rrd", "verify", str(tmp_path / "run.rrd")], env=_env(tmp_path),
+                       capture_output=True, text=True, timeout=120)
+    assert v.returncode == 0, v.stdout + v.stderr
+
+
+def test_drive_fault_mid_trajectory_stops_safely_and_says_why(tmp_path) -> None:
+    p = _cdrpr(tmp_path, "run", "--emulate", "--lockstep", "--trajectory", "sway",
+               "--fault", "drive-fault:5@3", "--duration", "5")
+    assert p.returncode == 1, p.stderr
+    reason = _reason(p.stderr)
+    assert reason.startswith("cdrpr: safe_stop: drive_fault: drive 5 in fault"), reason
+    summary = json.loads(p.stdout.strip().splitlines()[-1])
+    assert summary["exit"] == "safe_stop"
+    assert (tmp_path / "cdrpr-run.rrd").stat().st_size > 0
