@@ -17,12 +17,13 @@ from cdrpr.tools import (
     cmd_fk,
     cmd_ik,
     cmd_run,
+    cmd_soak,
     cmd_trajectory,
 )
 from cdrpr.tools.errors import UsageError
 
 COMMANDS = (cmd_run, cmd_ik, cmd_fk, cmd_bench, cmd_trajectory, cmd_can_map, cmd_emulate,
-            cmd_experiment, cmd_calibrate)
+            cmd_experiment, cmd_calibrate, cmd_soak)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -17,6 +17,7 @@ TARGETS: dict[str, str] = {
     "emulator": "cdrpr.tools.bench_emulator",
     "tension": "cdrpr.tools.bench_tension",
     "loop": "cdrpr.tools.bench_loop",
+    "faults": "cdrpr.tools.bench_faults",
 }
 
 

@@ -29,6 +29,39 @@ from cdrpr.tools.config_loader import Config
 from cdrpr.tools.service import ControllerChoice
 from cdrpr.tools.session import RunResult, run_lockstep
 
+# The fault matrix of docs/faults.md (tests/test_faults_matrix.py, `cdrpr bench faults`).
+# At rest: ``hold``, the fault at T = 1.0 s (tracking from 0.515 s); mid-trajectory: ``sway``,
+# the fault at T = 1.8 s, 1.3 s into its start-up blend.
+REST = ("hold", 1.5, 1.0)       # trajectory, tracking duration (s), fault time (s)
+MID = ("sway", 2.0, 1.8)
+
+# (fault, where, outcome, first fault event kind, detected within cycles)
+MATRIX: list[tuple[str, tuple[str, float, float], str, str | None, int | None]] = [
+    ("drop:2", REST, "safe_stop", "sensor_stale", 3),
+    ("drop:4", MID, "safe_stop", "sensor_stale", 3),
+    ("delay:3", REST, "safe_stop", "sensor_stale", 3),
+    ("delay:6", MID, "safe_stop", "sensor_stale", 3),
+    ("corrupt:1", REST, "safe_stop", "sensor_stale", 3),
+    ("corrupt:7", MID, "safe_stop", "sensor_stale", 3),
+    ("stuck-encoder:2", REST, "completed", None, None),   # at rest a held reading is right
+    ("stuck-encoder:4", MID, "safe_stop", "fk", 12),
+    ("encoder-jump:2", REST, "safe_stop", "fk", 3),
+    ("encoder-jump:4", MID, "safe_stop", "fk", 3),
+    ("tension-dead:5", REST, "completed", "tension_sensor", 12),
+    ("tension-dead:4", MID, "completed", "tension_sensor", 25),
+    ("tension-bias:5", REST, "completed", "tension_sensor", 12),
+    ("tension-bias:4", MID, "completed", "tension_sensor", 40),
+    ("drive-fault:2", REST, "safe_stop", "drive_fault", 3),
+    ("drive-fault:5", MID, "safe_stop", "drive_fault", 3),
+    ("cable-break:3", REST, "safe_stop", "cable_break", 3),
+    ("cable-break:1", MID, "safe_stop", "cable_break", 3),
+    # cable 4 is slack (the loop's tension swings) at the instant it breaks: its winch has no
+    # pull-in head start and the length evidence takes a fourth cycle (docs/faults.md)
+    ("cable-break:4", MID, "safe_stop", "cable_break", 4),
+    ("bus-silence", REST, "safe_stop", "sensor_stale", 3),
+    ("bus-silence", MID, "safe_stop", "sensor_stale", 3),
+]
+
 
 class LossyBus:
     """Drops each received frame with probability ``p`` (seeded: reproducible) once
