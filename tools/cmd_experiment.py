@@ -8,7 +8,6 @@ import argparse
 import os
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,29 +41,33 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=run)
 
 
-def runners(args: argparse.Namespace) -> dict[str, Callable[[], dict[str, Any]]]:
-    from cdrpr.tools.experiments import feedback, six_directions, sweeps, table3
+STATIC = ("table3", "fk-convergence")
+
+
+def _static(name: str, args: argparse.Namespace) -> dict[str, Any]:
+    from cdrpr.tools.experiments import table3
     from cdrpr.tools.experiments.common import base_config
 
+    cfg = base_config(args.config)
     out = Path(args.out)
-    jobs = args.jobs
-    cfg_path = args.config
+    return (table3.run_table3(cfg, out) if name == "table3"
+            else table3.run_fk_convergence(cfg, out))
 
-    return {
-        "table3": lambda: table3.run_table3(base_config(cfg_path), out),
-        "fk-convergence": lambda: table3.run_fk_convergence(base_config(cfg_path), out),
-        "c3-sweep": lambda: sweeps.run_sweep("c3", out, jobs=jobs, config_path=cfg_path,
-                                             rrd=args.rrd),
-        "q3-sweep": lambda: sweeps.run_sweep("q3", out, jobs=jobs, config_path=cfg_path,
-                                             rrd=args.rrd),
-        "six-directions": lambda: six_directions.run_six_directions(
-            out, jobs=jobs, config_path=cfg_path, rrd=args.rrd),
-        "feedback-comparison": lambda: feedback.run_feedback_comparison(
-            out, jobs=jobs, config_path=cfg_path),
-    }
+
+def _plan(name: str, args: argparse.Namespace) -> Any:
+    from cdrpr.tools.experiments import feedback, six_directions, sweeps
+
+    out, cfg = Path(args.out), args.config
+    if name in ("c3-sweep", "q3-sweep"):
+        return sweeps.plan_sweep(name.split("-")[0], out, config_path=cfg, rrd=args.rrd)
+    if name == "six-directions":
+        return six_directions.plan_six_directions(out, config_path=cfg, rrd=args.rrd)
+    return feedback.plan_feedback_comparison(out, config_path=cfg)
 
 
 def run(args: argparse.Namespace) -> int:
+    from cdrpr.tools.experiments.common import run_plans
+
     if args.name != "all" and args.name not in EXPERIMENTS:
         raise UsageError(f"experiment {args.name!r}: unknown (known: "
                          f"{', '.join(EXPERIMENTS)}, all)")
@@ -72,28 +75,31 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--jobs: must be >= 1, got {args.jobs}")
     if args.config is not None and not Path(args.config).is_file():
         raise UsageError(f"--config: no such file {args.config!r}")
-    table = runners(args)
     names = EXPERIMENTS if args.name == "all" else (args.name,)
     t_all = time.perf_counter()
-    for name in names:
+    for name in (n for n in names if n in STATIC):
         t0 = time.perf_counter()
-        doc = table[name]()
-        print(f"{name}: {time.perf_counter() - t0:.1f} s -> "
-              f"{', '.join(doc.get('files', []))}", file=sys.stderr)
-        print(_summary(name, doc))
+        doc = _static(name, args)
+        _done(name, doc, time.perf_counter() - t0)
+    closed = [n for n in names if n not in STATIC]
+    if closed:   # every closed-loop run of every experiment in one process pool
+        t0 = time.perf_counter()
+        plans = [_plan(n, args) for n in closed]
+        docs = run_plans(plans, jobs=args.jobs)
+        for name, doc in zip(closed, docs, strict=True):
+            _done(name, doc, None if len(closed) > 1 else time.perf_counter() - t0)
+        if len(closed) > 1:
+            print(f"closed-loop runs: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     if len(names) > 1:
         print(f"all: {time.perf_counter() - t_all:.1f} s wall, {_cpu_s():.1f} s CPU "
               "(this process and its workers)", file=sys.stderr)
     return 0
 
 
-def _cpu_s() -> float:
-    """User + system CPU time of this process and its finished workers (s)."""
-    import resource
-
-    own = resource.getrusage(resource.RUSAGE_SELF)
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+def _done(name: str, doc: dict[str, Any], seconds: float | None) -> None:
+    took = f"{seconds:.1f} s " if seconds is not None else ""
+    print(f"{name}: {took}-> {', '.join(doc.get('files', []))}", file=sys.stderr)
+    print(_summary(name, doc))
 
 
 def _summary(name: str, doc: dict[str, Any]) -> str:
@@ -113,3 +119,12 @@ def _summary(name: str, doc: dict[str, Any]) -> str:
 
 def _fmt(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.3f}"
+
+
+def _cpu_s() -> float:
+    """User + system CPU time of this process and its finished workers (s)."""
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime

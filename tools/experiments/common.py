@@ -261,6 +261,54 @@ def default_jobs() -> int:
     return os.cpu_count() or 1
 
 
+@dataclass
+class Plan:
+    """An experiment's closed-loop runs and what it makes of their results (figures, JSON):
+    plans are run together so that one process pool stays busy across experiments."""
+
+    name: str
+    cases: list[Case]
+    finish: Callable[[list[CaseResult]], dict[str, Any]]
+
+
+def run_plans(plans: Sequence[Plan], *, jobs: int) -> list[dict[str, Any]]:
+    """Every plan's cases in one pool — longest first, identical cases (the same run under
+    two labels, e.g. Fig. 10's base case is Fig. 9's c3 = 25) once — then each plan's
+    ``finish`` on its own results, in order."""
+    keys: dict[Case, int] = {}
+    unique: list[Case] = []
+    index: list[list[int]] = []
+    for plan in plans:
+        rows = []
+        for case in plan.cases:
+            key = dataclasses.replace(case, label="")
+            if key not in keys:
+                keys[key] = len(unique)
+                unique.append(case)
+            rows.append(keys[key])
+        index.append(rows)
+    order = sorted(range(len(unique)), key=lambda i: -_cost(unique[i]))
+    name = plans[0].name if len(plans) == 1 else "experiments"
+    done = parallel_map(run_case, [unique[i] for i in order], jobs=jobs, name=name,
+                        label=lambda c: c.label)
+    results: list[CaseResult] = [None] * len(unique)  # type: ignore[list-item]
+    for i, res in zip(order, done, strict=True):
+        results[i] = res
+    docs = []
+    for plan, rows in zip(plans, index, strict=True):
+        mine = [dataclasses.replace(results[i], case=case)
+                for i, case in zip(rows, plan.cases, strict=True)]
+        docs.append(plan.finish(mine))
+    return docs
+
+
+def _cost(case: Case) -> float:
+    """Simulated seconds of a case (for scheduling the longest first)."""
+    if case.duration_s is not None:
+        return case.duration_s
+    return nominal_trajectory(base_config(case.config_path), case.trajectory).duration
+
+
 # -- step-response metrics (Figs. 9–10) ----------------------------------------------------
 
 def step_metrics(res: CaseResult, axis: int = 2) -> dict[str, Any]:

@@ -24,9 +24,9 @@ from cdrpr.tools.experiments.common import (
     FEEDBACKS,
     Case,
     CaseResult,
+    Plan,
     out_dir,
-    parallel_map,
-    run_case,
+    run_plans,
     write_json,
 )
 from cdrpr.tools.experiments.six_directions import DIRECTIONS
@@ -106,28 +106,39 @@ def _cell(r: dict[str, Any]) -> str:
     return s if r["exit"] == "completed" else f"{s}, then stopped: {why}{at}"
 
 
-def run_feedback_comparison(out: Path, *, jobs: int, config_path: str | None = None,
-                            trajectories: tuple[str, ...] = DIRECTIONS,
-                            duration_s: float = COMPARISON_DURATION_S) -> dict[str, Any]:
+def plan_feedback_comparison(out: Path, *, config_path: str | None = None,
+                             trajectories: tuple[str, ...] = DIRECTIONS,
+                             duration_s: float = COMPARISON_DURATION_S) -> Plan:
     d = out_dir(out, "feedback-comparison")
     cases = comparison_cases(trajectories=trajectories, duration_s=duration_s,
                              config_path=config_path)
-    results = parallel_map(run_case, cases, jobs=jobs, name="feedback-comparison",
-                           label=lambda c: c.label)
-    rows = [comparison_row(r) for r in results]
-    table = markdown_table(rows)
-    doc = {"experiment": "feedback-comparison",
-           "preset": "paper (each trajectory's), disturbance estimate on",
-           "joint_space_gains": _joint_gains(),
-           "duration_s": duration_s, "blend_s": BLEND_S,
-           "settling_s": results[0].report["settling_s"] if results else None,
-           "rows": rows, "table_markdown": table}
-    write_json(d / "feedback-comparison.json", doc)
-    (d / "feedback-comparison.md").write_text(table)
-    plots.comparison_bars(rows, d / "feedback-comparison.png")
-    doc["files"] = [str(d / n) for n in ("feedback-comparison.json", "feedback-comparison.md",
-                                         "feedback-comparison.png")]
-    return doc
+
+    def finish(results: list[CaseResult]) -> dict[str, Any]:
+        rows = [comparison_row(r) for r in results]
+        table = markdown_table(rows)
+        doc = {"experiment": "feedback-comparison",
+               "preset": "paper (each trajectory's), disturbance estimate on",
+               "joint_space_gains": _joint_gains(),
+               "duration_s": duration_s, "blend_s": BLEND_S,
+               "settling_s": results[0].report["settling_s"] if results else None,
+               "rows": rows, "table_markdown": table}
+        write_json(d / "feedback-comparison.json", doc)
+        (d / "feedback-comparison.md").write_text(table)
+        plots.comparison_bars(rows, d / "feedback-comparison.png")
+        doc["files"] = [str(d / n) for n in ("feedback-comparison.json",
+                                             "feedback-comparison.md",
+                                             "feedback-comparison.png")]
+        return doc
+
+    return Plan("feedback-comparison", cases, finish)
+
+
+def run_feedback_comparison(out: Path, *, jobs: int, config_path: str | None = None,
+                            trajectories: tuple[str, ...] = DIRECTIONS,
+                            duration_s: float = COMPARISON_DURATION_S) -> dict[str, Any]:
+    plan = plan_feedback_comparison(out, config_path=config_path, trajectories=trajectories,
+                                    duration_s=duration_s)
+    return run_plans([plan], jobs=jobs)[0]
 
 
 def _joint_gains() -> dict[str, Any]:

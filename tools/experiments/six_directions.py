@@ -15,9 +15,9 @@ from cdrpr.tools.experiments import plots
 from cdrpr.tools.experiments.common import (
     Case,
     CaseResult,
+    Plan,
     out_dir,
-    parallel_map,
-    run_case,
+    run_plans,
     write_json,
 )
 
@@ -57,21 +57,29 @@ def direction_summary(res: CaseResult) -> dict[str, Any]:
     }
 
 
-def run_six_directions(out: Path, *, jobs: int, config_path: str | None = None,
-                       rrd: bool = False, duration_s: float | None = None) -> dict[str, Any]:
+def plan_six_directions(out: Path, *, config_path: str | None = None, rrd: bool = False,
+                        duration_s: float | None = None) -> Plan:
     d = out_dir(out, "six-directions")
     cases = direction_cases(config_path=config_path, rrd_dir=d if rrd else None,
                             duration_s=duration_s)
-    results = parallel_map(run_case, cases, jobs=jobs, name="six-directions",
-                           label=lambda c: c.label)
-    files = []
-    for res in results:
-        m = AXIS_MOTIONS[res.case.trajectory]
-        title = f"{m.figure}: {res.case.trajectory}, paper-{res.case.trajectory} gains"
-        files.append(str(plots.tracking_panels(res, m.axis, title,
-                                               d / f"{res.case.trajectory}.png")))
-    doc = {"experiment": "six-directions", "figures": "Figs. 11–16",
-           "runs": [direction_summary(r) for r in results]}
-    write_json(d / "six-directions.json", doc)
-    doc["files"] = [str(d / "six-directions.json"), *files]
-    return doc
+
+    def finish(results: list[CaseResult]) -> dict[str, Any]:
+        files = []
+        for res in results:
+            m = AXIS_MOTIONS[res.case.trajectory]
+            title = f"{m.figure}: {res.case.trajectory}, paper-{res.case.trajectory} gains"
+            files.append(str(plots.tracking_panels(res, m.axis, title,
+                                                   d / f"{res.case.trajectory}.png")))
+        doc = {"experiment": "six-directions", "figures": "Figs. 11–16",
+               "runs": [direction_summary(r) for r in results]}
+        write_json(d / "six-directions.json", doc)
+        doc["files"] = [str(d / "six-directions.json"), *files]
+        return doc
+
+    return Plan("six-directions", cases, finish)
+
+
+def run_six_directions(out: Path, *, jobs: int, config_path: str | None = None,
+                       rrd: bool = False, duration_s: float | None = None) -> dict[str, Any]:
+    plan = plan_six_directions(out, config_path=config_path, rrd=rrd, duration_s=duration_s)
+    return run_plans([plan], jobs=jobs)[0]

@@ -22,9 +22,9 @@ from cdrpr.tools.experiments.common import (
     BLEND_S,
     Case,
     CaseResult,
+    Plan,
     out_dir,
-    parallel_map,
-    run_case,
+    run_plans,
     step_metrics,
     write_json,
 )
@@ -92,24 +92,34 @@ def sweep_doc(parameter: str, values: tuple[float, ...] | list[float],
     }
 
 
-def run_sweep(parameter: str, out: Path, *, jobs: int, values: list[float] | None = None,
-              config_path: str | None = None, rrd: bool = False,
-              after_step_s: float | None = None) -> dict[str, Any]:
-    """Run one sweep, write ``<out>/<parameter>-sweep/{<parameter>-sweep.json, .png}``."""
+def plan_sweep(parameter: str, out: Path, *, values: list[float] | None = None,
+               config_path: str | None = None, rrd: bool = False,
+               after_step_s: float | None = None) -> Plan:
+    """One sweep's runs; its finish writes ``<out>/<parameter>-sweep/`` (JSON and PNG)."""
     name = f"{parameter}-sweep"
     d = out_dir(out, name)
     vals = list(values) if values is not None else list(
         C3_VALUES if parameter == "c3" else Q3_VALUES)
     cases = sweep_cases(parameter, vals, config_path=config_path,
                         rrd_dir=d if rrd else None, after_step_s=after_step_s)
-    results = parallel_map(run_case, cases, jobs=jobs, name=name, label=lambda c: c.label)
-    doc = sweep_doc(parameter, vals, results)
-    write_json(d / f"{name}.json", doc)
-    title = ("Fig. 9: heave step, sliding-surface slope c3 (Q = 8)" if parameter == "c3"
-             else "Fig. 10: heave step, reaching rate q3 (c3 = 25)")
-    plots.step_sweep(results, [f"{parameter} = {v:g}" for v in vals], title,
-                     d / f"{name}.png")
-    doc["files"] = [str(d / f"{name}.json"), str(d / f"{name}.png")]
-    return doc
+
+    def finish(results: list[CaseResult]) -> dict[str, Any]:
+        doc = sweep_doc(parameter, vals, results)
+        write_json(d / f"{name}.json", doc)
+        title = ("Fig. 9: heave step, surface slope c3 (Q = 8)" if parameter == "c3"
+                 else "Fig. 10: heave step, reaching rate q3 (c3 = 25)")
+        plots.step_sweep(results, [f"{parameter} = {v:g}" for v in vals], title,
+                         d / f"{name}.png")
+        doc["files"] = [str(d / f"{name}.json"), str(d / f"{name}.png")]
+        return doc
+
+    return Plan(name, cases, finish)
 
 
+def run_sweep(parameter: str, out: Path, *, jobs: int, values: list[float] | None = None,
+              config_path: str | None = None, rrd: bool = False,
+              after_step_s: float | None = None) -> dict[str, Any]:
+    """Run one sweep, write ``<out>/<parameter>-sweep/{<parameter>-sweep.json, .png}``."""
+    plan = plan_sweep(parameter, out, values=values, config_path=config_path, rrd=rrd,
+                      after_step_s=after_step_s)
+    return run_plans([plan], jobs=jobs)[0]
