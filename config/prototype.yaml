@@ -50,8 +50,10 @@ robot:
 
 cables:
   # Tension limits (N), the same for every cable. The paper's tension plots stay within
-  # 0..50 N; a positive floor keeps every cable taut.
-  tension_min: 5.0
+  # 0..50 N. The floor keeps every cable taut: 10 N is three times the winch's Coulomb
+  # friction seen at the cable (0.1 N m / 0.03 m = 3.3 N); at 5 N a reeling-in winch under the
+  # wave disturbance let cables go slack.
+  tension_min: 10.0
   tension_max: 120.0
 
 workspace:
