@@ -113,13 +113,15 @@ PAPER_PRESETS: dict[str, SmcGains] = {
 
 # The tuned default (docs/control.md has the comparison): a stiffer surface than the paper's
 # (which misses the angle bound under winch friction), faster reaching, a narrower boundary
-# layer on rx and rz (their D1/Δ stiffness; ry, the axis of least inertia, stays at 0.5
-# where a narrow layer turns encoder quantisation into tension noise) and a faster estimate.
+# layer on rx and rz (D1/Δ is most of their stiffness) and a faster estimate. ry, the axis of
+# least inertia (0.058 kg m²), keeps the paper's Δ = 5 with a higher Ce: a narrow layer there
+# puts the S-loop near 230 rad/s, which the emulated rig (cable elasticity, drive lag, one
+# cycle of delay) turns into an ry oscillation.
 DEFAULT_PRESET = SmcGains(
-    c_e=np.array([30.0, 30.0, 30.0, 40.0, 30.0, 40.0]),
+    c_e=np.array([30.0, 30.0, 30.0, 40.0, 50.0, 40.0]),
     k=2.0,
     q=20.0,
-    delta=np.array([0.5, 0.5, 0.5, 0.2, 0.5, 0.2]),
+    delta=np.array([0.5, 0.5, 0.5, 0.2, 5.0, 0.2]),
     estimator_gain=5.0,
 )
 
