@@ -65,4 +65,5 @@ def test_a_stalled_loop_trips_on_overruns_in_a_row() -> None:
     assert sup.outcome is not None and sup.outcome.value == "safe_stop"
     assert sup.state.name == "STOPPED"
     # the operator sees it in the telemetry too
-    assert any(kind == "overrun" for _, kind, _ in sink.events)
+    assert any(kind == f.kind and detail == f.detail for _, kind, detail in sink.events), \
+        sink.events

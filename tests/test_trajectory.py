@@ -3,6 +3,7 @@ workspace / wrench-feasibility check."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -350,12 +351,17 @@ def test_leaving_the_workspace_is_refused_at_the_first_offending_time(
     with pytest.raises(TrajectoryError, match=r"'too-high' refused at t = 2\.000 s: leaves the "
                                               r"workspace: z = .* above workspace\.position_max"):
         check_trajectory(step, robot, dyn)
-    # a smooth sway too wide: the reported time is the first 10 ms sample past the box
+    # a smooth sway too wide: the reported time is the first 10 ms sample past the box. With
+    # the prototype's 10-120 N the wrench-feasible set ends inside the box (x ~ 0.14 m at this
+    # height), so the box is probed with a floor of 0.5 N.
     wide = MultiSineTrajectory("wide", home, home, [(0, 0.4, 2 * math.pi / 5.0, 0.0)],
                                ramp_s=2.0, motion_s=10.0)
     times = feas.sample_times(wide.duration, 0.01)
     first = times[np.argmax(wide.sample_many(times)[0][:, 0] > robot.position_max[0])]
+    strong = dataclasses.replace(robot, tension_min=np.full(8, 0.5))
     with pytest.raises(TrajectoryError, match=rf"t = {first:.3f} s: .*x = .*position_max\[0\]"):
+        check_trajectory(wide, strong, TaskSpaceDynamics(strong))
+    with pytest.raises(TrajectoryError, match=r"'wide' refused at t = .* s: wrench infeasible"):
         check_trajectory(wide, robot, dyn)
     tilt = MultiSineTrajectory("tilt", home, home, [(3, 0.6, 2 * math.pi / 5.0, 0.0)],
                                ramp_s=2.0, motion_s=10.0)
@@ -467,7 +473,15 @@ def test_cli_checks_and_exports(tmp_path: Path, capsys: pytest.CaptureFixture[st
     wave = make_trajectory("wave", robot.home_pose, robot)
     for t in (0.0, 2.5, 7.05, 12.0):
         np.testing.assert_allclose(exported.sample(t)[0], wave.sample(t)[0], atol=1e-8)
-    assert main(["trajectory", str(out_csv)]) == 0
+    # twelve seconds of the endless wave end mid-motion: the file's clamped end stops it within
+    # one row, a deceleration the tensions cannot give, and the check names the last row's time
+    assert main(["trajectory", str(out_csv)]) == 2
+    assert "refused at t = 11.990 s: wrench infeasible" in capsys.readouterr().err
+    # a finite motion (ramped in and out) survives the round trip
+    heave_csv = tmp_path / "heave.csv"
+    assert main(["trajectory", "heave", "--export", str(heave_csv)]) == 0
+    capsys.readouterr()
+    assert main(["trajectory", str(heave_csv)]) == 0
     capsys.readouterr()
     assert main(["trajectory", "roll", "--start", "0.28", "0", "-1.19", "0", "0", "0"]) == 2
     assert "refused at t = 0.000 s: wrench infeasible" in capsys.readouterr().err
