@@ -3,7 +3,7 @@
 Two phases on the same bridge and emulator set-up, in one run:
 
 1. baseline, I/O only: every cycle sends SYNC, waits for the 16 sensor frames, decodes them
-   and sends 8 (disable) drive commands, with no estimation or control: the floor that the
+   and sends 8 (disable) drive commands (one write, as the loop does), with no estimation or control: the floor that the
    transport and the codecs set;
 2. the controller service itself (`cdrpr run --emulate`): the full cycle, with its per-stage
    breakdown (decode, FK, supervisor, SMC, distribution, encode, telemetry).
@@ -22,6 +22,7 @@ import time
 from cdrpr.controller.realtime import set_fifo, set_normal
 from cdrpr.controller.timing import CycleTimer, WallClock
 from cdrpr.drivers import cia402
+from cdrpr.drivers.batch import batch_sender
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.receiver import CycleReceiver
@@ -54,6 +55,7 @@ def io_baseline(cfg: Config, duration_s: float) -> dict[str, object]:
     incomplete = 0
     with emulator_process(cfg, rate_hz=rate) as emu:
         bus = emu.connect()
+        send_frames = batch_sender(bus)   # the 8 commands in one write, as the loop sends them
         warning = set_fifo(cfg.loop.realtime_priority)
         try:
             time.sleep(0.3)  # heartbeats flowing
@@ -77,8 +79,8 @@ def io_baseline(cfg: Config, duration_s: float) -> dict[str, object]:
                     decode_ns += time.perf_counter_ns() - a
                 incomplete += not receiver.complete()
                 t0 = time.perf_counter_ns()
-                for i in range(8):
-                    bus.send(codec.drive_command(i, 0.0, cia402.SHUTDOWN, k & 0xFF))
+                send_frames([codec.drive_command(i, 0.0, cia402.SHUTDOWN, k & 0xFF)
+                             for i in range(8)])
                 t1 = time.perf_counter_ns()
                 missed = time.perf_counter_ns() > clock.deadline_ns(k + 1)
                 timer.record((t1 - t0 + decode_ns) * 1e-3, (wake - clock.deadline_ns(k)) * 1e-3,

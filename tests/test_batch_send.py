@@ -1,0 +1,72 @@
+"""drivers/batch.py: frames written in one go reach the other client of the bridge exactly as
+if sent one by one; other buses get ordinary sends."""
+
+from __future__ import annotations
+
+import can
+import pytest
+from cdrpr.drivers.batch import batch_sender, is_batching
+from cdrpr.sim.bridge import Bridge
+
+
+def _frames() -> list[can.Message]:
+    out = [can.Message(arbitration_id=0x200 + i, data=bytes(range(i, i + 4)),
+                       is_extended_id=False) for i in range(8)]
+    out.append(can.Message(arbitration_id=0x1ABCDE, data=b"", is_extended_id=True))
+    out.append(can.Message(arbitration_id=0x123, data=bytes(range(64)), is_fd=True,
+                           bitrate_switch=True))
+    return out
+
+
+def _collect(bus: can.BusABC, n: int) -> list[can.Message]:
+    got = []
+    while len(got) < n:
+        msg = bus.recv(5.0)
+        assert msg is not None, f"only {len(got)} of {n} frames arrived"
+        got.append(msg)
+    return got
+
+
+def _same(a: can.Message, b: can.Message) -> bool:
+    return (a.arbitration_id == b.arbitration_id and bytes(a.data) == bytes(b.data)
+            and a.is_extended_id == b.is_extended_id and a.is_fd == b.is_fd
+            and a.bitrate_switch == b.bitrate_switch and a.dlc == b.dlc)
+
+
+@pytest.mark.parametrize("server", ["relay", "remote"])
+def test_a_batch_arrives_like_single_sends(server: str) -> None:
+    with Bridge(server=server) as bridge:
+        tx, rx = bridge.connect(), bridge.connect()
+        try:
+            assert is_batching(tx)
+            send = batch_sender(tx)
+            frames = _frames()
+            for _ in range(50):
+                send(frames)
+                tx.send(frames[0])
+            got = _collect(rx, 50 * (len(frames) + 1))
+            expected = [m for _ in range(50) for m in [*frames, frames[0]]]
+            assert all(_same(a, b) for a, b in zip(got, expected, strict=True))
+            assert rx.recv(0.2) is None
+        finally:
+            tx.shutdown()
+            rx.shutdown()
+
+
+def test_other_buses_get_one_send_per_frame() -> None:
+    class Counting(can.BusABC):
+        def __init__(self) -> None:
+            self.sent: list[can.Message] = []
+            super().__init__(channel="count")
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            self.sent.append(msg)
+
+        def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+            return None, False
+
+    bus = Counting()
+    assert not is_batching(bus)
+    frames = _frames()
+    batch_sender(bus)(frames)
+    assert bus.sent == frames
