@@ -3,8 +3,8 @@
 Two phases on the same bridge and emulator set-up, in one run:
 
 1. baseline, I/O only: every cycle sends SYNC, waits for the 16 sensor frames, decodes them
-   and sends 8 (disable) drive commands (one write, as the loop does), with no estimation or control: the floor that the
-   transport and the codecs set;
+   and sends 8 (disable) drive commands (one write, as the loop does), with no estimation or
+   control: the floor that the transport and the codecs set;
 2. the controller service itself (`cdrpr run --emulate`): the full cycle, with its per-stage
    breakdown (decode, FK, supervisor, SMC, distribution, encode, telemetry).
 
