@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import gc
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -28,7 +29,7 @@ from cdrpr.controller.fault_monitor import CableMonitor, Finding, NodeWatch, dri
 from cdrpr.controller.fk import ForwardKinematics
 from cdrpr.controller.loop_config import LoopConfig, SafetyConfig
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.realtime import set_fifo, set_normal
+from cdrpr.controller.realtime import set_fifo, set_fifo_threads, set_normal
 from cdrpr.controller.smc import SlidingModeController
 from cdrpr.controller.supervisor import State, Supervisor
 from cdrpr.controller.tension import TensionDistributor
@@ -37,8 +38,14 @@ from cdrpr.controller.trajectory import Trajectory
 from cdrpr.controller.velocity import VelocityEstimator
 from cdrpr.controller.winch import WinchTorques
 from cdrpr.drivers import cia402
+from cdrpr.drivers.batch import batch_sender
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.receiver import NEVER, CycleReceiver
+
+# The GIL switch interval while a wall-clock loop runs: another thread of the process (the
+# telemetry sender) holds the GIL at most this long when the loop wants it (Python's default,
+# 5 ms, is a whole period at 200 Hz).
+SWITCH_INTERVAL_S = 2e-4
 
 STAGES = ("decode", "fk", "supervisor", "smc", "distribution", "encode", "telemetry")
 _DECODE, _FK, _SUPERVISOR, _SMC, _DIST, _ENCODE, _TELEMETRY = range(len(STAGES))
@@ -164,6 +171,8 @@ class ControlLoop:
         self.nodes = NodeWatch(len(receiver.heartbeat_nodes))
         self.active = np.ones(8, dtype=bool)   # False: a cable found broken (drive off)
         self._events_sent = 0
+        self._send_frames = batch_sender(bus)
+        self._frames: list[can.Message] = []
 
     def _cycles_for(self, duration_s: float) -> int:
         # start-up, tracking for the duration, the stop sequence, and margin
@@ -181,16 +190,25 @@ class ControlLoop:
     def run(self) -> RunRecord:
         """Run until the supervisor reaches STOPPED (or the record is full)."""
         gc_was_enabled = gc.isenabled()
-        realtime = not self.clock.lockstep and self.loop_cfg.realtime_priority > 0
+        wall = not self.clock.lockstep
+        priority = self.loop_cfg.realtime_priority
+        realtime = wall and priority > 0
+        helpers: list[int] = []
         if realtime:
-            warning = set_fifo(self.loop_cfg.realtime_priority)
+            warning = set_fifo(priority)
             if warning is not None:
                 self.supervisor.event(0.0, "scheduling", warning)
                 realtime = False
+            else:   # the process's other threads below the loop, above ordinary jobs
+                helpers = set_fifo_threads(max(1, priority - 1))
+        switch_interval = sys.getswitchinterval()
+        if wall:
+            sys.setswitchinterval(min(switch_interval, SWITCH_INTERVAL_S))
         if self.loop_cfg.gc_freeze:
             gc.collect()
             gc.freeze()
             gc.disable()
+        self._send_frames = batch_sender(self.bus)   # the bus may be wrapped after __init__
         try:
             self.clock.start()
             k = 0
@@ -202,6 +220,9 @@ class ControlLoop:
                 self.supervisor.event(k * self.period, "record_full",
                                       "the run record is full: drives disabled")
         finally:
+            sys.setswitchinterval(switch_interval)
+            for tid in helpers:
+                set_normal(tid)
             if realtime:
                 set_normal()
             if self.loop_cfg.gc_freeze:
@@ -584,16 +605,16 @@ class ControlLoop:
     def _send_commands(self, k: int) -> None:
         if self.supervisor.state == State.WAIT_NODES:
             return
-        codec, bus = self.codec, self.bus
+        codec = self.codec
         cycle = k & 0xFF
-        torques = self.winch.torques(self.u_cmd, self._torques)
-        for i in range(8):
-            cw = int(self.controlword[i])
-            if self.drives_on or cia402.is_enable_operation(cw):
-                torque = float(torques[i])
-            else:
-                torque = 0.0
-            bus.send(codec.drive_command(i, torque, cw, cycle))
+        torques = self.winch.torques(self.u_cmd, self._torques).tolist()
+        frames = self._frames
+        frames.clear()
+        on = self.drives_on
+        for i, cw in enumerate(self.controlword.tolist()):
+            torque = torques[i] if on or cia402.is_enable_operation(cw) else 0.0
+            frames.append(codec.drive_command(i, torque, cw, cycle))
+        self._send_frames(frames)   # one write on a bridge client, else 8 sends
 
     def _send_disable(self, k: int) -> None:
         for i in range(8):

@@ -1,4 +1,7 @@
-"""Real-time scheduling for the loop thread (Linux SCHED_FIFO).
+"""Real-time scheduling for the loop thread (Linux SCHED_FIFO), and for the threads on its data
+path: every thread of the emulator and bridge processes (`set_fifo_all`), the controller
+process's other threads one priority below the loop (`set_fifo_threads`) — a thread that holds
+the GIL must not be preempted by ordinary jobs while the loop waits for it.
 
 On a loaded machine a normally scheduled loop is preempted for milliseconds; with SCHED_FIFO
 the measured SYNC → all-sensor-frames latency over the loopback bridge dropped from p99 10.7 ms
@@ -10,6 +13,7 @@ with normal scheduling and says so once.
 from __future__ import annotations
 
 import os
+import threading
 
 
 def set_fifo(priority: int, pid: int = 0) -> str | None:
@@ -34,3 +38,36 @@ def set_normal(pid: int = 0) -> None:
             os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
         except OSError:
             pass
+
+
+def _tasks(pid: int) -> list[int]:
+    """The thread ids of process ``pid`` (just ``pid`` where /proc is not there)."""
+    try:
+        return sorted(int(t) for t in os.listdir(f"/proc/{pid}/task"))
+    except (FileNotFoundError, PermissionError, ValueError):
+        return [pid]
+
+
+def set_fifo_all(priority: int, pid: int) -> str | None:
+    """SCHED_FIFO at ``priority`` for every thread process ``pid`` has now (`set_fifo` on a
+    pid reaches only its main thread). Returns the first refusal, or None."""
+    warning = None
+    for tid in _tasks(pid):
+        w = set_fifo(priority, tid)
+        if w is not None and warning is None:
+            warning = w
+    return warning
+
+
+def set_fifo_threads(priority: int) -> list[int]:
+    """SCHED_FIFO at ``priority`` for the calling process's other Python threads (telemetry
+    sender, recorder, an in-process emulator); returns their thread ids for `set_normal`."""
+    done = []
+    me = threading.get_native_id()
+    for t in threading.enumerate():
+        tid = t.native_id
+        if tid is None or tid == me or not t.is_alive():
+            continue
+        if set_fifo(priority, tid) is None:
+            done.append(tid)
+    return done

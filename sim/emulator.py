@@ -43,6 +43,7 @@ from typing import IO, Any
 import can
 import numpy as np
 from cdrpr.controller.config import N_CABLES, RobotConfig
+from cdrpr.drivers.batch import batch_sender, is_batching
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.recording import BusRecorder
@@ -255,6 +256,8 @@ class Emulator:
         self.robot = robot
         self.config = config
         self.bus = bus
+        # one socket write per flush on a bridge client (drivers/batch.py); None: per frame
+        self._batch = batch_sender(bus) if is_batching(bus) else None
         tune_remote_bus(bus)   # a bridge client: no Nagle delays on bursts of frames
         self.rate_hz = float(rate_hz)
         self.lockstep = lockstep
@@ -442,6 +445,18 @@ class Emulator:
             return
         bus = self.bus
         rec = self._recorder
+        if self._batch is not None:
+            try:
+                self._batch(out)
+            except can.CanError:
+                self.stats.send_errors += len(out)
+            else:
+                if rec is not None:
+                    for msg in out:
+                        rec.tx(msg)
+                self.stats.frames_sent += len(out)
+            out.clear()
+            return
         for msg in out:
             try:
                 bus.send(msg)

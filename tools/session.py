@@ -26,7 +26,7 @@ from typing import Any
 import can
 import numpy as np
 from cdrpr.controller.loop import STAGES, ControlLoop
-from cdrpr.controller.realtime import set_fifo
+from cdrpr.controller.realtime import set_fifo_all
 from cdrpr.controller.supervisor import STATE_NAMES, Outcome
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.recording import BusRecorder, RecordingError
@@ -221,13 +221,14 @@ def emulator_process(cfg: Config, *, rate_hz: float, config_path: str | Path | N
         for f in faults:
             cmd += ["--fault", str(f)]
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+                                stderr=subprocess.PIPE, text=True, env=single_threaded_blas())
         ready = _wait_ready(proc, ready_timeout_s)
         # The emulator's physics thread and the bridge are on the data path: the same
-        # real-time class as the loop (controller/realtime.py), when allowed.
+        # real-time class as the loop (controller/realtime.py), when allowed — every thread
+        # of both processes, not only their main threads.
         for pid in (proc.pid, bridge.pid):
             if pid is not None:
-                set_fifo(cfg.loop.realtime_priority, pid)
+                set_fifo_all(cfg.loop.realtime_priority, pid)
         yield EmulatorProcess(bridge, proc, truth_log, ready)
     finally:
         if proc is not None and proc.poll() is None:
@@ -237,6 +238,18 @@ def emulator_process(cfg: Config, *, rate_hz: float, config_path: str | Path | N
         for f in tmp.iterdir():
             f.unlink()
         tmp.rmdir()
+
+
+def single_threaded_blas() -> dict[str, str]:
+    """The environment for a child on the data path: one BLAS thread. OpenBLAS otherwise
+    starts a worker per core that spins after each threaded call; under SCHED_FIFO
+    (`set_fifo_all`) a spinning worker holds a core (measured: 25 deadline misses in 10 s and
+    a safe stop), and its matrices (at most 8×6 on the loop, 30×30 in the plant) gain nothing
+    from a second thread on a 2-core machine shared by three processes."""
+    env = dict(os.environ)
+    for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(key, "1")
+    return env
 
 
 def _wait_ready(proc: subprocess.Popen[str], timeout: float) -> dict[str, Any]:
