@@ -110,12 +110,14 @@ class CableMonitor:
         self.residual_limit_m = residual_limit_m
         self.sensor_min_n = sensor_min_n
         self._reduced = [ReducedFK(model, i) for i in range(self.n)]
-        self.collapsed = np.zeros(self.n, dtype=np.int64)     # cycles in a row
-        self.dead = np.zeros(self.n, dtype=np.int64)          # ... with a fitting length
-        self.implausible = np.zeros(self.n, dtype=np.int64)
-        self._mean_meas = np.full(self.n, np.nan)              # low-passed reading / command
-        self._mean_cmd = np.zeros(self.n)
-        self.sensor_bad = np.zeros(self.n, dtype=bool)          # reported, no longer watched
+        # per-cable state in plain lists: eight scalars per cycle cost less as Python floats
+        # than as a dozen numpy calls on 8-element arrays (the same IEEE operations)
+        self.collapsed = [0] * self.n          # cycles in a row
+        self.dead = [0] * self.n               # ... with a fitting length
+        self.implausible = [0] * self.n
+        self._mean_meas = [math.nan] * self.n  # low-passed reading / command
+        self._mean_cmd = [0.0] * self.n
+        self.sensor_bad = [False] * self.n     # reported, no longer watched
         self.broken: int | None = None
         self.last_gap_m = math.nan
 
@@ -127,34 +129,50 @@ class CableMonitor:
         Returns a new finding (each at most once per cable), or None."""
         if self.broken is not None:
             return None
-        thr = np.maximum(self.collapse_n, self.collapse_fraction * applied)
-        low = tension_fresh & (tensions < thr) & ~self.sensor_bad
-        self.collapsed = np.where(low, self.collapsed + 1, 0)
-        self.dead = np.where(low, self.dead, 0)
-        # high readings judged on 5-cycle averages: a working loop's tensions swing widely
-        m, c = self._mean_meas, self._mean_cmd
-        first = np.isnan(m) & tension_fresh
-        m[first] = tensions[first]
-        c[first] = applied[first]
-        upd = tension_fresh & ~first
-        m[upd] += AVERAGE * (tensions[upd] - m[upd])
-        c[upd] += AVERAGE * (applied[upd] - c[upd])
-        high = tension_fresh & (m > self.implausible_factor * c + self.implausible_n) \
-            & ~self.sensor_bad
-        self.implausible = np.where(high, self.implausible + 1, 0)
-        if low.any():
-            for i in np.flatnonzero(low).tolist():
-                found = self._judge(i, applied, tensions, lengths, encoder_fresh, guess)
-                if found is not None:
-                    return found
-        if high.any():
-            i = int(np.argmax(self.implausible))
-            if self.implausible[i] >= self.sensor_cycles:
-                self.sensor_bad[i] = True
+        cn, cf = self.collapse_n, self.collapse_fraction
+        hf, hn = self.implausible_factor, self.implausible_n
+        collapsed, dead, implausible = self.collapsed, self.dead, self.implausible
+        m, c, bad = self._mean_meas, self._mean_cmd, self.sensor_bad
+        low: list[int] = []
+        high = False
+        for i, (fresh, t, a) in enumerate(zip(tension_fresh.tolist(), tensions.tolist(),
+                                               applied.tolist(), strict=True)):
+            if not fresh:
+                collapsed[i] = dead[i] = implausible[i] = 0
+                continue
+            thr = cf * a
+            if thr < cn:
+                thr = cn
+            if t < thr and not bad[i]:
+                collapsed[i] += 1
+                low.append(i)
+            else:
+                collapsed[i] = dead[i] = 0
+            # high readings judged on 5-cycle averages: a working loop's tensions swing widely
+            mi = m[i]
+            if mi != mi:   # NaN: the first reading
+                m[i] = mi = t
+                c[i] = ci = a
+            else:
+                m[i] = mi = mi + AVERAGE * (t - mi)
+                c[i] = ci = c[i] + AVERAGE * (a - c[i])
+            if mi > hf * ci + hn and not bad[i]:
+                implausible[i] += 1
+                high = True
+            else:
+                implausible[i] = 0
+        for i in low:
+            found = self._judge(i, applied, tensions, lengths, encoder_fresh, guess)
+            if found is not None:
+                return found
+        if high:
+            i = max(range(self.n), key=implausible.__getitem__)
+            if implausible[i] >= self.sensor_cycles:
+                bad[i] = True
                 return Finding("tension_sensor", i,
                                f"tension sensor {i + 1} implausible: reads "
                                f"{m[i]:.1f} N on average with {c[i]:.1f} N commanded for "
-                               f"{self.implausible[i]} cycles; riding through, cable "
+                               f"{implausible[i]} cycles; riding through, cable "
                                f"{i + 1} no longer watched by tension")
         return None
 
@@ -188,12 +206,12 @@ class NodeWatch:
     """Boot-up heartbeats (CiA 301 NMT state 0) after start-up: a node restarted."""
 
     def __init__(self, n_slots: int) -> None:
-        self._boots = np.zeros(n_slots, dtype=np.int64)
+        self._boots = [0] * n_slots
         self._armed = False
 
     def arm(self, boots: np.ndarray) -> None:
         """Start watching: the boot-ups counted so far are the start-up's."""
-        self._boots[:] = boots
+        self._boots = [int(b) for b in boots]
         self._armed = True
 
     def check(self, boots: np.ndarray) -> int | None:
@@ -201,17 +219,21 @@ class NodeWatch:
         if not self._armed:
             self.arm(boots)
             return None
-        if np.array_equal(boots, self._boots):
+        now = boots.tolist()
+        if now == self._boots:
             return None
-        s = int(np.flatnonzero(boots != self._boots)[0])
-        self._boots[:] = boots
+        s = next(i for i, (a, b) in enumerate(zip(now, self._boots, strict=True)) if a != b)
+        self._boots = now
         return s
+
+
+_ENABLED = int(cia402.DriveState.OPERATION_ENABLED)
+_FAULT = int(cia402.DriveState.FAULT)
 
 
 def drives_not_enabled(drive_states: np.ndarray, active: np.ndarray) -> int | None:
     """The first active drive in neither operation enabled nor fault, or None."""
-    bad = active & (drive_states != cia402.DriveState.OPERATION_ENABLED) \
-        & (drive_states != cia402.DriveState.FAULT)
-    if bad.any():
-        return int(np.flatnonzero(bad)[0])
+    for i, (s, a) in enumerate(zip(drive_states.tolist(), active.tolist(), strict=True)):
+        if a and s != _ENABLED and s != _FAULT:
+            return i
     return None
