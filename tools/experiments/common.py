@@ -99,8 +99,10 @@ def base_config(path: str | None) -> Config:
 
 
 def case_config(case: Case) -> Config:
-    """The config of ``case``: gains under the preset name ``experiment``, friction off if
-    asked, safety overrides."""
+    """The config of ``case``: gains under the preset name ``experiment``, safety overrides,
+    and with ``friction=False`` the emulated winches without viscous and Coulomb friction and
+    the controller's winch model (its friction feed-forward, `robot.winch_friction`) without
+    them too — the same controller, told the truth about a frictionless plant."""
     cfg = base_config(case.config_path)
     ctrl = cfg.control
     gains = ctrl.gains_for(case.preset, case.trajectory)
@@ -112,10 +114,15 @@ def case_config(case: Case) -> Config:
     presets = dict(ctrl.presets)
     presets["experiment"] = gains
     cfg = dataclasses.replace(cfg, control=dataclasses.replace(ctrl, presets=presets))
-    if not case.friction:
+    if not case.friction:   # a frictionless winch, and a controller that knows it
         emu = cfg.emulator
         winch = dataclasses.replace(emu.winch, viscous_friction=0.0, coulomb_friction=0.0)
         cfg = dataclasses.replace(cfg, emulator=dataclasses.replace(emu, winch=winch))
+        model = getattr(cfg.robot, "winch_friction", None)
+        if model is not None:
+            model = dataclasses.replace(model, viscous_friction=0.0, coulomb_friction=0.0)
+            cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot,
+                                                                     winch_friction=model))
     if case.safety:
         cfg = dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety,
                                                                   **dict(case.safety)))
