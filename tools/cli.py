@@ -32,7 +32,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="cdrpr", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="cdrpr", description=(
+        "cdrpr: the controller service of an 8-cable parallel robot, its emulated prototype, "
+        "benchmarks and experiments. Start with: cdrpr run --emulate"))
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in COMMANDS:
         module.register(sub)
