@@ -5,7 +5,8 @@ For a python-can-remote client (the loopback bridge, sim/bridge.py) the frames a
 exactly as the client's own ``send`` would frame them — the protocol's binary frame message in
 a masked websocket frame, a fresh random mask per frame — and written with one ``sendall``:
 one system call and one wake-up of the peer instead of one per frame (the client's ``send``
-also masks byte by byte in Python: ~15 µs per frame with the call, ~2 µs here). Any other bus
+also masks byte by byte in Python: ~15 µs per frame with the call, ~2 µs here). A bus with its
+own ``send_batch(msgs)`` (the emulator's `sim.relay.RelayBus`) uses that. Any other bus
 (socketcan, virtual, a wrapper that records or counts frames) gets one ordinary ``send`` per
 frame: its semantics are python-can's, untouched.
 """
@@ -38,12 +39,16 @@ def _remote_websocket(bus: object) -> object | None:
 
 
 def is_batching(bus: can.BusABC) -> bool:
-    """True when `batch_sender` writes ``bus``'s frames in one go (a bridge client)."""
-    return _remote_websocket(bus) is not None
+    """True when `batch_sender` writes ``bus``'s frames in one go (a bridge client, or a bus
+    with its own ``send_batch``: sim/relay.py's RelayBus)."""
+    return callable(getattr(bus, "send_batch", None)) or _remote_websocket(bus) is not None
 
 
 def batch_sender(bus: can.BusABC) -> BatchSend:
     """A callable sending frames on ``bus`` in order (module docstring)."""
+    own = getattr(bus, "send_batch", None)
+    if callable(own):
+        return own
     ws = _remote_websocket(bus)
     if ws is None:
         send = bus.send

@@ -37,7 +37,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from types import FrameType
 
 import can
@@ -98,6 +98,9 @@ class Relay:
         self.clients: list[_Client] = []
         self.frames = 0
         self._running = True
+        # While one read's frames are forwarded: the websocket frames held per client, sent
+        # with one socket write when the read is done (16 sensor answers: 1 write, not 16)
+        self._held: dict[_Client, bytearray] | None = None
 
     def stop(self) -> None:
         self._running = False
@@ -128,12 +131,33 @@ class Relay:
         with contextlib.suppress(OSError):
             self.listener.close()
 
+    def broadcast_many(self, payloads: Sequence[bytes]) -> None:
+        """`broadcast` each of ``payloads``, one socket write per client."""
+        if self._held is not None:    # already inside a read's forwarding
+            for p in payloads:
+                self.broadcast(p)
+            return
+        self._held = {}
+        try:
+            for p in payloads:
+                self.broadcast(p)
+        finally:
+            held, self._held = self._held, None
+            for other, data in held.items():
+                self._send(other, bytes(data))
+
     def broadcast(self, payload: bytes, sender: _Client | None = None) -> None:
         """A binary frame message to every ready client but ``sender``."""
         frame = _frame(0x2, payload)
+        held = self._held
         for other in self.clients:
             if other is not sender and other.ready:
-                self._send(other, frame)
+                if held is None:
+                    self._send(other, frame)
+                elif other in held:
+                    held[other] += frame
+                else:
+                    held[other] = bytearray(frame)
 
     def _accept(self) -> None:
         try:
@@ -244,6 +268,17 @@ class Relay:
         self._drop(c)
 
     def _frames(self, c: _Client) -> None:
+        """Forward every complete websocket frame of ``c``'s input; the frames for each
+        other client go out in one write at the end."""
+        self._held = {}
+        try:
+            self._parse(c)
+        finally:
+            held, self._held = self._held, None
+            for other, data in held.items():
+                self._send(other, bytes(data))
+
+    def _parse(self, c: _Client) -> None:
         buf = c.inbuf
         while not c.closed:
             if len(buf) < 2:
@@ -370,15 +405,26 @@ class RelayBus(can.BusABC):
             if deadline is not None and time.monotonic() >= deadline:
                 return None, False
 
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+    @staticmethod
+    def _payload(msg: can.Message) -> bytes:
         flags = ((_IS_EXT if msg.is_extended_id else 0) | (_IS_RTR if msg.is_remote_frame else 0)
                  | (_IS_ERR if msg.is_error_frame else 0) | (_IS_FD if msg.is_fd else 0)
                  | (_IS_BRS if msg.bitrate_switch else 0)
                  | (_IS_ESI if msg.error_state_indicator else 0))
-        payload = b"\x01" + BINARY_MSG.pack(time.time(), msg.arbitration_id, msg.dlc,
-                                            flags) + bytes(msg.data)
+        return b"\x01" + BINARY_MSG.pack(time.time(), msg.arbitration_id, msg.dlc,
+                                         flags) + bytes(msg.data)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        payload = self._payload(msg)
         with self._lock:
             self.relay.broadcast(payload)
+
+    def send_batch(self, msgs: Sequence[can.Message]) -> None:
+        """``send`` for each of ``msgs`` in order, one socket write per client
+        (drivers/batch.py uses it)."""
+        payloads = [self._payload(m) for m in msgs]
+        with self._lock:
+            self.relay.broadcast_many(payloads)
 
     def shutdown(self) -> None:
         super().shutdown()

@@ -70,3 +70,28 @@ def test_other_buses_get_one_send_per_frame() -> None:
     frames = _frames()
     batch_sender(bus)(frames)
     assert bus.sent == frames
+
+
+def test_the_emulators_own_server_sends_a_batch_in_order() -> None:
+    from cdrpr.sim.bridge import tune_remote_bus
+    from cdrpr.sim.relay import RelayBus
+
+    server = RelayBus()
+    client = can.Bus(interface="remote", channel=server.url)
+    tune_remote_bus(client)
+    try:
+        deadline = 50
+        while server.clients == 0 and deadline:
+            server.recv(0.05)
+            deadline -= 1
+        assert is_batching(server)
+        frames = _frames()
+        batch_sender(server)(frames)
+        batch_sender(client)(frames)
+        got = _collect(client, len(frames))
+        assert all(_same(a, b) for a, b in zip(got, frames, strict=True))
+        back = _collect(server, len(frames))
+        assert all(_same(a, b) for a, b in zip(back, frames, strict=True))
+    finally:
+        client.shutdown()
+        server.shutdown()

@@ -28,7 +28,7 @@ from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.receiver import CycleReceiver
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.service import ControllerChoice
-from cdrpr.tools.session import emulator_process, make_report, run_wall_emulated
+from cdrpr.tools.session import TRANSPORTS, emulator_process, make_report, run_wall_emulated
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,10 +40,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="config YAML (default: the shipped prototype)")
     p.add_argument("--telemetry", action="store_true",
                    help="stream telemetry to a throw-away .rrd during the controller phase")
+    p.add_argument("--transport", choices=TRANSPORTS, default="relay",
+                   help="relay: a bridge process between controller and emulator; serve: the "
+                        "emulator is the bus server (default relay)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
-def io_baseline(cfg: Config, duration_s: float) -> dict[str, object]:
+def io_baseline(cfg: Config, duration_s: float, transport: str = "relay") -> dict[str, object]:
     """SYNC → 16 sensor frames → 8 commands per cycle, nothing else (phase 1)."""
     rate = cfg.loop.rate_hz
     fm = FrameMap.load(cfg.can.dbc)
@@ -53,7 +56,7 @@ def io_baseline(cfg: Config, duration_s: float) -> dict[str, object]:
     clock = WallClock(1.0 / rate)
     timer = CycleTimer()
     incomplete = 0
-    with emulator_process(cfg, rate_hz=rate) as emu:
+    with emulator_process(cfg, rate_hz=rate, transport=transport) as emu:
         bus = emu.connect()
         send_frames = batch_sender(bus)   # the 8 commands in one write, as the loop sends them
         warning = set_fifo(cfg.loop.realtime_priority)
@@ -98,7 +101,7 @@ def io_baseline(cfg: Config, duration_s: float) -> dict[str, object]:
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     t_start = time.perf_counter()
-    base = io_baseline(cfg, args.baseline)
+    base = io_baseline(cfg, args.baseline, args.transport)
     sinks = None
     if args.telemetry:
         import tempfile
@@ -108,12 +111,14 @@ def run(args: argparse.Namespace) -> int:
 
         sinks = TelemetrySinks(save=Path(tempfile.mkdtemp()) / "bench-loop.rrd")
     choice = ControllerChoice(trajectory=args.trajectory)
-    result = run_wall_emulated(cfg, choice, args.duration, config_path=args.config, sinks=sinks)
+    result = run_wall_emulated(cfg, choice, args.duration, config_path=args.config, sinks=sinks,
+                               transport=args.transport)
     report = make_report(cfg, result, trajectory=args.trajectory, duration_s=args.duration,
                          rate_hz=cfg.loop.rate_hz)
     timing = report["timing"]
     figures = {
         "rate_hz": cfg.loop.rate_hz,
+        "transport": args.transport,
         "baseline_io_only": base,
         "controller": {
             "cycles": report["cycles"], "exit": report["exit"],
@@ -146,7 +151,7 @@ def _loadavg() -> tuple[float, float, float]:
 def _print_table(f: dict) -> None:
     b, c = f["baseline_io_only"], f["controller"]
     print(f"control loop at {f['rate_hz']:g} Hz, emulator process over the loopback bridge "
-          f"(load average {f['load_average']})")
+          f"({f['transport']}; load average {f['load_average']})")
     print(f"{'phase':<22}{'cycles':>8}{'compute p50':>13}{'p99':>9}{'max':>9}"
           f"{'jitter p99':>12}{'misses':>8}")
     for name, d in (("baseline (I/O only)", b), ("controller", c)):

@@ -196,24 +196,58 @@ class EmulatorProcess:
         return _last_event(out, "done")
 
 
+#: How the controller reaches the emulator process: "relay" — a bridge process between them
+#: (sim/relay.py); "serve" — the emulator is the bus server itself (`cdrpr emulate --serve`,
+#: sim/relay.py's RelayBus): one process and one TCP hop fewer.
+TRANSPORTS = ("relay", "serve")
+
+
+class _Served:
+    """The emulator's own server as the bridge (``transport="serve"``)."""
+
+    pid = None
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+
+    def connect(self) -> can.BusABC:
+        from cdrpr.sim.bridge import tune_remote_bus
+
+        bus = can.Bus(interface="remote", channel=self.url)
+        tune_remote_bus(bus)
+        return bus
+
+    def stop(self) -> None:
+        pass
+
+
 @contextlib.contextmanager
 def emulator_process(cfg: Config, *, rate_hz: float, config_path: str | Path | None = None,
                      faults: Sequence[Any] = (), seed: int | None = None,
-                     ready_timeout_s: float = 30.0) -> Iterator[EmulatorProcess]:
-    """Start a loopback bridge on 127.0.0.1 and `cdrpr emulate` on it (wall clock), wait
-    until it is ready; on exit stop both, whatever happened."""
+                     ready_timeout_s: float = 30.0,
+                     transport: str = "relay") -> Iterator[EmulatorProcess]:
+    """Start `cdrpr emulate` (wall clock) on a loopback bridge on 127.0.0.1 — a relay
+    process, or the emulator's own server with ``transport="serve"`` — and wait until it is
+    ready; on exit stop both, whatever happened."""
     from cdrpr.sim.bridge import Bridge, BridgeError
 
+    if transport not in TRANSPORTS:
+        raise ValueError(f"transport: must be one of {', '.join(TRANSPORTS)}, "
+                         f"got {transport!r}")
     tmp = Path(tempfile.mkdtemp(prefix="cdrpr-run-"))
-    try:
-        bridge = Bridge().start()
-    except BridgeError as exc:
-        raise UsageError(f"cannot start the loopback bridge: {exc}") from None
+    bridge: Any = None
+    if transport == "relay":
+        try:
+            bridge = Bridge().start()
+        except BridgeError as exc:
+            raise UsageError(f"cannot start the loopback bridge: {exc}") from None
     proc: subprocess.Popen[str] | None = None
     try:
         truth_log = tmp / "truth.npz"
-        cmd = [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--interface", "remote",
-               "--channel", bridge.url, "--truth-log", str(truth_log), "--rate", repr(rate_hz)]
+        cmd = [sys.executable, "-m", "cdrpr.tools.cli", "emulate"]
+        cmd += (["--interface", "remote", "--channel", bridge.url] if bridge is not None
+                else ["--serve"])
+        cmd += ["--truth-log", str(truth_log), "--rate", repr(rate_hz)]
         if config_path is not None:
             cmd += ["--config", str(config_path)]
         if seed is not None:
@@ -223,6 +257,8 @@ def emulator_process(cfg: Config, *, rate_hz: float, config_path: str | Path | N
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, env=single_threaded_blas())
         ready = _wait_ready(proc, ready_timeout_s)
+        if bridge is None:
+            bridge = _Served(str(ready["bridge_url"]))
         # The emulator's physics thread and the bridge are on the data path: the same
         # real-time class as the loop (controller/realtime.py), when allowed — every thread
         # of both processes, not only their main threads.
@@ -234,7 +270,8 @@ def emulator_process(cfg: Config, *, rate_hz: float, config_path: str | Path | N
         if proc is not None and proc.poll() is None:
             proc.kill()
             proc.wait()
-        bridge.stop()
+        if bridge is not None:
+            bridge.stop()
         for f in tmp.iterdir():
             f.unlink()
         tmp.rmdir()
@@ -281,15 +318,16 @@ def _last_event(out: str, name: str) -> dict[str, Any] | None:
 def run_wall_emulated(cfg: Config, choice: ControllerChoice, duration_s: float, *,
                       config_path: str | Path | None = None, faults: Sequence[Any] = (),
                       seed: int | None = None, sinks: Any = None, can_log: str | None = None,
-                      frame_map: FrameMap | None = None) -> RunResult:
+                      frame_map: FrameMap | None = None,
+                      transport: str = "relay") -> RunResult:
     """The controller on the wall clock against the emulator in its own process over the
-    loopback bridge: real timing, real transport."""
+    loopback bridge (``transport``: see `TRANSPORTS`): real timing, real transport."""
     from cdrpr.sim.emulator import read_truth_log
 
     fm = frame_map if frame_map is not None else FrameMap.load(cfg.can.dbc)
     rate = choice.rate_hz or cfg.loop.rate_hz
     with emulator_process(cfg, rate_hz=rate, config_path=config_path, faults=faults,
-                          seed=seed) as emu:
+                          seed=seed, transport=transport) as emu:
         ctrl_bus = emu.connect()
         bus, recorder = recorded(ctrl_bus, can_log)
         try:
