@@ -73,6 +73,13 @@ winch:
   viscous_friction: 5.0e-3
   coulomb_friction: 0.1
   friction_velocity_band: 0.05
+  # Axial stiffness of each cable (N/m, one value or 8) for the stretch compensation
+  # (controller/stretch.py): FK and the cable monitor use L_drum + T/k, T the measured tension
+  # (the command where the sensor's frame is stale). 0 or absent: off. Identify on the rig
+  # (tension against drum length with the platform held); the value here is the emulator's
+  # (emulator.cable.stiffness). Without it the commanded tension feeds into the measured
+  # pose and the loop is stable only thanks to the winches' friction (docs/control.md).
+  cable_stiffness: 2.0e+5
 
 encoder:
   # Absolute multi-turn encoder per winch: cable length = length_at_zero + metres_per_count * counts.

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +67,10 @@ class RobotConfig:
     winch_friction: WinchFriction  # the controller's model of the winch (feed-forward)
     metres_per_count: np.ndarray  # (8,)
     length_at_zero: np.ndarray    # (8,) m
+    # (8,) N/m, the controller's cable stiffness for the stretch compensation
+    # (controller/stretch.py); 0: that cable's drum length is taken as its geometric length
+    cable_stiffness: np.ndarray = field(
+        default_factory=lambda: _frozen(np.zeros(N_CABLES)))
 
     @property
     def cable_points(self) -> np.ndarray:
@@ -126,7 +130,8 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
 
     winch = s.section(doc, "winch")
     s.reject_unknown(winch, {"drum_radius", "friction_feedforward", "rotor_inertia",
-                             "viscous_friction", "coulomb_friction", "friction_velocity_band"},
+                             "viscous_friction", "coulomb_friction", "friction_velocity_band",
+                             "cable_stiffness"},
                      "winch")
     radius = s.number(winch, "drum_radius", "winch", min=0.0, min_exclusive=True)
     friction = WinchFriction(
@@ -137,6 +142,10 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
         friction_velocity_band=s.number(winch, "friction_velocity_band", "winch",
                                         default=0.05, min=0.0, min_exclusive=True),
     )
+
+    # 0 (or absent): no stretch compensation for that cable
+    stiffness = s.array(winch, "cable_stiffness", "winch", (N_CABLES,),
+                        default=[0.0] * N_CABLES, min=0.0)
 
     enc = s.section(doc, "encoder")
     s.reject_unknown(enc, {"metres_per_count", "length_at_zero"}, "encoder")
@@ -165,6 +174,7 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
         winch_friction=friction,
         metres_per_count=_frozen(scale),
         length_at_zero=_frozen(zero),
+        cable_stiffness=_frozen(stiffness),
     )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -77,3 +78,20 @@ def test_another_rig_loads_from_its_own_yaml(doc) -> None:
     del doc["robot"]["dimensions"]
     cfg = parse_robot_config(doc)
     assert cfg.corner_cables(0) == (0, 7)
+
+
+def test_cable_stiffness_is_optional_per_cable_and_validated(doc: dict[str, Any]) -> None:
+    robot = parse_robot_config(doc)
+    np.testing.assert_allclose(robot.cable_stiffness, np.full(8, 2.0e5))
+    assert not robot.cable_stiffness.flags.writeable
+    del doc["winch"]["cable_stiffness"]
+    np.testing.assert_array_equal(parse_robot_config(doc).cable_stiffness, np.zeros(8))
+    doc["winch"]["cable_stiffness"] = [1e5] * 7 + [0.0]
+    assert parse_robot_config(doc).cable_stiffness[7] == 0.0
+    for bad, needle in ((-1.0, "winch.cable_stiffness: every entry must be >= 0"),
+                        ([1e5] * 7, "winch.cable_stiffness: must have 8"),
+                        ("stiff", "winch.cable_stiffness"),
+                        (math.nan, "winch.cable_stiffness")):
+        doc["winch"]["cable_stiffness"] = bad
+        with pytest.raises(ConfigError, match=re.escape(needle)):
+            parse_robot_config(doc)
