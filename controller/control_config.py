@@ -113,15 +113,17 @@ PAPER_PRESETS: dict[str, SmcGains] = {
 
 # The tuned default (docs/control.md has the comparison): a stiffer surface than the paper's
 # (which misses the angle bound under winch friction), faster reaching, a narrower boundary
-# layer on rx and rz (D1/Δ is most of their stiffness) and a faster estimate. ry, the axis of
-# least inertia (0.058 kg m²), keeps the paper's Δ = 5 with a higher Ce: a narrow layer there
-# puts the S-loop near 230 rad/s, which the emulated rig (cable elasticity, drive lag, one
-# cycle of delay) turns into an ry oscillation.
+# layer on the translations and a faster estimate. The rotations keep a wide layer: their
+# inertias are small (0.06-0.36 kg m²), so D1/Δ is most of their derivative gain. ry keeps the
+# paper's Δ = 5 with a higher Ce (a narrow layer puts its S-loop near 230 rad/s, which the
+# emulated rig turns into an ry oscillation); rx and rz take Δ = 1: at 0.2 their derivative
+# gain (≈ 150 1/s) and the 20 Hz rate filter made a ~18 Hz mode that only the winches'
+# Coulomb friction damped (gain margin 1.2 on rz without friction; 2.7 at Δ = 1).
 DEFAULT_PRESET = SmcGains(
     c_e=np.array([30.0, 30.0, 30.0, 40.0, 50.0, 40.0]),
     k=2.0,
     q=20.0,
-    delta=np.array([0.5, 0.5, 0.5, 0.2, 5.0, 0.2]),
+    delta=np.array([0.5, 0.5, 0.5, 1.0, 5.0, 1.0]),
     estimator_gain=5.0,
 )
 
