@@ -321,7 +321,7 @@ class ControlLoop:
                                       self.pose if self._have_pose else None)
             if found is not None and self._on_finding(t, found):
                 return
-        if not bool(np.all(rec.encoder_fresh)):
+        if not rec.encoders_complete():
             self.pose_ok = False
             return
         result = self.fk.solve(rec.lengths, self.pose if self._have_pose else None)
@@ -369,19 +369,21 @@ class ControlLoop:
         sup, rec, cfg = self.supervisor, self.receiver, self.safety_cfg
         if sup.state in (State.WAIT_NODES, State.STOPPING, State.STOPPED):
             return
-        worst = int(np.argmax(rec.encoder_age))
-        if rec.encoder_age[worst] >= cfg.stale_cycles:
-            sup.trip(t, "sensor_stale", f"encoder {worst + 1}: no fresh frame for "
-                     f"{_age(rec.encoder_age[worst])} cycles{self._late()}", estimate_ok=False)
-            return
-        worst = int(np.argmax(rec.tension_age))
-        if rec.tension_age[worst] >= cfg.stale_cycles:
-            sup.trip(t, "sensor_stale", f"tension sensor {worst + 1}: no fresh frame for "
-                     f"{_age(rec.tension_age[worst])} cycles{self._late()}",
-                     estimate_ok=self.pose_ok)
-        faulted = np.flatnonzero(rec.drive_states == cia402.DriveState.FAULT)
-        if self.drives_on and faulted.size:
-            i = int(faulted[0])
+        if int(rec.sensor_age.max()) >= cfg.stale_cycles:   # one test for both kinds
+            worst = int(np.argmax(rec.encoder_age))
+            if rec.encoder_age[worst] >= cfg.stale_cycles:
+                sup.trip(t, "sensor_stale", f"encoder {worst + 1}: no fresh frame for "
+                         f"{_age(rec.encoder_age[worst])} cycles{self._late()}",
+                         estimate_ok=False)
+                return
+            worst = int(np.argmax(rec.tension_age))
+            if rec.tension_age[worst] >= cfg.stale_cycles:
+                sup.trip(t, "sensor_stale", f"tension sensor {worst + 1}: no fresh frame for "
+                         f"{_age(rec.tension_age[worst])} cycles{self._late()}",
+                         estimate_ok=self.pose_ok)
+        states = rec.drive_states.tolist()
+        if self.drives_on and _FAULT in states:
+            i = states.index(_FAULT)
             sup.trip(t, "drive_fault", f"drive {i + 1} in fault (error code "
                      f"0x{int(rec.drive_errors[i]):04X})", estimate_ok=self.pose_ok)
         if rec.emcy_count != self._emcy_seen:
@@ -395,7 +397,8 @@ class ControlLoop:
             name = self.codec.frame_map.node_names.get(node, f"0x{node:02X}")
             sup.trip(t, "node_reset", f"{name} (node 0x{node:02X}) sent a boot-up heartbeat: "
                      "it restarted", estimate_ok=False)
-        if self.drives_on and sup.state in (State.RAMP, State.TRACKING, State.HOLD):
+        if self.drives_on and sup.state in (State.RAMP, State.TRACKING, State.HOLD) \
+                and states.count(_ENABLED) != len(states):
             i = drives_not_enabled(rec.drive_states, self.active)
             if i is not None:
                 name = cia402.DriveState(int(rec.drive_states[i])).name.lower()
@@ -415,29 +418,31 @@ class ControlLoop:
 
     def _watch_tracking(self, t: float) -> None:
         cfg, sup = self.safety_cfg, self.supervisor
-        e = self.desired - self.pose
+        d, pose = self.desired.tolist(), self.pose.tolist()
+        e0, e1, e2 = d[0] - pose[0], d[1] - pose[1], d[2] - pose[2]
         traj = self.trajectory
         pos_limit = cfg.max_position_error_m + (traj.jump_m if traj is not None else 0.0)
         ang_limit = cfg.max_angle_error_rad + (traj.jump_rad if traj is not None else 0.0)
-        pos_err = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        pos_err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
         if pos_err > pos_limit:
             sup.trip(t, "tracking", f"position error {pos_err * 1e3:.1f} mm over the "
                      f"{pos_limit * 1e3:.1f} mm limit", estimate_ok=True)
             return
-        ang_err = float(np.max(np.abs(e[3:])))
+        ang_err = max(abs(d[3] - pose[3]), abs(d[4] - pose[4]), abs(d[5] - pose[5]))
         if ang_err > ang_limit:
             sup.trip(t, "tracking", f"angle error {math.degrees(ang_err):.2f}° over the "
                      f"{math.degrees(ang_limit):.2f}° limit", estimate_ok=True)
             return
-        v = self.pose_rate
+        v = self.pose_rate.tolist()
         speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        rate = max(abs(v[3]), abs(v[4]), abs(v[5]))
         if speed > cfg.max_speed_m_s:
             sup.trip(t, "velocity", f"speed {speed:.2f} m/s over the {cfg.max_speed_m_s} m/s "
                      "limit", estimate_ok=True)
-        elif float(np.max(np.abs(v[3:]))) > cfg.max_angular_rate_rad_s:
-            sup.trip(t, "velocity", f"angular rate {float(np.max(np.abs(v[3:]))):.2f} rad/s "
+        elif rate > cfg.max_angular_rate_rad_s:
+            sup.trip(t, "velocity", f"angular rate {rate:.2f} rad/s "
                      f"over the {cfg.max_angular_rate_rad_s} rad/s limit", estimate_ok=True)
-        pose, lo, hi = self.pose, self.robot.position_min, self.robot.position_max
+        lo, hi = self.robot.position_min, self.robot.position_max
         for i in range(3):
             if not lo[i] <= pose[i] <= hi[i]:
                 sup.trip(t, "workspace", f"{'xyz'[i]} = {pose[i]:.3f} m outside the workspace "
@@ -597,9 +602,11 @@ class ControlLoop:
 
     def _command(self, u: np.ndarray) -> None:
         """The one gate every commanded tension passes: rate limit, then the hard limits."""
+        # np.minimum(np.maximum(...)) is np.clip's arithmetic without its Python-level wrapper
         step = self.safety_cfg.tension_rate_limit_n_per_cycle
-        np.clip(u, self.u_cmd - step, self.u_cmd + step, out=self.u_cmd)
-        np.clip(self.u_cmd, self.u_min, self.u_max, out=self.u_cmd)
+        cmd = self.u_cmd
+        np.minimum(np.maximum(u, cmd - step), cmd + step, out=cmd)
+        np.minimum(np.maximum(cmd, self.u_min, out=cmd), self.u_max, out=cmd)
 
     # -- bus output -----------------------------------------------------------------------
     def _send_commands(self, k: int) -> None:
@@ -633,6 +640,10 @@ class ControlLoop:
         rec.tensions_meas[k] = r.tensions
         rec.lengths[k] = r.lengths
         rec.cycles = k + 1
+
+
+_ENABLED = int(cia402.DriveState.OPERATION_ENABLED)
+_FAULT = int(cia402.DriveState.FAULT)
 
 
 def _age(age: int) -> str:

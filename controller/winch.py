@@ -50,13 +50,12 @@ class WinchTorques:
             return
         rate = self._model.pose_jacobian(desired) @ desired_rate      # L̇_d (eq. 2's J_X)
         prev = self._prev_rate
-        acc = (rate - prev) / self._dt if prev is not None else np.zeros_like(rate)
+        acc = ((rate - prev) / self._dt).tolist() if prev is not None else [0.0] * len(rate)
         self._prev_rate = rate
         c, inv_band = self._coulomb, self._inv_band
-        for i in range(rate.shape[0]):
-            v = float(rate[i])
-            self.feedforward[i] = (-self._viscous * v - c * math.tanh(v * inv_band)
-                                   - self._inertia * float(acc[i]))
+        viscous, inertia, tanh = self._viscous, self._inertia, math.tanh
+        self.feedforward[:] = [-viscous * v - c * tanh(v * inv_band) - inertia * a
+                               for v, a in zip(rate.tolist(), acc, strict=True)]
 
     def torques(self, tensions: np.ndarray, out: np.ndarray) -> np.ndarray:
         """τ = r·u + feed-forward, kept within r·[u_min, u_max] (the drives' torque window
@@ -64,5 +63,5 @@ class WinchTorques:
         np.multiply(tensions, self.radius, out=out)
         if self.enabled:
             out += self.feedforward
-            np.clip(out, self._tau_min, self._tau_max, out=out)
+            np.minimum(np.maximum(out, self._tau_min, out=out), self._tau_max, out=out)
         return out

@@ -163,6 +163,7 @@ class CycleReceiver:
         self._enc_last, self._ten_last = self._last[:N], self._last[N:2 * N]
         self._st_last, self._hb_last = self._last[2 * N:3 * N], self._last[3 * N:]
         self.encoder_age, self.tension_age = self._age[:N], self._age[N:2 * N]
+        self.sensor_age = self._age[:2 * N]                # encoders and tension sensors
         self.status_age, self.heartbeat_age = self._age[2 * N:3 * N], self._age[3 * N:]
         self._fresh = np.zeros(3 * N, dtype=bool)
         self.encoder_fresh, self.tension_fresh = self._fresh[:N], self._fresh[N:2 * N]
@@ -191,6 +192,10 @@ class CycleReceiver:
     def complete(self) -> bool:
         """All 8 encoders and all 8 tension sensors answered this cycle's SYNC."""
         return self._fresh_bits == 0xFFFF
+
+    def encoders_complete(self) -> bool:
+        """All 8 encoders answered this cycle's SYNC (``encoder_fresh`` all True)."""
+        return self._fresh_bits & 0xFF == 0xFF
 
     def feed(self, msg: can.Message) -> None:
         """Take one received frame (O(1); counts it and drops it if it is bad or late)."""
