@@ -84,6 +84,11 @@ class SlidingModeController:
         self._frozen = False
         self._one = np.ones(6)
         self._minus_one = -self._one
+        # the per-axis constants as Python floats for the scalar arithmetic of `update`
+        self._axes = tuple(zip(self._c_e.tolist(), self._k.tolist(), self._q.tolist(),
+                               self._inv_delta.tolist(), np.asarray(self._d1).tolist(),
+                               np.asarray(self._d2).tolist(), self._est_step.tolist(),
+                               self._d_lo.tolist(), self._d_hi.tolist(), strict=True))
 
     def reset(self, pose: np.ndarray, disturbance: np.ndarray | None = None) -> None:
         """Forget the last cycle; the estimate restarts from ``disturbance`` (default D2)."""
@@ -108,27 +113,51 @@ class SlidingModeController:
 
     def update(self, desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
                pose: np.ndarray, pose_rate: np.ndarray) -> np.ndarray:
-        """The wrench w (6,) in frame B, moments about O_P, for this cycle (eq. 30)."""
-        e = desired - pose
-        for i, a in enumerate(e[3:].tolist(), 3):   # wrap the angle differences to (−π, π]
-            if a > math.pi or a <= -math.pi:
-                e[i] = a - _TWO_PI * math.floor((a + math.pi) / _TWO_PI)
-        edot = desired_rate - pose_rate
-        s = edot + self._c_e * e
-        sat = s * self._inv_delta
-        np.minimum(np.maximum(sat, self._minus_one, out=sat), self._one, out=sat)
-        if self.disturbance_estimate:
-            if not self._frozen:
-                d = self.disturbance
-                d -= self._est_step * s
-                np.minimum(np.maximum(d, self._d_lo, out=d), self._d_hi, out=d)
-            dc = self.disturbance - self._d1 * sat
-        else:
-            dc = self._d2 - self._d1 * sat
+        """The wrench w (6,) in frame B, moments about O_P, for this cycle (eq. 30).
+
+        Six axes of scalars: Python floats, the very IEEE operations of the array form
+        (e = Xd − X̂, ė, S, sat, D̂, Dc and the acceleration term, left to right), without a
+        dozen numpy calls on 6-element arrays; M·acc stays a numpy product."""
+        estimate = self.disturbance_estimate
+        integrate = estimate and not self._frozen
+        pi = math.pi
+        e, s, sat, dc, acc = [], [], [], [], []
+        dist = self.disturbance.tolist()
+        for i, (xd, x, vd, v, ad, (ce, k, q, inv_d, d1, d2, step, lo, hi)) in enumerate(zip(
+                desired.tolist(), pose.tolist(), desired_rate.tolist(), pose_rate.tolist(),
+                desired_acc.tolist(), self._axes, strict=True)):
+            ei = xd - x
+            if i >= 3 and (ei > pi or ei <= -pi):   # wrap the angle differences to (−π, π]
+                ei = ei - _TWO_PI * math.floor((ei + pi) / _TWO_PI)
+            edot = vd - v
+            si = edot + ce * ei
+            ui = si * inv_d
+            if ui < -1.0:
+                ui = -1.0
+            if ui > 1.0:
+                ui = 1.0
+            if estimate:
+                di = dist[i]
+                if integrate:
+                    di = di - step * si
+                    if di < lo:
+                        di = lo
+                    if di > hi:
+                        di = hi
+                    dist[i] = di
+                dc.append(di - d1 * ui)
+            else:
+                dc.append(d2 - d1 * ui)
+            e.append(ei)
+            s.append(si)
+            sat.append(ui)
+            acc.append(ad + ce * edot + k * ui + q * si)
+        if integrate:
+            self.disturbance[:] = dist
+        dc_arr = np.array(dc)
         mm, c_term, g_term = self.dynamics.terms(pose, pose_rate)
-        acc = desired_acc + self._c_e * edot + self._k * sat + self._q * s
-        w = mm.dot(acc) + c_term - g_term - dc
-        self.sliding = s
-        self.error = e
-        self.compensation = dc
+        w = mm.dot(np.array(acc)) + c_term - g_term - dc_arr
+        self.sliding = np.array(s)
+        self.error = np.array(e)
+        self.compensation = dc_arr
         return w

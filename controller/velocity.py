@@ -66,18 +66,30 @@ class VelocityEstimator:
             sample = pose
         else:
             sample = np.asarray(lengths, dtype=float)
-        if not math.isfinite(sum(sample.tolist())):
+        values = sample.tolist()
+        if not math.isfinite(sum(values)):
             what = "pose" if self.source == "pose" else "lengths"
-            raise ValueError(f"{what}: not finite: {sample.tolist()}")
+            raise ValueError(f"{what}: not finite: {values}")
         if self._previous is None:
             self._previous = sample.copy()
+        if self.source == "pose":
+            # six scalars: Python floats, the same IEEE operations as the array expression
+            # (numpy's float remainder is Python's %); an angle that wrapped by 2π did not
+            # turn by 2π
+            alpha, gain, pi, two_pi = self._alpha, self._gain, math.pi, 2.0 * math.pi
+            rate = []
+            for i, (x, p, r) in enumerate(zip(values, self._previous.tolist(),
+                                              self._rate.tolist(), strict=True)):
+                d = x - p
+                if i >= 3:
+                    d = (d + pi) % two_pi - pi
+                rate.append(r * alpha + gain * d)
+            self._rate[:] = rate
+            self._previous[:] = sample
+            return np.array(rate)
         delta = sample - self._previous
-        if self.source == "pose":     # an angle that wrapped by 2π did not turn by 2π
-            delta[3:] = (delta[3:] + math.pi) % (2.0 * math.pi) - math.pi
         self._rate *= self._alpha
         self._rate += self._gain * delta
         self._previous[:] = sample
-        if self.source == "pose":
-            return self._rate.copy()
         jx = self.model.pose_jacobian(pose)
         return np.linalg.lstsq(jx, self._rate, rcond=None)[0]
