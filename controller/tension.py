@@ -233,6 +233,7 @@ class TensionDistributor:
         if method in ("auto", "closed-form"):
             u = self._unconstrained(at, wrench, lo, hi, ref)
             iters, status = 0, "solved (unconstrained optimum inside the bounds)"
+        inside = u is not None
         if u is None:
             solver = self.fallback if method == "auto" else method
             if solver == "osqp":
@@ -244,8 +245,11 @@ class TensionDistributor:
             else:
                 u, iters, status = self._solve_qpsolvers(at, wrench, lo, hi, ref)
         scale = max(1.0, math.sqrt(float(wrench.dot(wrench))))
-        violation = max(0.0, float((lo - u).max()), float((u - hi).max()))
-        np.minimum(np.maximum(u, lo, out=u), hi, out=u)   # never outside the box
+        if inside:   # the unconstrained optimum, accepted because it lies within [lo, hi]
+            violation = 0.0
+        else:
+            violation = max(0.0, float((lo - u).max()), float((u - hi).max()))
+            np.minimum(np.maximum(u, lo, out=u), hi, out=u)   # never outside the box
         r = wrench - at.dot(u)
         err = math.sqrt(float(r.dot(r)))
         if 1e-10 * scale < err <= self._correct_tol:
