@@ -31,6 +31,7 @@ from cdrpr.controller.loop_config import LoopConfig, SafetyConfig
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.realtime import set_fifo, set_fifo_threads, set_normal
 from cdrpr.controller.smc import SlidingModeController
+from cdrpr.controller.stretch import CableStretch
 from cdrpr.controller.supervisor import State, Supervisor
 from cdrpr.controller.tension import TensionDistributor
 from cdrpr.controller.timing import Clock, CycleTimer
@@ -168,6 +169,7 @@ class ControlLoop:
                                          if n != fm.controller_node_id])
         # fault detectors beside the watchdogs (controller/fault_monitor.py, docs/faults.md)
         self.cables = CableMonitor(self.model)
+        self.stretch = CableStretch(robot.cable_stiffness)   # FK on L_drum + T/k
         self.nodes = NodeWatch(len(receiver.heartbeat_nodes))
         self.active = np.ones(8, dtype=bool)   # False: a cable found broken (drive off)
         self._events_sent = 0
@@ -311,20 +313,22 @@ class ControlLoop:
 
     # -- estimation -----------------------------------------------------------------------
     def _estimate(self, t: float) -> None:
-        """FK on this cycle's lengths, warm-started from the last pose; velocity from it."""
+        """FK on this cycle's lengths (drum lengths + stretch, controller/stretch.py),
+        warm-started from the last pose; velocity from it."""
         rec, sup = self.receiver, self.supervisor
+        lengths = self.stretch.geometric(rec.lengths, rec.tensions, rec.tension_fresh, self.u_cmd)
         if self.drives_on and sup.state in (State.RAMP, State.TRACKING, State.HOLD):
             # only cables whose drive pulls: a faulted or disabled drive's cable goes slack
             watched = rec.tension_fresh & (rec.drive_states == cia402.DriveState.OPERATION_ENABLED)
             found = self.cables.check(self.u_cmd, rec.tensions, watched,
-                                      rec.lengths, rec.encoder_fresh,
+                                      lengths, rec.encoder_fresh,
                                       self.pose if self._have_pose else None)
             if found is not None and self._on_finding(t, found):
                 return
         if not rec.encoders_complete():
             self.pose_ok = False
             return
-        result = self.fk.solve(rec.lengths, self.pose if self._have_pose else None)
+        result = self.fk.solve(lengths, self.pose if self._have_pose else None)
         self.residual = result.residual_m
         reason = sup.watch_fk(result.converged, result.residual_m, result.failure)
         if not result.converged:
@@ -338,7 +342,7 @@ class ControlLoop:
             self.velocity.reset(result.pose)
         self._have_pose = True
         self.pose[:] = result.pose
-        self.pose_rate[:] = self.velocity.update(self.pose, rec.lengths)
+        self.pose_rate[:] = self.velocity.update(self.pose, lengths)
         self.pose_ok = reason is None
 
     def _on_finding(self, t: float, found: Finding) -> bool:
