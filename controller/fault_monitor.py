@@ -11,10 +11,13 @@ length at that pose; a broken cable's winch, pulling on nothing, reels in at onc
 length reads *shorter* than the pose says by more than ``break_length_m`` within a cycle or
 two, with the reading collapsed for `BREAK_CYCLES` cycles in a row. A cable that merely went
 slack for a moment (the tensions of a hard-working loop touch zero now and then) reads
-*longer* than the pose says, and only for a cycle: no break. The threshold, 0.5 mm, is ~2× the
-largest shortfall an intact cable with a dead sensor showed under the loop's tension swings
-(−0.28 mm: an intact cable reads shorter than the pose by its own stretch T/k, which the
-controller cannot see). A suspect whose length keeps fitting while it is commanded at least
+*longer* than the pose says, and only for a cycle: no break. The lengths tested are the
+stretch-compensated ones (controller/stretch.py: L_drum + T/k, T the measured tension held
+within 20 N of the command, so a dead sensor shifts its cable's length by at most 0.1 mm).
+The threshold, 0.5 mm, is ~2× the largest shortfall an intact cable with a dead sensor
+showed under the loop's tension swings before that compensation (−0.28 mm, its whole
+stretch T/k); with it the margin is larger. A suspect whose length keeps fitting while it
+is commanded at least
 ``sensor_min_n`` for ``sensor_cycles`` cycles has a dead tension sensor, not a broken cable
 (a cable commanded near u_min may be truly slack: friction eats ~3 N), reported
 (an event, no stop — nothing in the control law needs the sensor) and the cable is no longer
