@@ -17,9 +17,9 @@ within 20 N of the command, so a dead sensor shifts its cable's length by at mos
 The threshold, 0.5 mm, is ~2× the largest shortfall an intact cable with a dead sensor
 showed under the loop's tension swings before that compensation (−0.28 mm, its whole
 stretch T/k); with it the margin is larger. A suspect whose length keeps fitting while it
-is commanded at least
-``sensor_min_n`` for ``sensor_cycles`` cycles has a dead tension sensor, not a broken cable
-(a cable commanded near u_min may be truly slack: friction eats ~3 N), reported
+is commanded at least ``sensor_min_n`` for ``sensor_cycles`` cycles has a dead tension
+sensor, not a broken cable (a cable commanded near u_min may be truly slack: friction eats
+~3 N), reported
 (an event, no stop — nothing in the control law needs the sensor) and the cable is no longer
 watched by tension (a later break of it is caught by the 8-cable FK residual instead).
 A reading far above the command (its 5-cycle average over ``implausible_factor`` × the
