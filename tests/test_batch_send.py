@@ -3,6 +3,9 @@ if sent one by one; other buses get ordinary sends."""
 
 from __future__ import annotations
 
+import threading
+import time
+
 import can
 import pytest
 from cdrpr.drivers.batch import batch_sender, is_batching
@@ -77,13 +80,20 @@ def test_the_emulators_own_server_sends_a_batch_in_order() -> None:
     from cdrpr.sim.relay import RelayBus
 
     server = RelayBus()
-    client = can.Bus(interface="remote", channel=server.url)
+    # The server is single-threaded: its owner's recv() answers the client's websocket
+    # handshake, so the client connects from another thread while this one pumps recv().
+    connected: list[can.BusABC] = []
+    connector = threading.Thread(
+        target=lambda: connected.append(can.Bus(interface="remote", channel=server.url)),
+        daemon=True)
+    connector.start()
+    deadline = time.monotonic() + 10.0
+    while (connector.is_alive() or server.clients == 0) and time.monotonic() < deadline:
+        server.recv(0.01)
+    assert connected and server.clients == 1, "the client did not connect within 10 s"
+    client = connected[0]
     tune_remote_bus(client)
     try:
-        deadline = 50
-        while server.clients == 0 and deadline:
-            server.recv(0.05)
-            deadline -= 1
         assert is_batching(server)
         frames = _frames()
         batch_sender(server)(frames)
