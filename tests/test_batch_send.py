@@ -103,5 +103,17 @@ def test_the_emulators_own_server_sends_a_batch_in_order() -> None:
         back = _collect(server, len(frames))
         assert all(_same(a, b) for a, b in zip(back, frames, strict=True))
     finally:
+        # the client's shutdown waits for the server's close reply, which the server sends
+        # from its owner's recv(): keep pumping it meanwhile
+        stop = threading.Event()
+
+        def pump() -> None:
+            while not stop.is_set():
+                server.recv(0.01)
+
+        pumping = threading.Thread(target=pump, daemon=True)
+        pumping.start()
         client.shutdown()
+        stop.set()
+        pumping.join(5.0)
         server.shutdown()
