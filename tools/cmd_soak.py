@@ -31,6 +31,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             f.write(text + "\n")
-    ok = (not summary["undetected"] and summary["rss_kib"]["growth"] < 0.10
-          and not summary["errors"])
+    rss = summary["rss_kib"]
+    growth = rss["growth_after_warm_up"]
+    if growth is None:   # too short for every fault kind to run once: the whole growth
+        growth = rss["growth"]
+    ok = not summary["undetected"] and growth < 0.10 and not summary["errors"]
     return 0 if ok else 1

@@ -8,7 +8,10 @@ Not in CI (it runs for minutes). What counts as detected, per fault kind, is the
 docs/faults.md: the run's events must hold one of the kinds listed in `EXPECTED`, at or after
 the fault's time. A fault-free run is injected now and then to count false trips. RSS
 growth is measured from the end of the first run (imports, caches and the first record are
-the start-up's, not a leak).
+the start-up's, not a leak) and, as ``growth_after_warm_up``, from the end of the first run
+by which every fault kind and a fault-free run have run once (each fault kind's first run
+exercises code and allocates caches — the seven-cable solver, the stop paths — for good;
+growth after that is what a leak would show).
 """
 
 from __future__ import annotations
@@ -64,8 +67,8 @@ class SoakStats:
     outcomes: dict[str, int] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
 
-    def summary(self, rss_start: int, rss_first: int, rss_end: int,
-                wall_s: float) -> dict[str, Any]:
+    def summary(self, rss_start: int, rss_first: int, rss_end: int, wall_s: float, *,
+                rss_warm: int | None = None, warm_runs: int = 0) -> dict[str, Any]:
         lat = {k: {"median": sorted(v)[len(v) // 2], "max": max(v)}
                for k, v in sorted(self.latency_cycles.items()) if v}
         faults = sum(n for k, n in self.injected.items() if k != NONE)
@@ -78,8 +81,11 @@ class SoakStats:
             "injected": dict(sorted(self.injected.items())),
             "detected": dict(sorted(self.detected.items())),
             "latency_cycles": lat, "outcomes": self.outcomes, "errors": self.errors,
-            "rss_kib": {"start": rss_start, "after_first_run": rss_first, "end": rss_end,
-                        "growth": round((rss_end - rss_first) / rss_first, 4)},
+            "rss_kib": {"start": rss_start, "after_first_run": rss_first,
+                        "after_warm_up": rss_warm, "warm_up_runs": warm_runs, "end": rss_end,
+                        "growth": round((rss_end - rss_first) / rss_first, 4),
+                        "growth_after_warm_up": (None if rss_warm is None else
+                                                 round((rss_end - rss_warm) / rss_warm, 4))},
         }
 
 
@@ -116,6 +122,8 @@ def run_soak(minutes: float, seed: int, config: str | None, out: Any = sys.stder
     stats = SoakStats()
     rss_start = rss_kib()
     rss_first = rss_start
+    rss_warm: int | None = None   # once every fault kind (and a fault-free run) has run
+    warm_runs = 0
     t_end = time.monotonic() + 60.0 * minutes
     t0 = time.monotonic()
     period = 1.0 / cfg.loop.rate_hz
@@ -166,9 +174,12 @@ def run_soak(minutes: float, seed: int, config: str | None, out: Any = sys.stder
         gc.collect()
         if stats.runs == 1:
             rss_first = rss_kib()
+        if rss_warm is None and all(stats.injected.get(k, 0) for k in (*FAULT_KINDS, NONE)):
+            rss_warm, warm_runs = rss_kib(), stats.runs
         print(progress_line(stats, what, trajectory, outcome), file=out, flush=True)
     rss_end = rss_kib()
-    return stats.summary(rss_start, rss_first, rss_end, time.monotonic() - t0)
+    return stats.summary(rss_start, rss_first, rss_end, time.monotonic() - t0,
+                         rss_warm=rss_warm, warm_runs=warm_runs)
 
 
 def progress_line(stats: SoakStats, what: str, trajectory: str, outcome: str) -> str:
