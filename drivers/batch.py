@@ -14,15 +14,10 @@ frame: its semantics are python-can's, untouched.
 from __future__ import annotations
 
 import random
-import struct
 from collections.abc import Callable, Sequence
 
 import can
-
-# python-can-remote's binary frame message: type 1, then timestamp, id, DLC, flags, data
-_BINARY_MSG = struct.Struct(">dIBB")
-_EXT, _RTR, _ERR, _FD, _BRS, _ESI = 0x1, 0x2, 0x4, 0x8, 0x10, 0x20
-_OPCODE_BINARY = 0x2
+from cdrpr.drivers.remote_wire import OPCODE_BINARY, binary_payload, xor_mask
 
 BatchSend = Callable[[Sequence[can.Message]], None]
 
@@ -69,22 +64,14 @@ class _RemoteBatch:
 
     def frame(self, msg: can.Message) -> bytes:
         """The websocket frame the client's ``send(msg)`` would write (another mask)."""
-        flags = ((_EXT if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0)
-                 | (_ERR if msg.is_error_frame else 0) | (_FD if msg.is_fd else 0)
-                 | (_BRS if msg.bitrate_switch else 0)
-                 | (_ESI if msg.error_state_indicator else 0))
-        payload = (b"\x01" + _BINARY_MSG.pack(msg.timestamp, msg.arbitration_id, msg.dlc, flags)
-                   + bytes(msg.data))
+        payload = binary_payload(msg, msg.timestamp)
         n = len(payload)
-        mask = self._bits(32)
-        key = mask.to_bytes(4, "little")
-        stream = (key * (n // 4 + 1))[:n]
-        masked = (int.from_bytes(payload, "little")
-                  ^ int.from_bytes(stream, "little")).to_bytes(n, "little")
+        key = self._bits(32).to_bytes(4, "little")
+        masked = xor_mask(payload, key)
         if n <= 125:
-            head = bytes((0x80 | _OPCODE_BINARY, 0x80 | n))
+            head = bytes((0x80 | OPCODE_BINARY, 0x80 | n))
         else:   # CAN FD: at most 15 + 64 bytes, so never past the 16-bit length form
-            head = bytes((0x80 | _OPCODE_BINARY, 0x80 | 126)) + n.to_bytes(2, "big")
+            head = bytes((0x80 | OPCODE_BINARY, 0x80 | 126)) + n.to_bytes(2, "big")
         return head + key + masked
 
     def __call__(self, msgs: Sequence[can.Message]) -> None:

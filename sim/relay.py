@@ -41,9 +41,19 @@ from collections.abc import Callable, Sequence
 from types import FrameType
 
 import can
+from cdrpr.drivers.remote_wire import (
+    BINARY_MSG,
+    IS_BRS,
+    IS_ERR,
+    IS_ESI,
+    IS_EXT,
+    IS_FD,
+    IS_RTR,
+    binary_payload,
+    xor_mask,
+)
 
 GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
-BINARY_MSG = struct.Struct(">dIBB")   # timestamp, arbitration id, DLC, flags (python-can-remote)
 _TS = struct.Struct(">d")
 MAX_BACKLOG = 4 << 20
 SERVER_HEADER = f"python-can/{can.__version__} cdrpr-relay"
@@ -59,14 +69,6 @@ def _frame(opcode: int, payload: bytes) -> bytes:
     else:
         head = bytes((0x80 | opcode, 127)) + struct.pack(">Q", n)
     return head + payload
-
-
-def _unmask(data: bytes, mask: bytes) -> bytes:
-    n = len(data)
-    if n == 0:
-        return b""
-    m = (mask * (n // 4 + 1))[:n]
-    return (int.from_bytes(data, "little") ^ int.from_bytes(m, "little")).to_bytes(n, "little")
 
 
 class _Client:
@@ -307,7 +309,7 @@ class Relay:
             payload = bytes(buf[pos:pos + n])
             del buf[:pos + n]
             if masked:
-                payload = _unmask(payload, mask)
+                payload = xor_mask(payload, mask)
             self._message(c, b1 & 0x0F, payload)
 
     def _message(self, c: _Client, opcode: int, payload: bytes) -> None:
@@ -351,7 +353,6 @@ class Relay:
             ).encode()))
 
 
-_IS_EXT, _IS_RTR, _IS_ERR, _IS_FD, _IS_BRS, _IS_ESI = 0x1, 0x2, 0x4, 0x8, 0x10, 0x20
 
 
 class RelayBus(can.BusABC):
@@ -386,9 +387,9 @@ class RelayBus(can.BusABC):
         ts, arb, dlc, flags = BINARY_MSG.unpack_from(payload, 1)
         self._rx.append(can.Message(
             timestamp=ts, arbitration_id=arb, dlc=dlc, data=payload[1 + BINARY_MSG.size:],
-            is_extended_id=bool(flags & _IS_EXT), is_remote_frame=bool(flags & _IS_RTR),
-            is_error_frame=bool(flags & _IS_ERR), is_fd=bool(flags & _IS_FD),
-            bitrate_switch=bool(flags & _IS_BRS), error_state_indicator=bool(flags & _IS_ESI),
+            is_extended_id=bool(flags & IS_EXT), is_remote_frame=bool(flags & IS_RTR),
+            is_error_frame=bool(flags & IS_ERR), is_fd=bool(flags & IS_FD),
+            bitrate_switch=bool(flags & IS_BRS), error_state_indicator=bool(flags & IS_ESI),
             is_rx=True, channel=self.channel_info))
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
@@ -407,12 +408,7 @@ class RelayBus(can.BusABC):
 
     @staticmethod
     def _payload(msg: can.Message) -> bytes:
-        flags = ((_IS_EXT if msg.is_extended_id else 0) | (_IS_RTR if msg.is_remote_frame else 0)
-                 | (_IS_ERR if msg.is_error_frame else 0) | (_IS_FD if msg.is_fd else 0)
-                 | (_IS_BRS if msg.bitrate_switch else 0)
-                 | (_IS_ESI if msg.error_state_indicator else 0))
-        return b"\x01" + BINARY_MSG.pack(time.time(), msg.arbitration_id, msg.dlc,
-                                         flags) + bytes(msg.data)
+        return binary_payload(msg, time.time())
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         payload = self._payload(msg)

@@ -1,0 +1,34 @@
+"""python-can-remote's wire format, shared by our two ends of the loopback bridge: the
+controller-side batch writer (drivers/batch.py) and the emulator's relay server
+(sim/relay.py). A CAN frame travels as a binary websocket message: type byte 1, then
+timestamp (float64), arbitration id (uint32), DLC, flags, data — big-endian."""
+
+from __future__ import annotations
+
+import struct
+
+import can
+
+BINARY_MSG = struct.Struct(">dIBB")   # timestamp, arbitration id, DLC, flags
+IS_EXT, IS_RTR, IS_ERR, IS_FD, IS_BRS, IS_ESI = 0x1, 0x2, 0x4, 0x8, 0x10, 0x20
+OPCODE_BINARY = 0x2
+
+
+def binary_payload(msg: can.Message, timestamp: float) -> bytes:
+    """The protocol's binary frame message for ``msg``, stamped ``timestamp``."""
+    flags = ((IS_EXT if msg.is_extended_id else 0) | (IS_RTR if msg.is_remote_frame else 0)
+             | (IS_ERR if msg.is_error_frame else 0) | (IS_FD if msg.is_fd else 0)
+             | (IS_BRS if msg.bitrate_switch else 0)
+             | (IS_ESI if msg.error_state_indicator else 0))
+    return b"\x01" + BINARY_MSG.pack(timestamp, msg.arbitration_id, msg.dlc,
+                                     flags) + bytes(msg.data)
+
+
+def xor_mask(data: bytes, key: bytes) -> bytes:
+    """A websocket payload masked (or unmasked) with the 4-byte ``key``."""
+    n = len(data)
+    if n == 0:
+        return b""
+    stream = (key * (n // 4 + 1))[:n]
+    return (int.from_bytes(data, "little")
+            ^ int.from_bytes(stream, "little")).to_bytes(n, "little")
