@@ -39,6 +39,14 @@ DEFAULT_HOST = "127.0.0.1"
 SERVERS = ("relay", "remote")
 
 
+def connect_remote(url: str, **kwargs: object) -> can.BusABC:
+    """A python-can-remote client bus on the bridge or server at ``url``, tuned
+    (`tune_remote_bus`)."""
+    bus = can.Bus(interface="remote", channel=url, **kwargs)
+    tune_remote_bus(bus)
+    return bus
+
+
 class BridgeError(RuntimeError):
     """The bridge server did not start (or died); the message carries its log's tail."""
 
@@ -175,9 +183,7 @@ class Bridge:
 
     def connect(self, **kwargs: object) -> can.BusABC:
         """A client bus on this bridge (with Nagle's algorithm off, see `tune_remote_bus`)."""
-        bus = can.Bus(interface="remote", channel=self.url, **kwargs)
-        tune_remote_bus(bus)
-        return bus
+        return connect_remote(self.url, **kwargs)
 
     def _kill(self, timeout: float = 5.0) -> None:
         proc, self._proc = self._proc, None

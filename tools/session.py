@@ -211,11 +211,9 @@ class _Served:
         self.url = url
 
     def connect(self) -> can.BusABC:
-        from cdrpr.sim.bridge import tune_remote_bus
+        from cdrpr.sim.bridge import connect_remote
 
-        bus = can.Bus(interface="remote", channel=self.url)
-        tune_remote_bus(bus)
-        return bus
+        return connect_remote(self.url)
 
     def stop(self) -> None:
         pass
