@@ -208,7 +208,11 @@ safety:
   fk_failures: 2                # FK failures in a row
   fk_residual_jump_m: 0.005     # a jump of the FK length residual between two cycles (m)
   infeasible_cycles: 10         # infeasible tension distributions in a row
-  overruns_in_a_row: 5          # deadline misses in a row
+  overruns_in_a_row: 5          # cycles in a row whose own work took longer than a period
+  # wall clock: a wake-up this late (a host stall) skips to the current cycle and rides through
+  # (the drives hold the last command; the emulated drives time out after 10 cycles, 50 ms);
+  # later than this: overrun trip (s)
+  max_stall_s: 0.04
   heartbeat_timeout_s: 1.0      # start-up: every node's heartbeat within this (s)
   enable_timeout_s: 1.0         # start-up: every drive in operation enabled within this (s)
   ramp_s: 0.5                   # start-up tension ramp (s)

@@ -84,7 +84,7 @@ class RunRecord:
     """Per-cycle history of a run (preallocated; rows 0..cycles-1 are valid)."""
 
     t: np.ndarray            # (n,) s
-    cycle: np.ndarray        # (n,) the loop's un-wrapped cycle number
+    cycle: np.ndarray        # (n,) the loop's un-wrapped cycle number (a stall skips some)
     state: np.ndarray        # (n,) supervisor state
     desired: np.ndarray      # (n, 6)
     estimate: np.ndarray     # (n, 6)
@@ -142,6 +142,10 @@ class ControlLoop:
         self._smc_ns = 0
         self._dist_ns = 0
         self._paused = False
+        self._row = 0            # the record's next row (cycles run; skipped ones have none)
+        self._last_k = -1        # the cycle run before this one
+        self._steps = 1          # periods since the cycle run before this one
+        self._stall_us = 0.0     # this cycle: how late the wake-up was when it skipped cycles
 
         self.winch = WinchTorques(robot, self.model, self.period)
         self._torques = np.zeros(len(robot.tension_min))
@@ -214,9 +218,8 @@ class ControlLoop:
         try:
             self.clock.start()
             k = 0
-            while self.supervisor.state != State.STOPPED and k < self.record.capacity:
-                self._cycle(k)
-                k += 1
+            while self.supervisor.state != State.STOPPED and self._row < self.record.capacity:
+                k = self._cycle(k) + 1
             if self.supervisor.state != State.STOPPED:
                 self._send_disable(k)
                 self.supervisor.event(k * self.period, "record_full",
@@ -233,9 +236,23 @@ class ControlLoop:
                     gc.enable()
         return self.record
 
-    def _cycle(self, k: int) -> None:
+    def _cycle(self, k: int) -> int:
+        """Run cycle ``k`` — or, after a wake-up more than a period late (a stall), the next
+        cycle on the schedule, on time: the ones in between are skipped. One late cycle
+        with its full receive window, not a burst of late cycles that find no sensor frames
+        (what made a 20 ms host stall a stale-sensor trip). Returns the cycle run."""
         clock, sup, rec = self.clock, self.supervisor, self.receiver
         wake = clock.wait_until(k)
+        self._stall_us = 0.0
+        if not clock.lockstep:
+            resume = clock.cycle_at(wake) + 1
+            if resume > k + 1:
+                self._stall_us = (wake - clock.deadline_ns(k)) * 1e-3
+                self.timer.record_skip(resume - k, self._stall_us)
+                k = resume
+                wake = clock.wait_until(k)
+        self._steps = k - self._last_k if self._last_k >= 0 else 1
+        self._last_k = k
         jitter_us = 0.0 if clock.lockstep else (wake - clock.deadline_ns(k)) * 1e-3
         t = k * self.period
         rec.start_cycle(k)
@@ -269,13 +286,14 @@ class ControlLoop:
         compute_us = (t4 - t0 + decode_ns) * 1e-3
         if clock.lockstep:
             missed = False
-        else:
-            missed = time.perf_counter_ns() > clock.deadline_ns(k + 1)
+        else:   # a cycle run after skipping others is late by definition
+            missed = self._stall_us > 0.0 or time.perf_counter_ns() > clock.deadline_ns(k + 1)
         if self._paused:
             self._paused = False
         else:
             self.timer.record(compute_us, jitter_us, missed)
         self._store(k, t)
+        self._row += 1
         if self.telemetry is not None:
             truth = self.truth(k) if self.truth is not None else None
             self.telemetry.log_cycle(t, self.desired, self.pose, truth, self.u_cmd,
@@ -285,7 +303,11 @@ class ControlLoop:
                 for e in sup.events[self._events_sent:]:
                     self.telemetry.log_event(e.t, e.kind, e.detail)
                 self._events_sent = len(sup.events)
-        self.timer.record_stage(_TELEMETRY, (time.perf_counter_ns() - t4) * 1e-3)
+        end = time.perf_counter_ns()
+        self.timer.record_stage(_TELEMETRY, (end - t4) * 1e-3)
+        if not clock.lockstep:
+            self.timer.record_overrun(end - wake > clock.period_ns)
+        return k
 
     def _tracking_offset(self) -> float:
         return self.tracking_t0 if self.supervisor.state == State.TRACKING else math.inf
@@ -342,7 +364,7 @@ class ControlLoop:
             self.velocity.reset(result.pose)
         self._have_pose = True
         self.pose[:] = result.pose
-        self.pose_rate[:] = self.velocity.update(self.pose, lengths)
+        self.pose_rate[:] = self.velocity.update(self.pose, lengths, self._steps)
         self.pose_ok = reason is None
 
     def _on_finding(self, t: float, found: Finding) -> bool:
@@ -409,6 +431,8 @@ class ControlLoop:
                 sup.trip(t, "drive_state", f"drive {i + 1} left operation enabled (state "
                          f"{name})", estimate_ok=False)
         reason = sup.watch_overruns(self.timer.overruns_in_a_row)
+        if reason is None and self._stall_us > 0.0:
+            reason = sup.watch_stall(self._stall_us * 1e-6, self._steps - 1)
         if reason is not None:
             sup.trip(t, "overrun", reason, estimate_ok=self.pose_ok)
         if sup.state == State.TRACKING and self.pose_ok:
@@ -418,7 +442,7 @@ class ControlLoop:
         """A note for a stale-sensor reason when the loop itself is behind its deadlines
         (a stall: the frames were there, the loop came too late for them)."""
         n = self.timer.overruns_in_a_row
-        return f" (the loop is late: {n} deadline misses in a row)" if n else ""
+        return f" (the loop is late: {n} cycles longer than a period in a row)" if n else ""
 
     def _watch_tracking(self, t: float) -> None:
         cfg, sup = self.safety_cfg, self.supervisor
@@ -485,7 +509,7 @@ class ControlLoop:
             assert self.trajectory is not None
             self.trajectory.sample_into(t - self.tracking_t0, self.desired, self.desired_rate,
                                         self.desired_acc)
-            self.winch.update_reference(self.desired, self.desired_rate)
+            self.winch.update_reference(self.desired, self.desired_rate, self._steps)
             self._regulate(t)
         elif st == State.HOLD:
             if sup.time_in_state(t) < self.period * 0.5:
@@ -632,18 +656,19 @@ class ControlLoop:
             self.bus.send(self.codec.drive_command(i, 0.0, cia402.DISABLE_OPERATION, k & 0xFF))
 
     def _store(self, k: int, t: float) -> None:
-        rec, r = self.record, self.receiver
-        if k >= rec.capacity:
+        """Row `_row` of the record: cycle ``k`` (rows and cycles differ after a skip)."""
+        rec, r, i = self.record, self.receiver, self._row
+        if i >= rec.capacity:
             return
-        rec.t[k] = t
-        rec.cycle[k] = k
-        rec.state[k] = int(self.supervisor.state)
-        rec.desired[k] = self.desired
-        rec.estimate[k] = self.pose
-        rec.tensions_cmd[k] = self.u_cmd
-        rec.tensions_meas[k] = r.tensions
-        rec.lengths[k] = r.lengths
-        rec.cycles = k + 1
+        rec.t[i] = t
+        rec.cycle[i] = k
+        rec.state[i] = int(self.supervisor.state)
+        rec.desired[i] = self.desired
+        rec.estimate[i] = self.pose
+        rec.tensions_cmd[i] = self.u_cmd
+        rec.tensions_meas[i] = r.tensions
+        rec.lengths[i] = r.lengths
+        rec.cycles = i + 1
 
 
 _ENABLED = int(cia402.DriveState.OPERATION_ENABLED)

@@ -12,8 +12,8 @@ _LOOP_KEYS = frozenset({"rate_hz", "receive_fraction", "lockstep_timeout_s", "gc
                         "settling_s", "realtime_priority"})
 _SAFETY_KEYS = frozenset({
     "stale_cycles", "fk_failures", "fk_residual_jump_m", "infeasible_cycles",
-    "overruns_in_a_row", "heartbeat_timeout_s", "enable_timeout_s", "ramp_s", "stop_ramp_s",
-    "hold_s", "max_position_error_m", "max_angle_error_rad", "max_speed_m_s",
+    "overruns_in_a_row", "max_stall_s", "heartbeat_timeout_s", "enable_timeout_s", "ramp_s",
+    "stop_ramp_s", "hold_s", "max_position_error_m", "max_angle_error_rad", "max_speed_m_s",
     "max_angular_rate_rad_s", "tension_rate_limit_n_per_cycle",
 })
 
@@ -38,7 +38,8 @@ class SafetyConfig:
     fk_failures: int                  # FK failures in a row
     fk_residual_jump_m: float         # a jump of the FK residual between cycles
     infeasible_cycles: int            # infeasible tension distributions in a row
-    overruns_in_a_row: int            # deadline misses in a row
+    overruns_in_a_row: int            # cycles in a row longer than a period (overload)
+    max_stall_s: float                # wall clock: the latest wake-up ridden through (s)
     heartbeat_timeout_s: float        # start-up: every node's heartbeat within this
     enable_timeout_s: float           # start-up: every drive in "operation enabled" within this
     ramp_s: float                     # start-up tension ramp
@@ -77,6 +78,7 @@ def parse_safety_config(doc: Mapping[str, Any]) -> SafetyConfig:
                                     min_exclusive=True),
         infeasible_cycles=s.integer(sec, "infeasible_cycles", p, default=10, min=1),
         overruns_in_a_row=s.integer(sec, "overruns_in_a_row", p, default=5, min=1),
+        max_stall_s=s.number(sec, "max_stall_s", p, default=0.04, min=0.0),
         heartbeat_timeout_s=s.number(sec, "heartbeat_timeout_s", p, default=1.0, min=0.0,
                                      min_exclusive=True),
         enable_timeout_s=s.number(sec, "enable_timeout_s", p, default=1.0, min=0.0,

@@ -170,5 +170,13 @@ class Supervisor:
 
     def watch_overruns(self, overruns_in_a_row: int) -> str | None:
         if overruns_in_a_row >= self.cfg.overruns_in_a_row:
-            return f"{overruns_in_a_row} deadline misses in a row"
+            return f"{overruns_in_a_row} cycles in a row took longer than a period"
+        return None
+
+    def watch_stall(self, late_s: float, skipped: int) -> str | None:
+        """A wake-up ``late_s`` after its deadline that skipped ``skipped`` cycles: ridden
+        through up to ``max_stall_s`` (the drives hold the last command meanwhile)."""
+        if late_s > self.cfg.max_stall_s:
+            return (f"the loop woke up {late_s * 1e3:.1f} ms late ({skipped} cycles skipped), "
+                    f"over the {self.cfg.max_stall_s * 1e3:g} ms stall limit")
         return None

@@ -5,6 +5,9 @@ path is the same; they differ only in whether they wait:
 
 - `WallClock`: absolute deadlines t0 + k·period from `time.perf_counter_ns` (no drift: a late
   cycle does not shift the ones after it); sleeps until shortly before the deadline, then spins.
+  `cycle_at(now)` names the cycle whose deadline last passed: a loop that wakes up more than a
+  period late (a host stall) resumes at the deadline after it instead of running a burst of
+  late cycles.
 - `LockstepClock`: never waits; the emulator advances exactly one period per SYNC.
 
 `CycleTimer` keeps compute time and period jitter in a preallocated ring buffer (no allocation on
@@ -43,6 +46,10 @@ class WallClock:
         cycle otherwise never shifts the schedule)."""
         self._t0 = time.perf_counter_ns() + self.period_ns - k * self.period_ns
 
+    def cycle_at(self, now_ns: int) -> int:
+        """The cycle whose deadline is the last one at or before ``now_ns``."""
+        return (now_ns - self._t0) // self.period_ns
+
     def wait_until(self, k: int) -> int:
         """Wait for cycle k's deadline; returns the wake-up time (ns, perf_counter clock)."""
         deadline = self._t0 + k * self.period_ns
@@ -79,6 +86,10 @@ class LockstepClock:
     def resync(self, k: int) -> None:
         pass
 
+    def cycle_at(self, now_ns: int) -> int:
+        """Never ahead of the loop: lockstep has no late cycles (always -1)."""
+        return -1
+
     def wait_until(self, k: int) -> int:
         return time.perf_counter_ns()
 
@@ -109,7 +120,11 @@ class CycleTimer:
         self._breakdown_us = np.zeros((capacity, 0))
         self.count = 0
         self.deadline_misses = 0
+        self.overruns = 0           # cycles whose own work took longer than a period
         self.overruns_in_a_row = 0
+        self.skipped_cycles = 0     # cycles not run: their deadlines passed during a stall
+        self.stalls = 0             # late wake-ups that skipped cycles
+        self.longest_stall_us = 0.0  # the latest wake-up after a deadline, of those
         self.max_compute_us = 0.0
         self.max_jitter_us = 0.0
 
@@ -129,9 +144,24 @@ class CycleTimer:
             self.max_jitter_us = abs(jitter_us)
         if missed:
             self.deadline_misses += 1
+
+    def record_overrun(self, overran: bool) -> None:
+        """Whether a cycle's own work (wake-up → its last telemetry copy) took longer than a
+        period: ``overruns_in_a_row`` is the overload watchdog's count. A stall while the loop
+        sleeps makes its next cycle late, not long: a deadline miss, not an overrun."""
+        if overran:
+            self.overruns += 1
             self.overruns_in_a_row += 1
         else:
             self.overruns_in_a_row = 0
+
+    def record_skip(self, cycles: int, late_us: float) -> None:
+        """A wake-up ``late_us`` after a cycle's deadline skipped ``cycles`` cycles (the cycle
+        run instead is recorded as a deadline miss by `record`)."""
+        self.skipped_cycles += cycles
+        self.stalls += 1
+        if late_us > self.longest_stall_us:
+            self.longest_stall_us = late_us
 
     def record_stage(self, stage: int, us: float) -> None:
         self._breakdown_us[self.count % self.capacity, stage] = us

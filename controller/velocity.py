@@ -55,8 +55,10 @@ class VelocityEstimator:
         self._previous = pose.copy() if self.source == "pose" else self.model.lengths(pose)
         self._rate[:] = 0.0
 
-    def update(self, pose: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-        """The filtered rate (6,) after this cycle's FK ``pose`` and measured ``lengths``.
+    def update(self, pose: np.ndarray, lengths: np.ndarray, steps: int = 1) -> np.ndarray:
+        """The filtered rate (6,) after this cycle's FK ``pose`` and measured ``lengths``,
+        ``steps`` periods after the previous sample (more than 1 after a stall skipped cycles:
+        the same filter discretised over the longer interval, so the rate does not jump).
 
         The first call without a ``reset`` starts at rest at ``pose``. A non-finite sample (a
         failed FK's NaN pose) raises ValueError and leaves the state as it was: the caller
@@ -76,7 +78,8 @@ class VelocityEstimator:
             # six scalars: Python floats, the same IEEE operations as the array expression
             # (numpy's float remainder is Python's %); an angle that wrapped by 2π did not
             # turn by 2π
-            alpha, gain, pi, two_pi = self._alpha, self._gain, math.pi, 2.0 * math.pi
+            alpha, gain = self._coefficients(steps)
+            pi, two_pi = math.pi, 2.0 * math.pi
             rate = []
             for i, (x, p, r) in enumerate(zip(values, self._previous.tolist(),
                                               self._rate.tolist(), strict=True)):
@@ -87,9 +90,20 @@ class VelocityEstimator:
             self._rate[:] = rate
             self._previous[:] = sample
             return np.array(rate)
+        alpha, gain = self._coefficients(steps)
         delta = sample - self._previous
-        self._rate *= self._alpha
-        self._rate += self._gain * delta
+        self._rate *= alpha
+        self._rate += gain * delta
         self._previous[:] = sample
         jx = self.model.pose_jacobian(pose)
         return np.linalg.lstsq(jx, self._rate, rcond=None)[0]
+
+    def _coefficients(self, steps: int) -> tuple[float, float]:
+        """(pole, gain) of the dirty derivative over ``steps`` periods: exp(−n·dt/τ) and
+        (1 − pole)/(n·dt)."""
+        if steps == 1:
+            return self._alpha, self._gain
+        if not (type(steps) is int and steps > 1):
+            raise ValueError(f"steps: must be a whole number of periods >= 1, got {steps!r}")
+        alpha = self._alpha ** steps
+        return alpha, (1.0 - alpha) / (steps * self.dt)

@@ -44,13 +44,16 @@ class WinchTorques:
         self._prev_rate = None
         self.feedforward[:] = 0.0
 
-    def update_reference(self, desired: np.ndarray, desired_rate: np.ndarray) -> None:
-        """The feed-forward for this cycle's reference (call once per cycle while tracking)."""
+    def update_reference(self, desired: np.ndarray, desired_rate: np.ndarray,
+                         steps: int = 1) -> None:
+        """The feed-forward for this cycle's reference (call once per cycle while tracking),
+        ``steps`` periods after the previous call (more than 1 after a stall skipped cycles)."""
         if not self.enabled:
             return
         rate = self._model.pose_jacobian(desired) @ desired_rate      # L̇_d (eq. 2's J_X)
         prev = self._prev_rate
-        acc = ((rate - prev) / self._dt).tolist() if prev is not None else [0.0] * len(rate)
+        dt = self._dt if steps == 1 else steps * self._dt
+        acc = ((rate - prev) / dt).tolist() if prev is not None else [0.0] * len(rate)
         self._prev_rate = rate
         c, inv_band = self._coulomb, self._inv_band
         viscous, inertia, tanh = self._viscous, self._inertia, math.tanh

@@ -1,15 +1,20 @@
-"""Faults that only exist on the wall clock: a stalled loop (deadline misses → trip).
+"""Faults that only exist on the wall clock: an overloaded loop (cycles longer than a period
+→ trip) and a single stall (ridden through by skipping to the current cycle, up to
+``safety.max_stall_s``; longer → trip).
 
 The emulator runs in its own process over the loopback bridge (as `cdrpr run --emulate`
-runs it); a telemetry sink stalls the loop for a few cycles, as a page fault or a hung logger would.
+runs it); a telemetry sink stalls the loop, as a page fault, a hung logger or a host that
+does not schedule the process would.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
-from cdrpr.tools.config_loader import load_config
+from cdrpr.controller.loop import ControlLoop
+from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.faultlab import CommandTap, FaultRun, command_violations
 from cdrpr.tools.service import ControllerChoice, build_loop
 from cdrpr.tools.session import RunResult, emulator_process
@@ -34,36 +39,79 @@ class StallingSink:
         self.events.append((t, kind, detail))
 
 
-def test_a_stalled_loop_trips_on_overruns_in_a_row() -> None:
-    start = 260                       # 1.3 s: tracking since 0.515 s
-    sink = StallingSink(start, 10, 0.006)
-    with emulator_process(CFG, rate_hz=CFG.loop.rate_hz) as emu:
+def run_stalled(sink: StallingSink, cfg: Config = CFG,
+                duration_s: float = 1.2) -> tuple[ControlLoop, list[str]]:
+    """A wall-clock `hold` run with ``sink`` as telemetry; (loop, decoded-command check)."""
+    with emulator_process(cfg, rate_hz=cfg.loop.rate_hz) as emu:
         bus = emu.connect()
         try:
-            loop = build_loop(CFG, bus, choice=ControllerChoice(trajectory="hold"),
-                              lockstep=False, duration_s=1.2, telemetry=sink)
+            loop = build_loop(cfg, bus, choice=ControllerChoice(trajectory="hold"),
+                              lockstep=False, duration_s=duration_s, telemetry=sink)
             tap = CommandTap(loop.bus, loop.codec)
             loop.bus = tap
             loop.run()
         finally:
             bus.shutdown()
         emu.finish()
-    sup = loop.supervisor
     run = FaultRun(RunResult(loop, None, "wall_clock"), tap.commands, tap.undecodable)
-    assert command_violations(run, np.array(CFG.robot.tension_min),
-                              np.array(CFG.robot.tension_max), CFG.robot.drum_radius) == []
+    violations = command_violations(run, np.array(cfg.robot.tension_min),
+                                    np.array(cfg.robot.tension_max), cfg.robot.drum_radius)
+    return loop, violations
+
+
+def test_an_overloaded_loop_trips_on_overruns_in_a_row() -> None:
+    start = 260                       # 1.3 s: tracking since 0.515 s
+    sink = StallingSink(start, 10, 0.006)   # every cycle 6 ms longer: more than a period
+    loop, violations = run_stalled(sink)
+    sup = loop.supervisor
+    assert violations == []
     assert sup.fault is not None, [e.to_dict() for e in sup.events]
-    # Either watchdog may see a stall first: five deadline misses in a row, or — when the
-    # late loop no longer finds its cycle's frames in time — three cycles without fresh
-    # sensor frames, whose reason then says the loop is late.
+    # Either watchdog may see the overload first: five cycles in a row longer than a period,
+    # or — when the late loop no longer finds its cycle's frames in time — three cycles
+    # without fresh sensor frames, whose reason then says the loop is late.
     f = sup.fault
     assert f.kind == "overrun" or (f.kind == "sensor_stale" and "the loop is late" in f.detail), f
-    k = round(f.t / loop.period)
+    # the sink counts the cycles run: the record's row of the trip (a late loop skips cycles
+    # whose deadlines passed, so rows and cycle numbers part after the first skip)
+    rec = loop.record
+    row = int(np.flatnonzero(rec.t[:rec.cycles] == f.t)[0])
     overruns = CFG.safety.overruns_in_a_row
-    assert start <= k <= start + overruns + 1, (k, f)
-    assert loop.timer.deadline_misses >= min(overruns, 3)
+    assert start <= row <= start + overruns + 1, (row, f)
+    assert loop.timer.deadline_misses >= 3
     assert sup.outcome is not None and sup.outcome.value == "safe_stop"
     assert sup.state.name == "STOPPED"
     # the operator sees it in the telemetry too
     assert any(kind == f.kind and detail == f.detail for _, kind, detail in sink.events), \
         sink.events
+
+
+def test_a_single_stall_is_ridden_through_as_one_late_cycle() -> None:
+    # 20 ms without the loop (4 periods, under the 40 ms limit): the next cycle is the one
+    # whose deadline last passed, with this cycle's frames, not a burst of late cycles
+    start = 260
+    loop, violations = run_stalled(StallingSink(start, 1, 0.020))
+    sup, timer, rec = loop.supervisor, loop.timer, loop.record
+    assert violations == []
+    assert sup.fault is None, [e.to_dict() for e in sup.events]
+    assert sup.outcome is not None and sup.outcome.value == "completed"
+    assert timer.stalls >= 1 and timer.skipped_cycles >= 3
+    assert timer.longest_stall_us >= 15_000
+    jumps = np.diff(rec.cycle[:rec.cycles])
+    assert int(jumps[start]) >= 4, jumps[start - 2:start + 3]   # the row after the stall
+    assert int(np.count_nonzero(jumps > 1)) == timer.stalls
+    assert not np.any(jumps < 1)
+
+
+def test_a_stall_over_the_limit_trips() -> None:
+    cfg = dataclasses.replace(CFG, safety=dataclasses.replace(CFG.safety, max_stall_s=0.01))
+    start = 260
+    sink = StallingSink(start, 1, 0.030)
+    loop, violations = run_stalled(sink, cfg)
+    sup = loop.supervisor
+    assert violations == []
+    f = sup.fault
+    assert f is not None and f.kind == "overrun", [e.to_dict() for e in sup.events]
+    assert "stall limit" in f.detail and "10 ms" in f.detail, f.detail
+    assert sup.outcome is not None and sup.outcome.value == "safe_stop"
+    assert sup.state.name == "STOPPED"
+    assert any(kind == "overrun" and detail == f.detail for _, kind, detail in sink.events)

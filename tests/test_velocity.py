@@ -103,3 +103,29 @@ def test_a_failed_fk_pose_is_refused_and_does_not_poison_the_filter(model) -> No
         est.update(np.full(6, np.nan), model.lengths(HOME))
     after = est.update(moved, model.lengths(moved))
     assert np.all(np.isfinite(after)) and np.all(np.abs(after) < np.abs(before) + 1e-12)
+
+
+def test_a_sample_after_skipped_cycles_keeps_the_rate(model) -> None:
+    # A stall skips cycles: the sample 4 periods after the last must not read as 4× the rate.
+    v = np.array([0.05, -0.03, 0.02, 0.1, -0.05, 0.08])
+    est = VelocityEstimator(model, DT, 20.0)
+    est.reset(HOME)
+    for k in range(1, 401):
+        rate = est.update(HOME + k * DT * v, model.lengths(HOME))
+    after = est.update(HOME + 404 * DT * v, model.lengths(HOME), 4)
+    np.testing.assert_allclose(after, rate, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(after, v, rtol=1e-9, atol=1e-12)
+
+
+def test_the_filter_over_n_periods_is_n_single_steps_of_a_constant_rate(model) -> None:
+    # one update over 3 periods = three updates with the pose advancing evenly
+    v = np.array([0.02, 0.0, -0.01, 0.0, 0.03, 0.0])
+    a, b = VelocityEstimator(model, DT, 20.0), VelocityEstimator(model, DT, 20.0)
+    a.reset(HOME)
+    b.reset(HOME)
+    for k in (1, 2, 3):
+        one = a.update(HOME + k * DT * v, model.lengths(HOME))
+    three = b.update(HOME + 3 * DT * v, model.lengths(HOME), 3)
+    np.testing.assert_allclose(three, one, rtol=1e-12, atol=1e-15)
+    with pytest.raises(ValueError, match="steps"):
+        b.update(HOME, model.lengths(HOME), 0)

@@ -123,7 +123,9 @@ def run(args: argparse.Namespace) -> int:
         "controller": {
             "cycles": report["cycles"], "exit": report["exit"],
             "compute_us": timing["compute_us"], "period_jitter_us": timing["period_jitter_us"],
-            "deadline_misses": timing["deadline_misses"], "breakdown_us": timing["breakdown_us"],
+            "deadline_misses": timing["deadline_misses"], "stalls": timing["stalls"],
+            "skipped_cycles": timing["skipped_cycles"],
+            "longest_stall_ms": timing["longest_stall_ms"], "breakdown_us": timing["breakdown_us"],
             "tracking": report["tracking"], "events": report["events"],
         },
         "ratio_compute_p50": _ratio(timing["compute_us"]["p50"], base["compute_us"]["p50"]),
@@ -164,6 +166,8 @@ def _print_table(f: dict) -> None:
     print(f"compute ratio controller / baseline: p50 {f['ratio_compute_p50']}×, "
           f"p99 {f['ratio_compute_p99']}×")
     print(f"baseline incomplete cycles: {b['incomplete_cycles']}; scheduling: {b['scheduling']}")
+    print(f"controller stalls (wake-ups > 1 period late): {c['stalls']}, skipped cycles "
+          f"{c['skipped_cycles']}, longest {c['longest_stall_ms']} ms")
     print(f"controller exit: {c['exit']}")
     if c["exit"] != "completed":
         print("events:", "; ".join(f"{e['t']:.3f} s {e['kind']}: {e['detail']}"

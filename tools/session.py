@@ -107,10 +107,14 @@ def align_truth(loop: ControlLoop, arrays: dict[str, np.ndarray]) -> np.ndarray:
     n = loop.record.cycles
     out = np.full((n, 6), np.nan)
     cycles = arrays["cycle"]
-    if cycles.size == 0:
+    if cycles.size == 0 or n == 0:
         return out
-    ok = (cycles >= 0) & (cycles < n)
-    out[cycles[ok]] = arrays["pose"][ok]
+    # the record's cycle numbers increase but skip cycles after a stall: match them up
+    rows = loop.record.cycle[:n]
+    j = np.searchsorted(rows, cycles)
+    ok = (cycles >= 0) & (j < n)
+    ok[ok] = rows[j[ok]] == cycles[ok]
+    out[j[ok]] = arrays["pose"][ok]
     return out
 
 
@@ -346,12 +350,16 @@ def run_wall_emulated(cfg: Config, choice: ControllerChoice, duration_s: float, 
 
 
 def timing_summary(loop: ControlLoop) -> dict[str, Any]:
-    """The report's ``timing`` object: compute, jitter, misses, per-stage breakdown."""
+    """The report's ``timing`` object: compute, jitter, misses, stalls, per-stage breakdown."""
     timer = loop.timer
     return {
         "compute_us": timer.compute().to_dict(),
         "period_jitter_us": timer.jitter().to_dict(),
         "deadline_misses": timer.deadline_misses,
+        # wall clock: wake-ups more than a period late, the cycles they skipped, the latest
+        "stalls": timer.stalls,
+        "skipped_cycles": timer.skipped_cycles,
+        "longest_stall_ms": round(timer.longest_stall_us * 1e-3, 3),
         "breakdown_us": {name: p.to_dict() for name, p in timer.breakdown().items()
                          if name in STAGES},
     }
