@@ -146,8 +146,10 @@ class ControlLoop:
         self._last_k = -1        # the cycle run before this one
         self._steps = 1          # periods since the cycle run before this one
         self._stall_us = 0.0     # this cycle: how late the wake-up was when it skipped cycles
+        self._at = np.zeros((6, 8))  # Aᵀ at the pose estimate of cycle `_at_k`
+        self._at_k = -1
 
-        self.winch = WinchTorques(robot, self.model, self.period)
+        self.winch = WinchTorques(robot, self.period)
         self._torques = np.zeros(len(robot.tension_min))
         self.u_min = np.array(robot.tension_min)
         self.u_max = np.array(robot.tension_max)
@@ -509,7 +511,8 @@ class ControlLoop:
             assert self.trajectory is not None
             self.trajectory.sample_into(t - self.tracking_t0, self.desired, self.desired_rate,
                                         self.desired_acc)
-            self.winch.update_reference(self.desired, self.desired_rate, self._steps)
+            self.winch.update_reference(self._structure(), self.desired, self.desired_rate,
+                                        self._steps)
             self._regulate(t)
         elif st == State.HOLD:
             if sup.time_in_state(t) < self.period * 0.5:
@@ -593,8 +596,7 @@ class ControlLoop:
             return self.tension_law.update(self.desired, self.desired_rate, self.desired_acc,
                                            self.receiver.lengths)
         a = time.perf_counter_ns()
-        state = self.model.cable_state(self.pose)
-        at = self.model.structure_matrix(state)
+        at = self._structure()
         w = self.smc.update(self.desired, self.desired_rate, self.desired_acc, self.pose,
                             self.pose_rate)
         b = time.perf_counter_ns()
@@ -605,6 +607,14 @@ class ControlLoop:
         if reason is not None:
             self.supervisor.trip(t, "infeasible", reason, estimate_ok=True)
         return dist.tensions
+
+    def _structure(self) -> np.ndarray:
+        """Aᵀ at this cycle's pose estimate, computed once per cycle (the winch feed-forward
+        and the distribution share it)."""
+        if self._at_k != self._last_k:
+            self._at = self.model.structure_matrix(self.model.cable_state(self.pose))
+            self._at_k = self._last_k
+        return self._at
 
     def _stopping(self, t: float) -> None:
         sup = self.supervisor

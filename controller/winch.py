@@ -19,13 +19,12 @@ import math
 
 import numpy as np
 from cdrpr.controller.config import RobotConfig
-from cdrpr.controller.model import RobotModel
 
 
 class WinchTorques:
     """Tensions → drive torques, with the feed-forward along the reference when enabled."""
 
-    def __init__(self, robot: RobotConfig, model: RobotModel, dt: float) -> None:
+    def __init__(self, robot: RobotConfig, dt: float) -> None:
         self.radius = robot.drum_radius
         f = robot.winch_friction
         self.enabled = f.feedforward
@@ -33,32 +32,49 @@ class WinchTorques:
         self._coulomb = f.coulomb_friction
         self._inertia = f.rotor_inertia / self.radius
         self._inv_band = 1.0 / (self.radius * f.friction_velocity_band)
-        self._model = model
         self._dt = dt
         self._tau_min = np.asarray(robot.tension_min) * self.radius
         self._tau_max = np.asarray(robot.tension_max) * self.radius
-        self._prev_rate: np.ndarray | None = None
+        self._prev_rate: list[float] | None = None   # −L̇_d of the previous call
+        self._twist = np.zeros(6)
         self.feedforward = np.zeros(len(robot.tension_min))
 
     def reset(self) -> None:
         self._prev_rate = None
         self.feedforward[:] = 0.0
 
-    def update_reference(self, desired: np.ndarray, desired_rate: np.ndarray,
+    def update_reference(self, at: np.ndarray, desired: np.ndarray, desired_rate: np.ndarray,
                          steps: int = 1) -> None:
         """The feed-forward for this cycle's reference (call once per cycle while tracking),
-        ``steps`` periods after the previous call (more than 1 after a stall skipped cycles)."""
+        ``steps`` periods after the previous call (more than 1 after a stall skipped cycles).
+
+        L̇_d = J_X·Ẋ_d = J_t·[ẋ_d; ω_d] = −(Aᵀ)ᵀ·[ẋ_d; ω_d] with ω_d = T(θ_d)·θ̇_d (eq. 2's
+        J_X = J_t·diag(I, T), `RobotModel.pose_jacobian`). ``at`` is this cycle's structure
+        matrix at the estimated pose — the one the distribution uses — not at the reference:
+        while tracking the two poses are within a millimetre, which moves the unit vectors by
+        ~10⁻³ relative, far below what a friction feed-forward can feel, and it spares the
+        reference pose its own IK and Jacobian every cycle."""
         if not self.enabled:
             return
-        rate = self._model.pose_jacobian(desired) @ desired_rate      # L̇_d (eq. 2's J_X)
+        v = desired_rate.tolist()
+        cy, sy = math.cos(desired[4]), math.sin(desired[4])
+        cz, sz = math.cos(desired[5]), math.sin(desired[5])
+        twist = self._twist
+        twist[:3] = desired_rate[:3]
+        twist[3] = cz * cy * v[3] - sz * v[4]          # ω = T(θ)·θ̇, rotation.euler_rate_matrix
+        twist[4] = sz * cy * v[3] + cz * v[4]
+        twist[5] = -sy * v[3] + v[5]
+        rate = (twist @ at).tolist()                     # −L̇_d
         prev = self._prev_rate
         dt = self._dt if steps == 1 else steps * self._dt
-        acc = ((rate - prev) / dt).tolist() if prev is not None else [0.0] * len(rate)
         self._prev_rate = rate
         c, inv_band = self._coulomb, self._inv_band
         viscous, inertia, tanh = self._viscous, self._inertia, math.tanh
-        self.feedforward[:] = [-viscous * v - c * tanh(v * inv_band) - inertia * a
-                               for v, a in zip(rate.tolist(), acc, strict=True)]
+        if prev is None:
+            self.feedforward[:] = [viscous * r + c * tanh(r * inv_band) for r in rate]
+            return
+        self.feedforward[:] = [viscous * r + c * tanh(r * inv_band) + inertia * (r - p) / dt
+                               for r, p in zip(rate, prev, strict=True)]
 
     def torques(self, tensions: np.ndarray, out: np.ndarray) -> np.ndarray:
         """τ = r·u + feed-forward, kept within r·[u_min, u_max] (the drives' torque window
