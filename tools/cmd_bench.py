@@ -18,6 +18,7 @@ TARGETS: dict[str, str] = {
     "tension": "cdrpr.tools.bench_tension",
     "loop": "cdrpr.tools.bench_loop",
     "faults": "cdrpr.tools.bench_faults",
+    "host": "cdrpr.tools.bench_host",
 }
 
 
