@@ -307,8 +307,8 @@ class ControlLoop:
                 self._events_sent = len(sup.events)
         end = time.perf_counter_ns()
         self.timer.record_stage(_TELEMETRY, (end - t4) * 1e-3)
-        if not clock.lockstep:
-            self.timer.record_overrun(end - wake > clock.period_ns)
+        if not clock.lockstep:   # the cycle's work: all but the wait for its sensor frames
+            self.timer.record_overrun(end - t0 + decode_ns > clock.period_ns)
         return k
 
     def _tracking_offset(self) -> float:

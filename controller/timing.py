@@ -146,9 +146,10 @@ class CycleTimer:
             self.deadline_misses += 1
 
     def record_overrun(self, overran: bool) -> None:
-        """Whether a cycle's own work (wake-up → its last telemetry copy) took longer than a
-        period: ``overruns_in_a_row`` is the overload watchdog's count. A stall while the loop
-        sleeps makes its next cycle late, not long: a deadline miss, not an overrun."""
+        """Whether a cycle's own work (decoding, estimation, control, encoding, telemetry: all
+        but the waits for its sensor frames) took longer than a period: ``overruns_in_a_row``
+        is the overload watchdog's count. A stall while the loop sleeps makes its next cycle
+        late, not long: a deadline miss, not an overrun."""
         if overran:
             self.overruns += 1
             self.overruns_in_a_row += 1
