@@ -435,6 +435,9 @@ class ControlLoop:
         reason = sup.watch_overruns(self.timer.overruns_in_a_row)
         if reason is None and self._stall_us > 0.0:
             reason = sup.watch_stall(self._stall_us * 1e-6, self._steps - 1)
+            if reason is None:   # ridden through: the operator still learns the loop was blind
+                sup.event(t, "stall", f"the loop woke up {self._stall_us * 1e-3:.1f} ms late: "
+                          f"{self._steps - 1} cycles skipped, ridden through")
         if reason is not None:
             sup.trip(t, "overrun", reason, estimate_ok=self.pose_ok)
         if sup.state == State.TRACKING and self.pose_ok:

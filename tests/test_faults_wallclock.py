@@ -96,6 +96,8 @@ def test_a_single_stall_is_ridden_through_as_one_late_cycle() -> None:
     assert sup.outcome is not None and sup.outcome.value == "completed"
     assert timer.stalls >= 1 and timer.skipped_cycles >= 3
     assert timer.longest_stall_us >= 15_000
+    stalls = [e for e in sup.events if e.kind == "stall"]
+    assert 1 <= len(stalls) <= timer.stalls and "ridden through" in stalls[0].detail, stalls
     jumps = np.diff(rec.cycle[:rec.cycles])
     assert int(jumps[start]) >= 4, jumps[start - 2:start + 3]   # the row after the stall
     assert int(np.count_nonzero(jumps > 1)) == timer.stalls
