@@ -246,13 +246,12 @@ class ControlLoop:
         clock, sup, rec = self.clock, self.supervisor, self.receiver
         wake = clock.wait_until(k)
         self._stall_us = 0.0
-        if not clock.lockstep:
-            resume = clock.cycle_at(wake) + 1
-            if resume > k + 1:
-                self._stall_us = (wake - clock.deadline_ns(k)) * 1e-3
-                self.timer.record_skip(resume - k, self._stall_us)
-                k = resume
-                wake = clock.wait_until(k)
+        resume = clock.resume_after(k, wake)
+        if resume != k:
+            self._stall_us = (wake - clock.deadline_ns(k)) * 1e-3
+            self.timer.record_skip(resume - k, self._stall_us)
+            k = resume
+            wake = clock.wait_until(k)
         self._steps = k - self._last_k if self._last_k >= 0 else 1
         self._last_k = k
         jitter_us = 0.0 if clock.lockstep else (wake - clock.deadline_ns(k)) * 1e-3

@@ -5,8 +5,8 @@ path is the same; they differ only in whether they wait:
 
 - `WallClock`: absolute deadlines t0 + k·period from `time.perf_counter_ns` (no drift: a late
   cycle does not shift the ones after it); sleeps until shortly before the deadline, then spins.
-  `cycle_at(now)` names the cycle whose deadline last passed: a loop that wakes up more than a
-  period late (a host stall) resumes at the deadline after it instead of running a burst of
+  `resume_after(k, wake)` is the stall policy: a loop that wakes up more than a period late
+  (a host stall) resumes at the next deadline on the schedule instead of running a burst of
   late cycles.
 - `LockstepClock`: never waits; the emulator advances exactly one period per SYNC.
 
@@ -50,6 +50,12 @@ class WallClock:
         """The cycle whose deadline is the last one at or before ``now_ns``."""
         return (now_ns - self._t0) // self.period_ns
 
+    def resume_after(self, k: int, wake_ns: int) -> int:
+        """The cycle to run after waking at ``wake_ns`` for cycle ``k``: ``k`` itself, or —
+        woken more than a period late — the next cycle on the schedule (the stall policy)."""
+        resume = self.cycle_at(wake_ns) + 1
+        return resume if resume > k + 1 else k
+
     def wait_until(self, k: int) -> int:
         """Wait for cycle k's deadline; returns the wake-up time (ns, perf_counter clock)."""
         deadline = self._t0 + k * self.period_ns
@@ -86,9 +92,9 @@ class LockstepClock:
     def resync(self, k: int) -> None:
         pass
 
-    def cycle_at(self, now_ns: int) -> int:
-        """Never ahead of the loop: lockstep has no late cycles (always -1)."""
-        return -1
+    def resume_after(self, k: int, wake_ns: int) -> int:
+        """Always ``k``: lockstep has no late cycles."""
+        return k
 
     def wait_until(self, k: int) -> int:
         return time.perf_counter_ns()

@@ -53,8 +53,8 @@ def wakeups(rate_hz: float, duration_s: float) -> dict[str, Any]:
         wake = clock.wait_until(k)
         late_ns[i] = wake - clock.deadline_ns(k)
         i += 1
-        resume = clock.cycle_at(wake) + 1
-        k = resume if resume > k + 1 else k + 1   # the loop's stall policy
+        resume = clock.resume_after(k, wake)      # the loop's stall policy
+        k = resume if resume != k else k + 1
     late_us = late_ns * 1e-3
     p50, p99 = np.percentile(late_us, [50, 99])
     return {"wakeups": n, "late_p50_us": round(float(p50), 1),

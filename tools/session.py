@@ -358,6 +358,7 @@ def timing_summary(loop: ControlLoop) -> dict[str, Any]:
         "deadline_misses": timer.deadline_misses,
         # wall clock: wake-ups more than a period late, the cycles they skipped, the latest
         "stalls": timer.stalls,
+        "overruns": timer.overruns,           # cycles whose own work took longer than a period
         "skipped_cycles": timer.skipped_cycles,
         "longest_stall_ms": round(timer.longest_stall_us * 1e-3, 3),
         "breakdown_us": {name: p.to_dict() for name, p in timer.breakdown().items()
