@@ -12,6 +12,7 @@ with normal scheduling and says so once.
 
 from __future__ import annotations
 
+import gc
 import os
 import threading
 
@@ -71,3 +72,15 @@ def set_fifo_threads(priority: int) -> list[int]:
         if set_fifo(priority, tid) is None:
             done.append(tid)
     return done
+
+
+def freeze_heap() -> None:
+    """Collect once, then move every object alive now to the permanent generation
+    (`gc.freeze`). A full collection of a process with NumPy, SciPy and cantools loaded
+    scans ~65 000 objects: ~50 ms on the 2-core development VM, ten control periods, and the
+    collector starts one whenever enough long-lived objects have piled up. After the freeze a
+    collection scans only what was allocated since (µs). For the start of a long-running
+    process on the data path (the emulator, the bridge), after its imports and set-up; the
+    loop itself freezes and disables the collector while it runs (`loop.gc_freeze`)."""
+    gc.collect()
+    gc.freeze()

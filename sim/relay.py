@@ -41,6 +41,7 @@ from collections.abc import Callable, Sequence
 from types import FrameType
 
 import can
+from cdrpr.controller.realtime import freeze_heap
 from cdrpr.drivers.remote_wire import (
     BINARY_MSG,
     IS_BRS,
@@ -441,6 +442,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     print(f"cdrpr relay listening on {relay.host}:{relay.port}", file=sys.stderr, flush=True)
+    freeze_heap()   # no 10 ms collection of the start-up objects while frames pass through
     relay.serve_forever()
     return 0
 

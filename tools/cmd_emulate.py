@@ -25,6 +25,7 @@ from types import FrameType
 from typing import TYPE_CHECKING
 
 from cdrpr.controller.loop_config import parse_loop_config
+from cdrpr.controller.realtime import freeze_heap
 from cdrpr.drivers.bus import BusError, open_bus
 from cdrpr.drivers.frames import FrameMap, FrameMapError
 from cdrpr.drivers.recording import RecordingError
@@ -173,6 +174,8 @@ def _serve(emu: Emulator, args: argparse.Namespace, bus: can.BusABC, bridge: Bri
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)
+        if not emu.lockstep:   # this process's own heap: no 50 ms collection mid-run
+            freeze_heap()
     _emit({"event": "ready", "channel_info": getattr(bus, "channel_info", None),
            "bridge_url": bridge.url if bridge is not None else getattr(bus, "url", None),
            "lockstep": emu.lockstep, "rate_hz": rate,
