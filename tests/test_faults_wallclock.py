@@ -5,6 +5,11 @@
 The emulator runs in its own process over the loopback bridge (as `cdrpr run --emulate`
 runs it); a telemetry sink stalls the loop, as a page fault, a hung logger or a host that
 does not schedule the process would.
+
+A shared 2-core VM now and then stalls the emulator too, and three late answers in a row are
+a `sensor_stale` stop (docs/emulator.md). A run whose first fault is such a stop away from
+the injected stall — before it, or more than 10 cycles after it — says nothing about the
+loop's policy and is run again, at most three times in all; every other outcome is judged.
 """
 
 from __future__ import annotations
@@ -39,9 +44,36 @@ class StallingSink:
         self.events.append((t, kind, detail))
 
 
-def run_stalled(sink: StallingSink, cfg: Config = CFG,
-                duration_s: float = 1.2) -> tuple[ControlLoop, list[str]]:
-    """A wall-clock `hold` run with ``sink`` as telemetry; (loop, decoded-command check)."""
+ATTEMPTS = 3
+
+
+def run_stalled(start: int, n: int, stall_s: float, cfg: Config = CFG, duration_s: float = 1.2
+                ) -> tuple[ControlLoop, StallingSink, list[str]]:
+    """A wall-clock `hold` run stalled in rows [start, start + n) by ``stall_s`` each, run
+    again when the host disturbed it (module docstring); (loop, sink, command violations)."""
+    host_stops: list[str] = []
+    for _ in range(ATTEMPTS):
+        sink = StallingSink(start, n, stall_s)
+        loop, violations = _run_once(sink, cfg, duration_s)
+        f = loop.supervisor.fault
+        if f is None or f.kind != "sensor_stale" or violations:
+            return loop, sink, violations
+        row = _row_of(loop, f.t)
+        if start <= row <= start + n + 10:
+            return loop, sink, violations
+        host_stops.append(f"row {row}: {f.detail}")
+    raise AssertionError(f"the host stopped all {ATTEMPTS} runs away from the stall: "
+                         f"{host_stops}")
+
+
+def _row_of(loop: ControlLoop, t: float) -> int:
+    """The record's row of the cycle at time ``t`` (rows part from cycles after a skip)."""
+    rec = loop.record
+    return int(np.flatnonzero(rec.t[:rec.cycles] == t)[0])
+
+
+def _run_once(sink: StallingSink, cfg: Config, duration_s: float
+              ) -> tuple[ControlLoop, list[str]]:
     with emulator_process(cfg, rate_hz=cfg.loop.rate_hz) as emu:
         bus = emu.connect()
         try:
@@ -61,8 +93,8 @@ def run_stalled(sink: StallingSink, cfg: Config = CFG,
 
 def test_an_overloaded_loop_trips_on_overruns_in_a_row() -> None:
     start = 260                       # 1.3 s: tracking since 0.515 s
-    sink = StallingSink(start, 10, 0.006)   # every cycle 6 ms longer: more than a period
-    loop, violations = run_stalled(sink)
+    # every cycle 6 ms longer: more than a period
+    loop, sink, violations = run_stalled(start, 10, 0.006)
     sup = loop.supervisor
     assert violations == []
     assert sup.fault is not None, [e.to_dict() for e in sup.events]
@@ -73,8 +105,7 @@ def test_an_overloaded_loop_trips_on_overruns_in_a_row() -> None:
     assert f.kind == "overrun" or (f.kind == "sensor_stale" and "the loop is late" in f.detail), f
     # the sink counts the cycles run: the record's row of the trip (a late loop skips cycles
     # whose deadlines passed, so rows and cycle numbers part after the first skip)
-    rec = loop.record
-    row = int(np.flatnonzero(rec.t[:rec.cycles] == f.t)[0])
+    row = _row_of(loop, f.t)
     overruns = CFG.safety.overruns_in_a_row
     assert start <= row <= start + overruns + 1, (row, f)
     assert loop.timer.deadline_misses >= 3
@@ -89,7 +120,7 @@ def test_a_single_stall_is_ridden_through_as_one_late_cycle() -> None:
     # 20 ms without the loop (4 periods, under the 40 ms limit): the next cycle is the one
     # whose deadline last passed, with this cycle's frames, not a burst of late cycles
     start = 260
-    loop, violations = run_stalled(StallingSink(start, 1, 0.020))
+    loop, _, violations = run_stalled(start, 1, 0.020)
     sup, timer, rec = loop.supervisor, loop.timer, loop.record
     assert violations == []
     assert sup.fault is None, [e.to_dict() for e in sup.events]
@@ -107,8 +138,7 @@ def test_a_single_stall_is_ridden_through_as_one_late_cycle() -> None:
 def test_a_stall_over_the_limit_trips() -> None:
     cfg = dataclasses.replace(CFG, safety=dataclasses.replace(CFG.safety, max_stall_s=0.01))
     start = 260
-    sink = StallingSink(start, 1, 0.030)
-    loop, violations = run_stalled(sink, cfg)
+    loop, sink, violations = run_stalled(start, 1, 0.030, cfg)
     sup = loop.supervisor
     assert violations == []
     f = sup.fault
