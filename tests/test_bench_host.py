@@ -11,6 +11,7 @@ from cdrpr.tools.bench_host import wakeups
 from cdrpr.tools.cli import main
 
 
+@pytest.mark.xdist_group("wall_clock")   # pyproject.toml: a SCHED_FIFO sleeper
 def test_bench_host_short_run_prints_both_phases_and_the_building_blocks(capsys) -> None:
     code = main(["bench", "host", "--duration", "0.2", "--json"])
     doc = json.loads(capsys.readouterr().out)
@@ -24,6 +25,7 @@ def test_bench_host_short_run_prints_both_phases_and_the_building_blocks(capsys)
     assert all(v > 0.0 for v in doc["building_blocks"].values())
 
 
+@pytest.mark.xdist_group("wall_clock")
 def test_a_late_wakeup_is_counted_once_and_the_schedule_resumes(monkeypatch) -> None:
     # the first wake-up comes 23 ms late (a stall): one wake-up over a period, and the next
     # one is on the schedule again, not a burst of late ones

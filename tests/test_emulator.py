@@ -230,6 +230,7 @@ def test_lockstep_runs_are_bit_identical() -> None:
 
 
 # -- wall clock ----------------------------------------------------------------------------
+@pytest.mark.xdist_group("wall_clock")   # pyproject.toml: never beside the SCHED_FIFO runs
 def test_wall_clock_runs_in_real_time_and_times_out_commands() -> None:
     # a 40-period (200 ms) command timeout: this test thread may be descheduled for tens of
     # ms on a loaded machine, and the emulator must not fault the drives for that

@@ -18,6 +18,7 @@ import dataclasses
 import time
 
 import numpy as np
+import pytest
 from cdrpr.controller.loop import ControlLoop
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.faultlab import CommandTap, FaultRun, command_violations
@@ -25,6 +26,7 @@ from cdrpr.tools.service import ControllerChoice, build_loop
 from cdrpr.tools.session import RunResult, emulator_process
 
 CFG = load_config(None)
+pytestmark = pytest.mark.xdist_group("wall_clock")   # pyproject.toml: one worker, in turn
 
 
 class StallingSink:
