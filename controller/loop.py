@@ -142,7 +142,6 @@ class ControlLoop:
         self._smc_ns = 0
         self._dist_ns = 0
         self._paused = False
-        self._row = 0            # the record's next row (cycles run; skipped ones have none)
         self._last_k = -1        # the cycle run before this one
         self._steps = 1          # periods since the cycle run before this one
         self._stall_us = 0.0     # this cycle: how late the wake-up was when it skipped cycles
@@ -220,7 +219,8 @@ class ControlLoop:
         try:
             self.clock.start()
             k = 0
-            while self.supervisor.state != State.STOPPED and self._row < self.record.capacity:
+            record = self.record
+            while self.supervisor.state != State.STOPPED and record.cycles < record.capacity:
                 k = self._cycle(k) + 1
             if self.supervisor.state != State.STOPPED:
                 self._send_disable(k)
@@ -294,7 +294,6 @@ class ControlLoop:
         else:
             self.timer.record(compute_us, jitter_us, missed)
         self._store(k, t)
-        self._row += 1
         if self.telemetry is not None:
             truth = self.truth(k) if self.truth is not None else None
             self.telemetry.log_cycle(t, self.desired, self.pose, truth, self.u_cmd,
@@ -668,8 +667,10 @@ class ControlLoop:
             self.bus.send(self.codec.drive_command(i, 0.0, cia402.DISABLE_OPERATION, k & 0xFF))
 
     def _store(self, k: int, t: float) -> None:
-        """Row `_row` of the record: cycle ``k`` (rows and cycles differ after a skip)."""
-        rec, r, i = self.record, self.receiver, self._row
+        """The record's next row (``cycles``): cycle ``k`` (rows are the cycles run, so rows and
+        cycle numbers part after a skip)."""
+        rec, r = self.record, self.receiver
+        i = rec.cycles
         if i >= rec.capacity:
             return
         rec.t[i] = t

@@ -98,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration: must be a positive number of seconds, got "
                          f"{args.duration:g}")
     normal = wakeups(rate, args.duration)
+    # the loop's priority; a config that turns real time off still gets the FIFO phase measured
     warning = set_fifo(cfg.loop.realtime_priority or 20)
     try:
         fifo = wakeups(rate, args.duration) if warning is None else None
