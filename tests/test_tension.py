@@ -76,7 +76,13 @@ def test_property_equality_bounds_and_flag(robot: RobotConfig, model: RobotModel
             assert d.feasible, (name, d.status, rel)
             assert rel <= 1e-6, name
             if exact is not None:   # the QP's optimum: closest to the reference
-                np.testing.assert_allclose(d.tensions, exact, atol=1e-3, err_msg=name)
+                # as close as the reference solver's, squared, within 1e-6 N² — with Hessian 2I
+                # that bounds |u − u*| by 1e-3 N when the oracle is exact; compared by value,
+                # since daqp's own active set now and then stops a hair short of the optimum
+                # (pose (0.16, 0.16, −0.785, 0.16, 0, 0): ours 1.9e-4 N² closer, 0.013 N away)
+                ref = 0.5 * (lo + hi)
+                gap = np.sum((d.tensions - ref) ** 2) - np.sum((exact - ref) ** 2)
+                assert gap <= 1e-6, (name, gap)
         if d.feasible:
             assert rel <= 1e-6, name
         if not feasible:
