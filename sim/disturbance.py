@@ -17,17 +17,16 @@ class WaveDisturbance:
         self.active = params.enabled and bool(params.components)
         self._terms = tuple((c.axis, c.amplitude, 2.0 * math.pi / c.period, c.phase)
                             for c in params.components) if self.active else ()
-        self._w = [0.0] * 6
 
-    def wrench_list(self, t: float) -> list[float]:
-        """[fx, fy, fz, mx, my, mz] at time ``t`` (a list reused between calls)."""
-        w = self._w
-        for k in range(6):
-            w[k] = 0.0
+    def as_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The sinusoids for the compiled plant: axis (n,) int64 and [A, 2π/T, φ] (n, 3)."""
+        axis = np.array([a for a, _, _, _ in self._terms], dtype=np.int64)
+        coef = np.array([c[1:] for c in self._terms], dtype=float).reshape(-1, 3)
+        return axis, coef
+
+    def wrench(self, t: float) -> np.ndarray:
+        """The disturbance wrench [fx, fy, fz, mx, my, mz] at ``t`` as a fresh (6,) array."""
+        w = np.zeros(6)
         for axis, amp, omega, phase in self._terms:
             w[axis] += amp * math.sin(omega * t + phase)
         return w
-
-    def wrench(self, t: float) -> np.ndarray:
-        """The disturbance wrench at ``t`` as a fresh (6,) array."""
-        return np.array(self.wrench_list(t))

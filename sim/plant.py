@@ -8,7 +8,7 @@ Model (SI units, frame B; see ``config/prototype.yaml`` for every parameter):
   The centre of mass c (frame P) is ``robot.center_of_mass`` — the paper gives none; its eqs. take
   O_P as the centroid, which is the shipped default. A non-zero offset is handled exactly: the
   state is the centre of mass; the pose of O_P is ``x = p_c − R c``.
-  State: p_c, v_c (frame B), unit quaternion q (P→B, renormalised every step), ω in frame P,
+  State: p_c, v_c (frame B), unit quaternion q (P→B, renormalised every 16 steps), ω in frame P,
   and per winch the paid-out length L_w and its rate (the drum angle is (L_w − L_0) / r).
 - Cables: massless, unilateral springs ``T = max(0, k s + c ṡ)`` while the stretch
   ``s = L_geo − L_w > 0`` (else 0): L_geo = |B_i − x − R p_j| (eq. 2), L_w the paid-out length.
@@ -32,7 +32,9 @@ Model (SI units, frame B; see ``config/prototype.yaml`` for every parameter):
   equilibrium: tensions from a bounded least-squares distribution of the gravity wrench, cables
   pre-stretched by T/k, every drive enabled and commanding r·T until told otherwise.
 
-The hot path is scalar Python on lists (eight cables: far cheaper than NumPy's per-call cost).
+The physics is compiled (`sim.plant_kernel`, numba): one call runs every RK4 step of a control
+period, with the torque loop, the brakes and the tension sensors' filter; this object owns the
+state and the constants, decides the payload's arrival and answers the outputs.
 """
 
 from __future__ import annotations
@@ -45,15 +47,15 @@ from cdrpr.controller.config import N_CABLES, RobotConfig
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.rotation import angles_from_matrix, rotation_matrix
 from cdrpr.controller.schema import ConfigError
+from cdrpr.sim import plant_kernel as kernel
 from cdrpr.sim.config import EmulatorConfig
 from cdrpr.sim.disturbance import WaveDisturbance
 from cdrpr.sim.sensors import AbsoluteEncoders, TensionSensors
 from scipy.optimize import lsq_linear
 
-# State layout (a flat list of floats).
-_PC, _VC, _Q, _WB, _LW, _LWD = 0, 3, 6, 10, 13, 13 + N_CABLES
-N_STATE = 13 + 2 * N_CABLES
-_FLOOR_FRICTION_BAND = 0.01   # m/s: regularisation of the floor's Coulomb friction
+# State layout (a flat float64 array, `plant_kernel`'s).
+_PC, _VC, _Q, _WB, _LW, _LWD = 0, 3, 6, 10, kernel.LW, kernel.LWD
+N_STATE = kernel.N_STATE
 _RK4_LIMIT = 1.0 + 1e-9       # |amplification| allowed for every linearised mode
 
 
@@ -127,7 +129,10 @@ def tension_distribution(at: np.ndarray, wrench: np.ndarray, t_min: np.ndarray,
 
 
 class Plant:
-    """The emulated robot: rigid body + cables + winches + drives + sensors (see module doc)."""
+    """The emulated robot: rigid body + cables + winches + drives + sensors (see module doc).
+
+    It owns the state and the constants as arrays; the physics is `sim.plant_kernel`'s
+    (compiled, or loaded from numba's cache, by the first construction)."""
 
     def __init__(self, robot: RobotConfig, cfg: EmulatorConfig, seed: int = 0) -> None:
         self.robot = robot
@@ -137,40 +142,28 @@ class Plant:
         self.physics_dt = cfg.physics_dt
         self._steps = 0
 
-        # Constant parameters as Python floats / tuples (the hot path is scalar).
-        self._anchors = tuple(tuple(float(v) for v in b) for b in robot.base_anchors)
         self._points_p = np.array(robot.cable_points, dtype=float)   # (8, 3) frame P
         self._corner_points_p = np.array(robot.platform_points, dtype=float)  # (4, 3)
         self._anchors_arr = np.array(robot.base_anchors, dtype=float)        # (8, 3)
         self._r = float(robot.drum_radius)
-        self._zero = tuple(float(v) for v in robot.length_at_zero)
-        self._zero_arr = np.array(self._zero)
+        self._zero_arr = np.array(robot.length_at_zero, dtype=float)
         self._k = cfg.cable.stiffness
         self._c = cfg.cable.damping
-        w = cfg.winch
-        self._inv_j = 1.0 / w.rotor_inertia
-        r, inv_j = self._r, self._inv_j
-        self._winch_coeffs = (r * r * inv_j, r * inv_j, w.viscous_friction * inv_j,
-                              r * w.coulomb_friction * inv_j,
-                              1.0 / (r * w.friction_velocity_band))
-        self._tau_max = w.torque_limit
-        self._g = tuple(float(v) for v in robot.gravity)
-        td = cfg.drive.torque_time_constant
-        h = self.physics_dt
-        self._decay_half = math.exp(-0.5 * h / td) if td > 0.0 else 0.0
-        self._decay_full = math.exp(-h / td) if td > 0.0 else 0.0
-        self._disturbance = WaveDisturbance(cfg.disturbance)
-        self._floor = cfg.floor.enabled
-        self._floor_z = cfg.floor.height
-        self._floor_k = cfg.floor.stiffness
-        self._floor_c = cfg.floor.damping
-        self._floor_mu = cfg.floor.friction
+        self._inv_j = 1.0 / cfg.winch.rotor_inertia
+        self._tau_max = cfg.winch.torque_limit
+        self._g = np.array(robot.gravity, dtype=float)
         if cfg.floor.contact_points is not None:
             contacts = np.array(cfg.floor.contact_points, dtype=float)
         else:
             contacts = np.array(robot.platform_points, dtype=float)
             contacts[:, 2] = 0.0
         self._contacts_p = contacts
+        # cables corner by corner: the kernel's order and where each corner's run starts
+        corners = np.asarray(robot.cable_corners, dtype=np.int64)
+        self._order = np.argsort(corners, kind="stable").astype(np.int64)
+        self._corner_start = np.searchsorted(corners[self._order],
+                                             np.arange(len(self._corner_points_p) + 1))
+        self._dist_axis, self._dist_coef = WaveDisturbance(cfg.disturbance).as_arrays()
 
         # Mass properties (true plant: mismatch applied), set by _set_mass_properties.
         self._base_mass = robot.mass * cfg.mismatch.mass_scale
@@ -180,27 +173,22 @@ class Plant:
         self._payload_pending = cfg.payload.mass > 0.0 and cfg.payload.time is not None
         self._mass = 0.0
         self._com = np.zeros(3)
-        self._contacts: tuple[tuple[float, float, float], ...] = ()
-        self._contact_reach = 0.0
-        self._corners: tuple[tuple, ...] = ()
-        self._weight = (0.0, 0.0, 0.0)
-        self._inv_mass = 0.0
-        self._disturbance_on = self._disturbance.active
-        self._ip: tuple[float, ...] = ()
-        self._ip_inv: tuple[float, ...] = ()
+        self._inertia = np.eye(3)
+        self._params = np.zeros(kernel.N_PARAMS)
+        self._arms = np.zeros((len(self._corner_points_p), 3))  # corners from the centre of mass
+        self._contacts = np.zeros_like(contacts)                 # contacts from it
+        self._stiff = np.zeros(N_CABLES)
+        self._damp = np.zeros(N_CABLES)
 
-        # Drive inputs and per-winch modes.
-        self._alive = [True] * N_CABLES
-        self._enabled = [True] * N_CABLES
-        self._tau = [0.0] * N_CABLES          # actual motor torque
-        self._tau_cmd = [0.0] * N_CABLES      # saturated command
-        self._locked = [False] * N_CABLES     # brake clamped
-        self._clamped: tuple[int, ...] = ()   # drums clamped by their brakes
-        self._brake = [0.0] * N_CABLES        # slipping brake torque (constant over a step)
-        self._tensions = [0.0] * N_CABLES     # at the current state
-        self._k1: list[float] | None = None   # derivative at the current state (FSAL)
-        self._y = [0.0] * N_STATE
-        self._zeros = [0.0] * N_STATE
+        # State, drive inputs and per-winch modes (the kernel's arrays, updated in place).
+        self._alive = np.ones(N_CABLES, dtype=bool)
+        self._drives = np.zeros((5, N_CABLES))
+        self._drives[kernel.ENABLED] = 1.0
+        self._tensions = np.zeros(N_CABLES)    # at the current state
+        self._stages = np.zeros((5, N_STATE))  # RK4's k1..k4 and zeros
+        self._torques = np.zeros((3, N_CABLES))
+        self._k1: np.ndarray | None = None     # derivative at the current state (FSAL)
+        self._y = np.zeros(N_STATE)
 
         pose = robot.home_pose if cfg.initial_pose is None else cfg.initial_pose
         self._set_mass_properties(self._base_mass, self._base_com, self._base_inertia,
@@ -209,9 +197,10 @@ class Plant:
         self.encoders = AbsoluteEncoders(robot.metres_per_count, robot.length_at_zero,
                                          cfg.encoder, self.rng)
         self._refresh()
-        self.sensors = TensionSensors(cfg.tension_sensor, h, np.array(self._tensions),
+        self.sensors = TensionSensors(cfg.tension_sensor, self.physics_dt, self._tensions,
                                       self.rng)
         self.max_eigen_step = self._check_rk4_stability()
+        self._run(0)   # compiles (or loads) the stepping kernel before any loop starts
 
     # ------------------------------------------------------------------ set-up
     def _set_mass_properties(self, mass: float, com: np.ndarray, inertia: np.ndarray,
@@ -221,37 +210,42 @@ class Plant:
         if keep_state:
             pose_o, v_o = self._origin_state()
         self._mass = float(mass)
-        self._inv_mass = 1.0 / self._mass
-        self._weight = tuple(self._mass * v for v in self._g)
         self._com = np.array(com, dtype=float)
-        self._contacts = tuple(tuple(float(v) for v in p - self._com) for p in self._contacts_p)
-        self._contact_reach = float(np.max(np.linalg.norm(self._contacts_p - self._com,
-                                                          axis=1))) + 1e-9
+        self._inertia = np.array(inertia, dtype=float)
+        self._contacts[:] = self._contacts_p - self._com
+        self._arms[:] = self._corner_points_p - self._com
         self._rebuild_cables()
-        self._ip = tuple(float(v) for v in np.asarray(inertia).ravel())
-        self._ip_inv = tuple(float(v) for v in np.linalg.inv(inertia).ravel())
+        self._pack_params()
         if keep_state:
             r = matrix_from_quaternion(self._y[_Q:_Q + 4])
             rc = r @ self._com
-            w_b = np.array(self._y[_WB:_WB + 3])
-            pc = pose_o + rc
-            vc = v_o + np.cross(r @ w_b, rc)
-            self._y[_PC:_PC + 3] = pc.tolist()
-            self._y[_VC:_VC + 3] = vc.tolist()
+            w_b = self._y[_WB:_WB + 3]
+            self._y[_PC:_PC + 3] = pose_o + rc
+            self._y[_VC:_VC + 3] = v_o + np.cross(r @ w_b, rc)
             self._k1 = None
 
+    def _pack_params(self) -> None:
+        """The kernel's scalar constants (`plant_kernel.pack_params`) for the current mass."""
+        cfg, r, inv_j, h = self.cfg, self._r, self._inv_j, self.physics_dt
+        w = cfg.winch
+        winch = (r * r * inv_j, r * inv_j, w.viscous_friction * inv_j,
+                 r * w.coulomb_friction * inv_j, 1.0 / (r * w.friction_velocity_band))
+        fl = cfg.floor
+        reach = float(np.max(np.linalg.norm(self._contacts, axis=1))) + 1e-9
+        floor = (float(fl.enabled), fl.height, fl.stiffness, fl.damping, fl.friction, reach)
+        td = cfg.drive.torque_time_constant
+        brake_t = cfg.drive.brake_torque
+        drive = (h, math.exp(-0.5 * h / td) if td > 0.0 else 0.0,
+                 math.exp(-h / td) if td > 0.0 else 0.0, float(cfg.drive.holding_brake),
+                 brake_t, brake_t * h * inv_j * r, r)
+        self._params[:] = kernel.pack_params(self._mass * self._g, 1.0 / self._mass,
+                                             self._inertia, np.linalg.inv(self._inertia),
+                                             winch, floor, drive)
+
     def _rebuild_cables(self) -> None:
-        """Constants of the hot loop per corner: its arm (frame P, from the centre of mass) and
-        its cables' index, anchor, stiffness and damping (both 0 once broken)."""
-        corners = []
-        for j in range(len(self._corner_points_p)):
-            members = tuple(
-                (i, *self._anchors[i],
-                 self._k if self._alive[i] else 0.0, self._c if self._alive[i] else 0.0)
-                for i in range(N_CABLES) if self.robot.cable_corners[i] == j)
-            arm = tuple(float(v) for v in self._corner_points_p[j] - self._com)
-            corners.append((*arm, members))
-        self._corners = tuple(corners)
+        """Per-cable stiffness and damping (both 0 once broken)."""
+        self._stiff[:] = np.where(self._alive, self._k, 0.0)
+        self._damp[:] = np.where(self._alive, self._c, 0.0)
 
     def _origin_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Position and velocity of O_P (frame B)."""
@@ -260,7 +254,7 @@ class Plant:
 
     def _origin_kinematics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(position of O_P, its velocity, ω, R), all frame B; small-vector math in scalars."""
-        y = self._y
+        y = self._y.tolist()
         r = matrix_from_quaternion(y[_Q:_Q + 4])
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
         cx, cy, cz = self._com.tolist()
@@ -292,24 +286,21 @@ class Plant:
         for i in range(N_CABLES):
             y[_LW + i] = float(paid[i])
             y[_LWD + i] = 0.0
-        torques = self._r * tensions
-        self._tau = [float(v) for v in torques]
-        self._tau_cmd = list(self._tau)
+        self._drives[kernel.TAU] = self._r * tensions
+        self._drives[kernel.CMD] = self._drives[kernel.TAU]
         self._k1 = None
 
     def _check_rk4_stability(self) -> float:
         """max |λ h| of the linearisation at the initial state; refuses an unstable step."""
-        y0 = list(self._y)
-        tau = list(self._tau)
-        zeros = [0.0] * N_STATE
-        f0 = self._deriv(y0, zeros, 0.0, 0.0, tau)
-        f0 = np.array(f0)
+        y0 = self._y.copy()
+        tau = self._drives[kernel.TAU].copy()
+        f0 = self._derivative(y0, 0.0, tau)
         jac = np.empty((N_STATE, N_STATE))
         for j in range(N_STATE):
             d = 1e-7 * max(1.0, abs(y0[j]))
-            yp = list(y0)
+            yp = y0.copy()
             yp[j] += d
-            jac[:, j] = (np.array(self._deriv(yp, zeros, 0.0, 0.0, tau)) - f0) / d
+            jac[:, j] = (self._derivative(yp, 0.0, tau) - f0) / d
         z = np.linalg.eigvals(jac) * self.physics_dt
         amp = np.abs(1.0 + z + z * z / 2.0 + z ** 3 / 6.0 + z ** 4 / 24.0)
         worst = int(np.argmax(amp))
@@ -323,255 +314,56 @@ class Plant:
         return float(np.max(np.abs(z)))
 
     # ------------------------------------------------------------------ physics
-    def _deriv(self, y: list[float], k: list[float], hs: float, t: float,
-               tau: list[float]) -> list[float]:
-        """dy/dt at the stage state ``y + hs·k`` (eqs. 2, 23, 24 plus the winch and contact
-        models); records the tensions. ``tau``: net shaft torque of motor and brake (N·m,
-        reeling in). Fusing the stage sum saves a list pass per stage."""
-        if hs == 0.0:
-            pcx, pcy, pcz, vx, vy, vz, qw, qx, qy, qz, wbx, wby, wbz = y[:13]
-        else:
-            pcx = y[0] + hs * k[0]
-            pcy = y[1] + hs * k[1]
-            pcz = y[2] + hs * k[2]
-            vx = y[3] + hs * k[3]
-            vy = y[4] + hs * k[4]
-            vz = y[5] + hs * k[5]
-            qw = y[6] + hs * k[6]
-            qx = y[7] + hs * k[7]
-            qy = y[8] + hs * k[8]
-            qz = y[9] + hs * k[9]
-            wbx = y[10] + hs * k[10]
-            wby = y[11] + hs * k[11]
-            wbz = y[12] + hs * k[12]
-        s2 = 2.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
-        r00 = 1.0 - s2 * (qy * qy + qz * qz)
-        r01 = s2 * (qx * qy - qw * qz)
-        r02 = s2 * (qx * qz + qw * qy)
-        r10 = s2 * (qx * qy + qw * qz)
-        r11 = 1.0 - s2 * (qx * qx + qz * qz)
-        r12 = s2 * (qy * qz - qw * qx)
-        r20 = s2 * (qx * qz - qw * qy)
-        r21 = s2 * (qy * qz + qw * qx)
-        r22 = 1.0 - s2 * (qx * qx + qy * qy)
-        # ω in frame B
-        wx = r00 * wbx + r01 * wby + r02 * wbz
-        wy = r10 * wbx + r11 * wby + r12 * wbz
-        wz = r20 * wbx + r21 * wby + r22 * wbz
-        fx, fy, fz = self._weight
-        mx = my = mz = 0.0
-        # winch in cable units (L_w = length_at_zero + r θ): L̈_w = r θ̈ =
-        # (r² T − r τ − b L̇_w − r τ_c tanh(L̇_w / (r v_band))) / J
-        a_t, a_m, a_v, a_c, inv_band = self._winch_coeffs
-        hypot = math.hypot
-        tanh = math.tanh
-        lw_y = y[13:21]
-        lw_k = k[13:21]
-        lwd_y = y[21:29]
-        lwd_k = k[21:29]
-        tensions = [0.0] * N_CABLES
-        vel = [0.0] * N_CABLES
-        acc = [0.0] * N_CABLES
-        for px, py, pz, cables in self._corners:
-            # attachment point relative to the centre of mass, and its velocity (frame B)
-            ax = r00 * px + r01 * py + r02 * pz
-            ay = r10 * px + r11 * py + r12 * pz
-            az = r20 * px + r21 * py + r22 * pz
-            ox = pcx + ax
-            oy = pcy + ay
-            oz = pcz + az
-            pvx = vx + wy * az - wz * ay
-            pvy = vy + wz * ax - wx * az
-            pvz = vz + wx * ay - wy * ax
-            cfx = cfy = cfz = 0.0
-            for i, bx, by, bz, kc, cc in cables:
-                lw = lw_y[i] + hs * lw_k[i]
-                lwd = lwd_y[i] + hs * lwd_k[i]
-                vel[i] = lwd
-                dx = bx - ox
-                dy = by - oy
-                dz = bz - oz
-                length = hypot(dx, dy, dz)
-                stretch = length - lw
-                tension = 0.0
-                if stretch > 0.0:
-                    inv_l = 1.0 / length
-                    # L̇ = −e · (v_c + ω × a), e = d / L
-                    ldot = -(dx * pvx + dy * pvy + dz * pvz) * inv_l
-                    tension = kc * stretch + cc * (ldot - lwd)
-                    if tension > 0.0:
-                        s = tension * inv_l
-                        cfx += s * dx
-                        cfy += s * dy
-                        cfz += s * dz
-                    else:
-                        tension = 0.0
-                tensions[i] = tension
-                acc[i] = (a_t * tension - a_m * tau[i] - a_v * lwd
-                          - a_c * tanh(lwd * inv_band))
-            fx += cfx
-            fy += cfy
-            fz += cfz
-            mx += ay * cfz - az * cfy
-            my += az * cfx - ax * cfz
-            mz += ax * cfy - ay * cfx
-        self._tensions = tensions
-        for i in self._clamped:   # drums held by their brakes do not accelerate
-            acc[i] = 0.0
-        if self._disturbance_on:
-            dw = self._disturbance.wrench_list(t)
-            fx += dw[0]
-            fy += dw[1]
-            fz += dw[2]
-            mx += dw[3]
-            my += dw[4]
-            mz += dw[5]
-        if self._floor and pcz - self._contact_reach < self._floor_z:
-            zf = self._floor_z
-            kf = self._floor_k
-            cf = self._floor_c
-            mu = self._floor_mu
-            for px, py, pz in self._contacts:
-                az = r20 * px + r21 * py + r22 * pz
-                depth = zf - pcz - az
-                if depth <= 0.0:
-                    continue
-                ax = r00 * px + r01 * py + r02 * pz
-                ay = r10 * px + r11 * py + r12 * pz
-                pvx = vx + wy * az - wz * ay
-                pvy = vy + wz * ax - wx * az
-                pvz = vz + wx * ay - wy * ax
-                fn = kf * depth - cf * pvz
-                if fn <= 0.0:
-                    continue
-                scale = -mu * fn / hypot(pvx, pvy, _FLOOR_FRICTION_BAND)
-                cfx = scale * pvx
-                cfy = scale * pvy
-                fx += cfx
-                fy += cfy
-                fz += fn
-                mx += ay * fn - az * cfy
-                my += az * cfx - ax * fn
-                mz += ax * cfy - ay * cfx
-        inv_m = self._inv_mass
-        # Euler's equation in frame P (eq. 24): I ω̇ = Rᵀ m − ω × I ω
-        ip = self._ip
-        hx = ip[0] * wbx + ip[1] * wby + ip[2] * wbz
-        hy = ip[3] * wbx + ip[4] * wby + ip[5] * wbz
-        hz = ip[6] * wbx + ip[7] * wby + ip[8] * wbz
-        ex = r00 * mx + r10 * my + r20 * mz - (wby * hz - wbz * hy)
-        ey = r01 * mx + r11 * my + r21 * mz - (wbz * hx - wbx * hz)
-        ez = r02 * mx + r12 * my + r22 * mz - (wbx * hy - wby * hx)
-        ii = self._ip_inv
-        out = [
-            vx, vy, vz,
-            # Newton's equation (eq. 23): m a_c = f + m g + f_ext
-            fx * inv_m, fy * inv_m, fz * inv_m,
-            # q̇ = ½ q ⊗ (0, ω_P)
-            -0.5 * (qx * wbx + qy * wby + qz * wbz),
-            0.5 * (qw * wbx + qy * wbz - qz * wby),
-            0.5 * (qw * wby + qz * wbx - qx * wbz),
-            0.5 * (qw * wbz + qx * wby - qy * wbx),
-            ii[0] * ex + ii[1] * ey + ii[2] * ez,
-            ii[3] * ex + ii[4] * ey + ii[5] * ez,
-            ii[6] * ex + ii[7] * ey + ii[8] * ez,
-        ]
-        out += vel
-        out += acc
+    def _derivative(self, y: np.ndarray, t: float, tau_net: np.ndarray,
+                    out: np.ndarray | None = None) -> np.ndarray:
+        """dy/dt at state ``y`` and time ``t`` under net shaft torques ``tau_net`` (motor
+        minus brake, N·m); records the tensions there."""
+        out = np.empty(N_STATE) if out is None else out
+        kernel.derivative(y, self._stages[4], 0.0, t, tau_net, self._params, self._anchors_arr,
+                          self._arms, self._order, self._corner_start, self._stiff,
+                          self._damp, self._contacts, self._dist_axis, self._dist_coef,
+                          self._drives[kernel.LOCKED], out, self._tensions)
         return out
 
     def _refresh(self) -> None:
         """Derivative (and tensions) at the current state, kept for the next step's k1."""
-        net = [a - b for a, b in zip(self._tau, self._brake, strict=True)]
-        self._k1 = self._deriv(self._y, self._zeros, 0.0, self.time, net)
+        d = self._drives
+        self._k1 = self._derivative(self._y, self.time, d[kernel.TAU] - d[kernel.BRAKE],
+                                    self._stages[0])
 
-    def _update_brakes(self) -> None:
-        """Stick–slip holding brakes of disabled drives (decided once per step)."""
-        brake_t = self.cfg.drive.brake_torque
-        stop_speed = brake_t * self.physics_dt * self._inv_j * self._r   # of L̇_w
-        y = self._y
-        changed = False
-        for i in range(N_CABLES):
-            if self._enabled[i]:
-                if self._locked[i] or self._brake[i] != 0.0:
-                    self._locked[i] = False
-                    self._brake[i] = 0.0
-                    changed = True
-                continue
-            load = self._r * self._tensions[i]
-            if self._locked[i]:
-                if abs(load) > brake_t:
-                    self._locked[i] = False
-                    self._brake[i] = -math.copysign(brake_t, load)
-                    changed = True
-            elif abs(y[_LWD + i]) <= stop_speed and abs(load) <= brake_t:
-                self._locked[i] = True
-                self._brake[i] = 0.0
-                y[_LWD + i] = 0.0
-                changed = True
-            else:
-                speed = y[_LWD + i]
-                new = -math.copysign(brake_t, speed if speed != 0.0 else load)
-                if new != self._brake[i]:
-                    self._brake[i] = new
-                    changed = True
-        if changed:
-            self._clamped = tuple(i for i, lk in enumerate(self._locked) if lk)
-            self._k1 = None
+    def _run(self, n: int) -> None:
+        """``n`` physics steps in one kernel call (`plant_kernel.run_steps`)."""
+        kernel.run_steps(n, self._steps, self._k1 is not None, self._y, self._drives,
+                         self._tensions, self.sensors.state, self.sensors.alpha,
+                         self._stages, self._torques,
+                         self._params, self._anchors_arr, self._arms, self._order,
+                         self._corner_start, self._stiff, self._damp, self._contacts,
+                         self._dist_axis, self._dist_coef)
+        if n:
+            self._k1 = self._stages[0]
+            self._steps += n
+
+    def _steps_before_payload(self, n: int) -> int:
+        """Steps of the next ``n`` that come before the scheduled payload arrives."""
+        if not self._payload_pending:
+            return n
+        due = self.cfg.payload.time - 1e-12
+        for m in range(n):
+            if (self._steps + m) * self.physics_dt >= due:
+                return m
+        return n
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps of ``physics_dt`` (classical RK4)."""
-        h = self.physics_dt
-        h2 = 0.5 * h
-        h6 = h / 6.0
-        dh = self._decay_half
-        df = self._decay_full
-        brakes = self.cfg.drive.holding_brake
-        deriv = self._deriv
-        zeros = self._zeros
-        sensors = self.sensors
-        for _ in range(n):
-            if self._payload_pending and self.time >= self.cfg.payload.time - 1e-12:
+        """Advance ``n`` physics steps of ``physics_dt`` (classical RK4), in one compiled call
+        unless the scheduled payload arrives in between."""
+        while n > 0:
+            m = self._steps_before_payload(n)
+            if m == 0:
                 self._payload_pending = False
                 self.set_payload(self.cfg.payload.mass)
-            if brakes:
-                self._update_brakes()
-            y = self._y
-            t = self._steps * h
-            tau = self._tau
-            cmd = self._tau_cmd
-            tau_full = [c + (a - c) * df for a, c in zip(tau, cmd, strict=False)]
-            if brakes:   # the brake's (constant) torque joins the motor's on the shaft
-                br = self._brake
-                tau_net = [a - b for a, b in zip(tau, br, strict=False)]
-                tau_half = [c + (a - c) * dh - b for a, c, b in zip(tau, cmd, br, strict=False)]
-                tau_end = [a - b for a, b in zip(tau_full, br, strict=False)]
-            else:
-                tau_net = tau
-                tau_half = [c + (a - c) * dh for a, c in zip(tau, cmd, strict=False)]
-                tau_end = tau_full
-            k1 = self._k1 if self._k1 is not None else deriv(y, zeros, 0.0, t, tau_net)
-            k2 = deriv(y, k1, h2, t + h2, tau_half)
-            k3 = deriv(y, k2, h2, t + h2, tau_half)
-            k4 = deriv(y, k3, h, t + h, tau_end)
-            y = [a + h6 * (d1 + 2.0 * (d2 + d3) + d4)
-                 for a, d1, d2, d3, d4 in zip(y, k1, k2, k3, k4, strict=False)]
-            if not self._steps & 15:
-                # renormalise q every 16 steps: R is computed scale-free and q̇ is linear in
-                # q, so only |q| drifts meanwhile, by RK4's local error ~(|ω| h)⁵ per step
-                qw, qx, qy, qz = y[6:10]
-                inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-                y[6] = qw * inv
-                y[7] = qx * inv
-                y[8] = qy * inv
-                y[9] = qz * inv
-            for i in self._clamped:
-                y[_LWD + i] = 0.0
-            self._y = y
-            self._tau = tau_full
-            self._steps += 1
-            self._k1 = deriv(y, zeros, 0.0, self._steps * h, tau_end)
-            sensors.update(self._tensions)
+                continue
+            self._run(m)
+            n -= m
 
     # ------------------------------------------------------------------ inputs
     def set_drive_inputs(self, torque_command: np.ndarray, enabled: np.ndarray) -> None:
@@ -587,19 +379,15 @@ class Plant:
                              f"got {cmd.shape} and {en.shape}")
         if not np.all(np.isfinite(cmd)):
             raise ValueError(f"torque_command must be finite, got {cmd.tolist()}")
+        on = en.astype(bool)
+        d = self._drives
         lim = self._tau_max
-        cmd_list = cmd.tolist()
-        tau = self._tau
-        tau_cmd = self._tau_cmd
-        for i, on in enumerate(en.tolist()):
-            if not on:
-                tau_cmd[i] = 0.0
-                if tau[i] != 0.0:
-                    tau[i] = 0.0
-                    self._k1 = None
-            else:
-                tau_cmd[i] = min(lim, max(-lim, cmd_list[i]))
-            self._enabled[i] = bool(on)
+        off = ~on
+        if np.any(d[kernel.TAU][off] != 0.0):
+            d[kernel.TAU][off] = 0.0
+            self._k1 = None
+        np.copyto(d[kernel.CMD], np.where(on, np.minimum(lim, np.maximum(-lim, cmd)), 0.0))
+        d[kernel.ENABLED] = on
 
     def break_cable(self, i: int) -> None:
         """Cable ``i`` (0-based) breaks: its tension is zero for ever."""
@@ -658,7 +446,7 @@ class Plant:
 
     def motor_torques(self) -> np.ndarray:
         """Actual motor torques after the torque loop (N·m, (8,))."""
-        return np.array(self._tau)
+        return self._drives[kernel.TAU].copy()
 
     def true_tensions(self) -> np.ndarray:
         return np.array(self._tensions)
@@ -689,13 +477,13 @@ class Plant:
             paid_out=self.paid_out_lengths(),
             winch_angles=(np.array(y[_LW:_LW + N_CABLES]) - self._zero_arr) / self._r,
             winch_velocities=np.array(y[_LWD:_LWD + N_CABLES]) / self._r,
-            motor_torques=np.array(self._tau),
+            motor_torques=self._drives[kernel.TAU].copy(),
             mass=self._mass,
         )
 
     def mass_properties(self) -> tuple[float, np.ndarray, np.ndarray]:
         """The true (mass kg, centre of mass (3,) frame P, inertia about it (3, 3) frame P)."""
-        return self._mass, self._com.copy(), np.array(self._ip).reshape(3, 3)
+        return self._mass, self._com.copy(), self._inertia.copy()
 
     def state_vector(self) -> np.ndarray:
         """The integrator's state: [p_c (3), v_c (3), q (4: w, x, y, z), ω in frame P (3),

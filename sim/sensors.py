@@ -40,30 +40,23 @@ class TensionSensors:
     saturation to the cell's range [0, full_scale].
 
     The filter runs at the physics rate with the exact discretisation
-    ``y += (1 − exp(−2π f_c dt)) (T − y)``; noise and offset are added at each reading.
+    ``y += (1 − exp(−2π f_c dt)) (T − y)``: the plant's compiled step applies it to `state`
+    with the gain `alpha`; noise and offset are added at each reading.
     """
 
     def __init__(self, params: TensionSensorParams, dt: float, initial: np.ndarray,
                  rng: np.random.Generator) -> None:
         fc = params.cutoff_hz
-        self._alpha = 1.0 if fc <= 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * dt)
-        self._state = [float(v) for v in initial]
+        self.alpha = 1.0 if fc <= 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * dt)
+        self.state = np.array(initial, dtype=float)   # the filter's output (N), per cell
         self._offset = np.asarray(params.offset, dtype=float).copy()
         self._std = params.noise_std
         self._full_scale = params.full_scale
         self._rng = rng
 
-    def update(self, tensions: list[float]) -> None:
-        """One physics step of the filter with the true tensions (N)."""
-        a = self._alpha
-        st = self._state
-        for i, t in enumerate(tensions):
-            st[i] += a * (t - st[i])
-
     def read(self) -> np.ndarray:
         """The sensors' output (N), a fresh array."""
-        out = np.array(self._state)
-        out += self._offset
+        out = self.state + self._offset
         if self._std > 0.0:
             out += self._rng.normal(0.0, self._std, size=out.shape)
         np.maximum(out, 0.0, out=out)

@@ -155,7 +155,7 @@ def test_energy_is_conserved_without_dissipation(robot, emu) -> None:
     assert drift4 < drift2 / 16.0
 
 
-def test_fast_right_hand_side_matches_the_plain_numpy_one(robot, emu) -> None:
+def test_compiled_right_hand_side_matches_the_plain_numpy_one(robot, emu) -> None:
     cfg = replace(emu, disturbance={"enabled": True})
     p = Plant(robot, cfg)
     p.break_cable(5)
@@ -170,7 +170,7 @@ def test_fast_right_hand_side_matches_the_plain_numpy_one(robot, emu) -> None:
         y[13:21] -= rng.uniform(0.0, 0.002, 8)
         y[21:29] = rng.normal(0, 0.06, 8)
         tau = rng.uniform(0.0, 1.0, 8)
-        fast = np.array(p._deriv(y.tolist(), [0.0] * y.size, 0.0, 1.3, tau.tolist()))
+        fast = p._derivative(y, 1.3, tau)
         ref = reference_derivative(p, y, 1.3, tau, dist)
         np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
 
@@ -399,7 +399,7 @@ def test_tension_sensor_noise_is_seeded_and_has_its_statistics(robot, emu) -> No
 def test_disturbance_is_off_by_default_and_a_sum_of_sinusoids(robot, emu) -> None:
     assert not EmulatorConfig().disturbance.enabled
     assert not WaveDisturbance(emu.disturbance).active
-    assert not Plant(robot, emu)._disturbance_on
+    assert Plant(robot, emu)._dist_axis.size == 0   # no sinusoid reaches the kernel
     on = replace(emu, disturbance={"enabled": True})
     d = WaveDisturbance(on.disturbance)
     t = 1.7

@@ -1,0 +1,344 @@
+"""The plant's compiled physics: the right-hand side (eqs. 2, 23, 24, winches, drives, floor)
+and whole runs of RK4 steps with the holding brakes and the tension sensors' filter, in numba.
+
+Everything here is a pure function of arrays; `sim.plant.Plant` owns them (state, drive inputs,
+constants) and packs the constants with `pack_params` whenever they change (start, cable break,
+payload). The arithmetic follows the scalar model of `sim/plant.py`'s module doc term by term;
+fastmath is off, so a run is bit-identical to the next.
+
+Array layouts (all float64 unless said):
+
+- ``y`` (29,): p_c (3), v_c (3), q = [w, x, y, z] (4), ω in frame P (3), L_w (8), L̇_w (8).
+- ``drives`` (5, 8): rows `TAU` (actual motor torque), `CMD` (saturated command), `BRAKE`
+  (slipping brake torque, constant over a step), `LOCKED` (1.0 while the brake clamps the drum),
+  `ENABLED` (1.0 while the drive's power stage is on).
+- ``params`` (`N_PARAMS`,): the scalar constants at the `P_*` indices.
+- cables grouped by platform corner: ``order`` (8,) int lists the cables corner by corner,
+  ``corner_start`` (corners + 1,) int where each corner's run begins; ``arms`` (corners, 3)
+  the corners in frame P from the centre of mass; ``anchors`` (8, 3); ``stiff``, ``damp`` (8,)
+  per cable (both 0 once broken).
+- ``contacts`` (n, 3): floor contact points in frame P from the centre of mass.
+- ``dist_axis`` (n,) int and ``dist_coef`` (n, 3) = [amplitude, 2π / period, phase] of the
+  wave disturbance's sinusoids (none: the disturbance is off).
+- ``stages`` (5, 29): k1..k4 of RK4 and a row of zeros; ``torques`` (3, 8): the net shaft
+  torques at a step's start, middle and end.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from cdrpr.controller.config import N_CABLES
+from numba import njit
+
+N_STATE = 13 + 2 * N_CABLES
+LW, LWD = 13, 13 + N_CABLES
+TAU, CMD, BRAKE, LOCKED, ENABLED = 0, 1, 2, 3, 4
+
+# params indices
+P_WEIGHT = 0          # 3: m g (N)
+P_INV_MASS = 3
+P_INERTIA = 4         # 9: I about the centre of mass, frame P, row-major
+P_INERTIA_INV = 13    # 9: I⁻¹
+P_WINCH = 22          # 5: r²/J, r/J, b/J, r τ_c/J, 1/(r v_band)
+P_FLOOR_ON = 27
+P_FLOOR_Z = 28
+P_FLOOR_K = 29
+P_FLOOR_C = 30
+P_FLOOR_MU = 31
+P_FLOOR_REACH = 32    # largest distance of a contact point from the centre of mass (m)
+P_H = 33              # physics step (s)
+P_DECAY_HALF = 34     # exp(−h / 2 T_d) of the torque loop
+P_DECAY_FULL = 35     # exp(−h / T_d)
+P_BRAKES_ON = 36
+P_BRAKE_TORQUE = 37
+P_BRAKE_STOP = 38     # |L̇_w| under which a braked drum locks (m/s)
+P_DRUM_RADIUS = 39
+N_PARAMS = 40
+
+FLOOR_FRICTION_BAND = 0.01   # m/s: regularisation of the floor's Coulomb friction
+
+
+def pack_params(weight, inv_mass, inertia, inertia_inv, winch, floor, drive) -> np.ndarray:
+    """The `params` vector: ``winch`` = its five coefficients (see `P_WINCH`), ``floor`` =
+    (on, z, k, c, μ, reach), ``drive`` = (h, decay half, decay full, brakes on, brake torque,
+    stop speed, drum radius)."""
+    p = np.zeros(N_PARAMS)
+    p[P_WEIGHT:P_WEIGHT + 3] = weight
+    p[P_INV_MASS] = inv_mass
+    p[P_INERTIA:P_INERTIA + 9] = np.asarray(inertia, dtype=float).ravel()
+    p[P_INERTIA_INV:P_INERTIA_INV + 9] = np.asarray(inertia_inv, dtype=float).ravel()
+    p[P_WINCH:P_WINCH + 5] = winch
+    p[P_FLOOR_ON:P_FLOOR_REACH + 1] = floor
+    p[P_H:P_DRUM_RADIUS + 1] = drive
+    return p
+
+
+@njit(cache=True)
+def derivative(y, k, hs, t, tau, params, anchors, arms, order, corner_start, stiff, damp,
+               contacts, dist_axis, dist_coef, locked, out, tensions):
+    """dy/dt into ``out`` at the stage state ``y + hs·k`` (eqs. 2, 23, 24 plus the winch and
+    contact models); the cable tensions there into ``tensions``. ``tau``: net shaft torque of
+    motor and brake (N·m, reeling in); drums with ``locked`` set do not accelerate."""
+    pcx = y[0] + hs * k[0]
+    pcy = y[1] + hs * k[1]
+    pcz = y[2] + hs * k[2]
+    vx = y[3] + hs * k[3]
+    vy = y[4] + hs * k[4]
+    vz = y[5] + hs * k[5]
+    qw = y[6] + hs * k[6]
+    qx = y[7] + hs * k[7]
+    qy = y[8] + hs * k[8]
+    qz = y[9] + hs * k[9]
+    wbx = y[10] + hs * k[10]
+    wby = y[11] + hs * k[11]
+    wbz = y[12] + hs * k[12]
+    s2 = 2.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
+    r00 = 1.0 - s2 * (qy * qy + qz * qz)
+    r01 = s2 * (qx * qy - qw * qz)
+    r02 = s2 * (qx * qz + qw * qy)
+    r10 = s2 * (qx * qy + qw * qz)
+    r11 = 1.0 - s2 * (qx * qx + qz * qz)
+    r12 = s2 * (qy * qz - qw * qx)
+    r20 = s2 * (qx * qz - qw * qy)
+    r21 = s2 * (qy * qz + qw * qx)
+    r22 = 1.0 - s2 * (qx * qx + qy * qy)
+    # ω in frame B
+    wx = r00 * wbx + r01 * wby + r02 * wbz
+    wy = r10 * wbx + r11 * wby + r12 * wbz
+    wz = r20 * wbx + r21 * wby + r22 * wbz
+    fx = params[P_WEIGHT]
+    fy = params[P_WEIGHT + 1]
+    fz = params[P_WEIGHT + 2]
+    mx = my = mz = 0.0
+    # winch in cable units (L_w = length_at_zero + r θ): L̈_w = r θ̈ =
+    # (r² T − r τ − b L̇_w − r τ_c tanh(L̇_w / (r v_band))) / J
+    a_t = params[P_WINCH]
+    a_m = params[P_WINCH + 1]
+    a_v = params[P_WINCH + 2]
+    a_c = params[P_WINCH + 3]
+    inv_band = params[P_WINCH + 4]
+    for j in range(arms.shape[0]):
+        # attachment point relative to the centre of mass, and its velocity (frame B)
+        px, py, pz = arms[j, 0], arms[j, 1], arms[j, 2]
+        ax = r00 * px + r01 * py + r02 * pz
+        ay = r10 * px + r11 * py + r12 * pz
+        az = r20 * px + r21 * py + r22 * pz
+        ox = pcx + ax
+        oy = pcy + ay
+        oz = pcz + az
+        pvx = vx + wy * az - wz * ay
+        pvy = vy + wz * ax - wx * az
+        pvz = vz + wx * ay - wy * ax
+        cfx = cfy = cfz = 0.0
+        for c in range(corner_start[j], corner_start[j + 1]):
+            i = order[c]
+            lw = y[LW + i] + hs * k[LW + i]
+            lwd = y[LWD + i] + hs * k[LWD + i]
+            out[LW + i] = lwd
+            dx = anchors[i, 0] - ox
+            dy = anchors[i, 1] - oy
+            dz = anchors[i, 2] - oz
+            length = math.sqrt(dx * dx + dy * dy + dz * dz)   # eq. 2
+            stretch = length - lw
+            tension = 0.0
+            if stretch > 0.0:
+                inv_l = 1.0 / length
+                # L̇ = −e · (v_c + ω × a), e = d / L
+                ldot = -(dx * pvx + dy * pvy + dz * pvz) * inv_l
+                tension = stiff[i] * stretch + damp[i] * (ldot - lwd)
+                if tension > 0.0:
+                    s = tension * inv_l
+                    cfx += s * dx
+                    cfy += s * dy
+                    cfz += s * dz
+                else:
+                    tension = 0.0
+            tensions[i] = tension
+            if locked[i] != 0.0:   # a drum held by its brake does not accelerate
+                out[LWD + i] = 0.0
+            else:
+                out[LWD + i] = (a_t * tension - a_m * tau[i] - a_v * lwd
+                                - a_c * math.tanh(lwd * inv_band))
+        fx += cfx
+        fy += cfy
+        fz += cfz
+        mx += ay * cfz - az * cfy
+        my += az * cfx - ax * cfz
+        mz += ax * cfy - ay * cfx
+    if dist_axis.shape[0] > 0:   # f_ext, m_ext: each axis' sinusoids summed first
+        d0 = d1 = d2 = d3 = d4 = d5 = 0.0
+        for n in range(dist_axis.shape[0]):
+            term = dist_coef[n, 0] * math.sin(dist_coef[n, 1] * t + dist_coef[n, 2])
+            axis = dist_axis[n]
+            if axis == 0:
+                d0 += term
+            elif axis == 1:
+                d1 += term
+            elif axis == 2:
+                d2 += term
+            elif axis == 3:
+                d3 += term
+            elif axis == 4:
+                d4 += term
+            else:
+                d5 += term
+        fx += d0
+        fy += d1
+        fz += d2
+        mx += d3
+        my += d4
+        mz += d5
+    zf = params[P_FLOOR_Z]
+    if params[P_FLOOR_ON] != 0.0 and pcz - params[P_FLOOR_REACH] < zf:
+        kf = params[P_FLOOR_K]
+        cf = params[P_FLOOR_C]
+        mu = params[P_FLOOR_MU]
+        for n in range(contacts.shape[0]):
+            px, py, pz = contacts[n, 0], contacts[n, 1], contacts[n, 2]
+            az = r20 * px + r21 * py + r22 * pz
+            depth = zf - pcz - az
+            if depth <= 0.0:
+                continue
+            ax = r00 * px + r01 * py + r02 * pz
+            ay = r10 * px + r11 * py + r12 * pz
+            pvx = vx + wy * az - wz * ay
+            pvy = vy + wz * ax - wx * az
+            pvz = vz + wx * ay - wy * ax
+            fn = kf * depth - cf * pvz
+            if fn <= 0.0:
+                continue
+            band = FLOOR_FRICTION_BAND
+            scale = -mu * fn / math.sqrt(pvx * pvx + pvy * pvy + band * band)
+            cfx = scale * pvx
+            cfy = scale * pvy
+            fx += cfx
+            fy += cfy
+            fz += fn
+            mx += ay * fn - az * cfy
+            my += az * cfx - ax * fn
+            mz += ax * cfy - ay * cfx
+    inv_m = params[P_INV_MASS]
+    # Euler's equation in frame P (eq. 24): I ω̇ = Rᵀ m − ω × I ω
+    ip = params[P_INERTIA:P_INERTIA + 9]
+    hx = ip[0] * wbx + ip[1] * wby + ip[2] * wbz
+    hy = ip[3] * wbx + ip[4] * wby + ip[5] * wbz
+    hz = ip[6] * wbx + ip[7] * wby + ip[8] * wbz
+    ex = r00 * mx + r10 * my + r20 * mz - (wby * hz - wbz * hy)
+    ey = r01 * mx + r11 * my + r21 * mz - (wbz * hx - wbx * hz)
+    ez = r02 * mx + r12 * my + r22 * mz - (wbx * hy - wby * hx)
+    ii = params[P_INERTIA_INV:P_INERTIA_INV + 9]
+    out[0] = vx
+    out[1] = vy
+    out[2] = vz
+    # Newton's equation (eq. 23): m a_c = f + m g + f_ext
+    out[3] = fx * inv_m
+    out[4] = fy * inv_m
+    out[5] = fz * inv_m
+    # q̇ = ½ q ⊗ (0, ω_P)
+    out[6] = -0.5 * (qx * wbx + qy * wby + qz * wbz)
+    out[7] = 0.5 * (qw * wbx + qy * wbz - qz * wby)
+    out[8] = 0.5 * (qw * wby + qz * wbx - qx * wbz)
+    out[9] = 0.5 * (qw * wbz + qx * wby - qy * wbx)
+    out[10] = ii[0] * ex + ii[1] * ey + ii[2] * ez
+    out[11] = ii[3] * ex + ii[4] * ey + ii[5] * ez
+    out[12] = ii[6] * ex + ii[7] * ey + ii[8] * ez
+
+
+@njit(cache=True)
+def update_brakes(y, drives, tensions, params):
+    """Stick–slip holding brakes of disabled drives, decided once per step: a braked drum
+    locks once slow and lightly loaded (|r T| ≤ brake torque), slips against the brake torque
+    beyond. Returns True when a brake changed (the step's first derivative is then stale)."""
+    r = params[P_DRUM_RADIUS]
+    brake_t = params[P_BRAKE_TORQUE]
+    stop_speed = params[P_BRAKE_STOP]
+    changed = False
+    for i in range(drives.shape[1]):
+        if drives[ENABLED, i] != 0.0:
+            if drives[LOCKED, i] != 0.0 or drives[BRAKE, i] != 0.0:
+                drives[LOCKED, i] = 0.0
+                drives[BRAKE, i] = 0.0
+                changed = True
+            continue
+        load = r * tensions[i]
+        if drives[LOCKED, i] != 0.0:
+            if abs(load) > brake_t:
+                drives[LOCKED, i] = 0.0
+                drives[BRAKE, i] = -math.copysign(brake_t, load)
+                changed = True
+        elif abs(y[LWD + i]) <= stop_speed and abs(load) <= brake_t:
+            drives[LOCKED, i] = 1.0
+            drives[BRAKE, i] = 0.0
+            y[LWD + i] = 0.0
+            changed = True
+        else:
+            speed = y[LWD + i]
+            new = -math.copysign(brake_t, speed if speed != 0.0 else load)
+            if new != drives[BRAKE, i]:
+                drives[BRAKE, i] = new
+                changed = True
+    return changed
+
+
+@njit(cache=True)
+def run_steps(n, first_step, k1_valid, y, drives, tensions, sensor_state, sensor_alpha,
+              stages, torques, params, anchors, arms, order, corner_start, stiff, damp,
+              contacts, dist_axis, dist_coef):
+    """``n`` classical RK4 steps of ``params[P_H]`` from step number ``first_step`` (time =
+    step × h), in place on ``y``, ``drives`` (torque loop, brakes), ``tensions`` and the
+    tension sensors' filter state ``y_s += α (T − y_s)`` (α = ``sensor_alpha``).
+    ``stages[0]`` holds the derivative at ``y`` when ``k1_valid`` (the previous step's last
+    stage, FSAL); on return it holds the derivative at the new state. The motor torque
+    follows its first-order loop exactly over a step; RK4's middle stages see its mid-step
+    value, the last stage its end value."""
+    h = params[P_H]
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    dh = params[P_DECAY_HALF]
+    df = params[P_DECAY_FULL]
+    brakes = params[P_BRAKES_ON] != 0.0
+    k1, k2, k3, k4, zeros = stages[0], stages[1], stages[2], stages[3], stages[4]
+    tau_net, tau_half, tau_end = torques[0], torques[1], torques[2]
+    tau, cmd, brake, locked = drives[TAU], drives[CMD], drives[BRAKE], drives[LOCKED]
+    m = tau.shape[0]
+    for s in range(n):
+        step = first_step + s
+        if brakes and update_brakes(y, drives, tensions, params):
+            k1_valid = False
+        t = step * h
+        for i in range(m):
+            # the brake's (constant) torque joins the motor's on the shaft
+            tau_net[i] = tau[i] - brake[i]
+            tau_half[i] = cmd[i] + (tau[i] - cmd[i]) * dh - brake[i]
+            tau[i] = cmd[i] + (tau[i] - cmd[i]) * df
+            tau_end[i] = tau[i] - brake[i]
+        if not k1_valid:
+            derivative(y, zeros, 0.0, t, tau_net, params, anchors, arms, order, corner_start,
+                       stiff, damp, contacts, dist_axis, dist_coef, locked, k1, tensions)
+        derivative(y, k1, h2, t + h2, tau_half, params, anchors, arms, order, corner_start,
+                   stiff, damp, contacts, dist_axis, dist_coef, locked, k2, tensions)
+        derivative(y, k2, h2, t + h2, tau_half, params, anchors, arms, order, corner_start,
+                   stiff, damp, contacts, dist_axis, dist_coef, locked, k3, tensions)
+        derivative(y, k3, h, t + h, tau_end, params, anchors, arms, order, corner_start,
+                   stiff, damp, contacts, dist_axis, dist_coef, locked, k4, tensions)
+        for j in range(y.shape[0]):
+            y[j] = y[j] + h6 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j])
+        if not step & 15:
+            # renormalise q every 16 steps: R is computed scale-free and q̇ is linear in q,
+            # so only |q| drifts meanwhile, by RK4's local error ~(|ω| h)⁵ per step
+            inv = 1.0 / math.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
+            y[6] *= inv
+            y[7] *= inv
+            y[8] *= inv
+            y[9] *= inv
+        for i in range(m):
+            if locked[i] != 0.0:
+                y[LWD + i] = 0.0
+        derivative(y, zeros, 0.0, (step + 1) * h, tau_end, params, anchors, arms, order,
+                   corner_start, stiff, damp, contacts, dist_axis, dist_coef, locked, k1,
+                   tensions)
+        k1_valid = True
+        for i in range(m):
+            sensor_state[i] += sensor_alpha * (tensions[i] - sensor_state[i])
