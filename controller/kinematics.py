@@ -17,8 +17,11 @@ kernel                                                     writes (returns ``out
 ``euler_rate_into(ry, rz, out)``                            T (3, 3): ω = T θ̇
 ``euler_rate_dot_into(ry, rz, dry, drz, out)``              Ṫ (3, 3): ω̇ = T θ̈ + Ṫ θ̇
 ``skew_into(v, out)``                                       [v×] (3, 3)
+``rotation_from_quaternion_into(qw, qx, qy, qz, out)``      R (3, 3) of a quaternion (any scale)
 ``cable_state_into(anchors, points, pose, r, arms,``        R, arms R p_i (m, 3), units e_i (m, 3),
 ``units, lengths)``                                         lengths L_i (m,), eq. 2
+``cable_geometry_into(anchors, points, x, y, z, r,``        the same for a given R (m, 3), (m, 3),
+``arms, units, lengths)``                                   (m,), eq. 2
 ``structure_into(arms, units, out)``                        Aᵀ (6, m)
 ``structure_at_pose_into(anchors, points, pose, r,``        the two above in one call
 ``arms, units, lengths, out)``
@@ -132,12 +135,39 @@ def skew_into(v: np.ndarray, out: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def rotation_from_quaternion_into(qw: float, qx: float, qy: float, qz: float,
+                                  out: np.ndarray) -> np.ndarray:
+    """R of the quaternion [w, x, y, z] (P→B). Scale-free: a quaternion of any non-zero norm
+    gives the rotation of its unit direction (an integrator's slowly drifting |q| is harmless)."""
+    s = 2.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
+    out[0, 0] = 1.0 - s * (qy * qy + qz * qz)
+    out[0, 1] = s * (qx * qy - qw * qz)
+    out[0, 2] = s * (qx * qz + qw * qy)
+    out[1, 0] = s * (qx * qy + qw * qz)
+    out[1, 1] = 1.0 - s * (qx * qx + qz * qz)
+    out[1, 2] = s * (qy * qz - qw * qx)
+    out[2, 0] = s * (qx * qz - qw * qy)
+    out[2, 1] = s * (qy * qz + qw * qx)
+    out[2, 2] = 1.0 - s * (qx * qx + qy * qy)
+    return out
+
+
+@njit(cache=True)
 def cable_state_into(anchors: np.ndarray, points: np.ndarray, pose: np.ndarray, r: np.ndarray,
                      arms: np.ndarray, units: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """IK at ``pose`` (eq. 2): R into ``r``, the moment arms R p_i into ``arms``, the unit
     vectors e_i = (B_i − x − R p_i)/L_i into ``units`` and L_i into ``lengths``."""
     rotation_into(pose[3], pose[4], pose[5], r)
-    x, y, z = pose[0], pose[1], pose[2]
+    return cable_geometry_into(anchors, points, pose[0], pose[1], pose[2], r, arms, units,
+                               lengths)
+
+
+@njit(cache=True)
+def cable_geometry_into(anchors: np.ndarray, points: np.ndarray, x: float, y: float, z: float,
+                        r: np.ndarray, arms: np.ndarray, units: np.ndarray,
+                        lengths: np.ndarray) -> np.ndarray:
+    """IK (eq. 2) of a platform at position (x, y, z) with rotation ``r``: the arms R p_i into
+    ``arms``, e_i = (B_i − x − R p_i)/L_i into ``units``, L_i into ``lengths``."""
     for i in range(anchors.shape[0]):
         p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2]
         a0 = r[0, 0] * p0 + r[0, 1] * p1 + r[0, 2] * p2

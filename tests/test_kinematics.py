@@ -78,6 +78,35 @@ def test_skew_is_the_cross_product() -> None:
                                atol=1e-15)
 
 
+def test_quaternion_rotation_is_rodrigues_and_scale_free() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = rng.uniform(-3.0, 3.0)
+        q = np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * axis])
+        k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
+                      [-axis[1], axis[0], 0.0]])
+        ref = np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * k @ k
+        out = kin.rotation_from_quaternion_into(*q, np.empty((3, 3)))
+        np.testing.assert_allclose(out, ref, atol=1e-14)
+        np.testing.assert_allclose(kin.rotation_from_quaternion_into(*(2.5 * q), np.empty((3, 3))),
+                                   ref, atol=1e-14)
+
+
+def test_cable_geometry_at_a_given_rotation_is_the_pose_ik(robot: RobotConfig) -> None:
+    anchors, points = _geometry(robot)
+    m = anchors.shape[0]
+    a = [np.empty((3, 3)), np.empty((m, 3)), np.empty((m, 3)), np.empty(m)]
+    b = [np.empty((3, 3)), np.empty((m, 3)), np.empty((m, 3)), np.empty(m)]
+    for pose in _poses(robot, 5):
+        kin.cable_state_into(anchors, points, pose, *a)
+        b[0][:] = _reference_rotation(*pose[3:])
+        kin.cable_geometry_into(anchors, points, pose[0], pose[1], pose[2], *b)
+        for x, y in zip(a[1:], b[1:], strict=True):
+            np.testing.assert_allclose(x, y, atol=1e-14)
+
+
 def test_ik_and_structure_matrix_against_numpy(robot: RobotConfig) -> None:
     anchors, points = _geometry(robot)
     m = anchors.shape[0]
