@@ -143,7 +143,6 @@ class Plant:
         self._steps = 0
 
         self._points_p = np.array(robot.cable_points, dtype=float)   # (8, 3) frame P
-        self._corner_points_p = np.array(robot.platform_points, dtype=float)  # (4, 3)
         self._anchors_arr = np.array(robot.base_anchors, dtype=float)        # (8, 3)
         self._r = float(robot.drum_radius)
         self._zero_arr = np.array(robot.length_at_zero, dtype=float)
@@ -158,11 +157,6 @@ class Plant:
             contacts = np.array(robot.platform_points, dtype=float)
             contacts[:, 2] = 0.0
         self._contacts_p = contacts
-        # cables corner by corner: the kernel's order and where each corner's run starts
-        corners = np.asarray(robot.cable_corners, dtype=np.int64)
-        self._order = np.argsort(corners, kind="stable").astype(np.int64)
-        self._corner_start = np.searchsorted(corners[self._order],
-                                             np.arange(len(self._corner_points_p) + 1))
         self._dist_axis, self._dist_coef = WaveDisturbance(cfg.disturbance).as_arrays()
 
         # Mass properties (true plant: mismatch applied), set by _set_mass_properties.
@@ -175,10 +169,15 @@ class Plant:
         self._com = np.zeros(3)
         self._inertia = np.eye(3)
         self._params = np.zeros(kernel.N_PARAMS)
-        self._arms = np.zeros((len(self._corner_points_p), 3))  # corners from the centre of mass
-        self._contacts = np.zeros_like(contacts)                 # contacts from it
+        self._points_c = np.zeros((N_CABLES, 3))   # cable points from the centre of mass
+        self._contacts = np.zeros_like(contacts)   # contact points from it
         self._stiff = np.zeros(N_CABLES)
         self._damp = np.zeros(N_CABLES)
+        # the kernel's constants and the kinematics kernels' outputs (`plant_kernel`)
+        self._model = (self._params, self._anchors_arr, self._points_c, self._stiff,
+                       self._damp, self._contacts, self._dist_axis, self._dist_coef)
+        self._scratch = (np.zeros((3, 3)), np.zeros((N_CABLES, 3)), np.zeros((N_CABLES, 3)),
+                         np.zeros(N_CABLES), np.zeros((6, N_CABLES)))
 
         # State, drive inputs and per-winch modes (the kernel's arrays, updated in place).
         self._alive = np.ones(N_CABLES, dtype=bool)
@@ -189,6 +188,7 @@ class Plant:
         self._torques = np.zeros((3, N_CABLES))
         self._k1: np.ndarray | None = None     # derivative at the current state (FSAL)
         self._y = np.zeros(N_STATE)
+        self._inputs = (np.zeros(N_CABLES), np.zeros(N_CABLES))   # command, enabled (kernel types)
 
         pose = robot.home_pose if cfg.initial_pose is None else cfg.initial_pose
         self._set_mass_properties(self._base_mass, self._base_com, self._base_inertia,
@@ -200,7 +200,10 @@ class Plant:
         self.sensors = TensionSensors(cfg.tension_sensor, self.physics_dt, self._tensions,
                                       self.rng)
         self.max_eigen_step = self._check_rk4_stability()
-        self._run(0)   # compiles (or loads) the stepping kernel before any loop starts
+        # compile (or load) the stepping and input kernels before any loop starts: no steps,
+        # and the inputs applied to a copy
+        self._run(0)
+        kernel.apply_drive_inputs(self._drives.copy(), *self._inputs, self._tau_max)
 
     # ------------------------------------------------------------------ set-up
     def _set_mass_properties(self, mass: float, com: np.ndarray, inertia: np.ndarray,
@@ -213,7 +216,7 @@ class Plant:
         self._com = np.array(com, dtype=float)
         self._inertia = np.array(inertia, dtype=float)
         self._contacts[:] = self._contacts_p - self._com
-        self._arms[:] = self._corner_points_p - self._com
+        self._points_c[:] = self._points_p - self._com
         self._rebuild_cables()
         self._pack_params()
         if keep_state:
@@ -319,10 +322,8 @@ class Plant:
         """dy/dt at state ``y`` and time ``t`` under net shaft torques ``tau_net`` (motor
         minus brake, N·m); records the tensions there."""
         out = np.empty(N_STATE) if out is None else out
-        kernel.derivative(y, self._stages[4], 0.0, t, tau_net, self._params, self._anchors_arr,
-                          self._arms, self._order, self._corner_start, self._stiff,
-                          self._damp, self._contacts, self._dist_axis, self._dist_coef,
-                          self._drives[kernel.LOCKED], out, self._tensions)
+        kernel.derivative(y, self._stages[4], 0.0, t, tau_net, self._drives[kernel.LOCKED],
+                          self._model, self._scratch, out, self._tensions)
         return out
 
     def _refresh(self) -> None:
@@ -335,10 +336,7 @@ class Plant:
         """``n`` physics steps in one kernel call (`plant_kernel.run_steps`)."""
         kernel.run_steps(n, self._steps, self._k1 is not None, self._y, self._drives,
                          self._tensions, self.sensors.state, self.sensors.alpha,
-                         self._stages, self._torques,
-                         self._params, self._anchors_arr, self._arms, self._order,
-                         self._corner_start, self._stiff, self._damp, self._contacts,
-                         self._dist_axis, self._dist_coef)
+                         self._stages, self._torques, self._model, self._scratch)
         if n:
             self._k1 = self._stages[0]
             self._steps += n
@@ -372,22 +370,17 @@ class Plant:
         The command saturates at ``emulator.winch.torque_limit``; a disabled drive produces no
         torque (its power stage is off) and re-enables from zero torque.
         """
-        cmd = np.asarray(torque_command, dtype=float)
-        en = np.asarray(enabled)
-        if cmd.shape != (N_CABLES,) or en.shape != (N_CABLES,):
+        if np.shape(torque_command) != (N_CABLES,) or np.shape(enabled) != (N_CABLES,):
             raise ValueError(f"torque_command and enabled must have shape ({N_CABLES},), "
-                             f"got {cmd.shape} and {en.shape}")
-        if not np.all(np.isfinite(cmd)):
+                             f"got {np.shape(torque_command)} and {np.shape(enabled)}")
+        cmd, en = self._inputs
+        cmd[:] = torque_command
+        en[:] = enabled
+        finite, stale = kernel.apply_drive_inputs(self._drives, cmd, en, self._tau_max)
+        if not finite:
             raise ValueError(f"torque_command must be finite, got {cmd.tolist()}")
-        on = en.astype(bool)
-        d = self._drives
-        lim = self._tau_max
-        off = ~on
-        if np.any(d[kernel.TAU][off] != 0.0):
-            d[kernel.TAU][off] = 0.0
+        if stale:
             self._k1 = None
-        np.copyto(d[kernel.CMD], np.where(on, np.minimum(lim, np.maximum(-lim, cmd)), 0.0))
-        d[kernel.ENABLED] = on
 
     def break_cable(self, i: int) -> None:
         """Cable ``i`` (0-based) breaks: its tension is zero for ever."""

@@ -12,16 +12,20 @@ Array layouts (all float64 unless said):
 - ``drives`` (5, 8): rows `TAU` (actual motor torque), `CMD` (saturated command), `BRAKE`
   (slipping brake torque, constant over a step), `LOCKED` (1.0 while the brake clamps the drum),
   `ENABLED` (1.0 while the drive's power stage is on).
-- ``params`` (`N_PARAMS`,): the scalar constants at the `P_*` indices.
-- cables grouped by platform corner: ``order`` (8,) int lists the cables corner by corner,
-  ``corner_start`` (corners + 1,) int where each corner's run begins; ``arms`` (corners, 3)
-  the corners in frame P from the centre of mass; ``anchors`` (8, 3); ``stiff``, ``damp`` (8,)
-  per cable (both 0 once broken).
-- ``contacts`` (n, 3): floor contact points in frame P from the centre of mass.
-- ``dist_axis`` (n,) int and ``dist_coef`` (n, 3) = [amplitude, 2π / period, phase] of the
-  wave disturbance's sinusoids (none: the disturbance is off).
+- ``model``: the constants, a tuple (params, anchors, points, stiff, damp, contacts,
+  dist_axis, dist_coef): ``params`` (`N_PARAMS`,) the scalars at the `P_*` indices;
+  ``anchors`` (8, 3) B_i; ``points`` (8, 3) the cables' platform points in frame P from the
+  centre of mass; ``stiff``, ``damp`` (8,) per cable (both 0 once broken); ``contacts`` (n, 3)
+  the floor contact points, frame P, from the centre of mass; ``dist_axis`` (n,) int64 and
+  ``dist_coef`` (n, 3) = [amplitude, 2π / period, phase] of the wave disturbance's sinusoids
+  (none: the disturbance is off).
+- ``scratch``: the kinematics kernels' outputs, a tuple (R (3, 3), arms R p_i (8, 3), units
+  e_i (8, 3), lengths L_i (8,), Aᵀ (6, 8)).
 - ``stages`` (5, 29): k1..k4 of RK4 and a row of zeros; ``torques`` (3, 8): the net shaft
   torques at a step's start, middle and end.
+
+Geometry and wrench come from `controller.kinematics` (R of the quaternion, eq. 2, Aᵀ): the
+plant evaluates the same formulas as the controller's model, on its own (true) state.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from cdrpr.controller import kinematics as kin
 from cdrpr.controller.config import N_CABLES
 from numba import njit
 
@@ -76,11 +81,12 @@ def pack_params(weight, inv_mass, inertia, inertia_inv, winch, floor, drive) -> 
 
 
 @njit(cache=True)
-def derivative(y, k, hs, t, tau, params, anchors, arms, order, corner_start, stiff, damp,
-               contacts, dist_axis, dist_coef, locked, out, tensions):
+def derivative(y, k, hs, t, tau, locked, model, scratch, out, tensions):
     """dy/dt into ``out`` at the stage state ``y + hs·k`` (eqs. 2, 23, 24 plus the winch and
     contact models); the cable tensions there into ``tensions``. ``tau``: net shaft torque of
     motor and brake (N·m, reeling in); drums with ``locked`` set do not accelerate."""
+    params, anchors, points, stiff, damp, contacts, dist_axis, dist_coef = model
+    rot, arms, units, lengths, at = scratch
     pcx = y[0] + hs * k[0]
     pcy = y[1] + hs * k[1]
     pcz = y[2] + hs * k[2]
@@ -94,24 +100,16 @@ def derivative(y, k, hs, t, tau, params, anchors, arms, order, corner_start, sti
     wbx = y[10] + hs * k[10]
     wby = y[11] + hs * k[11]
     wbz = y[12] + hs * k[12]
-    s2 = 2.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
-    r00 = 1.0 - s2 * (qy * qy + qz * qz)
-    r01 = s2 * (qx * qy - qw * qz)
-    r02 = s2 * (qx * qz + qw * qy)
-    r10 = s2 * (qx * qy + qw * qz)
-    r11 = 1.0 - s2 * (qx * qx + qz * qz)
-    r12 = s2 * (qy * qz - qw * qx)
-    r20 = s2 * (qx * qz - qw * qy)
-    r21 = s2 * (qy * qz + qw * qx)
-    r22 = 1.0 - s2 * (qx * qx + qy * qy)
+    kin.rotation_from_quaternion_into(qw, qx, qy, qz, rot)
+    r00, r01, r02 = rot[0, 0], rot[0, 1], rot[0, 2]
+    r10, r11, r12 = rot[1, 0], rot[1, 1], rot[1, 2]
+    r20, r21, r22 = rot[2, 0], rot[2, 1], rot[2, 2]
     # ω in frame B
     wx = r00 * wbx + r01 * wby + r02 * wbz
     wy = r10 * wbx + r11 * wby + r12 * wbz
     wz = r20 * wbx + r21 * wby + r22 * wbz
-    fx = params[P_WEIGHT]
-    fy = params[P_WEIGHT + 1]
-    fz = params[P_WEIGHT + 2]
-    mx = my = mz = 0.0
+    # eq. 2 from the centre of mass: arms R (p_i − c), units e_i, lengths L_i
+    kin.cable_geometry_into(anchors, points, pcx, pcy, pcz, rot, arms, units, lengths)
     # winch in cable units (L_w = length_at_zero + r θ): L̈_w = r θ̈ =
     # (r² T − r τ − b L̇_w − r τ_c tanh(L̇_w / (r v_band))) / J
     a_t = params[P_WINCH]
@@ -119,54 +117,41 @@ def derivative(y, k, hs, t, tau, params, anchors, arms, order, corner_start, sti
     a_v = params[P_WINCH + 2]
     a_c = params[P_WINCH + 3]
     inv_band = params[P_WINCH + 4]
-    for j in range(arms.shape[0]):
-        # attachment point relative to the centre of mass, and its velocity (frame B)
-        px, py, pz = arms[j, 0], arms[j, 1], arms[j, 2]
-        ax = r00 * px + r01 * py + r02 * pz
-        ay = r10 * px + r11 * py + r12 * pz
-        az = r20 * px + r21 * py + r22 * pz
-        ox = pcx + ax
-        oy = pcy + ay
-        oz = pcz + az
-        pvx = vx + wy * az - wz * ay
-        pvy = vy + wz * ax - wx * az
-        pvz = vz + wx * ay - wy * ax
-        cfx = cfy = cfz = 0.0
-        for c in range(corner_start[j], corner_start[j + 1]):
-            i = order[c]
-            lw = y[LW + i] + hs * k[LW + i]
-            lwd = y[LWD + i] + hs * k[LWD + i]
-            out[LW + i] = lwd
-            dx = anchors[i, 0] - ox
-            dy = anchors[i, 1] - oy
-            dz = anchors[i, 2] - oz
-            length = math.sqrt(dx * dx + dy * dy + dz * dz)   # eq. 2
-            stretch = length - lw
-            tension = 0.0
-            if stretch > 0.0:
-                inv_l = 1.0 / length
-                # L̇ = −e · (v_c + ω × a), e = d / L
-                ldot = -(dx * pvx + dy * pvy + dz * pvz) * inv_l
-                tension = stiff[i] * stretch + damp[i] * (ldot - lwd)
-                if tension > 0.0:
-                    s = tension * inv_l
-                    cfx += s * dx
-                    cfy += s * dy
-                    cfz += s * dz
-                else:
-                    tension = 0.0
-            tensions[i] = tension
-            if locked[i] != 0.0:   # a drum held by its brake does not accelerate
-                out[LWD + i] = 0.0
-            else:
-                out[LWD + i] = (a_t * tension - a_m * tau[i] - a_v * lwd
-                                - a_c * math.tanh(lwd * inv_band))
-        fx += cfx
-        fy += cfy
-        fz += cfz
-        mx += ay * cfz - az * cfy
-        my += az * cfx - ax * cfz
-        mz += ax * cfy - ay * cfx
+    for i in range(anchors.shape[0]):
+        lw = y[LW + i] + hs * k[LW + i]
+        lwd = y[LWD + i] + hs * k[LWD + i]
+        out[LW + i] = lwd
+        stretch = lengths[i] - lw
+        tension = 0.0
+        if stretch > 0.0:
+            ax, ay, az = arms[i, 0], arms[i, 1], arms[i, 2]
+            # L̇ = −e · (v_c + ω × a)
+            ldot = -(units[i, 0] * (vx + wy * az - wz * ay)
+                     + units[i, 1] * (vy + wz * ax - wx * az)
+                     + units[i, 2] * (vz + wx * ay - wy * ax))
+            tension = stiff[i] * stretch + damp[i] * (ldot - lwd)
+            if tension < 0.0:
+                tension = 0.0
+        tensions[i] = tension
+        if locked[i] != 0.0:   # a drum held by its brake does not accelerate
+            out[LWD + i] = 0.0
+        else:
+            out[LWD + i] = (a_t * tension - a_m * tau[i] - a_v * lwd
+                            - a_c * math.tanh(lwd * inv_band))
+    # the cables' wrench about the centre of mass: w = Aᵀ T (eq. 23–24's Σ f_i, Σ a_i × f_i)
+    kin.structure_into(arms, units, at)
+    fx = params[P_WEIGHT]
+    fy = params[P_WEIGHT + 1]
+    fz = params[P_WEIGHT + 2]
+    mx = my = mz = 0.0
+    for i in range(anchors.shape[0]):
+        ti = tensions[i]
+        fx += at[0, i] * ti
+        fy += at[1, i] * ti
+        fz += at[2, i] * ti
+        mx += at[3, i] * ti
+        my += at[4, i] * ti
+        mz += at[5, i] * ti
     if dist_axis.shape[0] > 0:   # f_ext, m_ext: each axis' sinusoids summed first
         d0 = d1 = d2 = d3 = d4 = d5 = 0.0
         for n in range(dist_axis.shape[0]):
@@ -284,8 +269,7 @@ def update_brakes(y, drives, tensions, params):
 
 @njit(cache=True)
 def run_steps(n, first_step, k1_valid, y, drives, tensions, sensor_state, sensor_alpha,
-              stages, torques, params, anchors, arms, order, corner_start, stiff, damp,
-              contacts, dist_axis, dist_coef):
+              stages, torques, model, scratch):
     """``n`` classical RK4 steps of ``params[P_H]`` from step number ``first_step`` (time =
     step × h), in place on ``y``, ``drives`` (torque loop, brakes), ``tensions`` and the
     tension sensors' filter state ``y_s += α (T − y_s)`` (α = ``sensor_alpha``).
@@ -293,6 +277,7 @@ def run_steps(n, first_step, k1_valid, y, drives, tensions, sensor_state, sensor
     stage, FSAL); on return it holds the derivative at the new state. The motor torque
     follows its first-order loop exactly over a step; RK4's middle stages see its mid-step
     value, the last stage its end value."""
+    params = model[0]
     h = params[P_H]
     h2 = 0.5 * h
     h6 = h / 6.0
@@ -315,14 +300,10 @@ def run_steps(n, first_step, k1_valid, y, drives, tensions, sensor_state, sensor
             tau[i] = cmd[i] + (tau[i] - cmd[i]) * df
             tau_end[i] = tau[i] - brake[i]
         if not k1_valid:
-            derivative(y, zeros, 0.0, t, tau_net, params, anchors, arms, order, corner_start,
-                       stiff, damp, contacts, dist_axis, dist_coef, locked, k1, tensions)
-        derivative(y, k1, h2, t + h2, tau_half, params, anchors, arms, order, corner_start,
-                   stiff, damp, contacts, dist_axis, dist_coef, locked, k2, tensions)
-        derivative(y, k2, h2, t + h2, tau_half, params, anchors, arms, order, corner_start,
-                   stiff, damp, contacts, dist_axis, dist_coef, locked, k3, tensions)
-        derivative(y, k3, h, t + h, tau_end, params, anchors, arms, order, corner_start,
-                   stiff, damp, contacts, dist_axis, dist_coef, locked, k4, tensions)
+            derivative(y, zeros, 0.0, t, tau_net, locked, model, scratch, k1, tensions)
+        derivative(y, k1, h2, t + h2, tau_half, locked, model, scratch, k2, tensions)
+        derivative(y, k2, h2, t + h2, tau_half, locked, model, scratch, k3, tensions)
+        derivative(y, k3, h, t + h, tau_end, locked, model, scratch, k4, tensions)
         for j in range(y.shape[0]):
             y[j] = y[j] + h6 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j])
         if not step & 15:
@@ -336,9 +317,31 @@ def run_steps(n, first_step, k1_valid, y, drives, tensions, sensor_state, sensor
         for i in range(m):
             if locked[i] != 0.0:
                 y[LWD + i] = 0.0
-        derivative(y, zeros, 0.0, (step + 1) * h, tau_end, params, anchors, arms, order,
-                   corner_start, stiff, damp, contacts, dist_axis, dist_coef, locked, k1,
+        derivative(y, zeros, 0.0, (step + 1) * h, tau_end, locked, model, scratch, k1,
                    tensions)
         k1_valid = True
         for i in range(m):
             sensor_state[i] += sensor_alpha * (tensions[i] - sensor_state[i])
+
+
+@njit(cache=True)
+def apply_drive_inputs(drives, command, enabled, limit):
+    """A control period's drive inputs into ``drives``: the command saturated at ±``limit``
+    for enabled drives; a disabled drive's power stage is off (command and torque 0).
+    Returns (finite, stale): nothing is applied unless every command is finite; stale when a
+    drive lost its torque (the derivative at the current state no longer holds)."""
+    for i in range(command.shape[0]):
+        if not math.isfinite(command[i]):
+            return False, False
+    stale = False
+    for i in range(command.shape[0]):
+        if enabled[i] != 0.0:
+            drives[CMD, i] = min(limit, max(-limit, command[i]))
+            drives[ENABLED, i] = 1.0
+        else:
+            drives[CMD, i] = 0.0
+            drives[ENABLED, i] = 0.0
+            if drives[TAU, i] != 0.0:
+                drives[TAU, i] = 0.0
+                stale = True
+    return True, stale
