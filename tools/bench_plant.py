@@ -1,7 +1,9 @@
 """Plant physics step: µs per RK4 step (median, p99) and the real-time factor at the physics rate.
 
 The plant holds the home pose while every drive's torque command varies a little each control
-cycle (as a controller's would), so tensions, winches and the rigid body all move. Baselines in
+cycle (as a controller's would), so tensions, winches and the rigid body all move. The plant is
+timed as the emulator calls it, one control period (all its RK4 steps, one compiled call) at a
+time; its per-step figures are a period's time over its steps. Baselines in
 the same run: ``numpy-rk4`` — the same RK4 over a straightforward all-NumPy right-hand side
 (`reference_derivative`, also the tests' independent check of the physics), and ``solve_ivp`` —
 scipy's RK45 over one physics step of that right-hand side. Printed: median / p99 µs per step,
@@ -147,18 +149,19 @@ def run(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(1)
     wiggle = rng.normal(0.0, 0.01, size=(args.steps // per_cycle + 2, N))  # N·m
 
-    times = np.empty(args.steps, dtype=np.int64)
+    periods = args.steps // per_cycle
+    times = np.empty(periods, dtype=np.int64)
     clock = time.perf_counter_ns
     cpu0 = time.thread_time_ns()
-    for k in range(args.steps):
-        if k % per_cycle == 0:
-            plant.set_drive_inputs(hold + wiggle[k // per_cycle], enabled)
+    for k in range(periods):
+        plant.set_drive_inputs(hold + wiggle[k], enabled)
         t0 = clock()
-        plant.step()
+        plant.step(per_cycle)
         times[k] = clock() - t0
     cpu_s = (time.thread_time_ns() - cpu0) * 1e-9
-    results = {"plant": _stats(times, plant.physics_dt)}
-    cpu_rtf = args.steps * plant.physics_dt / cpu_s
+    results = {"plant": _stats(times / per_cycle, plant.physics_dt)}
+    results["plant"]["period"] = _stats(times, per_cycle * plant.physics_dt)
+    cpu_rtf = periods * per_cycle * plant.physics_dt / cpu_s
     truth = plant.truth()
     drift_mm = float(np.linalg.norm(truth.pose[:3] - cfg.robot.home_pose[:3]) * 1e3)
 
@@ -176,20 +179,24 @@ def run(args: argparse.Namespace) -> int:
     base = results["plant"]["median_us"]
     for r in results.values():
         r["ratio_to_plant"] = r["median_us"] / base
-    summary = {"physics_rate_hz": cfg.emulator.physics_rate_hz, "steps": args.steps,
+    summary = {"physics_rate_hz": cfg.emulator.physics_rate_hz,
+               "steps": periods * per_cycle, "steps_per_period": per_cycle,
                "max_eigen_step": plant.max_eigen_step, "drift_mm_after_run": drift_mm,
                "cpu_real_time_factor": cpu_rtf, "load_average_1min": os.getloadavg()[0],
                "results": results}
     if args.json:
         print(json.dumps(summary))
         return 0
-    print(f"plant physics at {cfg.emulator.physics_rate_hz:g} Hz ({args.steps} steps, "
+    print(f"plant physics at {cfg.emulator.physics_rate_hz:g} Hz ({periods * per_cycle} steps, "
           f"torque commands at {args.control_rate:g} Hz; max |λh| = {plant.max_eigen_step:.2f}, "
           f"RK4 limit 2.8)")
     print(f"{'method':<16} {'median µs':>10} {'p99 µs':>9} {'real-time ×':>12} {'×plant':>7}")
     for name, r in results.items():
         print(f"{name:<16} {r['median_us']:10.1f} {r['p99_us']:9.1f} {r['rtf']:12.2f} "
               f"{r['ratio_to_plant']:7.1f}")
+    per = results["plant"]["period"]
+    print(f"plant, one period of {per_cycle} steps per call: median {per['median_us']:.1f} µs, "
+          f"p99 {per['p99_us']:.1f} µs")
     print(f"plant real-time factor on its own CPU time (commands included): {cpu_rtf:.2f}; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     print(f"pose drift after the run: {drift_mm:.3f} mm")
