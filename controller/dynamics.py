@@ -21,8 +21,9 @@ The model (eqs. 23–24, Newton–Euler of a rigid body; the cables are massless
 * D (external wrench, the disturbance of eq. 25) is not modelled here: `required_wrench`
   returns the wrench for D = 0.
 
-Pure: no state between calls. Hot-path code uses ``ndarray.dot`` and a scalar cross product:
-for 3-vectors ``np.cross`` and ``@`` cost several times more.
+The arithmetic is one numba kernel (`terms_into`) on the kinematics kernels' R, T and Ṫ
+(controller/kinematics.py), with preallocated outputs and scratch: the controller calls it once
+per cycle without allocating.
 """
 
 from __future__ import annotations
@@ -30,15 +31,84 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from cdrpr.controller import kinematics as kin
 from cdrpr.controller.config import RobotConfig
-from cdrpr.controller.rotation import euler_rate_matrix_dot
+from numba import njit
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b for 3-vectors (np.cross costs ~40 µs per call; this ~1 µs)."""
-    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
-    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+@njit(cache=True)
+def _mat3_vec(a: np.ndarray, v0: float, v1: float, v2: float, out: np.ndarray) -> None:
+    for i in range(3):
+        out[i] = a[i, 0] * v0 + a[i, 1] * v1 + a[i, 2] * v2
+
+
+@njit(cache=True)
+def _mat3_mul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+
+
+@njit(cache=True)
+def _cross_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    a0, a1, a2, b0, b1, b2 = a[0], a[1], a[2], b[0], b[1], b[2]
+    out[0] = a1 * b2 - a2 * b1
+    out[1] = a2 * b0 - a0 * b2
+    out[2] = a0 * b1 - a1 * b0
+
+
+@njit(cache=True)
+def terms_into(mass: float, inertia_p: np.ndarray, com_p: np.ndarray, weight: np.ndarray,
+               pose: np.ndarray, rate: np.ndarray, mm: np.ndarray, c_term: np.ndarray,
+               g_term: np.ndarray, work: np.ndarray, vec: np.ndarray) -> None:
+    """M (6, 6), C·Ẋ (6,) and G (6,) of eq. (25) at (X, Ẋ) into ``mm``, ``c_term``,
+    ``g_term`` (module docstring); ``work`` (7, 3, 3) and ``vec`` (8, 3) are scratch."""
+    r, t, tdot, ib, cx, rot_block, tmp = (work[0], work[1], work[2], work[3], work[4],
+                                          work[5], work[6])
+    tdot_rate, omega, c, iw, wxc, centripetal, cross, weight_moment = (
+        vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7])
+    kin.rotation_into(pose[3], pose[4], pose[5], r)
+    kin.euler_rate_into(pose[4], pose[5], t)
+    kin.euler_rate_dot_into(pose[4], pose[5], rate[4], rate[5], tdot)
+    drx, dry, drz = rate[3], rate[4], rate[5]
+    _mat3_vec(tdot, drx, dry, drz, tdot_rate)        # Ṫ·α̇
+    _mat3_vec(t, drx, dry, drz, omega)               # ω = T·α̇
+    _mat3_mul(r, inertia_p, tmp)                     # I_B = R·I_P·Rᵀ
+    for i in range(3):
+        for j in range(3):
+            ib[i, j] = tmp[i, 0] * r[j, 0] + tmp[i, 1] * r[j, 1] + tmp[i, 2] * r[j, 2]
+    _mat3_vec(r, com_p[0], com_p[1], com_p[2], c)    # c = R·c_P
+    kin.skew_into(c, cx)
+    _mat3_mul(cx, cx, tmp)
+    for i in range(3):
+        for j in range(3):
+            rot_block[i, j] = ib[i, j] - mass * tmp[i, j]
+    mm[:, :] = 0.0
+    mm[0, 0] = mm[1, 1] = mm[2, 2] = mass
+    _mat3_mul(cx, t, tmp)
+    for i in range(3):
+        for j in range(3):
+            mm[i, 3 + j] = -mass * tmp[i, j]
+            mm[3 + i, j] = mass * cx[i, j]
+    _mat3_mul(rot_block, t, tmp)
+    mm[3:, 3:] = tmp
+    _mat3_vec(ib, omega[0], omega[1], omega[2], iw)
+    _cross_into(omega, c, wxc)
+    _cross_into(omega, wxc, centripetal)
+    for i in range(3):
+        centripetal[i] *= mass                         # m ω×(ω×c)
+    _cross_into(c, tdot_rate, cross)
+    for i in range(3):
+        c_term[i] = -mass * cross[i] + centripetal[i]
+    _mat3_vec(rot_block, tdot_rate[0], tdot_rate[1], tdot_rate[2], tmp[0])
+    _cross_into(omega, iw, tmp[1])
+    _cross_into(c, centripetal, tmp[2])
+    for i in range(3):
+        c_term[3 + i] = tmp[0, i] + tmp[1, i] + tmp[2, i]
+    _cross_into(c, weight, weight_moment)
+    for i in range(3):
+        g_term[i] = weight[i]
+        g_term[3 + i] = weight_moment[i]
 
 
 class TaskSpaceDynamics:
@@ -53,65 +123,23 @@ class TaskSpaceDynamics:
         self.inertia_p = np.array(robot.inertia, dtype=float) * mass_scale
         self.com_p = np.array(robot.center_of_mass, dtype=float)
         self.gravity = np.array(robot.gravity, dtype=float)
-        self.has_offset = bool(np.any(self.com_p != 0.0))
         self._weight = self.mass * self.gravity
+        self._work = np.empty((7, 3, 3))   # the kernel's scratch
+        self._vec = np.empty((8, 3))
 
-    # -- pieces ---------------------------------------------------------------------------
-
-    @staticmethod
-    def _trig(pose: np.ndarray) -> tuple[float, float, float, float, float, float]:
-        rx, ry, rz = pose[3:6].tolist()
-        return math.cos(rx), math.sin(rx), math.cos(ry), math.sin(ry), math.cos(rz), math.sin(rz)
-
-    def _frames(self, pose: np.ndarray, rate: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """R, T, Ṫ·α̇, ω and I_B at (pose, rate)."""
-        cx, sx, cy, sy, cz, sz = self._trig(pose)
-        r = np.array([
-            [cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
-            [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
-            [-sy, cy * sx, cy * cx],
-        ])
-        t = np.array([[cz * cy, -sz, 0.0], [sz * cy, cz, 0.0], [-sy, 0.0, 1.0]])
-        drx, dry, drz = rate[3:6].tolist()
-        # Ṫ·α̇ (controller/rotation.py's euler_rate_matrix_dot applied to α̇), written out.
-        tdot_rate = np.array([
-            (-sz * drz * cy - cz * sy * dry) * drx - cz * drz * dry,
-            (cz * drz * cy - sz * sy * dry) * drx - sz * drz * dry,
-            -cy * dry * drx,
-        ])
-        omega = t.dot(rate[3:6])
-        inertia_b = r.dot(self.inertia_p).dot(r.T)
-        return r, t, tdot_rate, omega, inertia_b
+    def terms_into(self, pose: np.ndarray, pose_rate: np.ndarray, mm: np.ndarray,
+                   c_term: np.ndarray, g_term: np.ndarray) -> None:
+        """M, C·Ẋ and G of eq. (25) at (X, Ẋ) into preallocated float64 arrays (6, 6), (6,),
+        (6,): the hot path's form."""
+        terms_into(self.mass, self.inertia_p, self.com_p, self._weight, pose, pose_rate, mm,
+                   c_term, g_term, self._work, self._vec)
 
     def terms(self, pose: np.ndarray, pose_rate: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(M (6, 6), c_term = C·Ẋ (6,), g_term = G (6,)) of eq. (25) at (X, Ẋ)."""
-        r, t, tdot_rate, omega, ib = self._frames(pose, pose_rate)
-        m = self.mass
-        mm = np.zeros((6, 6))
-        mm[0, 0] = mm[1, 1] = mm[2, 2] = m
-        c_term = np.empty(6)
-        g_term = np.empty(6)
-        g_term[:3] = self._weight
-        iw = ib.dot(omega)
-        if not self.has_offset:
-            mm[3:, 3:] = ib.dot(t)
-            c_term[:3] = 0.0
-            c_term[3:] = ib.dot(tdot_rate) + _cross(omega, iw)
-            g_term[3:] = 0.0
-            return mm, c_term, g_term
-        c = r.dot(self.com_p)
-        cx = np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
-        rot_block = ib - m * cx.dot(cx)
-        mm[:3, 3:] = -m * cx.dot(t)
-        mm[3:, :3] = m * cx
-        mm[3:, 3:] = rot_block.dot(t)
-        wxc = _cross(omega, c)
-        centripetal = m * _cross(omega, wxc)          # m ω×(ω×c)
-        c_term[:3] = -m * _cross(c, tdot_rate) + centripetal
-        c_term[3:] = rot_block.dot(tdot_rate) + _cross(omega, iw) + _cross(c, centripetal)
-        g_term[3:] = _cross(c, self._weight)
+        mm, c_term, g_term = np.empty((6, 6)), np.empty(6), np.empty(6)
+        self.terms_into(np.array(pose, dtype=float), np.array(pose_rate, dtype=float), mm,
+                        c_term, g_term)
         return mm, c_term, g_term
 
     def required_wrench(self, pose: np.ndarray, pose_rate: np.ndarray,
@@ -122,13 +150,16 @@ class TaskSpaceDynamics:
 
     def coriolis_matrix(self, pose: np.ndarray, pose_rate: np.ndarray) -> np.ndarray:
         """C(X, Ẋ) (6, 6) itself, for analysis (the hot path uses C·Ẋ from `terms`)."""
-        r, t, _, omega, ib = self._frames(pose, pose_rate)
-        tdot = euler_rate_matrix_dot(pose[3:6], pose_rate[3:6])
+        rx, ry, rz = (float(v) for v in pose[3:6])
+        r = kin.rotation(rx, ry, rz)
+        t = kin.euler_rate_into(ry, rz, np.empty((3, 3)))
+        tdot = kin.euler_rate_dot_into(ry, rz, float(pose_rate[4]), float(pose_rate[5]),
+                                       np.empty((3, 3)))
+        omega = t @ pose_rate[3:6]
+        ib = r @ self.inertia_p @ r.T
         m = self.mass
-        c = r @ self.com_p
-        cxm = np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
-        wx = np.array([[0.0, -omega[2], omega[1]], [omega[2], 0.0, -omega[0]],
-                       [-omega[1], omega[0], 0.0]])
+        cxm = kin.skew_into(r @ self.com_p, np.empty((3, 3)))
+        wx = kin.skew_into(omega, np.empty((3, 3)))
         rot_block = ib - m * (cxm @ cxm)
         out = np.zeros((6, 6))
         out[:3, 3:] = (-m * cxm) @ tdot - m * (wx @ cxm) @ t

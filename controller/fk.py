@@ -46,8 +46,8 @@ from dataclasses import dataclass
 import numpy as np
 from cdrpr.controller.fk_direct import DirectLM, LMOutcome
 from cdrpr.controller.fk_tetrahedron import Tetrahedron
+from cdrpr.controller.kinematics import angles_from_rotation, rotation
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.rotation import angles_from_matrix, rotation_matrix
 
 METHODS: tuple[str, ...] = ("direct", "ta")
 DEFAULT_METHOD = "direct"
@@ -171,7 +171,7 @@ class ForwardKinematics:
             return None
         rx, ry, rz = pose[3], pose[4], pose[5]
         if abs(rx) > math.pi or abs(ry) > 0.5 * math.pi or abs(rz) > math.pi:
-            rx, ry, rz = angles_from_matrix(rotation_matrix(rx, ry, rz))
+            rx, ry, rz = angles_from_rotation(rotation(rx, ry, rz))
             pose = [pose[0], pose[1], pose[2], rx, ry, rz]
         return pose
 

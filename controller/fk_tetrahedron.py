@@ -49,8 +49,8 @@ from math import sqrt
 
 import numpy as np
 from cdrpr.controller.fk_direct import DirectLM, LMOutcome
+from cdrpr.controller.kinematics import angles_from_rotation, rotation
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.rotation import angles_from_matrix, rotation_matrix
 
 _COLLINEAR_RATIO = 0.1
 _DAMPING_GROWTH = 10.0
@@ -78,7 +78,7 @@ class Tetrahedron:
         self.max_iterations = max_iterations
         self._refine = refine
         home = np.asarray(cfg.home_pose, dtype=float)
-        home_corners = home[:3] + points @ rotation_matrix(*home[3:]).T
+        home_corners = home[:3] + points @ rotation(*home[3:]).T
         corners = []
         for j in range(self.n_corners):
             a, b = cfg.corner_cables(j)
@@ -108,7 +108,7 @@ class Tetrahedron:
     def lambdas(self, pose: list[float] | np.ndarray) -> list[float]:
         """λ_j = |P_j − O_j| at ``pose`` (a warm or cold start for the λ iteration)."""
         p = np.asarray(pose, dtype=float)
-        apex = p[:3] + self._points @ rotation_matrix(p[3], p[4], p[5]).T
+        apex = p[:3] + self._points @ rotation(p[3], p[4], p[5]).T
         return np.linalg.norm(apex - self._origins, axis=1).tolist()
 
     def apexes(self, lams: list[float], lengths: list[float]
@@ -185,7 +185,7 @@ class Tetrahedron:
             vt[2] = -vt[2]
             r = vt.T @ u.T
         x = q_mean - r @ self._p_mean
-        return [*x.tolist(), *angles_from_matrix(r)]
+        return [*x.tolist(), *angles_from_rotation(r)]
 
     # -------------------------------------------------------------- solve
 

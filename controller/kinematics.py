@@ -29,7 +29,8 @@ kernel                                                     writes (returns ``out
 =========================================================  ======================================
 
 The ``*_into`` forms allocate nothing (the hot path passes preallocated outputs); they return
-``out`` for convenience. `rotation` is the one allocating helper, for code off the hot path.
+``out`` for convenience. `rotation(rx, ry, rz)` is the one allocating helper, a plain Python
+function for code off the hot path.
 Compiled once per process before any loop starts (`controller/kernels.py`); ``fastmath`` is off
 so results are bit-reproducible.
 """
@@ -64,10 +65,9 @@ def rotation_into(rx: float, ry: float, rz: float, out: np.ndarray) -> np.ndarra
     return out
 
 
-@njit(cache=True)
 def rotation(rx: float, ry: float, rz: float) -> np.ndarray:
-    """R (eq. 12) as a new array (off the hot path)."""
-    return rotation_into(rx, ry, rz, np.empty((3, 3)))
+    """R (eq. 12) as a new array, for code off the hot path (any real numbers)."""
+    return rotation_into(float(rx), float(ry), float(rz), np.empty((3, 3)))
 
 
 @njit(cache=True)

@@ -27,6 +27,7 @@ from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.fault_monitor import CableMonitor, Finding, NodeWatch, drives_not_enabled
 from cdrpr.controller.fk import ForwardKinematics
+from cdrpr.controller.kinematics import structure_at_pose_into
 from cdrpr.controller.loop_config import LoopConfig, SafetyConfig
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.realtime import set_fifo, set_fifo_threads, set_normal
@@ -147,6 +148,7 @@ class ControlLoop:
         self._stall_us = 0.0     # this cycle: how late the wake-up was when it skipped cycles
         self._at = np.zeros((6, 8))  # Aᵀ at the pose estimate of cycle `_at_k`
         self._at_k = -1
+        self._ik = (np.zeros((3, 3)), np.zeros((8, 3)), np.zeros((8, 3)), np.zeros(8))  # scratch
 
         self.winch = WinchTorques(robot, self.period)
         self._torques = np.zeros(len(robot.tension_min))
@@ -613,7 +615,8 @@ class ControlLoop:
         """Aᵀ at this cycle's pose estimate, computed once per cycle (the winch feed-forward
         and the distribution share it)."""
         if self._at_k != self._last_k:
-            self._at = self.model.structure_matrix(self.model.cable_state(self.pose))
+            structure_at_pose_into(self.model.anchors, self.model.cable_points, self.pose,
+                                   *self._ik, self._at)
             self._at_k = self._last_k
         return self._at
 

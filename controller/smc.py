@@ -47,8 +47,59 @@ import numpy as np
 from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.control_config import SmcGains
 from cdrpr.controller.dynamics import TaskSpaceDynamics
+from numba import njit
 
 _TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True)
+def _law_into(desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
+              pose: np.ndarray, pose_rate: np.ndarray, axes: np.ndarray, estimate: bool,
+              integrate: bool, disturbance: np.ndarray, error: np.ndarray, sliding: np.ndarray,
+              compensation: np.ndarray, acc: np.ndarray) -> None:
+    """e, S, D̂ (in place when integrating), Dc and the acceleration term
+    Ẍd + Ce·ė + K·sat(S/Δ) + Q·S per axis (the module docstring's law), in that order.
+    ``axes`` (6, 9): per axis Ce, K, Q, 1/Δ, D1, D2, the estimate's step, D_L, D_U."""
+    pi = math.pi
+    for i in range(6):
+        ce, k, q, inv_d = axes[i, 0], axes[i, 1], axes[i, 2], axes[i, 3]
+        d1, d2, step, lo, hi = axes[i, 4], axes[i, 5], axes[i, 6], axes[i, 7], axes[i, 8]
+        ei = desired[i] - pose[i]
+        if i >= 3 and (ei > pi or ei <= -pi):   # wrap the angle differences to (−π, π]
+            ei = ei - _TWO_PI * math.floor((ei + pi) / _TWO_PI)
+        edot = desired_rate[i] - pose_rate[i]
+        si = edot + ce * ei
+        ui = si * inv_d
+        if ui < -1.0:
+            ui = -1.0
+        if ui > 1.0:
+            ui = 1.0
+        if estimate:
+            di = disturbance[i]
+            if integrate:
+                di = di - step * si
+                if di < lo:
+                    di = lo
+                if di > hi:
+                    di = hi
+                disturbance[i] = di
+            compensation[i] = di - d1 * ui
+        else:
+            compensation[i] = d2 - d1 * ui
+        error[i] = ei
+        sliding[i] = si
+        acc[i] = desired_acc[i] + ce * edot + k * ui + q * si
+
+
+@njit(cache=True)
+def _wrench_into(mm: np.ndarray, acc: np.ndarray, c_term: np.ndarray, g_term: np.ndarray,
+                 compensation: np.ndarray, out: np.ndarray) -> None:
+    """w = M·acc + C·Ẋ − G − Dc (eq. 30 solved for w)."""
+    for i in range(6):
+        m_acc = 0.0
+        for j in range(6):
+            m_acc += mm[i, j] * acc[j]
+        out[i] = m_acc + c_term[i] - g_term[i] - compensation[i]
 
 
 class SlidingModeController:
@@ -82,13 +133,17 @@ class SlidingModeController:
         self.disturbance = self._d2.copy()   # D̂ (the centre D2 when the estimate is off)
         self.compensation = self._d2.copy()  # last Dc
         self._frozen = False
-        self._one = np.ones(6)
-        self._minus_one = -self._one
-        # the per-axis constants as Python floats for the scalar arithmetic of `update`
-        self._axes = tuple(zip(self._c_e.tolist(), self._k.tolist(), self._q.tolist(),
-                               self._inv_delta.tolist(), np.asarray(self._d1).tolist(),
-                               np.asarray(self._d2).tolist(), self._est_step.tolist(),
-                               self._d_lo.tolist(), self._d_hi.tolist(), strict=True))
+        # per axis: Ce, K, Q, 1/Δ, D1, D2, the estimate's step, D_L, D_U (`_law_into`)
+        self._axes = np.ascontiguousarray(np.column_stack([
+            self._c_e, self._k, self._q, self._inv_delta,
+            np.broadcast_to(np.asarray(self._d1, dtype=float), (6,)),
+            np.broadcast_to(np.asarray(self._d2, dtype=float), (6,)),
+            self._est_step, self._d_lo, self._d_hi]))
+        self._acc = np.zeros(6)
+        self._mm = np.zeros((6, 6))
+        self._c_term = np.zeros(6)
+        self._g_term = np.zeros(6)
+        self._wrench = np.zeros(6)
 
     def reset(self, pose: np.ndarray, disturbance: np.ndarray | None = None) -> None:
         """Forget the last cycle; the estimate restarts from ``disturbance`` (default D2)."""
@@ -113,51 +168,14 @@ class SlidingModeController:
 
     def update(self, desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
                pose: np.ndarray, pose_rate: np.ndarray) -> np.ndarray:
-        """The wrench w (6,) in frame B, moments about O_P, for this cycle (eq. 30).
-
-        Six axes of scalars: Python floats, the very IEEE operations of the array form
-        (e = Xd − X̂, ė, S, sat, D̂, Dc and the acceleration term, left to right), without a
-        dozen numpy calls on 6-element arrays; M·acc stays a numpy product."""
+        """The wrench w (6,) in frame B, moments about O_P, for this cycle (eq. 30); the
+        returned array is reused by the next call. ``sliding``, ``error`` and
+        ``compensation`` are updated in place. Compiled kernels, no allocation."""
         estimate = self.disturbance_estimate
-        integrate = estimate and not self._frozen
-        pi = math.pi
-        e, s, sat, dc, acc = [], [], [], [], []
-        dist = self.disturbance.tolist()
-        for i, (xd, x, vd, v, ad, (ce, k, q, inv_d, d1, d2, step, lo, hi)) in enumerate(zip(
-                desired.tolist(), pose.tolist(), desired_rate.tolist(), pose_rate.tolist(),
-                desired_acc.tolist(), self._axes, strict=True)):
-            ei = xd - x
-            if i >= 3 and (ei > pi or ei <= -pi):   # wrap the angle differences to (−π, π]
-                ei = ei - _TWO_PI * math.floor((ei + pi) / _TWO_PI)
-            edot = vd - v
-            si = edot + ce * ei
-            ui = si * inv_d
-            if ui < -1.0:
-                ui = -1.0
-            if ui > 1.0:
-                ui = 1.0
-            if estimate:
-                di = dist[i]
-                if integrate:
-                    di = di - step * si
-                    if di < lo:
-                        di = lo
-                    if di > hi:
-                        di = hi
-                    dist[i] = di
-                dc.append(di - d1 * ui)
-            else:
-                dc.append(d2 - d1 * ui)
-            e.append(ei)
-            s.append(si)
-            sat.append(ui)
-            acc.append(ad + ce * edot + k * ui + q * si)
-        if integrate:
-            self.disturbance[:] = dist
-        dc_arr = np.array(dc)
-        mm, c_term, g_term = self.dynamics.terms(pose, pose_rate)
-        w = mm.dot(np.array(acc)) + c_term - g_term - dc_arr
-        self.sliding = np.array(s)
-        self.error = np.array(e)
-        self.compensation = dc_arr
-        return w
+        _law_into(desired, desired_rate, desired_acc, pose, pose_rate, self._axes, estimate,
+                  estimate and not self._frozen, self.disturbance, self.error, self.sliding,
+                  self.compensation, self._acc)
+        self.dynamics.terms_into(pose, pose_rate, self._mm, self._c_term, self._g_term)
+        _wrench_into(self._mm, self._acc, self._c_term, self._g_term, self.compensation,
+                     self._wrench)
+        return self._wrench

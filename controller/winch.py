@@ -18,29 +18,72 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from cdrpr.controller import kinematics as kin
 from cdrpr.controller.config import RobotConfig
+from numba import njit
+
+
+@njit(cache=True)
+def _feedforward_into(at: np.ndarray, desired: np.ndarray, desired_rate: np.ndarray,
+                      coefficients: np.ndarray, dt: float, have_previous: bool,
+                      t_scratch: np.ndarray, rate: np.ndarray, out: np.ndarray) -> None:
+    """−L̇_d = (Aᵀ)ᵀ·[ẋ_d; T(θ_d)·θ̇_d] into ``rate`` (holding the previous call's on entry)
+    and the friction and inertia feed-forward into ``out``; ``coefficients`` = [b/r, τ_c,
+    J/r, 1/(r·v_band)]."""
+    viscous, coulomb, inertia, inv_band = (coefficients[0], coefficients[1], coefficients[2],
+                                           coefficients[3])
+    t = kin.euler_rate_into(desired[4], desired[5], t_scratch)
+    v3, v4, v5 = desired_rate[3], desired_rate[4], desired_rate[5]
+    w3 = t[0, 0] * v3 + t[0, 1] * v4 + t[0, 2] * v5
+    w4 = t[1, 0] * v3 + t[1, 1] * v4 + t[1, 2] * v5
+    w5 = t[2, 0] * v3 + t[2, 1] * v4 + t[2, 2] * v5
+    for i in range(at.shape[1]):
+        r = (desired_rate[0] * at[0, i] + desired_rate[1] * at[1, i] + desired_rate[2] * at[2, i]
+             + w3 * at[3, i] + w4 * at[4, i] + w5 * at[5, i])
+        ff = viscous * r + coulomb * math.tanh(r * inv_band)
+        if have_previous:
+            ff += inertia * (r - rate[i]) / dt
+        out[i] = ff
+        rate[i] = r
+
+
+@njit(cache=True)
+def _torques_into(tensions: np.ndarray, radius: float, feedforward: np.ndarray, enabled: bool,
+                  tau_min: np.ndarray, tau_max: np.ndarray, out: np.ndarray) -> None:
+    """τ = r·u (+ the feed-forward, kept within r·[u_min, u_max] when enabled)."""
+    for i in range(tensions.shape[0]):
+        tau = tensions[i] * radius
+        if enabled:
+            tau += feedforward[i]
+            if tau < tau_min[i]:
+                tau = tau_min[i]
+            if tau > tau_max[i]:
+                tau = tau_max[i]
+        out[i] = tau
 
 
 class WinchTorques:
     """Tensions → drive torques, with the feed-forward along the reference when enabled."""
 
     def __init__(self, robot: RobotConfig, dt: float) -> None:
-        self.radius = robot.drum_radius
+        self.radius = float(robot.drum_radius)
         f = robot.winch_friction
-        self.enabled = f.feedforward
-        self._viscous = f.viscous_friction / self.radius
-        self._coulomb = f.coulomb_friction
-        self._inertia = f.rotor_inertia / self.radius
-        self._inv_band = 1.0 / (self.radius * f.friction_velocity_band)
-        self._dt = dt
-        self._tau_min = np.asarray(robot.tension_min) * self.radius
-        self._tau_max = np.asarray(robot.tension_max) * self.radius
-        self._prev_rate: list[float] | None = None   # −L̇_d of the previous call
-        self._twist = np.zeros(6)
-        self.feedforward = np.zeros(len(robot.tension_min))
+        self.enabled = bool(f.feedforward)
+        # b/r, τ_c, J/r, 1/(r·v_band) (`_feedforward_into`)
+        self._coefficients = np.array([f.viscous_friction / self.radius, f.coulomb_friction,
+                                       f.rotor_inertia / self.radius,
+                                       1.0 / (self.radius * f.friction_velocity_band)])
+        self._dt = float(dt)
+        self._tau_min = np.array(robot.tension_min, dtype=float) * self.radius
+        self._tau_max = np.array(robot.tension_max, dtype=float) * self.radius
+        n = len(robot.tension_min)
+        self._rate = np.zeros(n)        # −L̇_d of the previous call
+        self._have_rate = False
+        self._t = np.zeros((3, 3))      # T(θ_d), scratch
+        self.feedforward = np.zeros(n)
 
     def reset(self) -> None:
-        self._prev_rate = None
+        self._have_rate = False
         self.feedforward[:] = 0.0
 
     def update_reference(self, at: np.ndarray, desired: np.ndarray, desired_rate: np.ndarray,
@@ -56,31 +99,14 @@ class WinchTorques:
         reference pose its own IK and Jacobian every cycle."""
         if not self.enabled:
             return
-        v = desired_rate.tolist()
-        cy, sy = math.cos(desired[4]), math.sin(desired[4])
-        cz, sz = math.cos(desired[5]), math.sin(desired[5])
-        twist = self._twist
-        twist[:3] = desired_rate[:3]
-        twist[3] = cz * cy * v[3] - sz * v[4]          # ω = T(θ)·θ̇, rotation.euler_rate_matrix
-        twist[4] = sz * cy * v[3] + cz * v[4]
-        twist[5] = -sy * v[3] + v[5]
-        rate = (twist @ at).tolist()                     # −L̇_d
-        prev = self._prev_rate
         dt = self._dt if steps == 1 else steps * self._dt
-        self._prev_rate = rate
-        c, inv_band = self._coulomb, self._inv_band
-        viscous, inertia, tanh = self._viscous, self._inertia, math.tanh
-        if prev is None:
-            self.feedforward[:] = [viscous * r + c * tanh(r * inv_band) for r in rate]
-            return
-        self.feedforward[:] = [viscous * r + c * tanh(r * inv_band) + inertia * (r - p) / dt
-                               for r, p in zip(rate, prev, strict=True)]
+        _feedforward_into(at, desired, desired_rate, self._coefficients, dt, self._have_rate,
+                          self._t, self._rate, self.feedforward)
+        self._have_rate = True
 
     def torques(self, tensions: np.ndarray, out: np.ndarray) -> np.ndarray:
         """τ = r·u + feed-forward, kept within r·[u_min, u_max] (the drives' torque window
         that the codec enforces)."""
-        np.multiply(tensions, self.radius, out=out)
-        if self.enabled:
-            out += self.feedforward
-            np.minimum(np.maximum(out, self._tau_min, out=out), self._tau_max, out=out)
+        _torques_into(tensions, self.radius, self.feedforward, self.enabled, self._tau_min,
+                      self._tau_max, out)
         return out

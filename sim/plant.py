@@ -42,8 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from cdrpr.controller.config import N_CABLES, RobotConfig
+from cdrpr.controller.kinematics import angles_from_rotation, rotation
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.rotation import angles_from_matrix, rotation_matrix
 from cdrpr.controller.schema import ConfigError
 from cdrpr.sim.config import EmulatorConfig
 from cdrpr.sim.disturbance import WaveDisturbance
@@ -281,7 +281,7 @@ class Plant:
         """Rest at ``pose``: tensions from a distribution of the gravity wrench, cables
         pre-stretched by T/k, drives enabled and commanding the holding torques r·T."""
         tensions = self.static_tensions(pose)
-        r = rotation_matrix(pose[3], pose[4], pose[5])
+        r = rotation(pose[3], pose[4], pose[5])
         lengths = self.model.lengths(pose)
         paid = lengths - tensions / self._k
         y = self._y
@@ -669,7 +669,7 @@ class Plant:
             self._refresh()
         y = self._y
         pos, vel, omega, r = self._origin_kinematics()
-        rx, ry, rz = angles_from_matrix(r)
+        rx, ry, rz = angles_from_rotation(r)
         pose = np.array([pos[0], pos[1], pos[2], rx, ry, rz])
         # Euler-angle rates: the inverse of ω = T(angles) · rates (controller/rotation.py)
         wx, wy, wz = omega.tolist()

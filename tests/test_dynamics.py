@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
+from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.rotation import rotation_matrix
 
 
 def _path(t: float) -> np.ndarray:
@@ -33,7 +33,7 @@ def _newton_euler(robot: RobotConfig, t: float, h: float = 1e-4) -> np.ndarray:
 
     def rot(tt: float) -> np.ndarray:
         p = _path(tt)
-        return rotation_matrix(p[3], p[4], p[5])
+        return rotation(p[3], p[4], p[5])
 
     def omega(tt: float) -> np.ndarray:
         wx = (rot(tt + h) - rot(tt - h)) / (2 * h) @ rot(tt).T

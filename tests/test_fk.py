@@ -12,8 +12,8 @@ from cdrpr.controller.config import parse_robot_config
 from cdrpr.controller.fk import METHODS, ForwardKinematics
 from cdrpr.controller.fk_direct import DirectLM
 from cdrpr.controller.fk_tetrahedron import Tetrahedron
+from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.rotation import rotation_matrix
 
 ANGLE = math.radians(20.0)
 
@@ -206,7 +206,7 @@ def mirror_pose(model: RobotModel, pose: np.ndarray) -> np.ndarray:
     """The pose whose corners are ``pose``'s reflected through the base plane z = 0 (a proper
     motion, the corners being coplanar): identical cable lengths."""
     pts = np.asarray(model.config.platform_points)
-    corners = pose[:3] + pts @ rotation_matrix(*pose[3:]).T
+    corners = pose[:3] + pts @ rotation(*pose[3:]).T
     corners[:, 2] *= -1.0
     ta = Tetrahedron(model, DirectLM(model.anchors, model.cable_points, tol=1e-10,
                                      max_iterations=10), tol=1e-10, max_iterations=10)

@@ -8,7 +8,7 @@ import pytest
 from cdrpr.controller.fk import ForwardKinematics
 from cdrpr.controller.fk_paper import PrintedTetrahedron
 from cdrpr.controller.fk_tetrahedron import Tetrahedron
-from cdrpr.controller.rotation import rotation_matrix
+from cdrpr.controller.kinematics import rotation
 
 EDGES = ((0, 1), (1, 2), (2, 3), (3, 0))
 SWAYING = np.array([1.317, 1.279, 1.274, 1.423, 1.423, 1.274, 1.279, 1.317])
@@ -17,7 +17,7 @@ GENERAL = np.array([0.1, -0.05, -1.0, 0.1, 0.2, -0.15])
 
 def corners(model, pose: np.ndarray) -> np.ndarray:
     pts = np.asarray(model.config.platform_points)
-    return pose[:3] + pts @ rotation_matrix(*pose[3:]).T
+    return pose[:3] + pts @ rotation(*pose[3:]).T
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +92,7 @@ def test_eq_11_is_not_orthonormal_under_quantisation_kabsch_is(model, fk) -> Non
     _, r11 = PrintedTetrahedron(model).pose(np.array(apexes))
     assert np.abs(r11.T @ r11 - np.eye(3)).max() > 1e-6
     fitted = six.fit(apexes)
-    r = rotation_matrix(*fitted[3:])
+    r = rotation(*fitted[3:])
     np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-14)
 
 

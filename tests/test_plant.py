@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 import pytest
 from cdrpr.controller.config import RobotConfig, parse_robot_config
+from cdrpr.controller.kinematics import euler_rate_into, rotation
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.rotation import euler_rate_matrix, rotation_matrix
 from cdrpr.controller.schema import ConfigError
 from cdrpr.sim.config import EmulatorConfig, parse_emulator_config, steps_per_cycle
 from cdrpr.sim.disturbance import WaveDisturbance
@@ -102,9 +102,9 @@ def test_tumbling_free_body_conserves_angular_momentum_and_energy(robot, no_floo
     np.testing.assert_allclose(t.twist[3:], omega, atol=1e-14)
     np.testing.assert_allclose(t.twist[:3], y[3:6] - np.cross(omega, r @ r2.center_of_mass),
                                atol=1e-14)
-    np.testing.assert_allclose(euler_rate_matrix(*t.pose[3:]) @ t.pose_rate[3:], omega,
-                               atol=1e-12)
-    np.testing.assert_allclose(rotation_matrix(*t.pose[3:]), r, atol=1e-14)
+    t_matrix = euler_rate_into(t.pose[4], t.pose[5], np.empty((3, 3)))
+    np.testing.assert_allclose(t_matrix @ t.pose_rate[3:], omega, atol=1e-12)
+    np.testing.assert_allclose(rotation(*t.pose[3:]), r, atol=1e-14)
 
 
 def _conservative(emu: EmulatorConfig, rate: float) -> EmulatorConfig:

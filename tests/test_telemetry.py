@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import rerun as rr
 from cdrpr.controller import telemetry_scene as sc
-from cdrpr.controller.rotation import rotation_matrix
+from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.telemetry import (
     Telemetry,
     TelemetryError,
@@ -247,8 +247,8 @@ def test_quaternions_match_the_rotation_convention() -> None:
             [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ])
-        np.testing.assert_allclose(r_q, rotation_matrix(*a), atol=1e-14)
-    np.testing.assert_allclose(sc.rotation_matrices(angles)[7], rotation_matrix(*angles[7]),
+        np.testing.assert_allclose(r_q, rotation(*a), atol=1e-14)
+    np.testing.assert_allclose(sc.rotation_matrices(angles)[7], rotation(*angles[7]),
                                atol=1e-15)
 
 

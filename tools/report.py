@@ -13,13 +13,13 @@ import math
 from typing import Any
 
 import numpy as np
+from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.loop import RunRecord
-from cdrpr.controller.rotation import rotation_matrix
 from cdrpr.controller.supervisor import State
 
 
 def _angle_error(a: np.ndarray, b: np.ndarray) -> float:
-    r = rotation_matrix(*a[3:]) @ rotation_matrix(*b[3:]).T
+    r = rotation(*a[3:]) @ rotation(*b[3:]).T
     c = max(-1.0, min(1.0, 0.5 * (float(np.trace(r)) - 1.0)))
     return math.acos(c)
 

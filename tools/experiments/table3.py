@@ -30,8 +30,8 @@ from cdrpr.controller.fk import DEFAULT_MAX_ITERATIONS, DEFAULT_TOL, ForwardKine
 from cdrpr.controller.fk_direct import DirectLM
 from cdrpr.controller.fk_paper import PrintedTetrahedron
 from cdrpr.controller.fk_tetrahedron import Tetrahedron
+from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.rotation import rotation_matrix
 from cdrpr.tools.config_loader import Config
 from cdrpr.tools.experiments import plots
 from cdrpr.tools.experiments.common import out_dir, write_json
@@ -50,7 +50,7 @@ COLD_DAMPING = 1e-3
 
 def geodesic_deg(a: np.ndarray, b: np.ndarray) -> float:
     """The angle (°) of the rotation between the orientations of poses ``a`` and ``b``."""
-    r = rotation_matrix(*a[3:]) @ rotation_matrix(*b[3:]).T
+    r = rotation(*a[3:]) @ rotation(*b[3:]).T
     return math.degrees(math.acos(max(-1.0, min(1.0, 0.5 * (float(np.trace(r)) - 1.0)))))
 
 
