@@ -43,8 +43,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from cdrpr.controller import kinematics as kin
 from cdrpr.controller.config import N_CABLES, RobotConfig
-from cdrpr.controller.kinematics import angles_from_rotation, rotation
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.schema import ConfigError
 from cdrpr.sim import plant_kernel as kernel
@@ -96,14 +96,9 @@ def quaternion_from_matrix(r: np.ndarray) -> list[float]:
 
 
 def matrix_from_quaternion(q: list[float] | np.ndarray) -> np.ndarray:
-    """Rotation matrix of a (not necessarily unit) quaternion [w, x, y, z]."""
+    """Rotation matrix of a (not necessarily unit) quaternion [w, x, y, z] (a new array)."""
     w, x, y, z = (float(v) for v in q)
-    s = 2.0 / (w * w + x * x + y * y + z * z)
-    return np.array([
-        [1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
-        [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
-        [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
-    ])
+    return kin.rotation_from_quaternion_into(w, x, y, z, np.empty((3, 3)))
 
 
 def tension_distribution(at: np.ndarray, wrench: np.ndarray, t_min: np.ndarray,
@@ -278,7 +273,7 @@ class Plant:
         """Rest at ``pose``: tensions from a distribution of the gravity wrench, cables
         pre-stretched by T/k, drives enabled and commanding the holding torques r·T."""
         tensions = self.static_tensions(pose)
-        r = rotation(pose[3], pose[4], pose[5])
+        r = kin.rotation(pose[3], pose[4], pose[5])
         lengths = self.model.lengths(pose)
         paid = lengths - tensions / self._k
         y = self._y
@@ -450,23 +445,20 @@ class Plant:
             self._refresh()
         y = self._y
         pos, vel, omega, r = self._origin_kinematics()
-        rx, ry, rz = angles_from_rotation(r)
+        rx, ry, rz = kin.angles_from_rotation(r)
         pose = np.array([pos[0], pos[1], pos[2], rx, ry, rz])
-        # Euler-angle rates: the inverse of ω = T(angles) · rates (controller/rotation.py)
-        wx, wy, wz = omega.tolist()
-        sy, cy = math.sin(ry), math.cos(ry)
-        sz, cz = math.sin(rz), math.cos(rz)
-        drx = (cz * wx + sz * wy) / cy
-        rates = [drx, -sz * wx + cz * wy, wz + sy * drx]
-        # eq. 2 from R itself
-        d = self._anchors_arr - pos - self._points_p @ r.T
+        # Euler-angle rates: ω = T(angles) · rates, solved for the rates
+        rates = np.linalg.solve(kin.euler_rate_into(ry, rz, np.empty((3, 3))), omega)
+        lengths = np.empty(N_CABLES)   # eq. 2 at the true pose
+        kin.cable_geometry_into(self._anchors_arr, self._points_p, pos[0], pos[1], pos[2], r,
+                                np.empty((N_CABLES, 3)), np.empty((N_CABLES, 3)), lengths)
         return Truth(
             time=self.time,
             pose=pose,
             twist=np.concatenate([vel, omega]),
             pose_rate=np.concatenate([vel, rates]),
             tensions=np.array(self._tensions),
-            cable_lengths=np.sqrt(np.einsum("ij,ij->i", d, d)),
+            cable_lengths=lengths,
             paid_out=self.paid_out_lengths(),
             winch_angles=(np.array(y[_LW:_LW + N_CABLES]) - self._zero_arr) / self._r,
             winch_velocities=np.array(y[_LWD:_LWD + N_CABLES]) / self._r,
