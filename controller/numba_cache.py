@@ -11,7 +11,10 @@ or, if that is not writable either, to ``<tmp>/cdrpr-numba-<uid>``.
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
+import time
+from collections.abc import Callable, Iterable
 
 _PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
 
@@ -47,3 +50,26 @@ def configure() -> str | None:
         from numba.core import config  # numba read the environment when first imported
         config.CACHE_DIR = path
     return path
+
+
+_announced = False   # the compile line goes to stderr once per process
+
+
+def warm_up(calls: Iterable[tuple[Callable, tuple]]) -> float:
+    """Call each ``(function, args)`` once, before any loop starts, so that numba compiles its
+    kernels (or loads them from the cache) now and never inside a cycle; returns the seconds
+    taken. When something had to be compiled, and for the first time in this process, one line
+    goes to stderr: ``compiling kernels (first run only) … N s``."""
+    global _announced
+    t0 = time.perf_counter()
+    compiled = False
+    for fn, args in calls:
+        fn(*args)
+        stats = getattr(fn, "stats", None)   # a numba dispatcher's compile statistics
+        compiled = compiled or bool(stats is not None and stats.cache_misses)
+    seconds = time.perf_counter() - t0
+    if compiled and not _announced:
+        _announced = True
+        print(f"compiling kernels (first run only) … {seconds:.1f} s", file=sys.stderr,
+              flush=True)
+    return seconds

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from cdrpr.controller import kinematics as kin
+from cdrpr.controller import numba_cache
 from cdrpr.controller.config import N_CABLES, RobotConfig
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.schema import ConfigError
@@ -189,18 +190,35 @@ class Plant:
         self._set_mass_properties(self._base_mass, self._base_com, self._base_inertia,
                                   keep_state=False)
         self._init_equilibrium(np.asarray(pose, dtype=float))
+        self._warm_up()
         self.encoders = AbsoluteEncoders(robot.metres_per_count, robot.length_at_zero,
                                          cfg.encoder, self.rng)
         self._refresh()
         self.sensors = TensionSensors(cfg.tension_sensor, self.physics_dt, self._tensions,
                                       self.rng)
         self.max_eigen_step = self._check_rk4_stability()
-        # compile (or load) the stepping and input kernels before any loop starts: no steps,
-        # and the inputs applied to a copy
-        self._run(0)
-        kernel.apply_drive_inputs(self._drives.copy(), *self._inputs, self._tau_max)
 
     # ------------------------------------------------------------------ set-up
+    def _warm_up(self) -> None:
+        """Compile (or load from numba's cache) every kernel the plant calls, with the types
+        of its calls, before any loop starts: no step taken, no state touched."""
+        y, drives, n = self._y.copy(), self._drives.copy(), N_CABLES
+        eye = np.eye(3)
+        numba_cache.warm_up([
+            (kernel.derivative, (y, self._stages[4], 0.0, 0.0, drives[kernel.TAU],
+                                 drives[kernel.LOCKED], self._model, self._scratch,
+                                 np.empty(N_STATE), np.empty(n))),
+            (kernel.run_steps, (0, 0, False, y, drives, np.empty(n), np.empty(n), 1.0,
+                                self._stages.copy(), self._torques.copy(), self._model,
+                                self._scratch)),
+            (kernel.apply_drive_inputs, (drives, *self._inputs, self._tau_max)),
+            (kin.rotation_from_quaternion_into, (1.0, 0.0, 0.0, 0.0, np.empty((3, 3)))),
+            (kin.angles_from_rotation, (eye,)),
+            (kin.euler_rate_into, (0.0, 0.0, np.empty((3, 3)))),
+            (kin.cable_geometry_into, (self._anchors_arr, self._points_p, 0.0, 0.0, 0.0, eye,
+                                       np.empty((n, 3)), np.empty((n, 3)), np.empty(n))),
+        ])
+
     def _set_mass_properties(self, mass: float, com: np.ndarray, inertia: np.ndarray,
                              keep_state: bool = True) -> None:
         """Install mass, centre of mass (frame P) and inertia about it (frame P). With

@@ -12,6 +12,7 @@ from cdrpr.controller.config import RobotConfig, parse_robot_config
 from cdrpr.controller.kinematics import euler_rate_into, rotation
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.schema import ConfigError
+from cdrpr.sim import plant_kernel as kernel
 from cdrpr.sim.config import EmulatorConfig, parse_emulator_config, steps_per_cycle
 from cdrpr.sim.disturbance import WaveDisturbance
 from cdrpr.sim.plant import Plant, matrix_from_quaternion
@@ -173,6 +174,101 @@ def test_compiled_right_hand_side_matches_the_plain_numpy_one(robot, emu) -> Non
         fast = p._derivative(y, 1.3, tau)
         ref = reference_derivative(p, y, 1.3, tau, dist)
         np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+
+
+def _numpy_derivative(p: Plant, y: np.ndarray, t: float, tau: np.ndarray,
+                      locked: np.ndarray) -> np.ndarray:
+    """dy/dt written here with NumPy, independently of the plant's kernel and of
+    `reference_derivative`: R by Rodrigues from the unit quaternion, Euler's equation in frame
+    P, drums held by a brake do not accelerate."""
+    robot, cfg = p.robot, p.cfg
+    mass, com, inertia = p.mass_properties()
+    pc, vc, q, wp = y[0:3], y[3:6], y[6:10], y[10:13]
+    paid, rate = y[13:21], y[21:29]
+    w, v = q[0] / np.linalg.norm(q), q[1:] / np.linalg.norm(q)
+    vx = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    r = (w * w - v @ v) * np.eye(3) + 2.0 * np.outer(v, v) + 2.0 * w * vx
+    omega = r @ wp
+    arms = (np.asarray(robot.cable_points) - com) @ r.T
+    d = np.asarray(robot.base_anchors) - pc - arms
+    length = np.linalg.norm(d, axis=1)
+    e = d / length[:, None]
+    ldot = -np.einsum("ij,ij->i", e, vc + np.cross(omega, arms))
+    stretch = length - paid
+    tension = cfg.cable.stiffness * stretch + cfg.cable.damping * (ldot - rate)
+    tension = np.where((stretch > 0) & (tension > 0) & p.cable_intact, tension, 0.0)
+    f = e * tension[:, None]
+    force = f.sum(axis=0) + mass * np.asarray(robot.gravity)
+    moment = np.cross(arms, f).sum(axis=0)
+    for c in cfg.disturbance.components if cfg.disturbance.enabled else ():
+        (force if c.axis < 3 else moment)[c.axis % 3] += c.amplitude * math.sin(
+            2 * math.pi * t / c.period + c.phase)
+    fl = cfg.floor
+    for point in (p._contacts_p - com) @ r.T:
+        depth = fl.height - pc[2] - point[2]
+        vp = vc + np.cross(omega, point)
+        fn = fl.stiffness * depth - fl.damping * vp[2]
+        if fl.enabled and depth > 0 and fn > 0:
+            ft = -fl.friction * fn * vp[:2] / math.sqrt(vp[:2] @ vp[:2] + 0.01 ** 2)
+            fc = np.array([ft[0], ft[1], fn])
+            force += fc
+            moment += np.cross(point, fc)
+    wp_dot = np.linalg.solve(inertia, r.T @ moment - np.cross(wp, inertia @ wp))
+    q_dot = 0.5 * np.concatenate([[-q[1:] @ wp], q[0] * wp + np.cross(q[1:], wp)])
+    rd, wc = robot.drum_radius, cfg.winch
+    acc = rd * (rd * tension - tau - wc.viscous_friction * rate / rd - wc.coulomb_friction
+                * np.tanh(rate / rd / wc.friction_velocity_band)) / wc.rotor_inertia
+    acc[locked] = 0.0
+    return np.concatenate([vc, force / mass, q_dot, wp_dot, rate, acc])
+
+
+def test_compiled_derivative_matches_an_independent_numpy_one(robot, emu) -> None:
+    """Offset centre of mass, asymmetric inertia, a broken cable, slack cables, two drums held
+    by their brakes, the wave disturbance and floor contact, at random states."""
+    r2 = dataclasses.replace(robot, center_of_mass=np.array([0.02, -0.01, 0.03]),
+                             inertia=np.array([[0.3, 0.02, 0.0], [0.02, 0.1, 0.01],
+                                               [0.0, 0.01, 0.35]]))
+    p = Plant(r2, replace(emu, disturbance={"enabled": True}))
+    p.break_cable(3)
+    locked = np.zeros(8, dtype=bool)
+    locked[[1, 6]] = True
+    p._drives[kernel.LOCKED] = locked
+    rng = np.random.default_rng(8)
+    for z in (-1.19, -1.25, -1.597):
+        y = p.state_vector()
+        y[0:3] += [rng.normal(0, 0.01), rng.normal(0, 0.01), z + 1.19]
+        y[3:6] = rng.normal(0, 0.2, 3)
+        y[6:10] += rng.normal(0, 0.05, 4)   # not unit: R is scale-free
+        y[10:13] = rng.normal(0, 0.5, 3)
+        y[13:21] += rng.choice([-5e-5, 1e-3], 8)   # near home: some cables slack, some taut
+        y[21:29] = rng.normal(0, 0.05, 8)
+        tau = rng.uniform(0.0, 1.5, 8)
+        t = rng.uniform(0.0, 10.0)
+        ref = _numpy_derivative(p, y, t, tau, locked)
+        got = p._derivative(y, t, tau)
+        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+        if z == -1.19:
+            assert 0 < np.count_nonzero(p.true_tensions()) < 7
+
+
+def test_kernels_are_compiled_at_construction_only(robot, emu) -> None:
+    """Everything a run calls (steps, inputs, brakes, faults, payload, outputs) uses the
+    kernels' one specialisation compiled or loaded when the plant was built."""
+    cfg = replace(emu, drive={"holding_brake": True}, disturbance={"enabled": True},
+                  payload={"mass": 1.0, "time": 0.01, "offset": None})
+    p = Plant(robot, cfg)
+    dispatchers = [kernel.derivative, kernel.run_steps, kernel.apply_drive_inputs]
+    before = [len(d.signatures) for d in dispatchers]
+    assert before == [1, 1, 1]
+    p.set_drive_inputs(p.static_torques().tolist(), [True] * 7 + [False])
+    p.step(30)
+    p.break_cable(2)
+    p.set_drive_inputs(np.zeros(8), OFF)
+    p.step(10)
+    p.truth()
+    p.encoder_counts()
+    p.measured_tensions()
+    assert [len(d.signatures) for d in dispatchers] == before
 
 
 # ------------------------------------------------------------------ equilibrium and hold
