@@ -269,23 +269,13 @@ class Plant:
         return pos, vel
 
     def _origin_kinematics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(position of O_P, its velocity, ω, R), all frame B; small-vector math in scalars."""
-        y = self._y.tolist()
+        """(position of O_P, its velocity, ω, R), all frame B."""
+        y = self._y
         r = matrix_from_quaternion(y[_Q:_Q + 4])
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
-        cx, cy, cz = self._com.tolist()
-        rcx = r00 * cx + r01 * cy + r02 * cz
-        rcy = r10 * cx + r11 * cy + r12 * cz
-        rcz = r20 * cx + r21 * cy + r22 * cz
-        wbx, wby, wbz = y[_WB:_WB + 3]
-        wx = r00 * wbx + r01 * wby + r02 * wbz
-        wy = r10 * wbx + r11 * wby + r12 * wbz
-        wz = r20 * wbx + r21 * wby + r22 * wbz
-        pos = np.array([y[0] - rcx, y[1] - rcy, y[2] - rcz])
-        # v_O = v_c + ω × (−R c)
-        vel = np.array([y[3] - (wy * rcz - wz * rcy), y[4] - (wz * rcx - wx * rcz),
-                        y[5] - (wx * rcy - wy * rcx)])
-        return pos, vel, np.array([wx, wy, wz]), r
+        rc = r @ self._com
+        omega = r @ y[_WB:_WB + 3]
+        # O_P = p_c − R c, v_O = v_c + ω × (−R c)
+        return y[_PC:_PC + 3] - rc, y[_VC:_VC + 3] - np.cross(omega, rc), omega, r
 
     def _init_equilibrium(self, pose: np.ndarray) -> None:
         """Rest at ``pose``: tensions from a distribution of the gravity wrench, cables
