@@ -21,6 +21,7 @@ import json
 import math
 import signal
 import threading
+import time
 from types import FrameType
 from typing import TYPE_CHECKING
 
@@ -176,6 +177,7 @@ def _serve(emu: Emulator, args: argparse.Namespace, bus: can.BusABC, bridge: Bri
         signal.signal(signal.SIGINT, on_signal)
         if not emu.lockstep:   # this process's own heap: no 50 ms collection mid-run
             freeze_heap()
+    cpu0, wall0 = time.process_time(), time.perf_counter()
     _emit({"event": "ready", "channel_info": getattr(bus, "channel_info", None),
            "bridge_url": bridge.url if bridge is not None else getattr(bus, "url", None),
            "lockstep": emu.lockstep, "rate_hz": rate,
@@ -187,8 +189,14 @@ def _serve(emu: Emulator, args: argparse.Namespace, bus: can.BusABC, bridge: Bri
     finally:
         emu.close()
     st = emu.stats
+    run_wall_s = (time.perf_counter_ns() - st.started_ns) * 1e-9 if st.syncs else 0.0
+    # CPU: the whole process from "ready" to "done"; the emulator thread and the plant's steps
+    # since the first SYNC (shares of one core: divide by wall_s, run_wall_s)
     _emit({"event": "done", "syncs": st.syncs, "last_cycle": emu.cycle,
            "emulator_time_s": emu.time, "physics_steps": st.physics_steps,
+           "process_cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0,
+           "thread_cpu_s": st.cpu_ns * 1e-9, "physics_s": st.physics_ns * 1e-9,
+           "run_wall_s": run_wall_s,
            "frames_sent": st.frames_sent, "frames_received": st.frames_received,
            "devices": emu.devices.stats, "drive_states": list(emu.devices.states())})
     return 0
