@@ -123,16 +123,16 @@ class TaskSpaceDynamics:
         self.inertia_p = np.array(robot.inertia, dtype=float) * mass_scale
         self.com_p = np.array(robot.center_of_mass, dtype=float)
         self.gravity = np.array(robot.gravity, dtype=float)
-        self._weight = self.mass * self.gravity
-        self._work = np.empty((7, 3, 3))   # the kernel's scratch
-        self._vec = np.empty((8, 3))
+        self.weight = self.mass * self.gravity
+        self.work = np.empty((7, 3, 3))   # `terms_into`'s scratch
+        self.vec = np.empty((8, 3))
 
     def terms_into(self, pose: np.ndarray, pose_rate: np.ndarray, mm: np.ndarray,
                    c_term: np.ndarray, g_term: np.ndarray) -> None:
         """M, C·Ẋ and G of eq. (25) at (X, Ẋ) into preallocated float64 arrays (6, 6), (6,),
         (6,): the hot path's form."""
-        terms_into(self.mass, self.inertia_p, self.com_p, self._weight, pose, pose_rate, mm,
-                   c_term, g_term, self._work, self._vec)
+        terms_into(self.mass, self.inertia_p, self.com_p, self.weight, pose, pose_rate, mm,
+                   c_term, g_term, self.work, self.vec)
 
     def terms(self, pose: np.ndarray, pose_rate: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -42,6 +42,7 @@ import numpy as np
 from cdrpr.controller.fk_direct import DirectLM
 from cdrpr.controller.model import RobotModel
 from cdrpr.drivers import cia402
+from numba import njit
 
 COLLAPSE_N = 1.0            # a reading below this (and below the fraction) has collapsed
 COLLAPSE_FRACTION = 0.2     # ... of the commanded tension
@@ -53,6 +54,51 @@ IMPLAUSIBLE_FACTOR = 3.0    # a reading above factor × command + offset is impl
 IMPLAUSIBLE_N = 20.0
 AVERAGE = 0.2               # weight of a new sample in the high-reading averages
 RESIDUAL_LIMIT_M = 5e-4     # the seven-cable fit must be consistent to judge the suspect
+
+
+@njit(cache=True)
+def _screen(applied: np.ndarray, tensions: np.ndarray, fresh: np.ndarray, bad: np.ndarray,
+            limits: np.ndarray, collapsed: np.ndarray, dead: np.ndarray,
+            implausible: np.ndarray, mean_meas: np.ndarray, mean_cmd: np.ndarray,
+            low: np.ndarray) -> tuple[int, bool]:
+    """The per-cable counters of one cycle (`CableMonitor.check`): collapsed readings (their
+    cables into ``low``) and readings implausibly high on 5-cycle averages. ``limits`` =
+    [collapse_n, collapse_fraction, implausible_factor, implausible_n]. Returns (number of
+    collapsed cables, any implausible)."""
+    cn, cf, hf, hn = limits[0], limits[1], limits[2], limits[3]
+    n_low = 0
+    high = False
+    for i in range(applied.shape[0]):
+        if not fresh[i]:
+            collapsed[i] = 0
+            dead[i] = 0
+            implausible[i] = 0
+            continue
+        t, a = tensions[i], applied[i]
+        thr = cf * a
+        if thr < cn:
+            thr = cn
+        if t < thr and not bad[i]:
+            collapsed[i] += 1
+            low[n_low] = i
+            n_low += 1
+        else:
+            collapsed[i] = 0
+            dead[i] = 0
+        # high readings judged on 5-cycle averages: a working loop's tensions swing widely
+        mi = mean_meas[i]
+        if mi != mi:   # NaN: the first reading
+            mean_meas[i] = mi = t
+            mean_cmd[i] = ci = a
+        else:
+            mean_meas[i] = mi = mi + AVERAGE * (t - mi)
+            mean_cmd[i] = ci = mean_cmd[i] + AVERAGE * (a - mean_cmd[i])
+        if mi > hf * ci + hn and not bad[i]:
+            implausible[i] += 1
+            high = True
+        else:
+            implausible[i] = 0
+    return n_low, high
 
 
 @dataclass(frozen=True)
@@ -113,14 +159,16 @@ class CableMonitor:
         self.residual_limit_m = residual_limit_m
         self.sensor_min_n = sensor_min_n
         self._reduced = [ReducedFK(model, i) for i in range(self.n)]
-        # per-cable state in plain lists: eight scalars per cycle cost less as Python floats
-        # than as a dozen numpy calls on 8-element arrays (the same IEEE operations)
-        self.collapsed = [0] * self.n          # cycles in a row
-        self.dead = [0] * self.n               # ... with a fitting length
-        self.implausible = [0] * self.n
-        self._mean_meas = [math.nan] * self.n  # low-passed reading / command
-        self._mean_cmd = [0.0] * self.n
-        self.sensor_bad = [False] * self.n     # reported, no longer watched
+        # per-cable state, updated in place by the compiled `_screen`
+        self._limits = np.array([collapse_n, collapse_fraction, implausible_factor,
+                                 implausible_n], dtype=float)
+        self.collapsed = np.zeros(self.n, dtype=np.int64)     # cycles in a row
+        self.dead = np.zeros(self.n, dtype=np.int64)          # ... with a fitting length
+        self.implausible = np.zeros(self.n, dtype=np.int64)
+        self._mean_meas = np.full(self.n, math.nan)           # low-passed reading / command
+        self._mean_cmd = np.zeros(self.n)
+        self.sensor_bad = np.zeros(self.n, dtype=bool)        # reported, no longer watched
+        self._low = np.zeros(self.n, dtype=np.int64)
         self.broken: int | None = None
         self.last_gap_m = math.nan
 
@@ -132,44 +180,15 @@ class CableMonitor:
         Returns a new finding (each at most once per cable), or None."""
         if self.broken is not None:
             return None
-        cn, cf = self.collapse_n, self.collapse_fraction
-        hf, hn = self.implausible_factor, self.implausible_n
-        collapsed, dead, implausible = self.collapsed, self.dead, self.implausible
-        m, c, bad = self._mean_meas, self._mean_cmd, self.sensor_bad
-        low: list[int] = []
-        high = False
-        for i, (fresh, t, a) in enumerate(zip(tension_fresh.tolist(), tensions.tolist(),
-                                               applied.tolist(), strict=True)):
-            if not fresh:
-                collapsed[i] = dead[i] = implausible[i] = 0
-                continue
-            thr = cf * a
-            if thr < cn:
-                thr = cn
-            if t < thr and not bad[i]:
-                collapsed[i] += 1
-                low.append(i)
-            else:
-                collapsed[i] = dead[i] = 0
-            # high readings judged on 5-cycle averages: a working loop's tensions swing widely
-            mi = m[i]
-            if mi != mi:   # NaN: the first reading
-                m[i] = mi = t
-                c[i] = ci = a
-            else:
-                m[i] = mi = mi + AVERAGE * (t - mi)
-                c[i] = ci = c[i] + AVERAGE * (a - c[i])
-            if mi > hf * ci + hn and not bad[i]:
-                implausible[i] += 1
-                high = True
-            else:
-                implausible[i] = 0
-        for i in low:
+        implausible, m, c, bad = self.implausible, self._mean_meas, self._mean_cmd, self.sensor_bad
+        n_low, high = _screen(applied, tensions, tension_fresh, bad, self._limits,
+                              self.collapsed, self.dead, implausible, m, c, self._low)
+        for i in self._low[:n_low].tolist():
             found = self._judge(i, applied, tensions, lengths, encoder_fresh, guess)
             if found is not None:
                 return found
         if high:
-            i = max(range(self.n), key=implausible.__getitem__)
+            i = int(np.argmax(implausible))
             if implausible[i] >= self.sensor_cycles:
                 bad[i] = True
                 return Finding("tension_sensor", i,

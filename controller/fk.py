@@ -44,10 +44,14 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from cdrpr.controller.fk_direct import DirectLM, LMOutcome
+from cdrpr.controller.fk_direct import _CONVERGED, DirectLM, LMOutcome, _lm_run
 from cdrpr.controller.fk_tetrahedron import Tetrahedron
 from cdrpr.controller.kinematics import angles_from_rotation, rotation
 from cdrpr.controller.model import RobotModel
+from numba import njit
+
+# `_warm_solve`'s outcomes
+_SOLVED, _BAD_LENGTHS, _BAD_GUESS, _LM_DONE = range(4)
 
 METHODS: tuple[str, ...] = ("direct", "ta")
 DEFAULT_METHOD = "direct"
@@ -55,6 +59,43 @@ DEFAULT_TOL = 1e-8
 DEFAULT_MAX_ITERATIONS = 30
 DEFAULT_RESIDUAL_LIMIT_M = 5e-4
 _COLD_DAMPING = 1e-3
+
+
+@njit(cache=True)
+def _warm_solve(anchors: np.ndarray, points: np.ndarray, lengths: np.ndarray,
+                guess: np.ndarray, tol: float, max_iterations: int, vec: np.ndarray,
+                lens: np.ndarray, mats_n: np.ndarray, mats6: np.ndarray, scratch: np.ndarray,
+                arms: np.ndarray, units: np.ndarray, at: np.ndarray, trace: np.ndarray,
+                limit_ss: float, side: np.ndarray) -> tuple[int, int, int, float]:
+    """The warm solve of `ForwardKinematics.solve` in one call: the input checks, the direct
+    LM from ``guess`` (`_lm_run`, its buffers), and the acceptance: converged, cost within
+    ``limit_ss``, on the hanging side (``side`` = [c, normal]) with angles that need no
+    normalising. Returns (outcome, LM code, iterations, cost): `_SOLVED` (the pose in
+    ``vec[0]``), `_BAD_LENGTHS` (not finite or not positive), `_BAD_GUESS` (not finite), or
+    `_LM_DONE`: the LM ran and anything else is for `solve` to decide."""
+    total = 0.0
+    smallest = math.inf
+    for i in range(lengths.shape[0]):
+        total += lengths[i]
+        smallest = min(smallest, lengths[i])
+    if not math.isfinite(total) or smallest <= 0.0:
+        return _BAD_LENGTHS, 0, 0, 0.0
+    total = 0.0
+    for k in range(6):
+        total += guess[k]
+    if not math.isfinite(total):
+        return _BAD_GUESS, 0, 0, 0.0
+    code, iterations, cost, _ = _lm_run(anchors, points, lengths, guess, 0.0, tol,
+                                        max_iterations, vec, lens, mats_n, mats6, scratch,
+                                        arms, units, at, trace, False)
+    if code != _CONVERGED or not cost <= limit_ss:
+        return _LM_DONE, code, iterations, cost
+    x = vec[0]
+    if x[0] * side[1] + x[1] * side[2] + x[2] * side[3] - side[0] <= 0.0:
+        return _LM_DONE, code, iterations, cost
+    if abs(x[3]) > math.pi or abs(x[4]) > 0.5 * math.pi or abs(x[5]) > math.pi:
+        return _LM_DONE, code, iterations, cost
+    return _SOLVED, code, iterations, cost
 
 
 @dataclass(frozen=True)
@@ -111,6 +152,8 @@ class ForwardKinematics:
             raise ValueError("robot.home_pose: the home pose lies in the anchors' plane, so the "
                              "hanging branch is undefined")
         self._side = (float(centre @ normal), *normal.tolist())
+        self._side_array = np.array(self._side)
+        self._no_trace = np.zeros((1, 10))
         self._init_coarse(model, centre, normal)
         turn = 0.5 * np.asarray(cfg.angle_max, dtype=float)
         self._turns = [tuple(sign * turn[k] if k == axis else 0.0 for k in range(3))
@@ -129,6 +172,10 @@ class ForwardKinematics:
         lengths = np.asarray(lengths, dtype=float)
         if lengths.shape != (self.n_cables,):
             raise ValueError(f"lengths: expected shape ({self.n_cables},), got {lengths.shape}")
+        if guess is not None and trace is None and self._ta is None \
+                and type(guess) is np.ndarray and guess.shape == (6,) \
+                and guess.dtype == np.float64:
+            return self._warm(lengths, guess)
         values = lengths.tolist()          # scalar checks: cheaper than numpy reductions here
         if not math.isfinite(sum(values)) or min(values) <= 0.0:
             return self._failure(0, math.nan, self._bad_input(lengths))
@@ -156,6 +203,28 @@ class ForwardKinematics:
         return np.array(self._coarse(np.asarray(lengths, dtype=float)))
 
     # ------------------------------------------------------------------ internals
+
+    def _warm(self, lengths: np.ndarray, guess: np.ndarray) -> FKResult:
+        """`solve` from a float64 ``guess`` without a trace, direct method: one compiled call
+        (`_warm_solve`) on the common path; the rare outcomes continue as `solve` does."""
+        d = self._direct
+        code, lm_code, iterations, cost = _warm_solve(
+            self.model.anchors, self.model.cable_points, lengths, guess, self.tol,
+            self.max_iterations, *d.buffers, self._no_trace, self._limit_ss, self._side_array)
+        if code == _SOLVED:
+            return FKResult(d.buffers[0][0].copy(), True, iterations,
+                            math.sqrt(cost / self.n_cables), None)
+        if code == _BAD_LENGTHS:
+            return self._failure(0, math.nan, self._bad_input(lengths))
+        if code == _BAD_GUESS:
+            return self._cold(lengths, None, 0)
+        out = d.outcome(lm_code, iterations, cost)
+        if out.converged and out.cost <= self._limit_ss:
+            pose = self._finish(out.pose)
+            if pose is not None:
+                return FKResult(np.array(pose), True, out.iterations,
+                                math.sqrt(out.cost / self.n_cables), None)
+        return self._cold(lengths, None, out.iterations)
 
     def _run(self, lengths: np.ndarray, start: list[float], damping: float,
              trace: list[dict] | None) -> LMOutcome:

@@ -31,8 +31,8 @@ kernel                                                     writes (returns ``out
 The ``*_into`` forms allocate nothing (the hot path passes preallocated outputs); they return
 ``out`` for convenience. `rotation(rx, ry, rz)` is the one allocating helper, a plain Python
 function for code off the hot path.
-Compiled once per process before any loop starts (`controller/kernels.py`); ``fastmath`` is off
-so results are bit-reproducible.
+Compiled (or loaded from the cache, controller/numba_cache.py) once per process before any loop
+starts (`controller/kernels.py`); ``fastmath`` is off so results are bit-reproducible.
 """
 
 from __future__ import annotations
@@ -40,11 +40,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from cdrpr.controller import numba_cache
-
-numba_cache.configure()
-
-from numba import njit  # noqa: E402  (the cache location is set before numba compiles)
+from numba import njit
 
 
 @njit(cache=True)

@@ -27,6 +27,7 @@ from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.fault_monitor import CableMonitor, Finding, NodeWatch, drives_not_enabled
 from cdrpr.controller.fk import ForwardKinematics
+from cdrpr.controller.kernels import warm_up
 from cdrpr.controller.kinematics import structure_at_pose_into
 from cdrpr.controller.loop_config import LoopConfig, SafetyConfig
 from cdrpr.controller.model import RobotModel
@@ -198,6 +199,7 @@ class ControlLoop:
     # -- the loop ------------------------------------------------------------------------
     def run(self) -> RunRecord:
         """Run until the supervisor reaches STOPPED (or the record is full)."""
+        warm_up(self.robot, stream=None)   # compiled before the first cycle (done once)
         gc_was_enabled = gc.isenabled()
         wall = not self.clock.lockstep
         priority = self.loop_cfg.realtime_priority

@@ -1,19 +1,29 @@
 """Where numba keeps the compiled kernels (``cache=True``).
 
-numba writes its cache beside the source (``__pycache__``), or under the user's cache dir when
-the source tree is read-only. An installed package may be read-only *and* run by a service
-user whose home is read-only too; then numba refuses to cache. So before the first kernel is
-compiled: an explicit ``NUMBA_CACHE_DIR`` wins; a writable package directory keeps numba's
-default; otherwise the cache goes to ``$XDG_CACHE_HOME/cdrpr/numba`` (``~/.cache/cdrpr/numba``),
-or, if that is not writable either, to ``<tmp>/cdrpr-numba-<uid>``.
+Two problems with numba's default (a ``__pycache__`` beside each source file):
+
+* an installed package may be read-only, and run by a service user whose home is read-only
+  too: numba then refuses to cache;
+* a cached kernel that calls a kernel of another module (every kernel calls
+  controller/kinematics.py) is not recompiled when only that other module changes: numba
+  checks the caller's own source file only.
+
+So the cache directory is ``<base>/cdrpr-<digest>``, the digest a hash of every source file of
+controller/ and sim/ that defines a kernel: any change to any kernel compiles them all afresh,
+and nothing stale is ever loaded. ``<base>`` is ``NUMBA_CACHE_DIR`` when set, else
+``$XDG_CACHE_HOME/cdrpr/numba`` (``~/.cache/cdrpr/numba``) when writable, else
+``<tmp>/cdrpr-numba-<uid>``. Old digests' directories are left behind (a few MB each).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
+from pathlib import Path
 
-_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
+_PACKAGE_DIR = Path(__file__).resolve().parent
+_KERNEL_DIRS = (_PACKAGE_DIR, _PACKAGE_DIR.parent / "sim")
 
 
 def _writable(path: str) -> bool:
@@ -26,24 +36,35 @@ def _writable(path: str) -> bool:
     return True
 
 
-def cache_dir() -> str | None:
-    """The directory to cache in, or None for numba's default (beside the source)."""
+def source_digest() -> str:
+    """A hash of every controller/ and sim/ source file that defines a numba kernel."""
+    h = hashlib.sha256()
+    for folder in _KERNEL_DIRS:
+        for path in sorted(folder.glob("*.py")):
+            data = path.read_bytes()
+            if b"@njit" in data:
+                h.update(path.name.encode())
+                h.update(data)
+    return h.hexdigest()[:16]
+
+
+def base_dir() -> str:
+    """The directory the digest's cache lives under (module docstring)."""
     if os.environ.get("NUMBA_CACHE_DIR"):
         return os.environ["NUMBA_CACHE_DIR"]
-    if _writable(os.path.join(_PACKAGE_DIR, "__pycache__")):
-        return None
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    user = os.path.join(base, "cdrpr", "numba")
+    xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    user = os.path.join(xdg, "cdrpr", "numba")
     if _writable(user):
         return user
     return os.path.join(tempfile.gettempdir(), f"cdrpr-numba-{os.getuid()}")
 
 
-def configure() -> str | None:
-    """Point numba's cache at `cache_dir` (call before the first compilation)."""
-    path = cache_dir()
-    if path is not None:
-        os.environ["NUMBA_CACHE_DIR"] = path
-        from numba.core import config  # numba read the environment when first imported
-        config.CACHE_DIR = path
+def configure() -> str:
+    """Point numba's cache at ``<base>/cdrpr-<digest>`` (before the first compilation) and
+    return that path. The environment is left as it is, so a child process computes the same
+    path for itself."""
+    from numba.core import config
+
+    path = os.path.join(base_dir(), f"cdrpr-{source_digest()}")
+    config.CACHE_DIR = path
     return path

@@ -46,7 +46,7 @@ import math
 import numpy as np
 from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.control_config import SmcGains
-from cdrpr.controller.dynamics import TaskSpaceDynamics
+from cdrpr.controller.dynamics import TaskSpaceDynamics, terms_into
 from numba import njit
 
 _TWO_PI = 2.0 * math.pi
@@ -92,9 +92,18 @@ def _law_into(desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.nda
 
 
 @njit(cache=True)
-def _wrench_into(mm: np.ndarray, acc: np.ndarray, c_term: np.ndarray, g_term: np.ndarray,
-                 compensation: np.ndarray, out: np.ndarray) -> None:
-    """w = M·acc + C·Ẋ − G − Dc (eq. 30 solved for w)."""
+def _update_into(desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
+                 pose: np.ndarray, pose_rate: np.ndarray, axes: np.ndarray, estimate: bool,
+                 integrate: bool, disturbance: np.ndarray, error: np.ndarray,
+                 sliding: np.ndarray, compensation: np.ndarray, acc: np.ndarray, mass: float,
+                 inertia_p: np.ndarray, com_p: np.ndarray, weight: np.ndarray, work: np.ndarray,
+                 vec: np.ndarray, mm: np.ndarray, c_term: np.ndarray, g_term: np.ndarray,
+                 out: np.ndarray) -> None:
+    """One cycle of the law: `_law_into`, eq. (25)'s terms at (X̂, X̂̇) (`terms_into`), then
+    w = M·acc + C·X̂̇ − G − Dc (eq. 30 solved for w) into ``out``."""
+    _law_into(desired, desired_rate, desired_acc, pose, pose_rate, axes, estimate, integrate,
+              disturbance, error, sliding, compensation, acc)
+    terms_into(mass, inertia_p, com_p, weight, pose, pose_rate, mm, c_term, g_term, work, vec)
     for i in range(6):
         m_acc = 0.0
         for j in range(6):
@@ -172,10 +181,10 @@ class SlidingModeController:
         returned array is reused by the next call. ``sliding``, ``error`` and
         ``compensation`` are updated in place. Compiled kernels, no allocation."""
         estimate = self.disturbance_estimate
-        _law_into(desired, desired_rate, desired_acc, pose, pose_rate, self._axes, estimate,
-                  estimate and not self._frozen, self.disturbance, self.error, self.sliding,
-                  self.compensation, self._acc)
-        self.dynamics.terms_into(pose, pose_rate, self._mm, self._c_term, self._g_term)
-        _wrench_into(self._mm, self._acc, self._c_term, self._g_term, self.compensation,
+        dyn = self.dynamics
+        _update_into(desired, desired_rate, desired_acc, pose, pose_rate, self._axes, estimate,
+                     estimate and not self._frozen, self.disturbance, self.error, self.sliding,
+                     self.compensation, self._acc, dyn.mass, dyn.inertia_p, dyn.com_p,
+                     dyn.weight, dyn.work, dyn.vec, self._mm, self._c_term, self._g_term,
                      self._wrench)
         return self._wrench

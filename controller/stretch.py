@@ -30,8 +30,28 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 MAX_DEVIATION_N = 20.0
+
+
+@njit(cache=True)
+def _geometric_into(drum_lengths: np.ndarray, measured: np.ndarray, fresh: np.ndarray,
+                    commanded: np.ndarray, compliance: np.ndarray, bound: float,
+                    tensions: np.ndarray, lengths: np.ndarray) -> None:
+    """T̂ = max(0, u + fresh·clip(T_meas − u, −B, B)) into ``tensions``, L̂ = L_w + T̂/k into
+    ``lengths``."""
+    for i in range(drum_lengths.shape[0]):
+        dev = measured[i] - commanded[i]
+        if dev < -bound:
+            dev = -bound
+        if dev > bound:
+            dev = bound
+        t = (dev if fresh[i] else 0.0) + commanded[i]
+        if t < 0.0:
+            t = 0.0
+        tensions[i] = t
+        lengths[i] = t * compliance[i] + drum_lengths[i]
 
 
 class CableStretch:
@@ -62,12 +82,6 @@ class CableStretch:
         array is reused by the next call."""
         if not self.enabled:
             return drum_lengths
-        t, b = self.tensions, self.max_deviation_n
-        np.subtract(measured, commanded, out=t)
-        np.clip(t, -b, b, out=t)
-        np.multiply(t, fresh, out=t)   # a stale reading: the command itself
-        t += commanded
-        np.maximum(t, 0.0, out=t)
-        np.multiply(t, self.compliance, out=self.lengths)
-        self.lengths += drum_lengths
+        _geometric_into(drum_lengths, measured, fresh, commanded, self.compliance,
+                        self.max_deviation_n, self.tensions, self.lengths)
         return self.lengths

@@ -52,12 +52,94 @@ import qpsolvers
 import scipy.optimize
 import scipy.sparse as sp
 from cdrpr.controller.config import RobotConfig
+from numba import njit
 from scipy.linalg.lapack import dposv as _dposv
 
 METHODS = ("auto", "osqp", "daqp-direct", "qpsolvers-osqp", "daqp", "quadprog", "closed-form")
 FALLBACKS = ("osqp", "daqp-direct")
 REFERENCES = ("mid", "previous")
 N_DOF = 6
+
+
+@njit(cache=True)
+def _unconstrained_into(at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                        ref: np.ndarray, weights: np.ndarray, gram: np.ndarray,
+                        vec: np.ndarray, u: np.ndarray) -> tuple[int, float, float]:
+    """u = u_ref + Bᵀ(BBᵀ)⁻¹(w − B·u_ref), B = Aᵀ·diag(weights) (0 for an inactive cable), by
+    a 6×6 Cholesky solve into ``u``. Returns (1 when u lies within [lo, hi], 0 when it does not
+    or BBᵀ is not positive definite, −1 when Aᵀ or w has a non-finite entry; then
+    `_residual_norms` of u when 1, else zeros). ``gram`` (6, 6) and ``vec`` (2, 6) are
+    scratch."""
+    n = at.shape[1]
+    total = 0.0
+    for a in range(6):
+        total += w[a]
+        for j in range(n):
+            total += at[a, j]
+    if not math.isfinite(total):
+        return -1, 0.0, 0.0
+    rhs, y = vec[0], vec[1]
+    for a in range(6):
+        acc = w[a]
+        for j in range(n):
+            acc -= at[a, j] * weights[j] * ref[j]
+        rhs[a] = acc
+        for b in range(a + 1):
+            acc = 0.0
+            for j in range(n):
+                wj = weights[j]
+                acc += (at[a, j] * wj) * (at[b, j] * wj)
+            gram[a, b] = acc
+    for j in range(6):                    # Cholesky, the factor in the lower triangle
+        d = gram[j, j]
+        for k in range(j):
+            d -= gram[j, k] * gram[j, k]
+        if not d > 0.0:
+            return 0, 0.0, 0.0
+        d = math.sqrt(d)
+        gram[j, j] = d
+        for i in range(j + 1, 6):
+            acc = gram[i, j]
+            for k in range(j):
+                acc -= gram[i, k] * gram[j, k]
+            gram[i, j] = acc / d
+    for i in range(6):
+        acc = rhs[i]
+        for k in range(i):
+            acc -= gram[i, k] * y[k]
+        y[i] = acc / gram[i, i]
+    for i in range(5, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, 6):
+            acc -= gram[k, i] * y[k]
+        y[i] = acc / gram[i, i]
+    inside = 1
+    for j in range(n):
+        wj = weights[j]
+        acc = ref[j]
+        for a in range(6):
+            acc += at[a, j] * wj * y[a]
+        u[j] = acc
+        if acc < lo[j] or acc > hi[j]:
+            inside = 0
+    if inside == 0:
+        return 0, 0.0, 0.0
+    err, scale = _residual_norms(at, w, u)
+    return 1, err, scale
+
+
+@njit(cache=True)
+def _residual_norms(at: np.ndarray, w: np.ndarray, u: np.ndarray) -> tuple[float, float]:
+    """(‖w − Aᵀu‖, max(1, ‖w‖))."""
+    err = 0.0
+    ww = 0.0
+    for a in range(6):
+        acc = w[a]
+        for j in range(at.shape[1]):
+            acc -= at[a, j] * u[j]
+        err += acc * acc
+        ww += w[a] * w[a]
+    return math.sqrt(err), max(1.0, math.sqrt(ww))
 
 
 @dataclass
@@ -117,6 +199,9 @@ class TensionDistributor:
         self._p_diag = np.concatenate([np.full(n, 2.0), np.full(N_DOF, 2.0 * self.rho)])
         self._q = np.zeros(n + N_DOF)
         self._osqp: osqp.OSQP | None = None
+        self._gram = np.zeros((N_DOF, N_DOF))   # `_unconstrained_into`'s scratch and result
+        self._vec = np.zeros((2, N_DOF))
+        self._u_free = np.zeros(self.n)
         self._daqp_a = np.zeros((0, self.n))
         self._daqp_sense = np.zeros(self.n, dtype=ctypes.c_int)
         self._eye2 = 2.0 * np.eye(self.n)
@@ -216,7 +301,7 @@ class TensionDistributor:
         self._lo_static = np.where(inactive, 0.0, self.u_min)
         self._hi_static = np.where(inactive, 0.0, self.u_max)
         self._ref_static = np.where(inactive, 0.0, self._mid)
-        self._mask = None if self.active.all() else self.active.astype(float)
+        self._weights = self.active.astype(float)   # B = Aᵀ·diag(weights) in the closed form
 
     def solve(self, structure_matrix: np.ndarray, wrench: np.ndarray) -> Distribution:
         """Tensions for ``wrench`` (6,) at the pose whose structure matrix Aᵀ is (6, n)."""
@@ -225,14 +310,19 @@ class TensionDistributor:
             raise ValueError(f"structure_matrix: must be ({N_DOF}, {self.n}), got {at.shape}")
         if wrench.shape != (N_DOF,):
             raise ValueError(f"wrench: must have {N_DOF} entries, got shape {wrench.shape}")
-        if not math.isfinite(float(at.sum()) + float(wrench.sum())):
-            raise ValueError("structure_matrix/wrench: every entry must be finite")
         lo, hi, ref = self._bounds()
         method = self.method
         u = None
         if method in ("auto", "closed-form"):
-            u = self._unconstrained(at, wrench, lo, hi, ref)
+            found, err, scale = _unconstrained_into(at, wrench, lo, hi, ref, self._weights,
+                                                    self._gram, self._vec, self._u_free)
+            if found > 0:
+                u = self._u_free.copy()
             iters, status = 0, "solved (unconstrained optimum inside the bounds)"
+        else:
+            found = 0 if math.isfinite(float(at.sum()) + float(wrench.sum())) else -1
+        if found < 0:
+            raise ValueError("structure_matrix/wrench: every entry must be finite")
         inside = u is not None
         if u is None:
             solver = self.fallback if method == "auto" else method
@@ -244,14 +334,12 @@ class TensionDistributor:
                 u, iters, status = self._solve_closed_form(at, wrench, lo, hi, ref)
             else:
                 u, iters, status = self._solve_qpsolvers(at, wrench, lo, hi, ref)
-        scale = max(1.0, math.sqrt(float(wrench.dot(wrench))))
         if inside:   # the unconstrained optimum, accepted because it lies within [lo, hi]
             violation = 0.0
         else:
             violation = max(0.0, float((lo - u).max()), float((u - hi).max()))
             np.minimum(np.maximum(u, lo, out=u), hi, out=u)   # never outside the box
-        r = wrench - at.dot(u)
-        err = math.sqrt(float(r.dot(r)))
+            err, scale = _residual_norms(at, wrench, u)
         if 1e-10 * scale < err <= self._correct_tol:
             fixed = self._correct(at, wrench, u, ref, lo, hi)
             if fixed is not None:
@@ -271,20 +359,6 @@ class TensionDistributor:
                     feasible = err <= self.feasibility_tol * scale
         self.previous = u.copy()
         return Distribution(u, feasible, err, iters, status, violation)
-
-    def _unconstrained(self, at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                       ref: np.ndarray) -> np.ndarray | None:
-        """u = u_ref + B⁺(w − B·u_ref), B = Aᵀ on the active cables: the minimiser of
-        ‖u − u_ref‖ with Bu = w; when it lies within [lo, hi] it is the QP's exact optimum.
-        None when it does not."""
-        b = at if self._mask is None else at * self._mask
-        y = _spd_solve(b.dot(b.T), w - b.dot(ref))
-        if y is None:
-            return None
-        u = ref + b.T.dot(y)
-        if float((u - lo).min()) < 0.0 or float((hi - u).min()) < 0.0:
-            return None
-        return u
 
     def _correct(self, at: np.ndarray, w: np.ndarray, u: np.ndarray, ref: np.ndarray,
                  lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:

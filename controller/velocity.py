@@ -21,9 +21,34 @@ import math
 
 import numpy as np
 from cdrpr.controller.model import RobotModel
+from numba import njit
 
 SOURCES = ("pose", "jacobian")
 DEFAULT_CUTOFF_HZ = 20.0
+
+
+@njit(cache=True)
+def _pose_rate_into(sample: np.ndarray, previous: np.ndarray, rate: np.ndarray, alpha: float,
+                    gain: float) -> bool:
+    """The dirty derivative's step on a pose: rate ← rate·α + gain·(X − X_prev) (an angle
+    difference wrapped to [−π, π): an angle that wrapped by 2π did not turn by 2π), X_prev ← X.
+    A non-finite sample changes nothing and returns False."""
+    total = 0.0
+    for i in range(6):
+        total += sample[i]
+    if not math.isfinite(total):
+        return False
+    pi, two_pi = math.pi, 2.0 * math.pi
+    for i in range(6):
+        d = sample[i] - previous[i]
+        if i >= 3:
+            m = np.fmod(d + pi, two_pi)             # Python's float %: (d + π) mod 2π
+            if m < 0.0:
+                m += two_pi
+            d = m - pi
+        rate[i] = rate[i] * alpha + gain * d
+        previous[i] = sample[i]
+    return True
 
 
 class VelocityEstimator:
@@ -63,10 +88,15 @@ class VelocityEstimator:
         The first call without a ``reset`` starts at rest at ``pose``. A non-finite sample (a
         failed FK's NaN pose) raises ValueError and leaves the state as it was: the caller
         decides what a missed cycle means, the filter is not poisoned."""
-        pose = np.asarray(pose, dtype=float)
         if self.source == "pose":
+            if self._previous is not None and type(pose) is np.ndarray:
+                alpha, gain = self._coefficients(steps)
+                if _pose_rate_into(pose, self._previous, self._rate, alpha, gain):
+                    return self._rate.copy()
+            pose = np.asarray(pose, dtype=float)
             sample = pose
         else:
+            pose = np.asarray(pose, dtype=float)
             sample = np.asarray(lengths, dtype=float)
         values = sample.tolist()
         if not math.isfinite(sum(values)):
@@ -74,22 +104,10 @@ class VelocityEstimator:
             raise ValueError(f"{what}: not finite: {values}")
         if self._previous is None:
             self._previous = sample.copy()
-        if self.source == "pose":
-            # six scalars: Python floats, the same IEEE operations as the array expression
-            # (numpy's float remainder is Python's %); an angle that wrapped by 2π did not
-            # turn by 2π
+        if self.source == "pose":   # the first sample: at rest
             alpha, gain = self._coefficients(steps)
-            pi, two_pi = math.pi, 2.0 * math.pi
-            rate = []
-            for i, (x, p, r) in enumerate(zip(values, self._previous.tolist(),
-                                              self._rate.tolist(), strict=True)):
-                d = x - p
-                if i >= 3:
-                    d = (d + pi) % two_pi - pi
-                rate.append(r * alpha + gain * d)
-            self._rate[:] = rate
-            self._previous[:] = sample
-            return np.array(rate)
+            _pose_rate_into(np.array(sample), self._previous, self._rate, alpha, gain)
+            return self._rate.copy()
         alpha, gain = self._coefficients(steps)
         delta = sample - self._previous
         self._rate *= alpha

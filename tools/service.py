@@ -13,6 +13,7 @@ from cdrpr.controller.control_config import ControlConfig, parse_control_config
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.feasibility import check_trajectory
 from cdrpr.controller.fk import ForwardKinematics
+from cdrpr.controller.kernels import warm_up
 from cdrpr.controller.loop import ControlLoop, TelemetrySink
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.smc import SlidingModeController
@@ -76,8 +77,10 @@ def build_loop(cfg: Config, bus: can.BusABC, *, choice: ControllerChoice, lockst
                duration_s: float, telemetry: TelemetrySink | None = None,
                truth: Callable[[int], np.ndarray | None] | None = None,
                frame_map: FrameMap | None = None) -> ControlLoop:
-    """Every part of the controller for one run on ``bus``."""
+    """Every part of the controller for one run on ``bus``; the compiled kernels are made
+    ready first (one line on stderr when they had to be compiled)."""
     robot = cfg.robot
+    warm_up(robot)
     ctrl = control_config(cfg)
     rate = choice.rate_hz or cfg.loop.rate_hz
     period = 1.0 / rate

@@ -1,0 +1,114 @@
+"""Every compiled kernel of the controller, compiled (or loaded from numba's cache) before a loop
+starts — never inside a cycle.
+
+`compile_kernels` calls each kernel once through the very objects and dtypes the loop uses
+(float64 C-contiguous arrays, bool masks, int64 counters), so the loop finds one finished
+specialisation per kernel; `warm_up` does that once per process, timed, and says so on stderr
+when something had to be compiled (the first run after an install or a change of a kernel's
+source; controller/numba_cache.py says where the cache lives).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from types import ModuleType
+from typing import TextIO
+
+import numpy as np
+from cdrpr.controller import (
+    dynamics,
+    fault_monitor,
+    fk,
+    fk_direct,
+    kinematics,
+    smc,
+    stretch,
+    tension,
+    velocity,
+    winch,
+)
+from cdrpr.controller.config import RobotConfig
+from cdrpr.controller.control_config import SmcGains
+from cdrpr.controller.model import RobotModel
+from numba.core.registry import CPUDispatcher
+
+KERNEL_MODULES: tuple[ModuleType, ...] = (kinematics, dynamics, smc, winch, tension, stretch,
+                                          velocity, fault_monitor, fk_direct, fk)
+_DT = 0.005
+_warmed = False
+
+
+def dispatchers() -> list[CPUDispatcher]:
+    """The kernels of `KERNEL_MODULES`."""
+    return [v for m in KERNEL_MODULES for v in vars(m).values() if isinstance(v, CPUDispatcher)]
+
+
+def compiled_count() -> int:
+    """Kernel specialisations compiled in this process (not loaded from the cache)."""
+    return sum(sum(d.stats.cache_misses.values()) for d in dispatchers())
+
+
+def compile_kernels(robot: RobotConfig) -> None:
+    """Call every kernel once with the loop's dtypes (the results are thrown away)."""
+    model = RobotModel(robot)
+    n = model.n_cables
+    pose = np.array(robot.home_pose, dtype=float)
+    rate = np.zeros(6)
+    # kinematics: the loop's Aᵀ, the model's IK and Jacobians, the batched forms, eq. (13)
+    state = model.cable_state(pose)
+    at = model.structure_matrix(state)
+    model.pose_jacobian(pose, state)
+    kinematics.structure_at_pose_into(model.anchors, model.cable_points, pose, np.empty((3, 3)),
+                                      np.empty((n, 3)), np.empty((n, 3)), np.empty(n),
+                                      np.empty((6, n)))
+    kinematics.angles_from_rotation(kinematics.rotation(0.0, 0.0, 0.0))
+    poses = pose[None].copy()
+    kinematics.rotations_into(np.ascontiguousarray(poses[:, 3:]), np.empty((1, 3, 3)))
+    kinematics.structure_matrices_into(model.anchors, model.cable_points, poses,
+                                       np.empty((1, 6, n)))
+    kinematics.attachments_into(model.cable_points, poses, np.empty((1, n, 3)))
+    # SMC (and the task-space dynamics it calls) and the distribution's closed form
+    law = smc.SlidingModeController(robot, SmcGains(c_e=1.0, k=1.0, q=1.0, delta=1.0), _DT)
+    wrench = law.update(pose, rate, rate, pose, rate)
+    law.dynamics.static_wrench(pose)
+    tension.TensionDistributor(robot).solve(at, wrench.copy())
+    # winch feed-forward and torques, called directly: a config may have it off
+    wt = winch.WinchTorques(robot, _DT)
+    ff = np.zeros(n)
+    winch._feedforward_into(at, pose, rate, wt._coefficients, _DT, False, np.empty((3, 3)),
+                            np.zeros(n), ff)
+    winch._torques_into(np.full(n, 10.0), wt.radius, ff, True, wt._tau_min, wt._tau_max,
+                        np.empty(n))
+    # estimation: stretch (directly: a config may have it off), the cable monitor, FK, rate
+    fresh = np.ones(n, dtype=bool)
+    tensions = np.full(n, 20.0)
+    stretch._geometric_into(state.lengths, tensions, fresh, tensions, np.zeros(n), 1.0,
+                            np.empty(n), np.empty(n))
+    monitor = fault_monitor.CableMonitor(model)
+    slack = tensions.copy()
+    slack[0] = 0.0
+    monitor.check(tensions, slack, fresh, state.lengths, fresh, pose)
+    solver = fk.ForwardKinematics(model)
+    found = solver.solve(state.lengths)
+    solver.solve(state.lengths, found.pose)
+    solver.solve(state.lengths, found.pose.tolist(), trace=[])
+    rates = velocity.VelocityEstimator(model, _DT)
+    rates.reset(pose)
+    rates.update(pose, state.lengths)
+
+
+def warm_up(robot: RobotConfig, stream: TextIO | None = sys.stderr) -> float:
+    """`compile_kernels` once per process; returns the seconds it took (0 when already done).
+    When anything had to be compiled, one line on ``stream`` says so."""
+    global _warmed
+    if _warmed:
+        return 0.0
+    before = compiled_count()
+    start = time.perf_counter()
+    compile_kernels(robot)
+    seconds = time.perf_counter() - start
+    _warmed = True
+    if compiled_count() > before and stream is not None:
+        print(f"compiling kernels (first run only) … {seconds:.1f} s", file=stream, flush=True)
+    return seconds
