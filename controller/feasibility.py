@@ -24,6 +24,7 @@ import math
 from typing import Protocol
 
 import numpy as np
+from cdrpr.controller import kinematics as kin
 from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.trajectory import Trajectory, TrajectoryError
 from scipy import sparse
@@ -41,34 +42,13 @@ class WrenchModel(Protocol):
                         pose_acc: np.ndarray) -> np.ndarray: ...
 
 
-def rotation_matrices(angles: np.ndarray) -> np.ndarray:
-    """R = Rz Ry Rx (eq. 12) for each row of ``angles`` (N, 3): (N, 3, 3)."""
-    cx, sx = np.cos(angles[:, 0]), np.sin(angles[:, 0])
-    cy, sy = np.cos(angles[:, 1]), np.sin(angles[:, 1])
-    cz, sz = np.cos(angles[:, 2]), np.sin(angles[:, 2])
-    r = np.empty((angles.shape[0], 3, 3))
-    r[:, 0, 0] = cz * cy
-    r[:, 0, 1] = cz * sy * sx - sz * cx
-    r[:, 0, 2] = cz * sy * cx + sz * sx
-    r[:, 1, 0] = sz * cy
-    r[:, 1, 1] = sz * sy * sx + cz * cx
-    r[:, 1, 2] = sz * sy * cx - cz * sx
-    r[:, 2, 0] = -sy
-    r[:, 2, 1] = cy * sx
-    r[:, 2, 2] = cy * cx
-    return r
-
-
 def structure_matrices(robot: RobotConfig, poses: np.ndarray) -> np.ndarray:
-    """Aᵀ (N, 6, 8) at each pose (N, 6): column i is [e_i; (R p_j) × e_i] (as RobotModel)."""
-    r = rotation_matrices(poses[:, 3:])
-    arms = np.einsum("nij,cj->nci", r, np.asarray(robot.cable_points))      # (N, 8, 3)
-    vec = np.asarray(robot.base_anchors)[None] - poses[:, None, :3] - arms
-    units = vec / np.linalg.norm(vec, axis=2, keepdims=True)
-    at = np.empty((poses.shape[0], 6, units.shape[1]))
-    at[:, :3] = units.transpose(0, 2, 1)
-    at[:, 3:] = np.cross(arms, units).transpose(0, 2, 1)
-    return at
+    """Aᵀ (N, 6, 8) at each pose (N, 6): column i is [e_i; (R p_j) × e_i] (the batched
+    kinematics kernel)."""
+    anchors = np.array(robot.base_anchors, dtype=float)
+    poses = np.array(poses, dtype=float)
+    return kin.structure_matrices_into(anchors, np.array(robot.cable_points, dtype=float),
+                                       poses, np.empty((poses.shape[0], 6, anchors.shape[0])))
 
 
 def tension_window(robot: RobotConfig, margin: float) -> tuple[np.ndarray, np.ndarray]:

@@ -2,13 +2,15 @@
 
 Pure functions, vectorised over rows (a batch of cycles): quaternions from the pose's Euler
 angles (R = Rz Ry Rx, eq. 12), the end-effector box from the platform points, the cables'
-end points (eq. 2's B_i and x + R p_j) and a blue→red tension colormap."""
+end points (eq. 2's B_i and x + R p_j, controller/kinematics.py's batched kernel) and a
+blue→red tension colormap."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from cdrpr.controller import kinematics as kin
 from cdrpr.controller.config import RobotConfig
 
 AXES = ("x", "y", "z", "rx", "ry", "rz")
@@ -92,35 +94,16 @@ def quaternions_xyzw(angles: np.ndarray) -> np.ndarray:
     return q
 
 
-def rotation_matrices(angles: np.ndarray) -> np.ndarray:
-    """R = Rz Ry Rx (eq. 12) for each row of ``angles`` (n, 3): (n, 3, 3)."""
-    a = np.asarray(angles, dtype=float)
-    cx, sx = np.cos(a[:, 0]), np.sin(a[:, 0])
-    cy, sy = np.cos(a[:, 1]), np.sin(a[:, 1])
-    cz, sz = np.cos(a[:, 2]), np.sin(a[:, 2])
-    r = np.empty((a.shape[0], 3, 3))
-    r[:, 0, 0] = cz * cy
-    r[:, 0, 1] = cz * sy * sx - sz * cx
-    r[:, 0, 2] = cz * sy * cx + sz * sx
-    r[:, 1, 0] = sz * cy
-    r[:, 1, 1] = sz * sy * sx + cz * cx
-    r[:, 1, 2] = sz * sy * cx - cz * sx
-    r[:, 2, 0] = -sy
-    r[:, 2, 1] = cy * sx
-    r[:, 2, 2] = cy * cx
-    return r
-
-
 def cable_segments(anchors: np.ndarray, cable_points: np.ndarray,
                    poses: np.ndarray) -> np.ndarray:
-    """Cable end points (n, 8, 2, 3): [B_i, x + R p_j(i)] in frame B for each pose row (eq. 2,
-    the same vectors as `RobotModel.cable_state`, vectorised over the batch)."""
-    poses = np.asarray(poses, dtype=float)
-    r = rotation_matrices(poses[:, 3:6])
-    attach = poses[:, None, :3] + np.einsum("nij,kj->nki", r, cable_points)
+    """Cable end points (n, 8, 2, 3): [B_i, x + R p_j(i)] in frame B for each pose row (eq. 2's
+    points, the batched kinematics kernel)."""
+    poses = np.array(poses, dtype=float)
+    points = np.array(cable_points, dtype=float)
     seg = np.empty((poses.shape[0], anchors.shape[0], 2, 3))
     seg[:, :, 0] = anchors
-    seg[:, :, 1] = attach
+    seg[:, :, 1] = kin.attachments_into(points, poses,
+                                        np.empty((poses.shape[0], points.shape[0], 3)))
     return seg
 
 

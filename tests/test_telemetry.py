@@ -248,8 +248,6 @@ def test_quaternions_match_the_rotation_convention() -> None:
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ])
         np.testing.assert_allclose(r_q, rotation(*a), atol=1e-14)
-    np.testing.assert_allclose(sc.rotation_matrices(angles)[7], rotation(*angles[7]),
-                               atol=1e-15)
 
 
 def test_cable_segments_match_the_model(robot, model) -> None:
