@@ -69,6 +69,12 @@ def compile_kernels(robot: RobotConfig) -> None:
     kinematics.structure_matrices_into(model.anchors, model.cable_points, poses,
                                        np.empty((1, 6, n)))
     kinematics.attachments_into(model.cable_points, poses, np.empty((1, n, 3)))
+    # the emulated plant's forms (sim/plant_kernel.py calls them too): R of a quaternion,
+    # eq. 2 at a given R, T at the true pose
+    r = kinematics.rotation_from_quaternion_into(1.0, 0.0, 0.0, 0.0, np.empty((3, 3)))
+    kinematics.cable_geometry_into(np.array(model.anchors), np.array(model.cable_points), 0.0,
+                                   0.0, 0.0, r, np.empty((n, 3)), np.empty((n, 3)), np.empty(n))
+    kinematics.euler_rate_into(0.0, 0.0, np.empty((3, 3)))
     # SMC (and the task-space dynamics it calls) and the distribution's closed form
     law = smc.SlidingModeController(robot, SmcGains(c_e=1.0, k=1.0, q=1.0, delta=1.0), _DT)
     wrench = law.update(pose, rate, rate, pose, rate)
