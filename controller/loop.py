@@ -42,6 +42,7 @@ from cdrpr.drivers import cia402
 from cdrpr.drivers.batch import batch_sender
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.receiver import NEVER, CycleReceiver
+from cdrpr.drivers.remote_reader import frame_source
 
 # The GIL switch interval while a wall-clock loop runs: another thread of the process (the
 # telemetry sender) holds the GIL at most this long when the loop wants it (Python's default,
@@ -179,6 +180,7 @@ class ControlLoop:
         self.active = np.ones(8, dtype=bool)   # False: a cable found broken (drive off)
         self._events_sent = 0
         self._send_frames = batch_sender(bus)
+        self._source = frame_source(bus)
         self._frames: list[can.Message] = []
 
     def _cycles_for(self, duration_s: float) -> int:
@@ -216,6 +218,7 @@ class ControlLoop:
             gc.freeze()
             gc.disable()
         self._send_frames = batch_sender(self.bus)   # the bus may be wrapped after __init__
+        self._source = frame_source(self.bus)
         try:
             self.clock.start()
             k = 0
@@ -257,9 +260,13 @@ class ControlLoop:
         jitter_us = 0.0 if clock.lockstep else (wake - clock.deadline_ns(k)) * 1e-3
         t = k * self.period
         rec.start_cycle(k)
+        sync_ns = time.perf_counter_ns()
         self.bus.send(self.codec.sync(k & 0xFF))
-        decode_ns = self._receive(clock.receive_deadline_ns(k, self.loop_cfg.receive_fraction))
+        decode_ns = rec.receive(self._source,
+                                clock.receive_deadline_ns(k, self.loop_cfg.receive_fraction))
         t0 = time.perf_counter_ns()
+        if rec.complete_ns:
+            self.timer.record_sync_to_last_frame((rec.complete_ns - sync_ns) * 1e-3)
         self.timer.record_stage(_DECODE, decode_ns * 1e-3)
 
         if self._stop_request is not None:
@@ -311,27 +318,6 @@ class ControlLoop:
 
     def _tracking_offset(self) -> float:
         return self.tracking_t0 if self.supervisor.state == State.TRACKING else math.inf
-
-    def _receive(self, deadline_ns: int) -> int:
-        """Feed frames to the receiver until this cycle is complete or the deadline passes;
-        then drain what is already queued. Returns the ns spent decoding."""
-        bus, rec = self.bus, self.receiver
-        decode_ns = 0
-        while not rec.complete():
-            remaining = deadline_ns - time.perf_counter_ns()
-            if remaining <= 0:
-                break
-            msg = bus.recv(remaining * 1e-9)
-            if msg is None:
-                break
-            a = time.perf_counter_ns()
-            rec.feed(msg)
-            decode_ns += time.perf_counter_ns() - a
-        while (msg := bus.recv(0.0)) is not None:
-            a = time.perf_counter_ns()
-            rec.feed(msg)
-            decode_ns += time.perf_counter_ns() - a
-        return decode_ns
 
     # -- estimation -----------------------------------------------------------------------
     def _estimate(self, t: float) -> None:

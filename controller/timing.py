@@ -133,6 +133,9 @@ class CycleTimer:
         self.longest_stall_us = 0.0  # the latest wake-up after a deadline, of those
         self.max_compute_us = 0.0
         self.max_jitter_us = 0.0
+        self._sync_us = np.zeros(capacity)   # SYNC sent → last sensor frame in
+        self.sync_count = 0
+        self.max_sync_us = 0.0
 
     def set_breakdown(self, names: tuple[str, ...]) -> None:
         """Enable a per-stage breakdown (decode, FK, SMC, ...) in µs."""
@@ -170,6 +173,13 @@ class CycleTimer:
         if late_us > self.longest_stall_us:
             self.longest_stall_us = late_us
 
+    def record_sync_to_last_frame(self, us: float) -> None:
+        """A complete cycle's latency: SYNC sent → its 16th sensor frame received."""
+        self._sync_us[self.sync_count % self.capacity] = us
+        self.sync_count += 1
+        if us > self.max_sync_us:
+            self.max_sync_us = us
+
     def record_stage(self, stage: int, us: float) -> None:
         self._breakdown_us[self.count % self.capacity, stage] = us
 
@@ -189,6 +199,11 @@ class CycleTimer:
     def jitter(self) -> Percentiles:
         w = np.abs(self._window(self._jitter_us))
         return self._summary(w, self.max_jitter_us)
+
+    def sync_to_last_frame(self) -> Percentiles:
+        """SYNC → last sensor frame over the complete cycles (µs)."""
+        return self._summary(self._sync_us[: min(self.sync_count, self.capacity)],
+                             self.max_sync_us)
 
     def breakdown(self) -> dict[str, Percentiles]:
         names = getattr(self, "breakdown_names", ())

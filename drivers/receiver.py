@@ -13,6 +13,7 @@ Encoder counts become cable lengths: L_i = length_at_zero_i + metres_per_count_i
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -32,6 +33,8 @@ from cdrpr.drivers.codec import (
     SyncFrame,
 )
 from cdrpr.drivers.frames import FrameInfo, FrameKind, FrameMap
+from cdrpr.drivers.remote_reader import BusSource, RemoteSource
+from cdrpr.drivers.remote_wire import IS_ERR, IS_EXT, IS_RTR, message_from_wire
 
 NEVER = 1 << 60   # ages >= NEVER: the device was never heard from
 _MAX_UNKNOWN_IDS = 256                 # distinct unknown ids remembered (the rest summed)
@@ -44,6 +47,7 @@ _K_ENC, _K_TEN = int(FrameKind.ENCODER), int(FrameKind.TENSION)
 _K_STATUS, _K_HB = int(FrameKind.DRIVE_STATUS), int(FrameKind.HEARTBEAT)
 _K_EMCY = int(FrameKind.EMCY)
 _STATUS_ERROR = cia402.STATUS_ERROR
+_NOT_STANDARD_DATA = IS_EXT | IS_RTR | IS_ERR
 _STATUS_RESERVED = 0xFF & ~(cia402.STATUS_ERROR | cia402.STATUS_WARNING)
 
 
@@ -172,6 +176,7 @@ class CycleReceiver:
         self._enc_seq = [-1] * N                           # start_cycle sequence numbers
         self._ten_seq = [-1] * N
         self.cycle = -1
+        self.complete_ns = 0    # `receive`: when this cycle's 16 sensor frames were in
         self._c8 = -1
         self._seq = -1
         self._build_table()  # the sensor closures hold this run's arrays
@@ -201,18 +206,66 @@ class CycleReceiver:
         """Take one received frame (O(1); counts it and drops it if it is bad or late)."""
         entry = self._table.get(msg.arbitration_id)
         if entry is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
-            try:
-                self._decode(msg)  # classifies the error
-            except DecodeError as exc:
-                self._count(exc)
-                return
-            raise AssertionError("unreachable: a frame outside the table decoded")
+            self._classify(msg)
+            return
+        self._apply(entry, msg.data)
+
+    def feed_frame(self, frame_id: int, flags: int, data: bytes) -> None:
+        """`feed` for a frame given by its fields (``flags``: python-can-remote's flag bits,
+        drivers/remote_wire.py), as `drivers/remote_reader.py` reads them: no `can.Message`
+        unless the frame is not a standard data frame of the map (then it is classified)."""
+        entry = self._table.get(frame_id)
+        if entry is None or flags & _NOT_STANDARD_DATA:
+            self._classify(message_from_wire(frame_id, flags, data))
+            return
+        self._apply(entry, data)
+
+    def receive(self, source: BusSource | RemoteSource, deadline_ns: int) -> int:
+        """Feed frames from ``source`` (`drivers/remote_reader.py`) until this cycle is
+        complete or ``deadline_ns`` (perf_counter_ns) passes; then drain what is already
+        queued. Returns the ns spent decoding (taking and applying frames once they are
+        there, not the waits). ``complete_ns``: when the cycle became complete
+        (perf_counter_ns; 0 if it did not)."""
+        clock = time.perf_counter_ns
+        wait, take, feed_frame, feed = source.wait, source.take, self.feed_frame, self.feed
+        decode_ns = 0
+        complete_ns = 0
+        while self._fresh_bits != 0xFFFF:
+            remaining = deadline_ns - clock()
+            if remaining <= 0 or not wait(remaining * 1e-9):
+                break
+            a = clock()
+            take(feed_frame, feed)
+            b = clock()
+            decode_ns += b - a
+            if self._fresh_bits == 0xFFFF:
+                complete_ns = b
+        a = clock()
+        while wait(0.0) and take(feed_frame, feed):
+            pass
+        b = clock()
+        if not complete_ns and self._fresh_bits == 0xFFFF:
+            complete_ns = b
+        self.complete_ns = complete_ns
+        return decode_ns + b - a
+
+    def _classify(self, msg: can.Message) -> None:
+        """A frame outside the table or not a data frame: the codec says why; counted."""
+        try:
+            self._decode(msg)  # classifies the error
+        except DecodeError as exc:
+            self._count(exc)
+            return
+        raise AssertionError("unreachable: a frame outside the table decoded")
+
+    def _apply(self, entry: tuple[Callable[..., Any] | None, Callable[[Any], None]],
+               data: bytes) -> None:
         dec, handler = entry
         if dec is None:  # encoder / tension: decoded and applied in one closure
-            handler(msg.data)
+            handler(data)
             return
         try:
-            d = dec(msg.data)
+            d = dec(data)
         except DecodeError as exc:
             self._count(exc)
             return

@@ -32,3 +32,13 @@ def xor_mask(data: bytes, key: bytes) -> bytes:
     stream = (key * (n // 4 + 1))[:n]
     return (int.from_bytes(data, "little")
             ^ int.from_bytes(stream, "little")).to_bytes(n, "little")
+
+
+def message_from_wire(frame_id: int, flags: int, data: bytes, timestamp: float = 0.0,
+                      **kwargs: object) -> can.Message:
+    """The `can.Message` of a binary frame message's fields (``kwargs``: is_rx, channel)."""
+    return can.Message(timestamp=timestamp, arbitration_id=frame_id, data=data,
+                       is_extended_id=bool(flags & IS_EXT), is_remote_frame=bool(flags & IS_RTR),
+                       is_error_frame=bool(flags & IS_ERR), is_fd=bool(flags & IS_FD),
+                       bitrate_switch=bool(flags & IS_BRS),
+                       error_state_indicator=bool(flags & IS_ESI), **kwargs)  # type: ignore[arg-type]

@@ -51,6 +51,7 @@ from cdrpr.sim.bridge import tune_remote_bus
 from cdrpr.sim.config import EmulatorConfig, steps_per_cycle
 from cdrpr.sim.devices import Devices, DeviceTiming
 from cdrpr.sim.faults import FaultSchedule, FaultSpec
+from cdrpr.sim.lateness import WakeLateness
 from cdrpr.sim.plant import Plant, Truth
 from cdrpr.sim.run_config import DEFAULT_COMMAND_TIMEOUT_CYCLES
 
@@ -275,6 +276,8 @@ class Emulator:
         self.stats = EmulatorStats()
         self.error: BaseException | None = None
         self.period_costs_ns = np.zeros(_COST_RING, dtype=np.int64)
+        #: wall clock: the lateness of each wake-up that found physics due (sim/lateness.py)
+        self.lateness = WakeLateness(round(1e9 / self.rate_hz))
         self._keep_truth = keep_truth
         self._truth = TruthStore()
         self._row = np.empty(TRUTH_WIDTH)
@@ -603,6 +606,7 @@ class Emulator:
                 if due > plant.steps:
                     t_busy = now
                     lag = now - (t0 + (plant.steps + 1) * dt_ns)
+                    self.lateness.record(lag, plant.time)
                     if lag > self.stats.max_lag_ns:
                         self.stats.max_lag_ns = lag
                     if lag > n * dt_ns:
@@ -630,6 +634,8 @@ class Emulator:
                 else:
                     due = (t_busy - t0) // dt_ns
                     if due > plant.steps:
+                        self.lateness.record(t_busy - (t0 + (plant.steps + 1) * dt_ns),
+                                             plant.time)
                         self._advance(int(due - plant.steps))
                 self._answer(sync.cycle)
             if self._started and dev.inputs_changed:

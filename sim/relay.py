@@ -42,17 +42,7 @@ from types import FrameType
 
 import can
 from cdrpr.controller.realtime import freeze_heap
-from cdrpr.drivers.remote_wire import (
-    BINARY_MSG,
-    IS_BRS,
-    IS_ERR,
-    IS_ESI,
-    IS_EXT,
-    IS_FD,
-    IS_RTR,
-    binary_payload,
-    xor_mask,
-)
+from cdrpr.drivers.remote_wire import BINARY_MSG, binary_payload, message_from_wire, xor_mask
 
 GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
 _TS = struct.Struct(">d")
@@ -96,7 +86,10 @@ class Relay:
         self.listener.setblocking(False)
         self.host = host
         self.port = int(self.listener.getsockname()[1])
-        self.sel = selectors.DefaultSelector()
+        # select(2), not epoll: epoll's timeout has millisecond resolution (Python rounds it
+        # up), so the emulator on a `RelayBus` woke for its physics deadlines 0.4 ms late in
+        # the median (p99 1 ms); select's is microseconds, and the relay has a few sockets
+        self.sel = selectors.SelectSelector()
         self.sel.register(self.listener, selectors.EVENT_READ, None)
         self.clients: list[_Client] = []
         self.frames = 0
@@ -385,13 +378,9 @@ class RelayBus(can.BusABC):
         return sum(1 for c in self.relay.clients if c.ready)
 
     def _on_frame(self, payload: bytes) -> None:
-        ts, arb, dlc, flags = BINARY_MSG.unpack_from(payload, 1)
-        self._rx.append(can.Message(
-            timestamp=ts, arbitration_id=arb, dlc=dlc, data=payload[1 + BINARY_MSG.size:],
-            is_extended_id=bool(flags & IS_EXT), is_remote_frame=bool(flags & IS_RTR),
-            is_error_frame=bool(flags & IS_ERR), is_fd=bool(flags & IS_FD),
-            bitrate_switch=bool(flags & IS_BRS), error_state_indicator=bool(flags & IS_ESI),
-            is_rx=True, channel=self.channel_info))
+        ts, arb, _, flags = BINARY_MSG.unpack_from(payload, 1)
+        self._rx.append(message_from_wire(arb, flags, payload[1 + BINARY_MSG.size:], ts,
+                                          is_rx=True, channel=self.channel_info))
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         rx = self._rx

@@ -26,6 +26,7 @@ from cdrpr.drivers.batch import batch_sender
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.receiver import CycleReceiver
+from cdrpr.drivers.remote_reader import frame_source
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.service import ControllerChoice
 from cdrpr.tools.session import TRANSPORTS, emulator_process, make_report, run_wall_emulated
@@ -59,6 +60,7 @@ def io_baseline(cfg: Config, duration_s: float, transport: str = "relay") -> dic
     with emulator_process(cfg, rate_hz=rate, transport=transport) as emu:
         bus = emu.connect()
         send_frames = batch_sender(bus)   # the 8 commands in one write, as the loop sends them
+        source = frame_source(bus)        # the frames read as the loop reads them
         warning = set_fifo(cfg.loop.realtime_priority)
         try:
             time.sleep(0.3)  # heartbeats flowing
@@ -67,20 +69,14 @@ def io_baseline(cfg: Config, duration_s: float, transport: str = "relay") -> dic
             for k in range(n):
                 wake = clock.wait_until(k)
                 receiver.start_cycle(k)
+                sync_ns = time.perf_counter_ns()
                 bus.send(codec.sync(k & 0xFF))
-                deadline = clock.receive_deadline_ns(k, cfg.loop.receive_fraction)
-                decode_ns = 0
-                while not receiver.complete():
-                    remaining = deadline - time.perf_counter_ns()
-                    if remaining <= 0:
-                        break
-                    msg = bus.recv(remaining * 1e-9)
-                    if msg is None:
-                        break
-                    a = time.perf_counter_ns()
-                    receiver.feed(msg)
-                    decode_ns += time.perf_counter_ns() - a
-                incomplete += not receiver.complete()
+                decode_ns = receiver.receive(   # the loop's own receive (controller/loop.py)
+                    source, clock.receive_deadline_ns(k, cfg.loop.receive_fraction))
+                if receiver.complete_ns:
+                    timer.record_sync_to_last_frame((receiver.complete_ns - sync_ns) * 1e-3)
+                else:
+                    incomplete += 1
                 t0 = time.perf_counter_ns()
                 send_frames([codec.drive_command(i, 0.0, cia402.SHUTDOWN, k & 0xFF)
                              for i in range(8)])
@@ -95,6 +91,7 @@ def io_baseline(cfg: Config, duration_s: float, transport: str = "relay") -> dic
     return {"cycles": timer.count, "compute_us": timer.compute().to_dict(),
             "period_jitter_us": timer.jitter().to_dict(),
             "deadline_misses": timer.deadline_misses, "incomplete_cycles": incomplete,
+            "sync_to_last_frame_us": timer.sync_to_last_frame().to_dict(),
             "scheduling": warning or "SCHED_FIFO"}
 
 
@@ -128,6 +125,12 @@ def run(args: argparse.Namespace) -> int:
             "longest_stall_ms": timing["longest_stall_ms"], "breakdown_us": timing["breakdown_us"],
             "tracking": report["tracking"], "events": report["events"],
         },
+        # each process's CPU time over the controller phase / its wall time (1.0: one core)
+        "cpu": result.extra["cpu"],
+        # SYNC sent → the cycle's 16th sensor frame in, as the controller sees it
+        "sync_to_last_frame_us": timing["sync_to_last_frame_us"],
+        # the emulator process's own wake-up lateness behind its physics deadlines
+        "emulator_wake_lateness": result.extra["emulator"]["wake_lateness"],
         "ratio_compute_p50": _ratio(timing["compute_us"]["p50"], base["compute_us"]["p50"]),
         "ratio_compute_p99": _ratio(timing["compute_us"]["p99"], base["compute_us"]["p99"]),
         "load_average": [round(v, 2) for v in _loadavg()],
@@ -166,6 +169,19 @@ def _print_table(f: dict) -> None:
     print(f"compute ratio controller / baseline: p50 {f['ratio_compute_p50']}×, "
           f"p99 {f['ratio_compute_p99']}×")
     print(f"baseline incomplete cycles: {b['incomplete_cycles']}; scheduling: {b['scheduling']}")
+    for name, s in (("baseline", b["sync_to_last_frame_us"]),
+                    ("controller", f["sync_to_last_frame_us"])):
+        print(f"SYNC → last sensor frame ({name}): p50 {s['p50']:.0f} µs, p99 {s['p99']:.0f} µs, "
+              f"max {s['max']:.0f} µs")
+    cpu = f["cpu"]
+    print("CPU over the controller phase (share of one core): "
+          + ", ".join(f"{k} {'-' if v is None else f'{v:.2f}'}" for k, v in cpu.items()))
+    w = f["emulator_wake_lateness"]
+    if w is not None:
+        stalls = "; ".join(f"{s['t_s']:.2f} s {s['late_ms']:.1f} ms" for s in w["stalls"][:8])
+        print(f"emulator wake-up lateness: p50 {w['p50_us']:.0f} µs, p99 {w['p99_us']:.0f} µs, "
+              f"max {w['max_us']:.0f} µs; {w['late_wakeups']} wake-ups over a period late"
+              + (f" ({stalls})" if stalls else ""))
     print(f"controller stalls (wake-ups > 1 period late): {c['stalls']}, skipped cycles "
           f"{c['skipped_cycles']}, longest {c['longest_stall_ms']} ms")
     print(f"controller exit: {c['exit']}")

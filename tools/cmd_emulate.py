@@ -190,5 +190,7 @@ def _serve(emu: Emulator, args: argparse.Namespace, bus: can.BusABC, bridge: Bri
     _emit({"event": "done", "syncs": st.syncs, "last_cycle": emu.cycle,
            "emulator_time_s": emu.time, "physics_steps": st.physics_steps,
            "frames_sent": st.frames_sent, "frames_received": st.frames_received,
-           "devices": emu.devices.stats, "drive_states": list(emu.devices.states())})
+           "devices": emu.devices.stats, "drive_states": list(emu.devices.states()),
+           "cpu_s": round(st.cpu_ns * 1e-9, 3),
+           "wake_lateness": None if emu.lockstep else emu.lateness.to_dict()})
     return 0

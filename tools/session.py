@@ -34,6 +34,7 @@ from cdrpr.drivers.virtual import FastVirtualBus
 from cdrpr.sim.barrier import LockstepBarrierBus
 from cdrpr.tools import report as reports
 from cdrpr.tools.config_loader import Config
+from cdrpr.tools.cpu_meter import CpuMeter
 from cdrpr.tools.errors import UsageError
 from cdrpr.tools.service import ControllerChoice, RecordedBus, build_loop
 
@@ -336,8 +337,16 @@ def run_wall_emulated(cfg: Config, choice: ControllerChoice, duration_s: float, 
             with telemetry(cfg, sinks, rate) as tel:
                 loop = build_loop(cfg, bus, choice=choice, lockstep=False,
                                   duration_s=duration_s, telemetry=tel, frame_map=fm)
-                with stop_on_signals(loop):
-                    loop.run()
+                # the CPU share of each process over the controller phase (the loop's run)
+                cpu = CpuMeter({"controller": None, "emulator": emu.proc.pid,
+                                "bridge": emu.bridge.pid if emu.bridge.pid is not None
+                                else -1})
+                cpu.start()
+                try:
+                    with stop_on_signals(loop):
+                        loop.run()
+                finally:
+                    cpu.stop()
         finally:
             if recorder is not None:
                 recorder.stop()
@@ -345,8 +354,11 @@ def run_wall_emulated(cfg: Config, choice: ControllerChoice, duration_s: float, 
         done = emu.finish()
         arrays = read_truth_log(emu.truth_log) if emu.truth_log.exists() else None
     truth = align_truth(loop, arrays) if arrays is not None else None
+    lateness = done.get("wake_lateness") if done is not None else None
     return RunResult(loop, truth, "wall_clock",
-                     {"emulator": {"ready": emu.ready, "done": done}}, arrays)
+                     {"emulator": {"ready": emu.ready, "done": done,
+                                   "wake_lateness": lateness},
+                      "cpu": cpu.shares()}, arrays)
 
 
 def timing_summary(loop: ControlLoop) -> dict[str, Any]:
@@ -361,6 +373,8 @@ def timing_summary(loop: ControlLoop) -> dict[str, Any]:
         "overruns": timer.overruns,           # cycles whose own work took longer than a period
         "skipped_cycles": timer.skipped_cycles,
         "longest_stall_ms": round(timer.longest_stall_us * 1e-3, 3),
+        # SYNC sent → the cycle's 16th sensor frame in, over the complete cycles
+        "sync_to_last_frame_us": timer.sync_to_last_frame().to_dict(),
         "breakdown_us": {name: p.to_dict() for name, p in timer.breakdown().items()
                          if name in STAGES},
     }
