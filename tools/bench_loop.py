@@ -2,14 +2,18 @@
 
 Two phases on the same bridge and emulator set-up, in one run:
 
-1. baseline, I/O only: every cycle sends SYNC, waits for the 16 sensor frames, decodes them
-   and sends 8 (disable) drive commands (one write, as the loop does), with no estimation or
-   control: the floor that the transport and the codecs set;
-2. the controller service itself (`cdrpr run --emulate`): the full cycle, with its per-stage
-   breakdown (decode, FK, supervisor, SMC, distribution, encode, telemetry).
+1. baseline, I/O only: every cycle sends SYNC, receives and decodes the 16 sensor frames with
+   the loop's own receive (`CycleReceiver.receive`) and sends 8 (disable) drive commands (one
+   write, as the loop does), with no estimation or control: the floor that the transport and
+   the codecs set;
+2. the controller service itself (`cdrpr run --emulate`, the real loop): the full cycle, with
+   its per-stage breakdown (decode, FK, supervisor, SMC, distribution, encode, telemetry).
 
-Prints compute per cycle (decode → encode) p50/p99/max, period jitter, deadline misses, and the
-ratio of the controller's compute to the baseline's.
+Prints compute per cycle (decode → encode) p50/p99/max, period jitter, deadline misses, the
+ratio of the controller's compute to the baseline's, and the budget: each process's CPU share
+over the controller phase (controller, emulator, bridge — none with ``serve``), SYNC → last
+sensor frame as the controller sees it, and the emulator's own wake-up lateness (a stall of
+the emulator, told apart from one of the controller).
 """
 
 from __future__ import annotations
@@ -29,7 +33,13 @@ from cdrpr.drivers.receiver import CycleReceiver
 from cdrpr.drivers.remote_reader import frame_source
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.service import ControllerChoice
-from cdrpr.tools.session import TRANSPORTS, emulator_process, make_report, run_wall_emulated
+from cdrpr.tools.session import (
+    DEFAULT_TRANSPORT,
+    TRANSPORTS,
+    emulator_process,
+    make_report,
+    run_wall_emulated,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,13 +51,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="config YAML (default: the shipped prototype)")
     p.add_argument("--telemetry", action="store_true",
                    help="stream telemetry to a throw-away .rrd during the controller phase")
-    p.add_argument("--transport", choices=TRANSPORTS, default="relay",
-                   help="relay: a bridge process between controller and emulator; serve: the "
-                        "emulator is the bus server (default relay)")
+    p.add_argument("--transport", choices=TRANSPORTS, default=DEFAULT_TRANSPORT,
+                   help="serve: the emulator is the bus server (the default, one process and "
+                        "one hop fewer); relay: a bridge process between controller and "
+                        "emulator")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
-def io_baseline(cfg: Config, duration_s: float, transport: str = "relay") -> dict[str, object]:
+def io_baseline(cfg: Config, duration_s: float,
+                transport: str = DEFAULT_TRANSPORT) -> dict[str, object]:
     """SYNC → 16 sensor frames → 8 commands per cycle, nothing else (phase 1)."""
     rate = cfg.loop.rate_hz
     fm = FrameMap.load(cfg.can.dbc)
@@ -155,7 +167,7 @@ def _loadavg() -> tuple[float, float, float]:
 
 def _print_table(f: dict) -> None:
     b, c = f["baseline_io_only"], f["controller"]
-    print(f"control loop at {f['rate_hz']:g} Hz, emulator process over the loopback bridge "
+    print(f"control loop at {f['rate_hz']:g} Hz against the emulator process "
           f"({f['transport']}; load average {f['load_average']})")
     print(f"{'phase':<22}{'cycles':>8}{'compute p50':>13}{'p99':>9}{'max':>9}"
           f"{'jitter p99':>12}{'misses':>8}")

@@ -7,9 +7,9 @@
 
 With ``--emulate`` and ``--lockstep`` the emulator runs in-process on python-can's virtual bus
 and the physics advances one period per SYNC (deterministic). With ``--emulate`` alone (wall
-clock) the emulator runs as its own process over a loopback bridge on 127.0.0.1, so the
-controller's timing is real. Without ``--emulate`` the bus is the rig's, and the drives are
-enabled only with ``--arm``.
+clock) the emulator runs as its own process, the bus server on 127.0.0.1 (`cdrpr emulate
+--serve`: no bridge process between them), so the controller's timing is real. Without
+``--emulate`` the bus is the rig's, and the drives are enabled only with ``--arm``.
 
 Exit status: 0 for a completed run; 1 for a safe stop or an aborted run, with a one-line
 reason on stderr; 2 for bad input.

@@ -201,10 +201,13 @@ class EmulatorProcess:
         return _last_event(out, "done")
 
 
-#: How the controller reaches the emulator process: "relay" — a bridge process between them
-#: (sim/relay.py); "serve" — the emulator is the bus server itself (`cdrpr emulate --serve`,
-#: sim/relay.py's RelayBus): one process and one TCP hop fewer.
-TRANSPORTS = ("relay", "serve")
+#: How the controller reaches the emulator process: "serve" (the default) — the emulator is
+#: the bus server itself (`cdrpr emulate --serve`, sim/relay.py's RelayBus): one process and
+#: one TCP hop fewer; "relay" — a bridge process between them (sim/relay.py). Measured in one
+#: `cdrpr bench loop` each (docs/emulator.md): serve no bridge's CPU (relay: 0.08 of a core)
+#: and SYNC → last sensor frame p99 0.76 ms against 1.14 ms.
+TRANSPORTS = ("serve", "relay")
+DEFAULT_TRANSPORT = "serve"
 
 
 class _Served:
@@ -228,7 +231,7 @@ class _Served:
 def emulator_process(cfg: Config, *, rate_hz: float, config_path: str | Path | None = None,
                      faults: Sequence[Any] = (), seed: int | None = None,
                      ready_timeout_s: float = 30.0,
-                     transport: str = "relay") -> Iterator[EmulatorProcess]:
+                     transport: str = DEFAULT_TRANSPORT) -> Iterator[EmulatorProcess]:
     """Start `cdrpr emulate` (wall clock) on a loopback bridge on 127.0.0.1 — a relay
     process, or the emulator's own server with ``transport="serve"`` — and wait until it is
     ready; on exit stop both, whatever happened."""
@@ -322,7 +325,7 @@ def run_wall_emulated(cfg: Config, choice: ControllerChoice, duration_s: float, 
                       config_path: str | Path | None = None, faults: Sequence[Any] = (),
                       seed: int | None = None, sinks: Any = None, can_log: str | None = None,
                       frame_map: FrameMap | None = None,
-                      transport: str = "relay") -> RunResult:
+                      transport: str = DEFAULT_TRANSPORT) -> RunResult:
     """The controller on the wall clock against the emulator in its own process over the
     loopback bridge (``transport``: see `TRANSPORTS`): real timing, real transport."""
     from cdrpr.sim.emulator import read_truth_log
