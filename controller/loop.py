@@ -39,7 +39,7 @@ from cdrpr.controller.trajectory import Trajectory
 from cdrpr.controller.velocity import VelocityEstimator
 from cdrpr.controller.winch import WinchTorques
 from cdrpr.drivers import cia402
-from cdrpr.drivers.batch import batch_sender
+from cdrpr.drivers.batch import raw_batch_sender
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.receiver import NEVER, CycleReceiver
 from cdrpr.drivers.remote_reader import frame_source
@@ -179,9 +179,11 @@ class ControlLoop:
         self.nodes = NodeWatch(len(receiver.heartbeat_nodes))
         self.active = np.ones(8, dtype=bool)   # False: a cable found broken (drive off)
         self._events_sent = 0
-        self._send_frames = batch_sender(bus)
+        self._send_raw = raw_batch_sender(bus, codec.message)   # one write on a bridge client
         self._source = frame_source(bus)
-        self._frames: list[can.Message] = []
+        self._cmd_ids = fm.drive_cmd_ids
+        self._sync_id = (fm.sync_id,)
+        self._datas: list[bytes] = []
 
     def _cycles_for(self, duration_s: float) -> int:
         # start-up, tracking for the duration, the stop sequence, and margin
@@ -217,8 +219,8 @@ class ControlLoop:
             gc.collect()
             gc.freeze()
             gc.disable()
-        self._send_frames = batch_sender(self.bus)   # the bus may be wrapped after __init__
-        self._source = frame_source(self.bus)
+        self._send_raw = raw_batch_sender(self.bus, self.codec.message)   # the bus may be
+        self._source = frame_source(self.bus)                            # wrapped after init
         try:
             self.clock.start()
             k = 0
@@ -261,7 +263,7 @@ class ControlLoop:
         t = k * self.period
         rec.start_cycle(k)
         sync_ns = time.perf_counter_ns()
-        self.bus.send(self.codec.sync(k & 0xFF))
+        self._send_raw(self._sync_id, (self.codec.sync_data(k & 0xFF),))
         decode_ns = rec.receive(self._source,
                                 clock.receive_deadline_ns(k, self.loop_cfg.receive_fraction))
         t0 = time.perf_counter_ns()
@@ -640,13 +642,13 @@ class ControlLoop:
         codec = self.codec
         cycle = k & 0xFF
         torques = self.winch.torques(self.u_cmd, self._torques).tolist()
-        frames = self._frames
-        frames.clear()
+        datas = self._datas
+        datas.clear()
         on = self.drives_on
         for i, cw in enumerate(self.controlword.tolist()):
             torque = torques[i] if on or cia402.is_enable_operation(cw) else 0.0
-            frames.append(codec.drive_command(i, torque, cw, cycle))
-        self._send_frames(frames)   # one write on a bridge client, else 8 sends
+            datas.append(codec.drive_command_data(i, torque, cw, cycle))
+        self._send_raw(self._cmd_ids, datas)   # one write on a bridge client, else 8 sends
 
     def _send_disable(self, k: int) -> None:
         for i in range(8):

@@ -259,8 +259,7 @@ class Codec:
 
     # -- encoders ------------------------------------------------------------------------
     def sync(self, cycle: int) -> can.Message:
-        c = self._cycle(cycle, "SYNC")
-        return self._msg(self.frame_map.sync_id, self._s[FrameKind.SYNC].pack(c))
+        return self._msg(self.frame_map.sync_id, self.sync_data(cycle))
 
     def encoder(self, i: int, counts: int, cycle: int, status: int = 0) -> can.Message:
         k = self._index(i, "ENCODER")
@@ -281,8 +280,22 @@ class Codec:
                                                self._status(status, what))
         return self._msg(self._ten_ids[k], data)
 
+    def message(self, frame_id: int, data: bytes) -> can.Message:
+        """The `can.Message` this codec sends ``data`` in (standard id; FD flags per map)."""
+        return self._msg(frame_id, data)
+
+    def sync_data(self, cycle: int) -> bytes:
+        """The data of `sync` (its id: ``frame_map.sync_id``)."""
+        return self._s[FrameKind.SYNC].pack(self._cycle(cycle, "SYNC"))
+
     def drive_command(self, i: int, torque_nm: float, control: int, cycle: int) -> can.Message:
         """Target torque (N·m) and controlword; the wire tension stays inside the limits."""
+        data = self.drive_command_data(i, torque_nm, control, cycle)
+        return self._msg(self._cmd_ids[i if type(i) is int else self._index(i, "")], data)
+
+    def drive_command_data(self, i: int, torque_nm: float, control: int, cycle: int) -> bytes:
+        """The data of `drive_command` (its id: ``frame_map.drive_cmd_ids[i]``), checked the
+        same way: what the loop sends through a batching bus (drivers/batch.py)."""
         if (type(i) is int and 0 <= i < 8 and type(control) is int and 0 <= control <= 255
                 and not control & cia402.CW_RESERVED and type(cycle) is int
                 and 0 <= cycle <= 255 and type(torque_nm) is float):
@@ -291,13 +304,13 @@ class Codec:
                 raw = round(torque_nm / self._cmd_scale)
                 lo, hi = self._raw_lo[i], self._raw_hi[i]
                 raw = lo if raw < lo else hi if raw > hi else raw
-                return self._msg(self._cmd_ids[i], self._pack_cmd(raw, control, cycle))
+                return self._pack_cmd(raw, control, cycle)
             if torque_nm == 0.0 and (control & 0x8F) != cia402.ENABLE_OPERATION:
-                return self._msg(self._cmd_ids[i], self._pack_cmd(0, control, cycle))
+                return self._pack_cmd(0, control, cycle)
         return self._drive_command_checked(i, torque_nm, control, cycle)
 
     def _drive_command_checked(self, i: object, torque_nm: object, control: object,
-                               cycle: object) -> can.Message:
+                               cycle: object) -> bytes:
         k = self._index(i, "DRIVE_CMD")
         what = self._cmd_names[k]
         if type(control) is not int:
@@ -309,8 +322,7 @@ class Codec:
         torque = float(torque_nm)  # type: ignore[arg-type]
         if not (raw == 0 and torque == 0 and (control & 0x8F) != cia402.ENABLE_OPERATION):
             raw = self._inside_limits(k, torque, raw, what, control)
-        data = self._pack_cmd(raw, control, self._cycle(cycle, what))
-        return self._msg(self._cmd_ids[k], data)
+        return self._pack_cmd(raw, control, self._cycle(cycle, what))
 
     def _inside_limits(self, k: int, torque: float, raw: int, what: str, ctl: int) -> int:
         r = self.drum_radius

@@ -10,6 +10,7 @@ import struct
 import can
 
 BINARY_MSG = struct.Struct(">dIBB")   # timestamp, arbitration id, DLC, flags
+BINARY_ID = struct.Struct(">IBB")     # its tail: arbitration id, DLC, flags
 IS_EXT, IS_RTR, IS_ERR, IS_FD, IS_BRS, IS_ESI = 0x1, 0x2, 0x4, 0x8, 0x10, 0x20
 OPCODE_BINARY = 0x2
 

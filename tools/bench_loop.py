@@ -26,7 +26,7 @@ import time
 from cdrpr.controller.realtime import set_fifo, set_normal
 from cdrpr.controller.timing import CycleTimer, WallClock
 from cdrpr.drivers import cia402
-from cdrpr.drivers.batch import batch_sender
+from cdrpr.drivers.batch import raw_batch_sender
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.receiver import CycleReceiver
@@ -71,7 +71,8 @@ def io_baseline(cfg: Config, duration_s: float,
     incomplete = 0
     with emulator_process(cfg, rate_hz=rate, transport=transport) as emu:
         bus = emu.connect()
-        send_frames = batch_sender(bus)   # the 8 commands in one write, as the loop sends them
+        send_raw = raw_batch_sender(bus, codec.message)   # as the loop sends: one write
+        sync_id, cmd_ids = (fm.sync_id,), fm.drive_cmd_ids
         source = frame_source(bus)        # the frames read as the loop reads them
         warning = set_fifo(cfg.loop.realtime_priority)
         try:
@@ -82,7 +83,7 @@ def io_baseline(cfg: Config, duration_s: float,
                 wake = clock.wait_until(k)
                 receiver.start_cycle(k)
                 sync_ns = time.perf_counter_ns()
-                bus.send(codec.sync(k & 0xFF))
+                send_raw(sync_id, (codec.sync_data(k & 0xFF),))
                 decode_ns = receiver.receive(   # the loop's own receive (controller/loop.py)
                     source, clock.receive_deadline_ns(k, cfg.loop.receive_fraction))
                 if receiver.complete_ns:
@@ -90,8 +91,8 @@ def io_baseline(cfg: Config, duration_s: float,
                 else:
                     incomplete += 1
                 t0 = time.perf_counter_ns()
-                send_frames([codec.drive_command(i, 0.0, cia402.SHUTDOWN, k & 0xFF)
-                             for i in range(8)])
+                send_raw(cmd_ids, [codec.drive_command_data(i, 0.0, cia402.SHUTDOWN, k & 0xFF)
+                                   for i in range(8)])
                 t1 = time.perf_counter_ns()
                 missed = time.perf_counter_ns() > clock.deadline_ns(k + 1)
                 timer.record((t1 - t0 + decode_ns) * 1e-3, (wake - clock.deadline_ns(k)) * 1e-3,
