@@ -216,7 +216,11 @@ class CycleReceiver:
         unless the frame is not a standard data frame of the map (then it is classified)."""
         entry = self._table.get(frame_id)
         if entry is None or flags & _NOT_STANDARD_DATA:
-            self._classify(message_from_wire(frame_id, flags, data))
+            self._classify(message_from_wire(frame_id, flags, bytes(data)))
+            return
+        dec, handler = entry
+        if dec is None:   # a sensor frame (the common case): `_apply` inlined
+            handler(data)
             return
         self._apply(entry, data)
 

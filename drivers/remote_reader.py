@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import select
 import socket
+import struct
 from collections.abc import Callable
 
 import can
@@ -35,7 +36,7 @@ FeedMessage = Callable[[can.Message], None]
 
 _PEEK = 1 << 16
 _HEAD = 1 + BINARY_MSG.size          # type byte, timestamp, id, DLC, flags
-_unpack_head = BINARY_MSG.unpack_from
+_unpack_id_flags = struct.Struct(">IxB").unpack_from   # id, (DLC), flags after the timestamp
 
 
 class BusSource:
@@ -82,17 +83,15 @@ class RemoteSource:
         except BlockingIOError:
             return False
         pos = 0
-        unpack = _unpack_head
+        unpack = _unpack_id_flags
         while pos + 2 <= n:
-            b1, b2 = buf[pos], buf[pos + 1]
-            length = b2 & 0x7F
-            if b1 != 0x82 or b2 & 0x80 or length >= 126 or length < _HEAD:
-                break        # not a short unmasked binary frame: the client's reader's turn
+            length = buf[pos + 1]    # a mask bit or an extended length: > 125, handled below
             end = pos + 2 + length
-            if end > n or buf[pos + 2] != 1:
-                break
-            _, frame_id, _, flags = unpack(buf, pos + 3)
-            feed_frame(frame_id, flags, bytes(buf[pos + 2 + _HEAD:end]))
+            if buf[pos] != 0x82 or length > 125 or length < _HEAD or end > n \
+                    or buf[pos + 2] != 1:
+                break        # not a short unmasked binary frame: the client's reader's turn
+            frame_id, flags = unpack(buf, pos + 11)
+            feed_frame(frame_id, flags, buf[pos + 2 + _HEAD:end])
             pos = end
         if pos:   # take exactly what was fed (already in the socket's buffer)
             got = 0
