@@ -45,10 +45,9 @@ def test_a_stalled_emulator_thread_records_its_own_lateness() -> None:
     interval = sys.getswitchinterval()
     try:
         emu.start()
-        t0 = time.perf_counter()
         k = 0
         stalled_at = None
-        while time.perf_counter() - t0 < 0.6:
+        while k < 80:    # SYNCs, not seconds: a loaded machine makes each one take longer
             ctrl.send(codec.sync(k & 0xFF))
             k += 1
             while ctrl.recv(0.0) is not None:
