@@ -383,7 +383,8 @@ class ControlLoop:
         sup, rec, cfg = self.supervisor, self.receiver, self.safety_cfg
         if sup.state in (State.WAIT_NODES, State.STOPPING, State.STOPPED):
             return
-        if int(rec.sensor_age.max()) >= cfg.stale_cycles:   # one test for both kinds
+        # a complete cycle has every sensor age 0 (stale_cycles >= 1): no test needed
+        if not rec.complete() and int(rec.sensor_age.max()) >= cfg.stale_cycles:
             worst = int(np.argmax(rec.encoder_age))
             if rec.encoder_age[worst] >= cfg.stale_cycles:
                 sup.trip(t, "sensor_stale", f"encoder {worst + 1}: no fresh frame for "
