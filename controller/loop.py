@@ -41,9 +41,10 @@ from cdrpr.controller.trajectory import Trajectory
 from cdrpr.controller.velocity import VelocityEstimator
 from cdrpr.controller.winch import WinchTorques
 from cdrpr.drivers import cia402
-from cdrpr.drivers.batch import batch_sender
+from cdrpr.drivers.batch import raw_batch_sender
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.receiver import NEVER, CycleReceiver
+from cdrpr.drivers.remote_reader import frame_source
 
 # The GIL switch interval while a wall-clock loop runs: another thread of the process (the
 # telemetry sender) holds the GIL at most this long when the loop wants it (Python's default,
@@ -181,8 +182,11 @@ class ControlLoop:
         self.nodes = NodeWatch(len(receiver.heartbeat_nodes))
         self.active = np.ones(8, dtype=bool)   # False: a cable found broken (drive off)
         self._events_sent = 0
-        self._send_frames = batch_sender(bus)
-        self._frames: list[can.Message] = []
+        self._send_raw = raw_batch_sender(bus, codec.message)   # one write on a bridge client
+        self._source = frame_source(bus)
+        self._cmd_ids = fm.drive_cmd_ids
+        self._sync_id = (fm.sync_id,)
+        self._datas: list[bytes] = []
 
     def _cycles_for(self, duration_s: float) -> int:
         # start-up, tracking for the duration, the stop sequence, and margin
@@ -219,7 +223,8 @@ class ControlLoop:
             gc.collect()
             gc.freeze()
             gc.disable()
-        self._send_frames = batch_sender(self.bus)   # the bus may be wrapped after __init__
+        self._send_raw = raw_batch_sender(self.bus, self.codec.message)   # the bus may be
+        self._source = frame_source(self.bus)                            # wrapped after init
         try:
             self.clock.start()
             k = 0
@@ -261,9 +266,13 @@ class ControlLoop:
         jitter_us = 0.0 if clock.lockstep else (wake - clock.deadline_ns(k)) * 1e-3
         t = k * self.period
         rec.start_cycle(k)
-        self.bus.send(self.codec.sync(k & 0xFF))
-        decode_ns = self._receive(clock.receive_deadline_ns(k, self.loop_cfg.receive_fraction))
+        sync_ns = time.perf_counter_ns()
+        self._send_raw(self._sync_id, (self.codec.sync_data(k & 0xFF),))
+        decode_ns = rec.receive(self._source,
+                                clock.receive_deadline_ns(k, self.loop_cfg.receive_fraction))
         t0 = time.perf_counter_ns()
+        if rec.complete_ns:
+            self.timer.record_sync_to_last_frame((rec.complete_ns - sync_ns) * 1e-3)
         self.timer.record_stage(_DECODE, decode_ns * 1e-3)
 
         if self._stop_request is not None:
@@ -315,27 +324,6 @@ class ControlLoop:
 
     def _tracking_offset(self) -> float:
         return self.tracking_t0 if self.supervisor.state == State.TRACKING else math.inf
-
-    def _receive(self, deadline_ns: int) -> int:
-        """Feed frames to the receiver until this cycle is complete or the deadline passes;
-        then drain what is already queued. Returns the ns spent decoding."""
-        bus, rec = self.bus, self.receiver
-        decode_ns = 0
-        while not rec.complete():
-            remaining = deadline_ns - time.perf_counter_ns()
-            if remaining <= 0:
-                break
-            msg = bus.recv(remaining * 1e-9)
-            if msg is None:
-                break
-            a = time.perf_counter_ns()
-            rec.feed(msg)
-            decode_ns += time.perf_counter_ns() - a
-        while (msg := bus.recv(0.0)) is not None:
-            a = time.perf_counter_ns()
-            rec.feed(msg)
-            decode_ns += time.perf_counter_ns() - a
-        return decode_ns
 
     # -- estimation -----------------------------------------------------------------------
     def _estimate(self, t: float) -> None:
@@ -399,7 +387,8 @@ class ControlLoop:
         sup, rec, cfg = self.supervisor, self.receiver, self.safety_cfg
         if sup.state in (State.WAIT_NODES, State.STOPPING, State.STOPPED):
             return
-        if int(rec.sensor_age.max()) >= cfg.stale_cycles:   # one test for both kinds
+        # a complete cycle has every sensor age 0 (stale_cycles >= 1): no test needed
+        if not rec.complete() and int(rec.sensor_age.max()) >= cfg.stale_cycles:
             worst = int(np.argmax(rec.encoder_age))
             if rec.encoder_age[worst] >= cfg.stale_cycles:
                 sup.trip(t, "sensor_stale", f"encoder {worst + 1}: no fresh frame for "
@@ -659,13 +648,13 @@ class ControlLoop:
         codec = self.codec
         cycle = k & 0xFF
         torques = self.winch.torques(self.u_cmd, self._torques).tolist()
-        frames = self._frames
-        frames.clear()
+        datas = self._datas
+        datas.clear()
         on = self.drives_on
         for i, cw in enumerate(self.controlword.tolist()):
             torque = torques[i] if on or cia402.is_enable_operation(cw) else 0.0
-            frames.append(codec.drive_command(i, torque, cw, cycle))
-        self._send_frames(frames)   # one write on a bridge client, else 8 sends
+            datas.append(codec.drive_command_data(i, torque, cw, cycle))
+        self._send_raw(self._cmd_ids, datas)   # one write on a bridge client, else 8 sends
 
     def _send_disable(self, k: int) -> None:
         for i in range(8):

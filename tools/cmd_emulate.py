@@ -198,5 +198,7 @@ def _serve(emu: Emulator, args: argparse.Namespace, bus: can.BusABC, bridge: Bri
            "thread_cpu_s": st.cpu_ns * 1e-9, "physics_s": st.physics_ns * 1e-9,
            "run_wall_s": run_wall_s,
            "frames_sent": st.frames_sent, "frames_received": st.frames_received,
-           "devices": emu.devices.stats, "drive_states": list(emu.devices.states())})
+           "devices": emu.devices.stats, "drive_states": list(emu.devices.states()),
+           "cpu_s": round(st.cpu_ns * 1e-9, 3),
+           "wake_lateness": None if emu.lockstep else emu.lateness.to_dict()})
     return 0

@@ -34,6 +34,7 @@ from cdrpr.drivers.virtual import FastVirtualBus
 from cdrpr.sim.barrier import LockstepBarrierBus
 from cdrpr.tools import report as reports
 from cdrpr.tools.config_loader import Config
+from cdrpr.tools.cpu_meter import CpuMeter
 from cdrpr.tools.errors import UsageError
 from cdrpr.tools.service import ControllerChoice, RecordedBus, build_loop
 
@@ -200,10 +201,13 @@ class EmulatorProcess:
         return _last_event(out, "done")
 
 
-#: How the controller reaches the emulator process: "relay" — a bridge process between them
-#: (sim/relay.py); "serve" — the emulator is the bus server itself (`cdrpr emulate --serve`,
-#: sim/relay.py's RelayBus): one process and one TCP hop fewer.
-TRANSPORTS = ("relay", "serve")
+#: How the controller reaches the emulator process: "serve" (the default) — the emulator is
+#: the bus server itself (`cdrpr emulate --serve`, sim/relay.py's RelayBus): one process and
+#: one TCP hop fewer; "relay" — a bridge process between them (sim/relay.py). Measured in one
+#: `cdrpr bench loop` each (docs/emulator.md): serve no bridge's CPU (relay: 0.08 of a core)
+#: and SYNC → last sensor frame p99 0.76 ms against 1.14 ms.
+TRANSPORTS = ("serve", "relay")
+DEFAULT_TRANSPORT = "serve"
 
 
 class _Served:
@@ -227,7 +231,7 @@ class _Served:
 def emulator_process(cfg: Config, *, rate_hz: float, config_path: str | Path | None = None,
                      faults: Sequence[Any] = (), seed: int | None = None,
                      ready_timeout_s: float = 30.0,
-                     transport: str = "relay") -> Iterator[EmulatorProcess]:
+                     transport: str = DEFAULT_TRANSPORT) -> Iterator[EmulatorProcess]:
     """Start `cdrpr emulate` (wall clock) on a loopback bridge on 127.0.0.1 — a relay
     process, or the emulator's own server with ``transport="serve"`` — and wait until it is
     ready; on exit stop both, whatever happened."""
@@ -321,7 +325,7 @@ def run_wall_emulated(cfg: Config, choice: ControllerChoice, duration_s: float, 
                       config_path: str | Path | None = None, faults: Sequence[Any] = (),
                       seed: int | None = None, sinks: Any = None, can_log: str | None = None,
                       frame_map: FrameMap | None = None,
-                      transport: str = "relay") -> RunResult:
+                      transport: str = DEFAULT_TRANSPORT) -> RunResult:
     """The controller on the wall clock against the emulator in its own process over the
     loopback bridge (``transport``: see `TRANSPORTS`): real timing, real transport."""
     from cdrpr.sim.emulator import read_truth_log
@@ -336,8 +340,16 @@ def run_wall_emulated(cfg: Config, choice: ControllerChoice, duration_s: float, 
             with telemetry(cfg, sinks, rate) as tel:
                 loop = build_loop(cfg, bus, choice=choice, lockstep=False,
                                   duration_s=duration_s, telemetry=tel, frame_map=fm)
-                with stop_on_signals(loop):
-                    loop.run()
+                # the CPU share of each process over the controller phase (the loop's run)
+                cpu = CpuMeter({"controller": None, "emulator": emu.proc.pid,
+                                "bridge": emu.bridge.pid if emu.bridge.pid is not None
+                                else -1})
+                cpu.start()
+                try:
+                    with stop_on_signals(loop):
+                        loop.run()
+                finally:
+                    cpu.stop()
         finally:
             if recorder is not None:
                 recorder.stop()
@@ -345,8 +357,11 @@ def run_wall_emulated(cfg: Config, choice: ControllerChoice, duration_s: float, 
         done = emu.finish()
         arrays = read_truth_log(emu.truth_log) if emu.truth_log.exists() else None
     truth = align_truth(loop, arrays) if arrays is not None else None
+    lateness = done.get("wake_lateness") if done is not None else None
     return RunResult(loop, truth, "wall_clock",
-                     {"emulator": {"ready": emu.ready, "done": done}}, arrays)
+                     {"emulator": {"ready": emu.ready, "done": done,
+                                   "wake_lateness": lateness},
+                      "cpu": cpu.shares()}, arrays)
 
 
 def timing_summary(loop: ControlLoop) -> dict[str, Any]:
@@ -361,6 +376,8 @@ def timing_summary(loop: ControlLoop) -> dict[str, Any]:
         "overruns": timer.overruns,           # cycles whose own work took longer than a period
         "skipped_cycles": timer.skipped_cycles,
         "longest_stall_ms": round(timer.longest_stall_us * 1e-3, 3),
+        # SYNC sent → the cycle's 16th sensor frame in, over the complete cycles
+        "sync_to_last_frame_us": timer.sync_to_last_frame().to_dict(),
         "breakdown_us": {name: p.to_dict() for name, p in timer.breakdown().items()
                          if name in STAGES},
     }
