@@ -251,3 +251,46 @@ control:
                                  # (the loop applies safety.tension_rate_limit_n_per_cycle)
     wrench_weight: 1.0e+4        # rho in rho |A^T u - w|^2 + |u - u_ref|^2
     eps: 1.0e-7                  # OSQP eps_abs = eps_rel
+
+canopen:
+  # The CANopen network (drivers/canopen_config.py, docs/can.md "CANopen"): what `cdrpr
+  # commission` checks and writes, and what the emulated nodes serve. A vendor's EDS replaces
+  # a shipped one (path relative to this file, else a shipped name); then set its device type
+  # and identity here. Node ids: winch i is position i of each list.
+  sync_period_us: 5000           # 0x1006 on every node: the loop period (200 Hz)
+  sync_counter_overflow: 240     # 0x1019: SYNC carries a counter 1..240 (1 byte; 0 = none)
+  heartbeat_producer_ms: 200     # 0x1017 of every node
+  heartbeat_consumer_ms: 500     # a node silent this long is missing (drivers/heartbeat.py)
+  boot_timeout_s: 2.0            # commissioning: every node's boot-up after NMT reset
+  sdo_timeout_s: 0.3             # one SDO answer
+  emulator_autostart: true       # emulated nodes go OPERATIONAL by themselves after boot-up
+  devices:
+    drive:
+      eds: drive_cia402.eds
+      device_type: 0x00020192    # CiA 402, servo drive
+      vendor_id: 0x00000CD7      # the emulated devices' (fictional) vendor
+      product_code: 0x00000402
+      nodes: [0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08]
+      mode: 10                   # 0x6060: cyclic synchronous torque
+      pdos:
+        # controlword + target torque (‰ of 0x6076), every SYNC: 4 bytes
+        rpdo1: {map: [0x6040, 0x6071], transmission: 1}
+        # statusword + torque actual on change (at most every 10 ms) and every 100 ms:
+        # not per cycle, which keeps the bus under 60 % at 200 Hz (docs/can.md)
+        tpdo1: {map: [0x6041, 0x6077], transmission: 255, inhibit_ms: 10, event_ms: 100}
+    encoder:
+      eds: encoder_cia406.eds
+      device_type: 0x00020196    # CiA 406, multi-turn absolute rotary encoder
+      vendor_id: 0x00000CD7
+      product_code: 0x00000406
+      nodes: [0x11, 0x12, 0x13, 0x14, 0x15, 0x16, 0x17, 0x18]
+      pdos:
+        tpdo1: {map: [0x6004], transmission: 1}            # position value U32, every SYNC
+    tension:
+      eds: tension_cia404.eds
+      device_type: 0x00020194    # CiA 404, analog input
+      vendor_id: 0x00000CD7
+      product_code: 0x00000404
+      nodes: [0x21, 0x22, 0x23, 0x24, 0x25, 0x26, 0x27, 0x28]
+      pdos:
+        tpdo1: {map: ["0x9130:1"], transmission: 1}        # AI process value I32, every SYNC

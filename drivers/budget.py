@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from cdrpr.drivers.canopen_config import TT_EVENT, CanopenConfig
 from cdrpr.drivers.frames import FrameInfo, FrameMap, Timing
 
 DEFAULT_RATE_HZ = 200.0
@@ -186,3 +187,55 @@ def compute_budget(frame_map: FrameMap, rate_hz: float = DEFAULT_RATE_HZ,
                   periodic_frames_per_s=periodic_fps, periodic_bits_per_s=periodic_bps,
                   bits_per_cycle=bits_per_cycle, bus_load=load, max_rate_hz=max_rate,
                   peak_bits_per_cycle=peak, event_frame_bits=event_bits)
+
+
+def canopen_budget(cfg: CanopenConfig, rate_hz: float = DEFAULT_RATE_HZ,
+                   timing: BusTiming | None = None,
+                   load_limit: float = DEFAULT_LOAD_LIMIT) -> Budget:
+    """The worst-case bus budget of the configured CANopen PDO set at SYNC rate ``rate_hz``.
+
+    Per cycle: the SYNC (1 byte with a counter, else empty) and every PDO with transmission
+    type n in 1..240 on 1/n of the cycles (an RPDO the master sends, a TPDO the node answers).
+    Periodic: every node's heartbeat (1 byte) at 1 / 0x1017, and every event-driven TPDO
+    (254/255) at its worst case, once per inhibit time (the event timer is slower or equal
+    by construction: a changing value is sent at most once per inhibit time). EMCY apart.
+    """
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"loop rate must be a positive number of Hz, got {rate_hz}")
+    if not 0 < load_limit <= 1:
+        raise ValueError(f"load limit must be in (0, 1], got {load_limit}")
+    t = timing or BusTiming()
+    sync_bytes = 1 if cfg.sync_counter_overflow else 0
+    frames = 1.0
+    cycle_bits = t.frame_bits(sync_bytes)
+    periodic_fps = 0.0
+    periodic_bps = 0.0
+    peak_extra = 0.0
+    n_nodes = 0
+    for role in cfg.roles.values():
+        n = len(role.nodes)
+        n_nodes += n
+        for pdo in role.pdos:
+            bits = t.frame_bits(pdo.length)
+            if pdo.transmission in TT_EVENT:
+                per_s = 1000.0 / pdo.inhibit_ms
+                periodic_fps += n * per_s
+                periodic_bps += n * per_s * bits
+                peak_extra += n * bits
+            else:
+                frames += n / pdo.transmission
+                cycle_bits += n * bits / pdo.transmission
+    hb_rate = 1000.0 / cfg.heartbeat_producer_ms
+    periodic_fps += n_nodes * hb_rate
+    periodic_bps += n_nodes * hb_rate * t.frame_bits(1)
+    peak_extra += n_nodes * t.frame_bits(1)
+    bits_per_cycle = cycle_bits + periodic_bps / rate_hz
+    load = bits_per_cycle * rate_hz / t.bitrate
+    max_rate = max(0.0, (load_limit * t.bitrate - periodic_bps) / cycle_bits)
+    return Budget(rate_hz=float(rate_hz), timing=t, load_limit=float(load_limit),
+                  frames_per_cycle=round(frames), cycle_frame_bits=cycle_bits,
+                  periodic_frames_per_s=periodic_fps, periodic_bits_per_s=periodic_bps,
+                  bits_per_cycle=bits_per_cycle, bus_load=load, max_rate_hz=max_rate,
+                  peak_bits_per_cycle=cycle_bits + peak_extra,
+                  event_frame_bits={"EMCY (each)": t.frame_bits(8),
+                                    "EMCY (all nodes at once)": n_nodes * t.frame_bits(8)})

@@ -1,5 +1,8 @@
 """`cdrpr can-map [--rate HZ] [--bitrate BPS] [--config FILE]`: the CAN frame map and the
-bus-load budget as JSON; exit status 2 when the load is over the limit."""
+bus-load budget as JSON; exit status 2 when the load is over the limit. Under ``canopen``: the
+budget of the configured CANopen PDO set (`drivers.budget.canopen_budget`), with a warning
+when it is over the limit (the cyclic path still runs on the frame map, which decides the
+exit status)."""
 
 from __future__ import annotations
 
@@ -8,7 +11,8 @@ import json
 import math
 import sys
 
-from cdrpr.drivers.budget import DEFAULT_RATE_HZ, BusTiming, compute_budget
+from cdrpr.drivers.budget import DEFAULT_RATE_HZ, BusTiming, canopen_budget, compute_budget
+from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.frames import FrameMap, FrameMapError
 from cdrpr.tools.can_args import positive_int
 from cdrpr.tools.config_loader import load_config
@@ -64,11 +68,15 @@ def run(args: argparse.Namespace) -> int:
     except (FrameMapError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     budget = compute_budget(fm, rate, timing, limit)
+    pdo_budget = canopen_budget(canopen_config_of(cfg.raw, cfg.path.parent), rate, timing, limit)
     out: dict[str, object] = budget.to_dict()
     out["dbc"] = str(fm.path)
+    out["canopen"] = pdo_budget.to_dict()
     if not args.no_frames:
         out["frames"] = fm.to_dict()["frames"]
     print(json.dumps(out, indent=2))
+    if not pdo_budget.ok:
+        print(f"cdrpr: warning: the CANopen PDO set: {pdo_budget.message()}", file=sys.stderr)
     if not budget.ok:
         print(f"cdrpr: error: {budget.message()}", file=sys.stderr)
         return 2

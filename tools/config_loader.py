@@ -27,8 +27,9 @@ from cdrpr.sim.run_config import (
     without_run_keys,
 )
 
+# canopen: read on demand by the commands that need it (drivers.canopen_config)
 KNOWN_SECTIONS = frozenset(ROBOT_SECTIONS | {EMULATOR_SECTION, CAN_SECTION, "loop", "safety",
-                                             CONTROL_SECTION})
+                                             CONTROL_SECTION, "canopen"})
 
 
 @dataclass(frozen=True)
