@@ -71,6 +71,28 @@ def command_towards_enabled(state: int) -> int:
     return ENABLE_OPERATION
 
 
+# The statusword of each state: the CiA 402 pattern (bits 0-3, 5, 6; masks 0x4F / 0x6F in
+# docs/can.md), bit 4 "voltage enabled" while the power stage has voltage, bit 9 "remote"
+# (the drive follows the controlword).
+SW_VOLTAGE_ENABLED = 0x0010
+SW_REMOTE = 0x0200
+_STATUSWORD = {
+    DriveState.NOT_READY_TO_SWITCH_ON: 0x0000,
+    DriveState.SWITCH_ON_DISABLED: 0x0040,
+    DriveState.READY_TO_SWITCH_ON: 0x0021,
+    DriveState.SWITCHED_ON: 0x0023 | SW_VOLTAGE_ENABLED,
+    DriveState.OPERATION_ENABLED: 0x0027 | SW_VOLTAGE_ENABLED,
+    DriveState.QUICK_STOP_ACTIVE: 0x0007 | SW_VOLTAGE_ENABLED,
+    DriveState.FAULT_REACTION_ACTIVE: 0x000F | SW_VOLTAGE_ENABLED,
+    DriveState.FAULT: 0x0008,
+}
+
+
+def statusword(state: int) -> int:
+    """The CiA 402 statusword (0x6041) a drive in ``state`` reports."""
+    return _STATUSWORD[DriveState(state)] | SW_REMOTE
+
+
 # CiA 301 / 402 error codes the value tables name (EMCY.ErrorCode, DRIVE_STATUS.ErrorCode).
 ERROR_NONE = 0x0000
 ERROR_GENERIC = 0x1000

@@ -14,8 +14,8 @@ to send (many python-can buses on one virtual channel slow the virtual bus down)
   ``command_timeout_cycles`` control periods while enabled: FAULT with error 0x8250
   (command timeout) and an EMCY. Status frames on every change and every
   ``GenMsgCycleTime`` of DRIVE_STATUS (100 ms in the shipped map).
-- Every node: a boot-up heartbeat (NMT state 0) at start, then OPERATIONAL heartbeats every
-  ``GenMsgCycleTime`` of its HEARTBEAT frame (200 ms).
+- Every node: NMT, boot-up and heartbeats are the node's CANopen side (`sim.canopen_slave`),
+  which also serves each node's object dictionary over SDO.
 - EMCY: on a drive fault (its error code, error register bit 0 and, for a timeout, bit 4),
   and with error code 0 when the fault is reset (CiA 301).
 
@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 from cdrpr.drivers import cia402
-from cdrpr.drivers.cia402 import DriveState, NmtState
+from cdrpr.drivers.cia402 import DriveState
 from cdrpr.drivers.codec import (
     STRUCTS,
     Codec,
@@ -194,12 +194,7 @@ class Devices:
         fm = frame_map
         self._sync_id = fm.sync_id
         self._cmd_index = {fid: i for i, fid in enumerate(fm.drive_cmd_ids)}
-        # node id -> winch index (for drop), heartbeat nodes in a fixed order
-        self._node_winch: dict[int, int] = {}
-        for i in range(N):
-            for nodes in (fm.drive_node_ids, fm.encoder_node_ids, fm.tension_node_ids):
-                self._node_winch[nodes[i]] = i
-        self._device_nodes = tuple(n for n in fm.node_ids if n in self._node_winch)
+        self._silent_ids: frozenset[int] = frozenset()   # frames of absent nodes
         self._jump_counts = [round(ENCODER_JUMP_M / float(m)) for m in metres_per_count]
         ten = fm.signal(FrameKind.TENSION, "Tension")
         self._ten_lo = ten.raw_min * ten.scale
@@ -217,7 +212,6 @@ class Devices:
         self._delayed: list[deque[can.Message]] = [deque() for _ in range(N)]
         self._sent_state = [-1] * N                  # last state put in a status frame
         self._next_status = 0
-        self._next_heartbeat = 0
         self._last_cycle = 0
         #: counters: frames received per kind, bad and unexpected frames, frames suppressed
         self.stats = {"sync": 0, "drive_cmd": 0, "bad_frames": 0, "ignored_frames": 0,
@@ -231,10 +225,24 @@ class Devices:
     def _emit(self, msg: can.Message, winch: int) -> None:
         """Queue a frame of winch ``winch``'s devices unless a fault silences them."""
         f = self.faults
-        if f.bus_silence or f.drop[winch]:
+        if f.bus_silence or f.drop[winch] or (
+                self._silent_ids and msg.arbitration_id in self._silent_ids):
             self.stats["dropped"] += 1
             return
         self.outbox.append(msg)
+
+    def absent(self, nodes: frozenset[int]) -> None:
+        """Nodes that are not on the bus (fault node-absent): none of their frames is sent."""
+        fm = self.frame_map
+        ids = set()
+        for i in range(N):
+            if fm.drive_node_ids[i] in nodes:
+                ids.update((fm.drive_status_ids[i], fm.emcy_ids["drive"][i]))
+            if fm.encoder_node_ids[i] in nodes:
+                ids.add(fm.encoder_ids[i])
+            if fm.tension_node_ids[i] in nodes:
+                ids.add(fm.tension_ids[i])
+        self._silent_ids = frozenset(ids)
 
     # -- input ---------------------------------------------------------------------------
     def receive(self, msg: can.Message, step: int) -> SyncFrame | None:
@@ -260,13 +268,28 @@ class Devices:
         return None
 
     def _on_command(self, cmd: DriveCommandFrame, step: int) -> None:
-        d = self.drives[cmd.index]
+        self.control(cmd.index, cmd.torque_nm, cmd.control, step)
+
+    def control(self, i: int, torque_nm: float, control: int, step: int) -> None:
+        """Drive i gets a torque (N·m) and a controlword (its low byte) at ``step``: from a
+        DRIVE_CMD frame, or from the drive's CANopen objects (RPDO or SDO)."""
+        d = self.drives[i]
         self.inputs_changed = True
         was_fault = d.state == _S.FAULT
-        d.command(cmd.torque_nm, cmd.control, step)
+        d.command(torque_nm, control, step)
         if was_fault and d.state != _S.FAULT:
-            self._emcy(cmd.index, cia402.ERROR_NONE, 0)
-        self._status_if_changed(cmd.index)
+            self._emcy(i, cia402.ERROR_NONE, 0)
+        self._status_if_changed(i)
+
+    def silenced(self, winch: int) -> bool:
+        """Winch ``winch``'s devices send nothing now (drop, bus-silence)."""
+        f = self.faults
+        return f.bus_silence or f.drop[winch]
+
+    def emit(self, msg: can.Message, winch: int) -> None:
+        """Queue a frame of winch ``winch``'s devices (their CANopen side's heartbeats and
+        boot-ups) among the others, unless a fault silences them."""
+        self._emit(msg, winch)
 
     # -- plant coupling ------------------------------------------------------------------
     def drive_inputs(self, torque: np.ndarray, enabled: np.ndarray) -> None:
@@ -313,25 +336,14 @@ class Devices:
 
     # -- periodic frames -----------------------------------------------------------------
     def boot(self) -> None:
-        """Boot-up heartbeats of every node and a first status of every drive."""
-        for node in self._device_nodes:
-            self._emit(self.codec.heartbeat(node, NmtState.BOOT_UP), self._node_winch[node])
+        """A first status of every drive (after the nodes' boot-ups)."""
         for i in range(N):
             self._status(i, 0.0)
 
-    def heartbeats(self) -> None:
-        for node in self._device_nodes:
-            self._emit(self.codec.heartbeat(node, NmtState.OPERATIONAL),
-                       self._node_winch[node])
-
     def periodic(self, step: int, motor_torques: Callable[[], np.ndarray] | None) -> None:
-        """Heartbeats and drive status frames whose period came due by ``step``
-        (``motor_torques`` gives the actual torques for the status frames)."""
+        """Drive status frames whose period came due by ``step`` (``motor_torques`` gives
+        the actual torques for the status frames)."""
         tm = self.timing
-        if step >= self._next_heartbeat:
-            self.heartbeats()
-            self._next_heartbeat = (step // tm.heartbeat_period_steps + 1) \
-                * tm.heartbeat_period_steps
         if step >= self._next_status:
             torques = motor_torques() if motor_torques is not None else np.zeros(N)
             for i in range(N):

@@ -21,6 +21,10 @@ absolute deadlines ``t0 + j · physics_dt`` of `time.perf_counter_ns` (no drift:
 is caught up, the later deadlines do not move). A SYNC is answered at once with the
 readings of the latest step; a command acts on the plant the moment it arrives.
 
+The nodes' CANopen side (`sim.canopen_slave`: NMT, SDO, heartbeats, PDOs of the configured
+mapping) gets the frames it listens to (NMT, SDO requests, enabled RPDOs) before the frame
+map's devices, and every SYNC; its answers are sent at once (SDO is acyclic, in lockstep too).
+
 Runs in-process as a thread (`Emulator.start` / `stop`, a context manager) on any python-can
 bus — the virtual bus in tests, the loopback bridge (`sim.bridge`) between processes, a real
 adapter — or in the calling thread (`run`, used by ``cdrpr emulate``).
@@ -44,10 +48,12 @@ import can
 import numpy as np
 from cdrpr.controller.config import N_CABLES, RobotConfig
 from cdrpr.drivers.batch import batch_sender, is_batching
+from cdrpr.drivers.canopen_config import CanopenConfig, canopen_config_of
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.recording import BusRecorder
 from cdrpr.sim.bridge import tune_remote_bus
+from cdrpr.sim.canopen_slave import SYNC_ID, SlaveNetwork
 from cdrpr.sim.config import EmulatorConfig, steps_per_cycle
 from cdrpr.sim.devices import Devices, DeviceTiming
 from cdrpr.sim.faults import FaultSchedule, FaultSpec
@@ -252,7 +258,7 @@ class Emulator:
                  command_timeout_cycles: int = DEFAULT_COMMAND_TIMEOUT_CYCLES,
                  frame_map: FrameMap | None = None, fd: bool = False, seed: int = 0,
                  can_log: str | Path | None = None, truth_log: str | Path | None = None,
-                 keep_truth: bool = True) -> None:
+                 keep_truth: bool = True, canopen: CanopenConfig | None = None) -> None:
         self.robot = robot
         self.config = config
         self.bus = bus
@@ -272,6 +278,8 @@ class Emulator:
                                robot.metres_per_count)
         self.faults = tuple(faults)
         self.schedule = FaultSchedule(self.faults, self.rate_hz)
+        self.slaves = self._slave_network(canopen if canopen is not None
+                                          else canopen_config_of({}))
         self.stats = EmulatorStats()
         self.error: BaseException | None = None
         self.period_costs_ns = np.zeros(_COST_RING, dtype=np.int64)
@@ -296,7 +304,22 @@ class Emulator:
         self._wall_deadline: float | None = None
         self._idle_timeout: float | None = None
         self._last_sync_wall = 0.0
+        self._boot_ns = 0
         self._closed = False
+
+    def _slave_network(self, cfg: CanopenConfig) -> SlaveNetwork:
+        fm = self.frame_map
+        for role, ids in (("drive", fm.drive_node_ids), ("encoder", fm.encoder_node_ids),
+                          ("tension", fm.tension_node_ids)):
+            if cfg.roles[role].nodes != ids:
+                raise ValueError(f"canopen.devices.{role}.nodes must be the frame map's "
+                                 f"{role} nodes {', '.join(f'0x{n:02X}' for n in ids)} while the "
+                                 "cyclic path runs on it")
+        absent = frozenset(f.device for f in self.faults if f.kind == "node-absent")
+        wrong = frozenset(f.device for f in self.faults if f.kind == "wrong-identity")
+        self.devices.absent(absent)
+        return SlaveNetwork(cfg, self.devices, self.config.physics_rate_hz,
+                            self.plant.motor_torques, absent=absent, wrong_identity=wrong)
 
     # -- construction from a whole config ------------------------------------------------
     @classmethod
@@ -310,6 +333,8 @@ class Emulator:
         kwargs.setdefault("fd", bool(cfg.can.fd))
         if "frame_map" not in kwargs:
             kwargs["frame_map"] = FrameMap.load(cfg.can.dbc)
+        if "canopen" not in kwargs:
+            kwargs["canopen"] = canopen_config_of(cfg.raw, cfg.path.parent)
         return cls(cfg.robot, cfg.emulator, bus, **kwargs)
 
     # -- accessors -----------------------------------------------------------------------
@@ -408,6 +433,8 @@ class Emulator:
                                else time.monotonic() + wall_timeout)
         self._idle_timeout = idle_timeout
         self._last_sync_wall = time.monotonic()
+        self._boot_ns = time.perf_counter_ns()
+        self.slaves.boot()
         self.devices.boot()
         self._flush()
         try:
@@ -468,6 +495,39 @@ class Emulator:
         self.stats.frames_sent += len(out)
         out.clear()
 
+    def _flush_canopen(self) -> None:
+        """The CANopen side's answers, at once."""
+        out = self.slaves.outbox
+        rec = self._recorder
+        for msg in out:
+            try:
+                self.bus.send(msg)
+            except can.CanError:
+                self.stats.send_errors += 1
+                continue
+            if rec is not None:
+                rec.tx(msg)
+            self.stats.frames_sent += 1
+        out.clear()
+
+    def _canopen_frame(self, msg: can.Message) -> bool:
+        """NMT, SDO and enabled RPDOs to the CANopen side (True: handled there)."""
+        if msg.arbitration_id not in self.slaves.rx_ids:
+            return False
+        self.slaves.receive(msg, self.plant.steps)
+        self._flush_canopen()
+        return True
+
+    def _canopen_sync(self, sampled: bool) -> None:
+        """The TPDOs answering a SYNC; readings sampled now unless the frame map's SYNC
+        answer just did."""
+        net = self.slaves
+        if not sampled:
+            net.counts = self.plant.encoder_counts()
+            net.tensions = self.plant.measured_tensions()
+        net.on_sync(self.plant.steps)
+        self._flush_canopen()
+
     def _received(self, msg: can.Message) -> None:
         self.stats.frames_received += 1
         if self._recorder is not None:
@@ -483,11 +543,13 @@ class Emulator:
             out = self.devices.outbox
             pending = list(out)      # frames queued for the first SYNC stay queued
             out.clear()
-            self.devices.heartbeats()
+            dt_ns = round(1e9 / self.config.physics_rate_hz)
+            self.slaves.heartbeats((now - self._boot_ns) // dt_ns)
             self._flush()
             out.extend(pending)
-            next_ns = now + self.timing.heartbeat_period_steps * round(
-                1e9 / self.config.physics_rate_hz)
+            due = self.slaves.next_heartbeat()
+            next_ns = (now + round(_LOCKSTEP_POLL_S * 1e9) if due is None
+                       else self._boot_ns + due * dt_ns)
         return next_ns
 
     # -- the cycle -----------------------------------------------------------------------
@@ -515,6 +577,7 @@ class Emulator:
                 self._period_acc_ns = 0
             self.devices.after_physics(plant.steps)
             self._events()
+            self.slaves.heartbeats(plant.steps)
             self.devices.periodic(plant.steps, plant.motor_torques)
 
     def _events(self) -> None:
@@ -539,8 +602,12 @@ class Emulator:
         k = plant.steps // self.steps_per_cycle
         self._events()
         dev.set_faults(self.schedule.state(k))
+        self.slaves.heartbeats(plant.steps)
         dev.periodic(plant.steps, plant.motor_torques)
-        dev.answer_sync(raw, plant.encoder_counts(), plant.measured_tensions())
+        net = self.slaves
+        net.counts = plant.encoder_counts()
+        net.tensions = plant.measured_tensions()
+        dev.answer_sync(raw, net.counts, net.tensions)
         self._flush()
         self._count_sync(raw)
         self.stats.syncs += 1
@@ -556,6 +623,12 @@ class Emulator:
         with self._cycle_event:
             self._cycle_event.notify_all()
 
+    def _first_periodic(self) -> None:
+        """The first SYNC starts the step clock: heartbeats and statuses due at step 0."""
+        self.slaves.restart_clock()
+        self.slaves.heartbeats(0)
+        self.devices.periodic(0, None)
+
     # -- lockstep ------------------------------------------------------------------------
     def _run_lockstep(self) -> None:
         bus = self.bus
@@ -570,6 +643,9 @@ class Emulator:
                 continue
             t_busy = time.perf_counter_ns()
             self._received(msg)
+            if self._canopen_frame(msg):
+                self.stats.busy_ns += time.perf_counter_ns() - t_busy
+                continue
             sync = dev.receive(msg, self.plant.steps)
             if sync is not None:
                 if self._started:
@@ -579,8 +655,10 @@ class Emulator:
                     self._started = True
                     self.stats.started_ns = t_busy
                     self._cpu0 = time.thread_time_ns()
-                    self.devices.periodic(0, None)
+                    self._first_periodic()
                 self._answer(sync.cycle)
+            if msg.arbitration_id == SYNC_ID and self.slaves.sync_active:
+                self._canopen_sync(sampled=sync is not None)
             self.stats.busy_ns += time.perf_counter_ns() - t_busy
 
     # -- wall clock ----------------------------------------------------------------------
@@ -619,6 +697,9 @@ class Emulator:
                 continue
             t_busy = time.perf_counter_ns()
             self._received(msg)
+            if self._canopen_frame(msg):
+                self.stats.busy_ns += time.perf_counter_ns() - t_busy
+                continue
             sync = dev.receive(msg, plant.steps)
             if sync is not None:
                 if not self._started:
@@ -626,12 +707,14 @@ class Emulator:
                     t0 = t_busy
                     self.stats.started_ns = t0
                     self._cpu0 = time.thread_time_ns()
-                    self.devices.periodic(0, None)
+                    self._first_periodic()
                 else:
                     due = (t_busy - t0) // dt_ns
                     if due > plant.steps:
                         self._advance(int(due - plant.steps))
                 self._answer(sync.cycle)
+            if msg.arbitration_id == SYNC_ID and self.slaves.sync_active:
+                self._canopen_sync(sampled=sync is not None)
             if self._started and dev.inputs_changed:
                 self._apply_inputs()
             self._flush()

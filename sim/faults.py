@@ -6,7 +6,10 @@ mapping ``{kind, device, at, duration}`` in ``emulator.faults``:
 
 - ``kind``: one of `FAULT_KINDS`;
 - ``N`` / ``device``: the winch (cable, device node) 1..8; required for every kind except
-  ``bus-silence``, which takes none;
+  ``bus-silence``, which takes none. The CANopen node kinds (`NODE_FAULT_EFFECTS`:
+  ``node-absent``, ``wrong-identity``) take a node id instead, written in hexadecimal as
+  docs/can.md lists them (``wrong-identity:12`` is node 0x12, the encoder of winch 2), and act
+  from power-on: ``@0`` or no time at all;
 - ``T`` / ``at``: seconds of emulator time (the SYNC count / rate in lockstep) when it starts;
 - ``D`` / ``duration``: optional, seconds it lasts (absent: for ever). ``cable-break`` and
   ``drive-fault`` latch (a broken cable stays broken; a faulted drive waits for a fault reset)
@@ -46,6 +49,15 @@ FAULT_EFFECTS: dict[str, str] = {
     "bus-silence": "every device stops sending (no sensor, status, heartbeat frames)",
 }
 FAULT_KINDS: tuple[str, ...] = tuple(FAULT_EFFECTS)
+# Faults of one CANopen node (node id N), present from power-on: what commissioning finds.
+NODE_FAULT_EFFECTS: dict[str, str] = {
+    "node-absent": "node N is silent from power-on: no boot-up, no heartbeat, no SDO answer, "
+                   "none of its frames",
+    "wrong-identity": "node N answers 0x1018:2 (product code) with a value one above the "
+                      "configured one: another device model in its slot",
+}
+NODE_FAULT_KINDS: tuple[str, ...] = tuple(NODE_FAULT_EFFECTS)
+_ALL_KINDS: tuple[str, ...] = FAULT_KINDS + NODE_FAULT_KINDS
 LATCHED_KINDS = frozenset({"drive-fault", "cable-break"})
 NO_DEVICE_KINDS = frozenset({"bus-silence"})
 
@@ -53,7 +65,8 @@ ENCODER_JUMP_M = 0.01       # encoder-jump: the reading steps by 1 cm of cable
 TENSION_BIAS_FACTOR = 10.0  # tension-bias: the reading is 10 × the true tension
 
 _FAULT_KEYS = frozenset({"kind", "device", "at", "duration"})
-_SPEC_RE = re.compile(r"^(?P<kind>[^:@]+)(?::(?P<dev>[^@]*))?@(?P<at>[^+]*)(?:\+(?P<dur>.*))?$")
+_SPEC_RE = re.compile(r"^(?P<kind>[^:@]+)(?::(?P<dev>[^@]*))?(?:@(?P<at>[^+]*))?"
+                      r"(?:\+(?P<dur>.*))?$")
 
 
 class FaultSpecError(ValueError):
@@ -88,15 +101,25 @@ class FaultSpec:
         return self.at <= t < self.until
 
     def __str__(self) -> str:
+        if self.kind in NODE_FAULT_EFFECTS:
+            return f"{self.kind}:{self.device:02X}@0"
         dev = "" if self.device is None else f":{self.device}"
         dur = "" if self.duration is None else f"+{self.duration:g}"
         return f"{self.kind}{dev}@{self.at:g}{dur}"
 
 
 def _check(kind: Any, device: Any, at: Any, duration: Any, what: str) -> None:
-    if kind not in FAULT_EFFECTS:
+    if kind not in _ALL_KINDS:
         raise FaultSpecError(f"{what}: unknown fault kind {kind!r} "
-                             f"(known: {', '.join(FAULT_KINDS)})")
+                             f"(known: {', '.join(_ALL_KINDS)})")
+    if kind in NODE_FAULT_EFFECTS:
+        if isinstance(device, bool) or not isinstance(device, int) or not 1 <= device <= 127:
+            raise FaultSpecError(f"{what}: {kind} needs a CANopen node id 1..7F (hex), "
+                                 f"got {device!r}")
+        if at != 0 or duration is not None:
+            raise FaultSpecError(f"{what}: {kind} acts from power-on: no time but @0 and no "
+                                 "duration")
+        return
     if kind in NO_DEVICE_KINDS:
         if device is not None:
             raise FaultSpecError(f"{what}: {kind} affects every device and takes no device "
@@ -140,21 +163,27 @@ def _seconds(text: str, name: str, spec: str) -> float:
 def parse_fault(spec: str) -> FaultSpec:
     """Parse ``KIND[:N]@T[+D]`` (N 1..8, T and D in seconds); errors name what is wrong."""
     m = _SPEC_RE.match(spec.strip())
-    if m is None:
+    kind = m["kind"].strip() if m is not None else ""
+    if m is None or (m["at"] is None and kind not in NODE_FAULT_EFFECTS):
         raise FaultSpecError(f"fault {spec!r}: expected KIND[:N]@T[+D], e.g. "
                              "tension-dead:3@2.5 or bus-silence@1")
-    kind = m["kind"].strip()
-    if kind not in FAULT_EFFECTS:
+    if kind not in _ALL_KINDS:
         raise FaultSpecError(f"fault {spec!r}: unknown fault kind {kind!r} "
-                             f"(known: {', '.join(FAULT_KINDS)})")
+                             f"(known: {', '.join(_ALL_KINDS)})")
     device: int | None = None
     if m["dev"] is not None:
         dev = m["dev"].strip()
-        if not re.fullmatch(r"[+-]?\d+", dev):
+        if kind in NODE_FAULT_EFFECTS:
+            if not re.fullmatch(r"(0[xX])?[0-9A-Fa-f]{1,2}", dev):
+                raise FaultSpecError(f"fault {spec!r}: node id must be hexadecimal 1..7F, "
+                                     f"got {dev!r}")
+            device = int(dev, 16)
+        elif not re.fullmatch(r"[+-]?\d+", dev):
             raise FaultSpecError(f"fault {spec!r}: device must be an integer "
                                  f"1..{N_DEVICES}, got {dev!r}")
-        device = int(dev)
-    at = _seconds(m["at"], "time", spec)
+        else:
+            device = int(dev)
+    at = 0.0 if m["at"] is None else _seconds(m["at"], "time", spec)
     duration = None if m["dur"] is None else _seconds(m["dur"], "duration", spec)
     _check(kind, device, at, duration, f"fault {spec!r}")
     return FaultSpec(kind, device, at, duration)
@@ -181,7 +210,13 @@ def parse_faults(items: Any, path: str = "emulator.faults") -> tuple[FaultSpec, 
             raise ConfigError(f"{where}: must be a mapping {{kind, device, at}} or a string "
                               f"KIND[:N]@T, got {type(item).__name__}")
         s.reject_unknown(item, _FAULT_KEYS, where)
-        kind = s.string(item, "kind", where, choices=FAULT_KINDS)
+        kind = s.string(item, "kind", where, choices=_ALL_KINDS)
+        if kind in NODE_FAULT_EFFECTS:
+            node = s.integer(item, "device", where, min=1, max=127)
+            if item.get("at", 0) != 0 or item.get("duration") is not None:
+                raise ConfigError(f"{where}.at: {kind} acts from power-on: at 0, no duration")
+            out.append(FaultSpec(kind, node, 0.0))
+            continue
         if kind in NO_DEVICE_KINDS:
             if item.get("device") is not None:
                 raise ConfigError(f"{where}.device: {kind} affects every device and takes "
@@ -242,7 +277,8 @@ class FaultSchedule:
         self._frame_faults = tuple(
             (f, self.cycle_of(f.at), math.inf if f.duration is None
              else self.cycle_of(f.at + f.duration))
-            for f in self.faults if f.kind not in LATCHED_KINDS)
+            for f in self.faults
+            if f.kind not in LATCHED_KINDS and f.kind not in NODE_FAULT_EFFECTS)
         self._events = sorted(((self.cycle_of(f.at), i, f) for i, f in enumerate(self.faults)
                                if f.kind in LATCHED_KINDS), key=lambda e: (e[0], e[1]))
         self._next_event = 0

@@ -1,0 +1,461 @@
+"""The emulated prototype's 24 devices as CANopen slaves (CiA 301; CiA 402, 406, 404).
+
+Each node serves the object dictionary of its role's EDS over SDO: a `canopen.LocalNode`
+(the library's SDO server) whose live objects are read and written through callbacks —
+the drive's statusword, mode, error code and torque from the winch's `Drive` state machine
+(`sim.devices`, the one CiA 402 implementation), the encoder's position value and the load
+cell's process value from the plant's latest readings. What the library lacks is here:
+
+- NMT (CiA 301): power-on → boot-up message (0x700 + id, one byte 0x00) → PRE-OPERATIONAL,
+  or OPERATIONAL at once with ``emulator_autostart`` (today's frame-map controller starts no
+  node); start, stop, enter pre-operational, reset node, reset communication (the
+  communication objects 0x1000-0x1FFF back to their EDS values, then a boot-up). STOPPED
+  answers no SDO and sends no PDO. `nmt_state` exposes the state.
+- Heartbeat producer on the emulator's step clock at each node's 0x1017 (0 = none).
+- PDOs: the communication (0x1400 / 0x1800) and mapping (0x1600 / 0x1A00) parameters are
+  stored and checked as CiA 301 asks (a mapping is written with the PDO invalid, bit 31 of its
+  COB-ID, and sub-index 0 at 0; every entry a mappable object; at most 64 bits). In
+  OPERATIONAL a valid TPDO of transmission type n (1..240) goes out on every n-th SYNC with
+  its mapped objects' current values; types 254/255 when their content changed (looked at
+  each SYNC), no sooner than the inhibit time, and at least every event timer. A valid RPDO
+  is unpacked into its mapped objects (a controlword in it drives the CiA 402 machine).
+- EMCY on a drive fault is the drive's own (`sim.devices`).
+
+Faults: ``node-absent`` (the node sends nothing and answers nothing, from power-on) and
+``wrong-identity`` (0x1018:2 one above the configured product code). While the cyclic path
+is on the frame map (`config/cdrpr.dbc`) its frames keep flowing whatever the NMT state; the
+shipped EDS files start every PDO invalid, so the two meet only when a master enables a PDO
+and starts the node (the DBC's ENCODER_k, TENSION_k and DRIVE_CMD_k use the pre-defined TPDO1
+/ RPDO1 COB-IDs of their nodes).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+from functools import lru_cache
+from typing import Any
+
+import can
+import canopen
+import numpy as np
+from canopen.objectdictionary import ObjectDictionary, ODVariable
+from canopen.sdo import SdoAbortedError
+from cdrpr.drivers import cia402
+from cdrpr.drivers.canopen_config import TT_EVENT, CanopenConfig, DeviceRole
+from cdrpr.drivers.cia402 import NmtState
+from cdrpr.sim.devices import Devices
+
+NMT_ID = 0x000
+SYNC_ID = 0x080
+NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
+NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
+COB_ID_INVALID = 0x80000000
+SERIAL_BASE = 0x00C0_0000          # the emulated devices' serial number: base + node id
+# SDO abort codes (CiA 301)
+ABORT_DEVICE_STATE = 0x08000022    # not in the present device state
+ABORT_NOT_MAPPABLE = 0x06040041
+ABORT_PDO_LENGTH = 0x06040042
+ABORT_VALUE_RANGE = 0x06090030
+_NODEID_RE = re.compile(r"\+?\$NODEID\+?", re.IGNORECASE)
+
+
+@lru_cache(maxsize=16)
+def _object_dictionary(path: str) -> ObjectDictionary:
+    """An EDS read once per process, shared by every node of its role ($NODEID-relative
+    defaults are resolved per node in the node's own store)."""
+    return canopen.import_od(path, None)
+
+
+def _variables(od: ObjectDictionary) -> list[ODVariable]:
+    out: list[ODVariable] = []
+    for index in od.indices:
+        obj = od[index]
+        out.extend([obj] if isinstance(obj, ODVariable) else obj.values())
+    return out
+
+
+class _Pdo:
+    """One PDO of a node as its parameters stand: COB-ID, type, timing, the mapped layout."""
+
+    __slots__ = ("cob_id", "entries", "event_steps", "inhibit_steps", "last", "last_step",
+                 "syncs", "transmission", "valid")
+
+    def __init__(self) -> None:
+        self.cob_id = 0
+        self.valid = False
+        self.transmission = 0
+        self.inhibit_steps = 0
+        self.event_steps = 0
+        self.entries: tuple[tuple[int, int, int], ...] = ()   # (index, subindex, bytes)
+        self.syncs = 0
+        self.last = b""
+        self.last_step = -(1 << 60)
+
+
+class _Funnel:
+    """What the library's SDO server sends on: one node's frames into the network's outbox."""
+
+    def __init__(self, net: SlaveNetwork, node: EmulatedNode) -> None:
+        self._net = net
+        self._node = node
+
+    def send_message(self, can_id: int, data: Any, remote: bool = False) -> None:
+        self._net.send(self._node, can_id, bytes(data))
+
+
+class EmulatedNode(canopen.LocalNode):
+    """One emulated CANopen node (see the module docstring)."""
+
+    def __init__(self, node_id: int, role: DeviceRole, winch: int, net: SlaveNetwork,
+                 wrong_identity: bool) -> None:
+        super().__init__(node_id, _object_dictionary(str(role.eds)))
+        self.role = role.role
+        self.winch = winch
+        self.wrong_identity = wrong_identity
+        self.product_code = role.product_code
+        self._net = net
+        self._write_callbacks.clear()      # the library's NmtSlave would start a timer thread
+        self.add_read_callback(self._read)
+        self.add_write_callback(self._check_write)
+        self.sdo.network = _Funnel(net, self)   # type: ignore[assignment]
+        od = self.object_dictionary
+        self._relative = [v for v in _variables(od) if v.relative and v.default_raw]
+        self.tpdos = {n: _Pdo() for n in range(1, 5) if 0x1800 + n - 1 in od}
+        self.rpdos = {n: _Pdo() for n in range(1, 5) if 0x1400 + n - 1 in od}
+        self.nmt_state = NmtState.BOOT_UP
+        self.heartbeat_steps = 0
+        self.next_heartbeat = 0
+
+    # -- the object dictionary -----------------------------------------------------------
+    def value(self, index: int, subindex: int = 0) -> Any:
+        """An object's current value, decoded."""
+        obj = self._find_object(index, subindex)
+        return obj.decode_raw(self.get_data(index, subindex))
+
+    def power_on_communication(self) -> None:
+        """0x1000-0x1FFF back to their EDS values (NMT reset communication, power-on)."""
+        store = self.data_store
+        for index in [i for i in store if 0x1000 <= i <= 0x1FFF]:
+            del store[index]
+        for var in self._relative:
+            value = int(_NODEID_RE.sub("", var.default_raw), 0) + self.id
+            store.setdefault(var.index, {})[var.subindex] = var.encode_raw(value)
+        hb = self.value(0x1017)
+        self.heartbeat_steps = self._net.steps_of_ms(hb)
+        for n in self.tpdos:
+            self._load_pdo(self.tpdos[n], 0x1800 + n - 1)
+        for n in self.rpdos:
+            self._load_pdo(self.rpdos[n], 0x1400 + n - 1)
+
+    def power_on_application(self) -> None:
+        """Every object back to its EDS value (NMT reset node)."""
+        self.data_store.clear()
+        self.power_on_communication()
+
+    def _read(self, index: int, subindex: int, od: ODVariable) -> Any:
+        net = self._net
+        w = self.winch
+        if index == 0x1018:
+            if subindex == 2 and self.wrong_identity:
+                return self.product_code + 1
+            if subindex == 4:
+                return SERIAL_BASE + self.id
+            return None
+        if self.role == "drive":
+            d = net.devices.drives[w]
+            if index == 0x6041:
+                return cia402.statusword(d.state)
+            if index == 0x603F:
+                return d.error_code
+            if index == 0x1001:
+                return d.error_register
+            if index == 0x6061:
+                return self.value(0x6060)
+            if index == 0x6077:
+                rated = self.value(0x6076)
+                tq = float(net.torques()[w]) if d.enabled else 0.0
+                return int(max(-32768, min(32767, round(tq * 1e6 / rated)))) if rated else 0
+        elif self.role == "encoder" and index == 0x6004:
+            return (int(net.counts[w]) + self.value(0x6003)) & 0xFFFFFFFF
+        elif self.role == "tension" and index == 0x9130 and subindex == 1:
+            raw = round(float(net.tensions[w]) * 10 ** self.value(0x6132, 1))
+            return max(-(1 << 31), min((1 << 31) - 1, raw))
+        return None
+
+    def _check_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
+        """CiA 301 / 402 rules on a write, before it is stored (an abort refuses it)."""
+        value = od.decode_raw(data)
+        if index == 0x6060:
+            supported = self.value(0x6502)
+            if not 1 <= value <= 32 or not supported >> (value - 1) & 1:
+                raise SdoAbortedError(ABORT_VALUE_RANGE)
+        elif index == 0x1005 and value & 0x7FF != SYNC_ID:
+            raise SdoAbortedError(ABORT_VALUE_RANGE)   # the emulated nodes' SYNC is 0x080
+        elif 0x1600 <= index <= 0x1603 or 0x1A00 <= index <= 0x1A03:
+            self._check_mapping(index, subindex, value)
+
+    def _check_mapping(self, index: int, subindex: int, value: int) -> None:
+        comm = index - 0x200
+        if self.value(comm, 1) & COB_ID_INVALID == 0:
+            raise SdoAbortedError(ABORT_DEVICE_STATE)     # map only a disabled PDO
+        if subindex == 0:
+            bits = 0
+            for i in range(1, value + 1):
+                bits += self.value(index, i) & 0xFF
+            if value > 8 or bits > 64:
+                raise SdoAbortedError(ABORT_PDO_LENGTH)
+            return
+        if self.value(index, 0) != 0:
+            raise SdoAbortedError(ABORT_DEVICE_STATE)     # sub-index 0 must be 0 first
+        if value == 0:
+            return
+        obj_index, obj_sub, bits = value >> 16, (value >> 8) & 0xFF, value & 0xFF
+        try:
+            obj = self._find_object(obj_index, obj_sub)
+        except SdoAbortedError:
+            raise SdoAbortedError(ABORT_NOT_MAPPABLE) from None
+        if not obj.pdo_mappable or len(obj) != bits or (index < 0x1A00 and not obj.writable):
+            raise SdoAbortedError(ABORT_NOT_MAPPABLE)
+
+    def set_data(self, index: int, subindex: int, data: bytes,
+                 check_writable: bool = False) -> None:
+        super().set_data(index, subindex, data, check_writable)
+        if check_writable:                 # a master's SDO write: act on it
+            self._written(index, subindex)
+
+    def _written(self, index: int, subindex: int) -> None:
+        net = self._net
+        if index == 0x1017:
+            self.heartbeat_steps = net.steps_of_ms(self.value(0x1017))
+            self.next_heartbeat = net.step
+        elif 0x1800 <= index <= 0x1803 or 0x1A00 <= index <= 0x1A03:
+            n = (index & 0xFF) + 1
+            self._load_pdo(self.tpdos[n], 0x1800 + n - 1)
+        elif 0x1400 <= index <= 0x1403 or 0x1600 <= index <= 0x1603:
+            n = (index & 0xFF) + 1
+            self._load_pdo(self.rpdos[n], 0x1400 + n - 1)
+        elif self.role == "drive" and index in (0x6040, 0x6071):
+            self.command(net.step)
+        else:
+            return
+        net.refresh()
+
+    def command(self, step: int) -> None:
+        """The drive's controlword and target torque (‰ of 0x6076) to its state machine."""
+        torque = self.value(0x6071) * self.value(0x6076) * 1e-6      # ‰ × mN·m → N·m
+        self._net.devices.control(self.winch, torque, self.value(0x6040) & 0xFF, step)
+
+    def _load_pdo(self, pdo: _Pdo, comm: int) -> None:
+        cob = self.value(comm, 1)
+        pdo.cob_id = cob & 0x7FF
+        pdo.valid = not cob & COB_ID_INVALID
+        pdo.transmission = self.value(comm, 2)
+        if comm >= 0x1800:
+            pdo.inhibit_steps = self._net.steps_of_ms(self.value(comm, 3) / 10.0)
+            pdo.event_steps = self._net.steps_of_ms(self.value(comm, 5))
+        entries = []
+        for i in range(1, self.value(comm + 0x200, 0) + 1):
+            m = self.value(comm + 0x200, i)
+            entries.append((m >> 16, (m >> 8) & 0xFF, (m & 0xFF) // 8))
+        pdo.entries = tuple(entries)
+        pdo.syncs = 0
+
+    # -- PDOs ----------------------------------------------------------------------------
+    def tpdo_data(self, pdo: _Pdo) -> bytes:
+        return b"".join(self.get_data(i, s) for i, s, _ in pdo.entries)
+
+    def receive_rpdo(self, pdo: _Pdo, data: bytes, step: int) -> None:
+        if len(data) < sum(n for _, _, n in pdo.entries):
+            return                          # too short: CiA 301 ignores it (EMCY 0x8210)
+        off = 0
+        for index, sub, n in pdo.entries:
+            self.data_store.setdefault(index, {})[sub] = bytes(data[off:off + n])
+            off += n
+        if self.role == "drive" and any(i in (0x6040, 0x6071) for i, _, _ in pdo.entries):
+            self.command(step)
+
+
+class SlaveNetwork:
+    """Every emulated node behind the emulator's bus handling (see the module docstring).
+
+    The emulator hands it every frame whose id is in `rx_ids` (`receive`), tells it each
+    SYNC (`on_sync`, when `sync_active`), the plant's latest readings (`counts`,
+    `tensions`; `torques` is called on demand) and the time (`heartbeats(step)`); the
+    answers (SDO, boot-up after an NMT reset, PDOs) collect in `outbox` and are sent at once.
+    """
+
+    def __init__(self, cfg: CanopenConfig, devices: Devices, physics_rate_hz: float,
+                 torques: Callable[[], np.ndarray], *, absent: frozenset[int] = frozenset(),
+                 wrong_identity: frozenset[int] = frozenset()) -> None:
+        self.devices = devices
+        self.physics_rate_hz = float(physics_rate_hz)
+        self.autostart = cfg.emulator_autostart
+        self.torques = torques
+        self.counts = np.zeros(len(devices.drives), dtype=np.int64)
+        self.tensions = np.zeros(len(devices.drives))
+        self.outbox: list[can.Message] = []
+        self.step = 0
+        configured = {n for n, _ in cfg.nodes()}
+        for n in absent | wrong_identity:
+            if n not in configured:
+                raise ValueError(f"fault on node 0x{n:02X}: no such node in canopen.devices")
+        self.absent = absent
+        self.nodes: dict[int, EmulatedNode] = {}
+        for role in cfg.roles.values():
+            for winch, n in enumerate(role.nodes):
+                if n not in absent:
+                    self.nodes[n] = EmulatedNode(n, role, winch, self, n in wrong_identity)
+        self.rx_ids: set[int] = set()
+        self._rpdo: dict[int, tuple[EmulatedNode, _Pdo]] = {}
+        self._sync_nodes: list[EmulatedNode] = []
+        for node in self.nodes.values():
+            node.power_on_application()
+        self.refresh()
+
+    @property
+    def sync_active(self) -> bool:
+        """Some node sends TPDOs on SYNC now (operational, a valid TPDO)."""
+        return bool(self._sync_nodes)
+
+    def nmt_state(self, node_id: int) -> int | None:
+        """A node's NMT state (None: the node is absent)."""
+        node = self.nodes.get(node_id)
+        return None if node is None else int(node.nmt_state)
+
+    def steps_of_ms(self, ms: float) -> int:
+        return round(ms * self.physics_rate_hz / 1000.0)
+
+    # -- sending -------------------------------------------------------------------------
+    def send(self, node: EmulatedNode, can_id: int, data: bytes) -> None:
+        """An answer of ``node``, sent at once unless a fault silences its winch."""
+        self._queue(self.outbox, node, can.Message(arbitration_id=can_id, data=data,
+                                                   is_extended_id=False))
+
+    def _queue(self, out: list[can.Message], node: EmulatedNode, msg: can.Message) -> None:
+        dev = self.devices
+        if dev.silenced(node.winch):
+            dev.stats["dropped"] += 1
+            return
+        out.append(msg)
+
+    # -- NMT and heartbeat ---------------------------------------------------------------
+    def boot(self) -> None:
+        """Power-on: every present node's boot-up message, queued with the devices' first
+        frames, then PRE-OPERATIONAL (OPERATIONAL with autostart)."""
+        for node in self.nodes.values():
+            self.devices.emit(self._bootup(node), node.winch)
+
+    def _bootup(self, node: EmulatedNode) -> can.Message:
+        node.nmt_state = NmtState.OPERATIONAL if self.autostart else NmtState.PRE_OPERATIONAL
+        node.next_heartbeat = self.step
+        return can.Message(arbitration_id=0x700 + node.id, data=b"\x00", is_extended_id=False)
+
+    def next_heartbeat(self) -> int | None:
+        """The step of the next heartbeat due (None: no node produces one)."""
+        due = [n.next_heartbeat for n in self.nodes.values() if n.heartbeat_steps > 0]
+        return min(due) if due else None
+
+    def restart_clock(self) -> None:
+        """The step clock starts over (the first SYNC): heartbeats are due at step 0."""
+        self.step = 0
+        for node in self.nodes.values():
+            node.next_heartbeat = 0
+
+    def heartbeats(self, step: int) -> None:
+        """Heartbeats due by ``step`` into the devices' outbox (one per node and period)."""
+        self.step = step
+        dev = self.devices
+        for node in self.nodes.values():
+            p = node.heartbeat_steps
+            if p > 0 and step >= node.next_heartbeat:
+                dev.emit(can.Message(arbitration_id=0x700 + node.id,
+                                     data=bytes((int(node.nmt_state),)),
+                                     is_extended_id=False), node.winch)
+                node.next_heartbeat = (step // p + 1) * p
+
+    def _nmt(self, data: bytes, step: int) -> None:
+        if len(data) != 2:
+            return
+        cmd, target = data[0], data[1]
+        for node in self.nodes.values():
+            if target not in (0, node.id):
+                continue
+            if cmd == NMT_START:
+                node.nmt_state = NmtState.OPERATIONAL
+            elif cmd == NMT_STOP:
+                node.nmt_state = NmtState.STOPPED
+            elif cmd == NMT_PRE_OPERATIONAL:
+                node.nmt_state = NmtState.PRE_OPERATIONAL
+            elif cmd in (NMT_RESET_NODE, NMT_RESET_COMMUNICATION):
+                if cmd == NMT_RESET_NODE:
+                    node.power_on_application()
+                    if node.role == "drive":        # the application restarts: no power
+                        self.devices.control(node.winch, 0.0, cia402.DISABLE_VOLTAGE, step)
+                else:
+                    node.power_on_communication()
+                self._queue(self.outbox, node, self._bootup(node))
+        self.refresh()
+
+    # -- frames in -----------------------------------------------------------------------
+    def refresh(self) -> None:
+        """Rebuild what the network listens to and which nodes answer SYNC."""
+        ids = {NMT_ID}
+        rpdo: dict[int, tuple[EmulatedNode, _Pdo]] = {}
+        sync_nodes = []
+        for node in self.nodes.values():
+            if node.nmt_state != NmtState.STOPPED:
+                ids.add(0x600 + node.id)
+            if node.nmt_state != NmtState.OPERATIONAL:
+                continue
+            for pdo in node.rpdos.values():
+                if pdo.valid and pdo.entries:
+                    rpdo[pdo.cob_id] = (node, pdo)
+            if any(p.valid and p.entries for p in node.tpdos.values()):
+                sync_nodes.append(node)
+        ids.update(rpdo)
+        self.rx_ids = ids
+        self._rpdo = rpdo
+        self._sync_nodes = sync_nodes
+
+    def receive(self, msg: can.Message, step: int) -> None:
+        """A frame whose id is in `rx_ids`: NMT, an SDO request, an active RPDO."""
+        self.step = step
+        fid = msg.arbitration_id
+        if fid == NMT_ID:
+            self._nmt(bytes(msg.data), step)
+            return
+        hit = self._rpdo.get(fid)
+        if hit is not None:
+            hit[0].receive_rpdo(hit[1], bytes(msg.data), step)
+            return
+        node = self.nodes.get(fid - 0x600)
+        if node is not None and len(msg.data) == 8:
+            node.sdo.on_request(fid, bytes(msg.data), 0.0)
+
+    def on_sync(self, step: int) -> None:
+        """A SYNC: every operational node's due TPDOs, with its objects' values now."""
+        self.step = step
+        for node in self._sync_nodes:
+            for pdo in node.tpdos.values():
+                if not (pdo.valid and pdo.entries):
+                    continue
+                tt = pdo.transmission
+                if tt in TT_EVENT:
+                    data = node.tpdo_data(pdo)
+                    since = step - pdo.last_step
+                    if since < pdo.inhibit_steps or (
+                            data == pdo.last and not (pdo.event_steps
+                                                      and since >= pdo.event_steps)):
+                        continue
+                else:
+                    pdo.syncs += 1
+                    if pdo.syncs < tt:
+                        continue
+                    pdo.syncs = 0
+                    data = node.tpdo_data(pdo)
+                pdo.last = data
+                pdo.last_step = step
+                self._queue(self.outbox, node, can.Message(
+                    arbitration_id=pdo.cob_id, data=data, is_extended_id=False))
+
