@@ -12,6 +12,7 @@ from cdrpr.tools import (
     cmd_bench,
     cmd_calibrate,
     cmd_can_map,
+    cmd_commission,
     cmd_emulate,
     cmd_experiment,
     cmd_fk,
@@ -23,7 +24,7 @@ from cdrpr.tools import (
 from cdrpr.tools.errors import UsageError
 
 COMMANDS = (cmd_run, cmd_ik, cmd_fk, cmd_bench, cmd_trajectory, cmd_can_map, cmd_emulate,
-            cmd_experiment, cmd_calibrate, cmd_soak)
+            cmd_experiment, cmd_calibrate, cmd_soak, cmd_commission)
 
 
 class _Parser(argparse.ArgumentParser):
