@@ -80,7 +80,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="KIND[:N]@T",
                    help="inject a fault (repeatable): KIND[:N]@T[+D], N = device 1..8, T and "
                         "D seconds; kinds: drop, delay, corrupt, stuck-encoder, encoder-jump, "
-                        "tension-dead, tension-bias, drive-fault, cable-break, bus-silence")
+                        "tension-dead, tension-bias, drive-fault, cable-break, bus-silence; "
+                        "from power-on, N a node id in hex: node-absent:N, wrong-identity:N")
     p.add_argument("--truth-log", metavar="FILE",
                    help="ground truth per cycle (.npz at the end, or .jsonl streamed)")
     p.add_argument("--duration", type=_seconds, help="stop after this much emulator time (s)")
