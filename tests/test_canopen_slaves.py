@@ -198,3 +198,41 @@ def test_node_faults() -> None:
             node(net, 5).sdo[0x1000].raw  # noqa: B018
         assert node(net, 0x12).sdo[0x1018][2].raw == 0x407   # configured 0x406
         assert node(net, 0x13).sdo[0x1018][2].raw == 0x406
+
+
+def test_drive_rpdo_drives_the_state_machine_and_the_status_tpdo_follows() -> None:
+    with master() as (emu, net, frames):
+        d = node(net, 3)
+        d.nmt.state = "PRE-OPERATIONAL"
+        d.rpdo.read()
+        d.tpdo.read()
+        rx, tx = d.rpdo[1], d.tpdo[1]
+        rx.clear()
+        rx.add_variable(0x6040)
+        rx.add_variable(0x6071)
+        rx.trans_type = 1
+        rx.enabled = True
+        rx.save()
+        tx.clear()
+        tx.add_variable(0x6041)
+        tx.add_variable(0x6077)
+        tx.trans_type = 255
+        tx.inhibit_time = 100                          # 10 ms in 100 µs units
+        tx.enabled = True
+        tx.save()
+        # pre-operational: the RPDO's COB-ID is the frame map's DRIVE_CMD_3, not CiA 402's
+        assert emu.slaves.nodes[3].rpdos[1].valid
+        assert 0x203 not in emu.slaves.rx_ids
+        d.nmt.state = "OPERATIONAL"
+        assert wait_until(lambda: 0x203 in emu.slaves.rx_ids)
+        net.send_message(0x203, (0x06).to_bytes(2, "little") + (0).to_bytes(2, "little"))
+        assert wait_until(lambda: emu.devices.drives[2].state
+                          == cia402.DriveState.READY_TO_SWITCH_ON)
+        net.sync.transmit()
+        assert wait_until(lambda: len(frames.of(0x183)) == 1)
+        status = int.from_bytes(frames.of(0x183)[0].data[:2], "little")
+        assert status & READY[0] == READY[1]
+        net.sync.transmit()                            # nothing changed: nothing sent
+        time.sleep(0.05)
+        assert len(frames.of(0x183)) == 1
+        assert emu.devices.stats["drive_cmd"] == 0     # none reached the frame map's path
