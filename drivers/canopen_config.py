@@ -30,7 +30,6 @@ from cdrpr.controller.schema import ConfigError
 SECTION = "canopen"
 ROLES = ("drive", "encoder", "tension")
 N_WINCHES = 8
-MODE_CST = 10                      # CiA 402 cyclic synchronous torque
 TT_EVENT = (254, 255)              # event-driven transmission types
 _KEYS = frozenset({"sync_period_us", "sync_counter_overflow", "heartbeat_producer_ms",
                    "heartbeat_consumer_ms", "boot_timeout_s", "sdo_timeout_s",
@@ -125,12 +124,6 @@ class CanopenConfig:
         """Every configured node with its role, by node id."""
         return tuple(sorted(((n, r) for r in self.roles.values() for n in r.nodes),
                             key=lambda x: x[0]))
-
-    def role_of(self, node_id: int) -> DeviceRole:
-        for r in self.roles.values():
-            if node_id in r.nodes:
-                return r
-        raise KeyError(f"node 0x{node_id:02X} is not configured (canopen.devices)")
 
 
 def _hex_or_int(value: Any, where: str, lo: int, hi: int) -> int:

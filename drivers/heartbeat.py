@@ -77,10 +77,3 @@ class HeartbeatConsumer(can.Listener):
         """Boot-up messages seen from ``node`` since watching (re)started."""
         with self._lock:
             return self._boots[node]
-
-    def age(self, node: int, now: float | None = None) -> float | None:
-        """Seconds since the node's last heartbeat (None: never heard)."""
-        t = self._clock() if now is None else now
-        with self._lock:
-            last = self._last.get(node)
-        return None if last is None else t - last

@@ -229,6 +229,7 @@ class EmulatedNode(canopen.LocalNode):
         if index == 0x1017:
             self.heartbeat_steps = net.steps_of_ms(self.value(0x1017))
             self.next_heartbeat = net.step
+            net.heartbeat_changed()
         elif 0x1800 <= index <= 0x1803 or 0x1A00 <= index <= 0x1A03:
             n = (index & 0xFF) + 1
             self._load_pdo(self.tpdos[n], 0x1800 + n - 1)
@@ -306,6 +307,7 @@ class SlaveNetwork:
             for winch, n in enumerate(role.nodes):
                 if n not in absent:
                     self.nodes[n] = EmulatedNode(n, role, winch, self, n in wrong_identity)
+        self._next_due = 0                 # no heartbeat is due before this step
         self.rx_ids: set[int] = set()
         self._rpdo: dict[int, tuple[EmulatedNode, _Pdo]] = {}
         self._sync_nodes: list[EmulatedNode] = []
@@ -349,30 +351,41 @@ class SlaveNetwork:
     def _bootup(self, node: EmulatedNode) -> can.Message:
         node.nmt_state = NmtState.OPERATIONAL if self.autostart else NmtState.PRE_OPERATIONAL
         node.next_heartbeat = self.step
-        return can.Message(arbitration_id=0x700 + node.id, data=b"\x00", is_extended_id=False)
+        self._next_due = min(self._next_due, self.step)
+        return self.devices.codec.heartbeat(node.id, NmtState.BOOT_UP)
 
     def next_heartbeat(self) -> int | None:
         """The step of the next heartbeat due (None: no node produces one)."""
         due = [n.next_heartbeat for n in self.nodes.values() if n.heartbeat_steps > 0]
         return min(due) if due else None
 
+    def heartbeat_changed(self) -> None:
+        """A node's producer time changed: its next heartbeat is due now."""
+        self._next_due = min(self._next_due, self.step)
+
     def restart_clock(self) -> None:
         """The step clock starts over (the first SYNC): heartbeats are due at step 0."""
         self.step = 0
         for node in self.nodes.values():
             node.next_heartbeat = 0
+        self._next_due = 0
 
     def heartbeats(self, step: int) -> None:
         """Heartbeats due by ``step`` into the devices' outbox (one per node and period)."""
         self.step = step
+        if step < self._next_due:
+            return
         dev = self.devices
         for node in self.nodes.values():
             p = node.heartbeat_steps
             if p > 0 and step >= node.next_heartbeat:
-                dev.emit(can.Message(arbitration_id=0x700 + node.id,
-                                     data=bytes((int(node.nmt_state),)),
-                                     is_extended_id=False), node.winch)
+                dev.emit(dev.codec.heartbeat(node.id, node.nmt_state), node.winch)
                 node.next_heartbeat = (step // p + 1) * p
+        self._reschedule()
+
+    def _reschedule(self) -> None:
+        due = self.next_heartbeat()
+        self._next_due = (1 << 62) if due is None else due
 
     def _nmt(self, data: bytes, step: int) -> None:
         if len(data) != 2:

@@ -134,7 +134,6 @@ def test_heartbeat_consumer_reports_a_missing_node() -> None:
     now[0] = 0.6                               # 0x12 silent for 0.6 s > 0.5 s
     assert hb.missing() == [0x12]
     assert hb.state(0x11) == 127 and hb.boot_ups(0x11) == 1 and hb.boot_ups(0x12) == 0
-    assert hb.age(0x12) == pytest.approx(0.6)
     hb.feed(can.Message(arbitration_id=0x712, data=[5, 0], is_extended_id=False))  # 2 bytes
     hb.feed(can.Message(arbitration_id=0x713, data=[5], is_extended_id=False))     # unwatched
     assert hb.missing() == [0x12]
