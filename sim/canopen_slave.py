@@ -200,10 +200,7 @@ class EmulatedNode(canopen.LocalNode):
         if self.value(comm, 1) & COB_ID_INVALID == 0:
             raise SdoAbortedError(ABORT_DEVICE_STATE)     # map only a disabled PDO
         if subindex == 0:
-            bits = 0
-            for i in range(1, value + 1):
-                bits += self.value(index, i) & 0xFF
-            if value > 8 or bits > 64:
+            if value > 8 or sum(self.value(index, i) & 0xFF for i in range(1, value + 1)) > 64:
                 raise SdoAbortedError(ABORT_PDO_LENGTH)
             return
         if self.value(index, 0) != 0:

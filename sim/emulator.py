@@ -636,9 +636,11 @@ class Emulator:
         next_hb = time.perf_counter_ns()
         n = self.steps_per_cycle
         while not self._should_stop():
+            timeout = _LOCKSTEP_POLL_S
             if not self._started:
                 next_hb = self._idle_heartbeats(next_hb)
-            msg = bus.recv(_LOCKSTEP_POLL_S)
+                timeout = max(0.0, min(timeout, (next_hb - time.perf_counter_ns()) * 1e-9))
+            msg = bus.recv(timeout)
             if msg is None:
                 continue
             t_busy = time.perf_counter_ns()

@@ -164,6 +164,11 @@ def test_mapping_rules_and_nmt() -> None:
         with pytest.raises(SdoAbortedError) as info:   # 0x6003 preset is not mappable
             enc.sdo[0x1A00][1].raw = 0x60030020
         assert info.value.code == 0x06040041
+        for sub in (1, 2, 3):                          # 3 x 32 bits: over a frame's 64
+            enc.sdo[0x1A00][sub].raw = 0x60040020
+        with pytest.raises(SdoAbortedError) as info:
+            enc.sdo[0x1A00][0].raw = 3
+        assert info.value.code == 0x06040042
         # reset communication: the map is back to the EDS value, a boot-up is sent
         n_boot = len([m for m in frames.of(0x711) if bytes(m.data) == b"\x00"])
         enc.nmt.state = "RESET COMMUNICATION"
@@ -182,9 +187,9 @@ def test_mapping_rules_and_nmt() -> None:
         enc.sdo[0x1017].raw = 50
         t0 = time.monotonic()
         n0 = len(frames.of(0x711))
-        time.sleep(0.5)
+        time.sleep(1.0)
         rate = (len(frames.of(0x711)) - n0) / (time.monotonic() - t0)
-        assert 10 <= rate <= 30
+        assert 7 < rate <= 21                          # 20 Hz, well above the 5 Hz of 200 ms
         assert bytes(frames.of(0x711)[-1].data) == bytes((127,))
 
 
