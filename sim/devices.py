@@ -60,12 +60,12 @@ _POWERED = frozenset({_S.READY_TO_SWITCH_ON, _S.SWITCHED_ON, _S.OPERATION_ENABLE
 
 @dataclass(frozen=True)
 class DeviceTiming:
-    """Periods of the devices' periodic frames, in physics steps (from the frame map)."""
+    """Periods of the devices' periodic frames, in physics steps (from the frame map; the
+    heartbeat's is each node's 0x1017, `sim.canopen_slave`)."""
 
     steps_per_cycle: int
     command_timeout_steps: int
     status_period_steps: int
-    heartbeat_period_steps: int
 
     @classmethod
     def from_map(cls, frame_map: FrameMap, physics_rate_hz: float, steps_per_cycle: int,
@@ -73,12 +73,10 @@ class DeviceTiming:
         if command_timeout_cycles < 1:
             raise ValueError(f"command timeout must be >= 1 cycle, got {command_timeout_cycles}")
         st = frame_map.by_id[frame_map.drive_status_ids[0]].period_s
-        hb = frame_map.by_id[frame_map.heartbeat_ids["drive"][0]].period_s
-        if st is None or hb is None:
-            raise ValueError(f"{frame_map.path}: DRIVE_STATUS and HEARTBEAT frames need a "
-                             "GenMsgCycleTime")
+        if st is None:
+            raise ValueError(f"{frame_map.path}: DRIVE_STATUS frames need a GenMsgCycleTime")
         return cls(steps_per_cycle, command_timeout_cycles * steps_per_cycle,
-                   max(1, round(st * physics_rate_hz)), max(1, round(hb * physics_rate_hz)))
+                   max(1, round(st * physics_rate_hz)))
 
 
 class Drive:
