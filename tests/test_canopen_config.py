@@ -80,3 +80,19 @@ def test_budget_arithmetic_of_docs_can_md() -> None:
 def test_bad_values_are_named(path: str, value: Any, message: str) -> None:
     with pytest.raises(ConfigError, match=message.replace(".", r"\.")):
         parse_canopen_config(_with(path, value))
+
+
+def test_can_map_reports_the_pdo_set(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from cdrpr.tools.cli import main
+
+    assert main(["can-map", "--no-frames"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["canopen"]["bus_load"] == pytest.approx(0.5528)
+    assert doc["canopen"]["ok"] is True
+    # at 230 Hz the frame map still fits (it decides the exit status), the PDO set does not
+    assert main(["can-map", "--no-frames", "--rate", "230"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["canopen"]["ok"] is False
+    assert "warning: the CANopen PDO set: loop rate 230 Hz" in captured.err
