@@ -96,6 +96,6 @@ def test_drive_fault_mid_trajectory_stops_safely_and_says_why(tmp_path) -> None:
     assert p.returncode == 1, p.stderr
     reason = _reason(p.stderr)
     assert reason.startswith("cdrpr: safe_stop: drive_fault: drive 5 in fault"), reason
-    summary = json.loads(p.stdout.strip().splitlines()[-1])
+    summary = json.loads(p.stdout)
     assert summary["exit"] == "safe_stop"
     assert (tmp_path / "cdrpr-run.rrd").stat().st_size > 0

@@ -22,7 +22,7 @@ def run(capsys, *argv: str) -> tuple[int, str, str]:
 
 def ik(capsys, pose: list[float]) -> list[float]:
     assert main(["ik", "--pose", *map(str, pose)]) == 0
-    return json.loads(capsys.readouterr().out)["lengths"]
+    return json.loads(capsys.readouterr().out)["lengths_m"]
 
 
 def test_single_solve_contract_and_round_trip(capsys) -> None:

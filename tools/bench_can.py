@@ -4,7 +4,6 @@ decode per frame type, and one receiver cycle (SYNC answers of 8 encoders + 8 se
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections.abc import Callable
 
@@ -13,10 +12,12 @@ from cdrpr.drivers import cia402
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.receiver import CycleReceiver
+from cdrpr.tools import jsonout
+from cdrpr.tools.numbers import COUNT
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--calls", type=int, default=20000, help="calls per case (default 20000)")
+    p.add_argument("--calls", type=COUNT, default=20000, help="calls per case (default 20000)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -82,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     out = {"frames": rows, "receiver_cycle_16_frames": cyc,
            "receiver_us_per_frame": cyc["p50_us"] / 16}
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(jsonout.dumps(out))
         return 0
     print(f"{'frame':<13} {'encode µs':>10} {'cantools':>9} {'×':>5}   "
           f"{'decode µs':>10} {'cantools':>9} {'×':>5}   (median; p99 in --json)")

@@ -28,7 +28,6 @@ client's share of the interpreter, a pessimistic bound for the emulator as its o
 from __future__ import annotations
 
 import argparse
-import json
 import time
 import uuid
 
@@ -40,17 +39,19 @@ from cdrpr.drivers.frames import FrameMap
 from cdrpr.sim.bus_client import BusClient
 from cdrpr.sim.emulator import Emulator
 from cdrpr.sim.plant import Plant
+from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
+from cdrpr.tools.numbers import COUNT, RATE_HZ, SECONDS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="config file (default: the shipped prototype)")
-    p.add_argument("--rate", type=float, default=200.0, help="SYNC rate (Hz, default 200)")
-    p.add_argument("--wall-seconds", type=float, default=5.0,
+    p.add_argument("--rate", type=RATE_HZ, default=200.0, help="SYNC rate (Hz, default 200)")
+    p.add_argument("--wall-seconds", type=SECONDS, default=5.0,
                    help="wall-clock run length (s, default 5)")
-    p.add_argument("--lockstep-cycles", type=int, default=1000,
+    p.add_argument("--lockstep-cycles", type=COUNT, default=1000,
                    help="lockstep cycles (default 1000)")
-    p.add_argument("--plant-periods", type=int, default=1000,
+    p.add_argument("--plant-periods", type=COUNT, default=1000,
                    help="control periods of the plant-alone baseline (default 1000)")
     p.add_argument("--bridge", action="store_true",
                    help="also measure two processes over the loopback bridge")
@@ -254,7 +255,7 @@ def run(args: argparse.Namespace) -> int:
         ppp = out[key]["physics_per_period"]  # type: ignore[index]
         ppp["ratio_to_plant"] = ppp["median_us"] / base
     if args.json:
-        print(json.dumps(out))
+        print(jsonout.dumps(out))
         return 0
     p, lk, w = out["plant"], out["lockstep"], out["wall"]
     print(f"emulator at {cfg.emulator.physics_rate_hz:g} Hz physics, {rate:g} Hz SYNC "

@@ -4,11 +4,11 @@ event, the cycles from the fault to it, the outcome, the command-bounds check, t
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
 from cdrpr.sim.faults import parse_fault
+from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.faultlab import MATRIX, Extras, FaultRun, command_violations, run_fault
 
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         rows.append(_row(name, traj, at, res, time.perf_counter() - w,
                          time.process_time() - c, cfg))
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(jsonout.dumps(rows))
         return 0
     print("| fault | where | first event | cycles after T | outcome | bad commands | wall s "
           "| CPU s |")

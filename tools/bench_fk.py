@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import math
 import os
 import time
@@ -24,7 +23,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from cdrpr.controller.fk import DEFAULT_METHOD, METHODS, ForwardKinematics
 from cdrpr.controller.model import RobotModel
+from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
+from cdrpr.tools.numbers import COUNT, RATE_HZ, SEED
 
 WARM_MEDIAN_US = 100.0
 WARM_P99_US = 300.0
@@ -33,12 +34,12 @@ LSQ = "least_squares"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--samples", type=int, default=4000,
+    p.add_argument("--samples", type=COUNT, default=4000,
                    help="trajectory points, warm solves (default 4000, 20 s at 200 Hz)")
-    p.add_argument("--cold-samples", type=int, default=400,
+    p.add_argument("--cold-samples", type=COUNT, default=400,
                    help="random poses, cold solves (default 400)")
-    p.add_argument("--rate", type=float, default=200.0, help="loop rate (Hz, default 200)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument("--rate", type=RATE_HZ, default=200.0, help="loop rate (Hz, default 200)")
+    p.add_argument("--seed", type=SEED, default=1, help="random seed (default 1)")
     p.add_argument("--config", help="robot YAML (default: the shipped prototype)")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead")
 
@@ -200,9 +201,9 @@ def run(args: argparse.Namespace) -> int:
         "no failures": all(r.failures == 0 for r in rows if r.solver != LSQ),
     }
     if args.json:
-        print(json.dumps({"rows": [asdict(r) for r in rows], "speedup_vs_lsq": ratios,
-                          "cpu_speedup_vs_lsq": cpu_ratios,
-                          "default": DEFAULT_METHOD, "checks": checks}, indent=2))
+        print(jsonout.dumps({"rows": [asdict(r) for r in rows], "speedup_vs_lsq": ratios,
+                             "cpu_speedup_vs_lsq": cpu_ratios,
+                             "default": DEFAULT_METHOD, "checks": checks}))
         return 0 if all(checks.values()) else 1
 
     print(f"FK benchmark: {args.samples} warm solves on a trajectory at {args.rate:g} Hz, "

@@ -18,7 +18,6 @@ work? A commissioning check, like cyclictest, in the loop's own terms. Two figur
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import time
@@ -27,16 +26,18 @@ from typing import Any
 import numpy as np
 from cdrpr.controller.realtime import set_fifo, set_normal
 from cdrpr.controller.timing import WallClock
+from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
+from cdrpr.tools.numbers import RATE_HZ, SECONDS
 
 JITTER_BOUND_US = 200.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--duration", type=float, default=20.0,
+    p.add_argument("--duration", type=SECONDS, default=20.0,
                    help="seconds per scheduling phase (default 20)")
-    p.add_argument("--rate", type=float, help="wake-up rate in Hz (default: loop.rate_hz)")
+    p.add_argument("--rate", type=RATE_HZ, help="wake-up rate in Hz (default: loop.rate_hz)")
     p.add_argument("--config", help="config YAML (default: the shipped prototype)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
@@ -109,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
                "cpus": os.cpu_count(), "normal": normal, "sched_fifo": fifo,
                "sched_fifo_refused": warning, "building_blocks": building_blocks()}
     if args.json:
-        print(json.dumps(figures, indent=2))
+        print(jsonout.dumps(figures))
         return 0
     print(f"wake-ups at {rate:g} Hz for {args.duration:g} s per phase ({os.cpu_count()} CPUs, "
           f"load average {figures['load_average']})")

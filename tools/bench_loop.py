@@ -15,7 +15,6 @@ ratio of the controller's compute to the baseline's.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 
@@ -26,15 +25,17 @@ from cdrpr.drivers.batch import batch_sender
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.receiver import CycleReceiver
+from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import Config, load_config
+from cdrpr.tools.numbers import SECONDS
 from cdrpr.tools.service import ControllerChoice
 from cdrpr.tools.session import TRANSPORTS, emulator_process, make_report, run_wall_emulated
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--duration", type=float, default=60.0,
+    p.add_argument("--duration", type=SECONDS, default=60.0,
                    help="controller phase length in seconds (default 60)")
-    p.add_argument("--baseline", type=float, default=10.0,
+    p.add_argument("--baseline", type=SECONDS, default=10.0,
                    help="I/O-only baseline length in seconds (default 10)")
     p.add_argument("--trajectory", default="sway", help="trajectory of the controller phase")
     p.add_argument("--config", help="config YAML (default: the shipped prototype)")
@@ -134,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         "wall_s": round(time.perf_counter() - t_start, 1),
     }
     if args.json:
-        print(json.dumps(figures, indent=2))
+        print(jsonout.dumps(figures))
         return 0
     _print_table(figures)
     return 0

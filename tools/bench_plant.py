@@ -12,7 +12,6 @@ count) and, for the plant, on its own thread CPU time; each method's time ratio 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import time
@@ -20,8 +19,10 @@ import time
 import numpy as np
 from cdrpr.sim.disturbance import WaveDisturbance
 from cdrpr.sim.plant import Plant, matrix_from_quaternion
+from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
+from cdrpr.tools.numbers import COUNT, RATE_HZ
 from scipy.integrate import solve_ivp
 
 N = 8
@@ -121,11 +122,11 @@ class ReferenceStepper:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="config file (default: the shipped prototype)")
-    p.add_argument("--steps", type=int, default=20_000,
+    p.add_argument("--steps", type=COUNT, default=20_000,
                    help="physics steps of the plant (default 20000 = 10 s at 2 kHz)")
-    p.add_argument("--baseline-steps", type=int, default=1000,
+    p.add_argument("--baseline-steps", type=COUNT, default=1000,
                    help="steps of each baseline (default 1000)")
-    p.add_argument("--control-rate", type=float, default=200.0,
+    p.add_argument("--control-rate", type=RATE_HZ, default=200.0,
                    help="rate of new torque commands (Hz, default 200)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -181,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
                "cpu_real_time_factor": cpu_rtf, "load_average_1min": os.getloadavg()[0],
                "results": results}
     if args.json:
-        print(json.dumps(summary))
+        print(jsonout.dumps(summary))
         return 0
     print(f"plant physics at {cfg.emulator.physics_rate_hz:g} Hz ({args.steps} steps, "
           f"torque commands at {args.control_rate:g} Hz; max |λh| = {plant.max_eigen_step:.2f}, "

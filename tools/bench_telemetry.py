@@ -4,7 +4,6 @@ the loop's wake-up lateness with and without the sender running."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
@@ -15,23 +14,25 @@ from typing import TYPE_CHECKING
 import numpy as np
 from cdrpr.controller import telemetry_scene as sc
 from cdrpr.controller.model import RobotModel
+from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
+from cdrpr.tools.numbers import COUNT, RATE_HZ, SWITCH_INTERVAL_S
 
 if TYPE_CHECKING:  # rerun is imported when the bench runs, not when the CLI starts
     import rerun as rr
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cycles", type=int, default=2000,
+    p.add_argument("--cycles", type=COUNT, default=2000,
                    help="cycles per phase: no telemetry, paced sender, unpaced (default 2000)")
-    p.add_argument("--rounds", type=int, default=4,
+    p.add_argument("--rounds", type=COUNT, default=4,
                    help="the phases alternate this many times, so machine load hits all alike")
-    p.add_argument("--rate", type=float, default=200.0, help="loop rate, Hz (default 200)")
-    p.add_argument("--baseline-cycles", type=int, default=400,
+    p.add_argument("--rate", type=RATE_HZ, default=200.0, help="loop rate, Hz (default 200)")
+    p.add_argument("--baseline-cycles", type=COUNT, default=400,
                    help="cycles of the rr.log-per-cycle baseline (default 400)")
     p.add_argument("--config", help="robot YAML (default: the shipped prototype)")
-    p.add_argument("--switch-interval", type=float, default=None, metavar="S",
+    p.add_argument("--switch-interval", type=SWITCH_INTERVAL_S, default=None, metavar="S",
                    help="sys.setswitchinterval for the run (the GIL hand-over bound; Python's "
                         "default is 0.005 s)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -186,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
     out["ratio_p50"] = bl["p50"] / lc["p50"]
     out["ratio_p99"] = bl["p99"] / lc["p99"]
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(jsonout.dumps(out))
         return 0
     print(f"telemetry bench: {n} cycles per phase in {rounds} interleaved rounds at {rate:g} Hz "
           f"(baseline {m} cycles), .rrd sinks, GIL switch interval "

@@ -26,6 +26,7 @@ from cdrpr.controller.tension import FALLBACKS, METHODS, TensionDistributor, is_
 from cdrpr.controller.trajectory import make_trajectory
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
+from cdrpr.tools.numbers import COUNT, SECONDS, SEED
 
 BASELINE = "osqp"
 SINGLE_AXIS = ("sway", "surge", "heave", "pitch", "roll", "yaw")
@@ -43,12 +44,13 @@ def make(cfg: RobotConfig, label: str) -> TensionDistributor:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="config file (default: the shipped prototype)")
-    p.add_argument("--duration", type=float, default=18.0,
+    p.add_argument("--duration", type=SECONDS, default=18.0,
                    help="seconds of each single-axis trajectory at 200 Hz (default: all, 18)")
-    p.add_argument("--random", type=int, default=1000, help="random wrenches (default 1000)")
+    p.add_argument("--random", type=COUNT, default=1000, help="random wrenches (default 1000)")
     p.add_argument("--methods", default=",".join(LABELS),
                    help=f"comma-separated subset of {', '.join(LABELS)}")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=SEED, default=1,
+                   help="seed of the random wrenches (default 1)")
 
 
 def trajectory_samples(cfg: RobotConfig, duration: float, rate: float = 200.0

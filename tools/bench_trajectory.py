@@ -4,17 +4,18 @@ baseline (copying three precomputed (6,) arrays), and the time of the pre-start 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 
 import numpy as np
 from cdrpr.controller.trajectory import NAMES, Trajectory, make_trajectory
+from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
+from cdrpr.tools.numbers import COUNT
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--calls", type=int, default=20000,
+    p.add_argument("--calls", type=COUNT, default=20000,
                    help="sample_into calls per trajectory (default 20000)")
     p.add_argument("--config", help="robot YAML (default: the shipped prototype)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -72,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
                       "check_s": check_s, "checked_s": horizon}
     out = {"calls": args.calls, "baseline_ns": base, "trajectories": rows}
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(jsonout.dumps(out))
         return 0
     print(f"trajectory bench: {args.calls} sample_into calls each; baseline = three (6,) "
           "array copies")

@@ -12,20 +12,7 @@ import argparse
 from cdrpr.drivers.config import BusSettings
 from cdrpr.drivers.recording import FORMATS
 from cdrpr.tools.errors import UsageError
-
-
-def positive_int(text: str) -> int:
-    """An integer > 0; "1e6" is accepted when it is a whole number."""
-    try:
-        f = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not f.is_integer():
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}")
-    v = int(f)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {v}")
-    return v
+from cdrpr.tools.numbers import BITRATE
 
 
 def add_bus_arguments(p: argparse.ArgumentParser, *, log: bool = True) -> None:
@@ -33,10 +20,10 @@ def add_bus_arguments(p: argparse.ArgumentParser, *, log: bool = True) -> None:
     g.add_argument("--interface", help="python-can interface (virtual, socketcan, pcan, "
                                        "kvaser, remote, ...)")
     g.add_argument("--channel", help="channel (can0, vcan0, ws://127.0.0.1:PORT/, ...)")
-    g.add_argument("--bitrate", type=positive_int, help="nominal bit rate (bit/s)")
+    g.add_argument("--bitrate", type=BITRATE, help="nominal bit rate (bit/s)")
     g.add_argument("--fd", action=argparse.BooleanOptionalAction, default=None,
                    help="CAN FD on the bus")
-    g.add_argument("--data-bitrate", type=positive_int, help="CAN FD data-phase bit rate")
+    g.add_argument("--data-bitrate", type=BITRATE, help="CAN FD data-phase bit rate")
     if log:
         g.add_argument("--can-log", metavar="FILE",
                        help=f"record the bus ({', '.join(FORMATS)}; python-can writers)")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from importlib.metadata import PackageNotFoundError, version
 
 from cdrpr.controller.schema import ConfigError
 from cdrpr.tools import (
@@ -19,22 +20,37 @@ from cdrpr.tools import (
     cmd_run,
     cmd_soak,
     cmd_trajectory,
+    interrupt,
 )
 from cdrpr.tools.errors import UsageError
+from cdrpr.tools.numbers import NEGATIVE_NUMBER
 
 COMMANDS = (cmd_run, cmd_ik, cmd_fk, cmd_bench, cmd_trajectory, cmd_can_map, cmd_emulate,
             cmd_experiment, cmd_calibrate, cmd_soak)
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self._negative_number_matcher = NEGATIVE_NUMBER  # "-2.5e-05" is a value, not an option
+
     def error(self, message: str) -> None:  # argparse's own misuse messages: one line, exit 2
-        raise UsageError(f"{self.prog}: {message}")
+        sub = self.prog.removeprefix("cdrpr").strip()
+        raise UsageError(f"{sub}: {message}" if sub else message)
+
+
+def _version() -> str:
+    try:
+        return version("cdrpr")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cdrpr", description=(
         "cdrpr: the controller service of an 8-cable parallel robot, its emulated prototype, "
         "benchmarks and experiments. Start with: cdrpr run --emulate"))
+    parser.add_argument("--version", action="version", version=f"cdrpr {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in COMMANDS:
         module.register(sub)
@@ -43,11 +59,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        args = build_parser().parse_args(argv)
-        return int(args.handler(args) or 0)
+        with interrupt.commands():
+            args = build_parser().parse_args(argv)
+            return int(args.handler(args) or 0)
     except (UsageError, ConfigError) as exc:
         print(f"cdrpr: error: {exc}", file=sys.stderr)
         return 2
+    except interrupt.Interrupted as exc:
+        print(f"cdrpr: interrupted by {exc}: stopped before the end, nothing more written",
+              file=sys.stderr)
+        return exc.exit_status
     except BrokenPipeError:
         return 0
 

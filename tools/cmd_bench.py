@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import importlib
 
+from cdrpr.tools import helptext
+
 # target name -> module (imported only when that target runs: benchmarks pull in heavy parts)
 TARGETS: dict[str, str] = {
     "can-codec": "cdrpr.tools.bench_can",
@@ -27,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     targets = p.add_subparsers(dest="target", required=True, parser_class=type(p))
     for name, module_name in TARGETS.items():
         module = importlib.import_module(module_name)
-        tp = targets.add_parser(name, help=(module.__doc__ or "").splitlines()[0])
+        about = helptext.paragraph(module.__doc__)
+        tp = targets.add_parser(name, help=about, description=about)
         module.add_arguments(tp)
         tp.set_defaults(handler=module.run)

@@ -9,10 +9,10 @@ Prints the ``encoder.length_at_zero`` line for the YAML (and, with ``--json``, t
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 from cdrpr.controller.model import RobotModel
+from cdrpr.tools import helptext, jsonout
 from cdrpr.tools.cmd_ik import parse_floats
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
@@ -20,7 +20,8 @@ from cdrpr.tools.errors import UsageError
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate", help="encoder zero offsets (length_at_zero) from a known pose",
-                       description=__doc__.splitlines()[0].split(": ", 1)[1])
+                       description=" ".join(helptext.paragraph(__doc__, i) for i in range(3))
+                       .split(": ", 1)[1])
     p.add_argument("--pose", nargs=6, required=True, metavar=("X", "Y", "Z", "RX", "RY", "RZ"),
                    help="the measured pose: metres and radians")
     p.add_argument("--counts", nargs="+", required=True, metavar="C",
@@ -57,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     zero = zero_offsets(model, pose, counts, mpc)
     lengths = model.lengths(pose)
     if args.json:
-        print(json.dumps({"length_at_zero": zero.tolist(), "lengths": lengths.tolist(),
+        print(jsonout.dumps({"length_at_zero": zero.tolist(), "lengths_m": lengths.tolist(),
                           "pose": pose.tolist(), "counts": counts.astype(int).tolist()}))
     else:
         values = ", ".join(f"{v:.6f}" for v in zero)

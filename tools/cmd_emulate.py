@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import threading
 from types import FrameType
@@ -31,9 +30,10 @@ from cdrpr.drivers.frames import FrameMap, FrameMapError
 from cdrpr.drivers.recording import RecordingError
 from cdrpr.sim.bridge import SERVERS, Bridge, BridgeError
 from cdrpr.sim.faults import FaultSpecError, parse_fault
-from cdrpr.tools.can_args import add_bus_arguments, bus_settings, positive_int
+from cdrpr.tools.can_args import add_bus_arguments, bus_settings
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
+from cdrpr.tools.numbers import COUNT, PORT, RATE_HZ, SECONDS, SEED
 
 if TYPE_CHECKING:  # the emulator pulls in the plant (scipy): imported when the command runs
     import can
@@ -41,24 +41,8 @@ if TYPE_CHECKING:  # the emulator pulls in the plant (scipy): imported when the 
     from cdrpr.sim.faults import FaultSpec
 
 
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
-    return v
 
 
-def _rate(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number of Hz, got {text}")
-    return v
 
 
 def _fault(text: str) -> FaultSpec:
@@ -75,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="advance the physics one control period per SYNC (deterministic); "
                         "default: wall clock (real time)")
-    p.add_argument("--rate", type=_rate,
+    p.add_argument("--rate", type=RATE_HZ,
                    help="control (SYNC) rate in Hz (default: loop.rate_hz of the config)")
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="KIND[:N]@T",
                    help="inject a fault (repeatable): KIND[:N]@T[+D], N = device 1..8, T and "
@@ -83,20 +67,20 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "tension-dead, tension-bias, drive-fault, cable-break, bus-silence")
     p.add_argument("--truth-log", metavar="FILE",
                    help="ground truth per cycle (.npz at the end, or .jsonl streamed)")
-    p.add_argument("--duration", type=_seconds, help="stop after this much emulator time (s)")
-    p.add_argument("--wall-timeout", type=_seconds, help="stop after this much wall time (s)")
-    p.add_argument("--idle-timeout", type=_seconds,
+    p.add_argument("--duration", type=SECONDS, help="stop after this much emulator time (s)")
+    p.add_argument("--wall-timeout", type=SECONDS, help="stop after this much wall time (s)")
+    p.add_argument("--idle-timeout", type=SECONDS,
                    help="stop when no SYNC came for this much wall time (s): the controller "
                         "is gone")
-    p.add_argument("--command-timeout", type=positive_int, metavar="CYCLES",
+    p.add_argument("--command-timeout", type=COUNT, metavar="CYCLES",
                    help="drive command timeout in control periods "
                         "(default: emulator.command_timeout_cycles)")
-    p.add_argument("--seed", type=int, help="sensor noise seed (default: emulator.seed)")
+    p.add_argument("--seed", type=SEED, help="sensor noise seed (default: emulator.seed)")
     p.add_argument("--bridge", nargs="?", const="relay", choices=SERVERS, default=None,
                    help="start a loopback bridge on 127.0.0.1 and a free port and run on it "
                         "(its URL is in the ready line); the server: relay (default, "
                         "sim.relay) or remote (python-can-remote's own)")
-    p.add_argument("--serve", nargs="?", const=0, type=int, default=None, metavar="PORT",
+    p.add_argument("--serve", nargs="?", const=0, type=PORT, default=None, metavar="PORT",
                    help="be the bus server: python-can-remote clients connect to "
                         "ws://127.0.0.1:PORT/ (default: a free port; the URL is in the ready "
                         "line); one TCP hop, no bridge process (sim.relay.RelayBus)")

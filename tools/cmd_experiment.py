@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from cdrpr.tools.errors import UsageError
+from cdrpr.tools.numbers import JOBS
 
 EXPERIMENTS = ("table3", "fk-convergence", "c3-sweep", "q3-sweep", "six-directions",
                "feedback-comparison")
@@ -33,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("name", metavar="NAME", help=f"{', '.join(EXPERIMENTS)} or all")
     p.add_argument("--out", default="out", metavar="DIR",
                    help="output folder, one sub-folder per experiment (default: out)")
-    p.add_argument("--jobs", type=int, default=jobs, metavar="N",
+    p.add_argument("--jobs", type=JOBS, default=jobs, metavar="N",
                    help=f"worker processes for the closed-loop runs (default: {jobs}, the CPUs)")
     p.add_argument("--rrd", action="store_true",
                    help="also save a Rerun recording (.rrd) of every closed-loop run")

@@ -18,6 +18,7 @@ import sys
 import numpy as np
 from cdrpr.controller.fk import DEFAULT_METHOD, METHODS, FKResult, ForwardKinematics
 from cdrpr.controller.model import RobotModel
+from cdrpr.tools import helptext, jsonout
 from cdrpr.tools.cmd_ik import parse_floats
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
@@ -25,7 +26,7 @@ from cdrpr.tools.errors import UsageError
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fk", help="pose from cable lengths (JSON)",
-                       description=__doc__.split("\n\n")[1].replace("\n", " "))
+                       description=helptext.paragraph(__doc__, 1))
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--lengths", nargs="+", metavar="L", help="the 8 cable lengths (m)")
     src.add_argument("--batch", metavar="FILE",
@@ -92,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         if len(args.lengths) != n:
             raise UsageError(f"--lengths: expected {n} numbers, got {len(args.lengths)}")
         result = fk.solve(parse_floats(args.lengths, "--lengths"))
-        print(json.dumps(result_json(result)))
+        print(jsonout.dumps(result_json(result)))
         return 0 if result.converged else 1
     rows = read_batch(args.batch, n)
     results = []
@@ -102,5 +103,5 @@ def run(args: argparse.Namespace) -> int:
         if result.converged:
             guess = result.pose
         results.append(result)
-    print(json.dumps([result_json(r) for r in results]))
+    print(jsonout.dumps([result_json(r) for r in results]))
     return 0 if all(r.converged for r in results) else 1

@@ -1,13 +1,14 @@
-"""`cdrpr ik --pose X Y Z RX RY RZ`: cable lengths at a pose (eq. 2), as JSON."""
+"""`cdrpr ik --pose X Y Z RX RY RZ`: cable lengths at a pose (eq. 2), as JSON
+``{"lengths_m": [L1, ..., L8]}``."""
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
 import numpy as np
 from cdrpr.controller.model import RobotModel
+from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
 
@@ -35,5 +36,5 @@ def parse_floats(values: list[str], what: str) -> np.ndarray:
 def run(args: argparse.Namespace) -> int:
     pose = parse_floats(args.pose, "--pose")
     model = RobotModel(load_config(args.config).robot)
-    print(json.dumps({"lengths": model.lengths(pose).tolist()}))
+    print(jsonout.dumps({"lengths_m": model.lengths(pose).tolist()}))
     return 0

@@ -12,13 +12,13 @@ controller's timing is real. Without ``--emulate`` the bus is the rig's, and the
 enabled only with ``--arm``.
 
 Exit status: 0 for a completed run; 1 for a safe stop or an aborted run, with a one-line
-reason on stderr; 2 for bad input.
+reason on stderr; 130 (SIGINT, Ctrl-C) or 143 (SIGTERM) for a run stopped by a signal, its
+report complete and its exit "aborted"; 2 for bad input.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -33,9 +33,11 @@ from cdrpr.drivers.budget import compute_budget
 from cdrpr.drivers.bus import BusError, open_bus
 from cdrpr.drivers.frames import FrameMap, FrameMapError
 from cdrpr.sim.faults import FaultSpecError, parse_fault
+from cdrpr.tools import interrupt, jsonout
 from cdrpr.tools.can_args import add_bus_arguments, bus_settings
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.errors import UsageError
+from cdrpr.tools.numbers import RATE_HZ, SECONDS, SEED
 from cdrpr.tools.service import ControllerChoice, build_loop
 from cdrpr.tools.session import (
     RunResult,
@@ -50,16 +52,11 @@ from cdrpr.tools.session import (
 DEFAULT_TRAJECTORY = "wave"
 DEFAULT_DURATION_S = 20.0
 DEFAULT_RECORDING = "cdrpr-run.rrd"
+#: the report's fields that `cdrpr run` prints on stdout (the whole report: --report)
+SUMMARY_FIELDS = ("trajectory", "cycles", "exit", "tracking", "tracking_estimate",
+                  "monitoring", "warnings")
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return v
 
 
 def _fault(text: str) -> Any:
@@ -81,10 +78,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trajectory", default=None, metavar="NAME|FILE.csv",
                    help=f"reference: {', '.join(NAMES)} or a CSV t,x,y,z,rx,ry,rz "
                         f"(default: {DEFAULT_TRAJECTORY})")
-    p.add_argument("--duration", type=_positive, metavar="S",
+    p.add_argument("--duration", type=SECONDS, metavar="S",
                    help="tracking time in seconds (default: the trajectory's own length, "
                         f"or {DEFAULT_DURATION_S:g} s for endless ones)")
-    p.add_argument("--rate", type=_positive, metavar="HZ",
+    p.add_argument("--rate", type=RATE_HZ, metavar="HZ",
                    help="control rate (default: loop.rate_hz of the config); refused when the "
                         "CAN bus budget cannot carry it")
     p.add_argument("--preset", default=None,
@@ -96,7 +93,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --emulate: inject a fault (repeatable); see cdrpr emulate --help")
     p.add_argument("--report", metavar="FILE.json", help="write the run report")
     p.add_argument("--config", help="config YAML (default: the shipped prototype)")
-    p.add_argument("--seed", type=int, default=None, help="emulator sensor-noise seed")
+    p.add_argument("--seed", type=SEED, default=None, help="emulator sensor-noise seed")
     g = p.add_argument_group("telemetry (Rerun)")
     g.add_argument("--rerun-save", metavar="FILE.rrd", help="save a recording")
     g.add_argument("--rerun-spawn", action="store_true", help="spawn a local viewer")
@@ -128,13 +125,14 @@ def run(args: argparse.Namespace) -> int:
                               disturbance_estimate=False if args.no_disturbance_estimate
                               else None)
     sinks = _sinks(args)
-    if args.emulate and args.lockstep:
-        result = run_lockstep(cfg, choice, duration, faults=args.fault, seed=args.seed,
-                              sinks=sinks, can_log=args.can_log, frame_map=frame_map)
-    elif args.emulate:
-        result = _run_wall_emulated(cfg, args, choice, duration, frame_map, sinks)
-    else:
-        result = _run_rig(cfg, args, choice, duration, frame_map, settings, sinks)
+    with interrupt.reports_aborted_runs():   # Ctrl-C: the aborted run's report, exit 130
+        if args.emulate and args.lockstep:
+            result = run_lockstep(cfg, choice, duration, faults=args.fault, seed=args.seed,
+                                  sinks=sinks, can_log=args.can_log, frame_map=frame_map)
+        elif args.emulate:
+            result = _run_wall_emulated(cfg, args, choice, duration, frame_map, sinks)
+        else:
+            result = _run_rig(cfg, args, choice, duration, frame_map, settings, sinks)
     return _finish(args, cfg, result, trajectory, duration, rate)
 
 
@@ -246,14 +244,16 @@ def _finish(args: argparse.Namespace, cfg: Config, result: RunResult, trajectory
                          rate_hz=rate)
     if args.report:
         try:
-            Path(args.report).write_text(json.dumps(report, indent=2, default=_json_default))
+            Path(args.report).write_text(jsonout.dumps(report) + "\n")
         except OSError as exc:
             print(f"cdrpr: error: --report: cannot write {args.report}: {exc}",
                   file=sys.stderr)
             return 2
-    summary = {k: report[k] for k in ("trajectory", "cycles", "exit")}
-    summary["tracking"] = report["tracking"] or report["tracking_estimate"]
-    print(json.dumps(summary, default=_json_default))
+    # the report's own fields under the report's own names: "tracking" is always against the
+    # emulator's true pose (null without one), "tracking_estimate" against the FK estimate
+    print(jsonout.dumps({k: report[k] for k in SUMMARY_FIELDS}))
+    for warning in report["warnings"]:
+        print(f"cdrpr: warning: {warning}", file=sys.stderr)
     if args.rerun_save or (not args.no_rerun and not (args.rerun_spawn or args.rerun_connect
                                                       or args.rerun_serve)):
         path = args.rerun_save or "cdrpr-run.rrd"
@@ -263,14 +263,5 @@ def _finish(args: argparse.Namespace, cfg: Config, result: RunResult, trajectory
     reason = sup.fault.detail if sup.fault is not None else "the run did not complete"
     kind = sup.fault.kind if sup.fault is not None else outcome.value
     print(f"cdrpr: {outcome.value}: {kind}: {reason}", file=sys.stderr)
-    return 1
-
-
-def _json_default(o: object) -> object:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
+    signum = interrupt.requested()
+    return interrupt.exit_status(signum) if signum is not None else 1

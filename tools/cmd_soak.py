@@ -4,17 +4,18 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
+from cdrpr.tools import jsonout
 from cdrpr.tools.errors import UsageError
+from cdrpr.tools.numbers import MINUTES, SEED
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("soak", help="wall-clock HIL soak with random faults (not for CI)")
-    p.add_argument("--minutes", type=float, default=10.0,
+    p.add_argument("--minutes", type=MINUTES, default=10.0,
                    help="how long to soak (default 10 minutes)")
-    p.add_argument("--seed", type=int, default=0, help="fault schedule seed (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="fault schedule seed (default 0)")
     p.add_argument("--config", help="config YAML (default: the shipped prototype)")
     p.add_argument("--json", metavar="FILE", help="also write the summary to FILE")
     p.set_defaults(handler=run)
@@ -26,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from cdrpr.tools.soak import run_soak
 
     summary = run_soak(args.minutes, args.seed, args.config)
-    text = json.dumps(summary, indent=2)
+    text = jsonout.dumps(summary)
     print(text)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:

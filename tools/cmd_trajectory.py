@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
@@ -16,9 +15,11 @@ from cdrpr.controller.trajectory import (
     TrajectoryError,
     make_trajectory,
 )
+from cdrpr.tools import jsonout
 from cdrpr.tools.cmd_ik import parse_floats
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
+from cdrpr.tools.numbers import BLEND_SECONDS, FRACTION_OR_ZERO, SECONDS, STEP_SECONDS
 
 _AXES = ("x", "y", "z", "rx", "ry", "rz")
 
@@ -30,19 +31,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("trajectory", metavar="NAME|FILE.csv")
     p.add_argument("--start", nargs=6, metavar=("X", "Y", "Z", "RX", "RY", "RZ"),
                    help="start pose, metres and radians (default: the robot's home pose)")
-    p.add_argument("--blend", type=float, default=BLEND_S,
+    p.add_argument("--blend", type=BLEND_SECONDS, default=BLEND_S,
                    help=f"minimum start-up blend, s (default {BLEND_S:g})")
-    p.add_argument("--step-s", type=float, default=0.0,
+    p.add_argument("--step-s", type=BLEND_SECONDS, default=0.0,
                    help="heave-step rise time, s (default 0: a true step)")
-    p.add_argument("--check-step", type=float, default=0.01,
+    p.add_argument("--check-step", type=STEP_SECONDS, default=0.01,
                    help="check sample spacing, s (default 0.01)")
-    p.add_argument("--duration", type=float,
+    p.add_argument("--duration", type=SECONDS,
                    help="seconds to check (default: the natural length; endless ones a horizon)")
-    p.add_argument("--margin", type=float, default=0.05,
+    p.add_argument("--margin", type=FRACTION_OR_ZERO, default=0.05,
                    help="tension margin, fraction of each cable's range (default 0.05)")
     p.add_argument("--export", metavar="FILE.csv",
                    help="write the sampled reference (poses) as a trajectory CSV")
-    p.add_argument("--dt", type=float, default=0.05, help="export row spacing, s (default 0.05)")
+    p.add_argument("--dt", type=STEP_SECONDS, default=0.05,
+                   help="export row spacing, s (default 0.05)")
     p.add_argument("--config", help="robot YAML (default: the shipped prototype)")
     p.set_defaults(handler=run)
 
@@ -81,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.export:
         out["export"] = _export(traj, horizon, args.dt, Path(args.export))
-    print(json.dumps(out, indent=2))
+    print(jsonout.dumps(out))
     return 0
 
 

@@ -2,7 +2,11 @@
 
 Tracking errors compare the desired pose with the emulator's true pose (``tracking``) and with
 the FK estimate (``tracking_estimate``), over the cycles in which the supervisor was tracking,
-starting ``settling_s`` after tracking began (the start-up blend is not judged). The position
+starting ``settling_s`` after tracking began (the start-up blend is not judged); when no cycle
+is judged every figure is null and ``note`` says why. ``tracking`` is null without a true
+pose (a rig, or a controller on a remote bus). ``monitoring`` says whether every detector
+watched every cable to the end; ``warnings`` repeats, one line per kind, what the run rode
+through (the CLI prints them on stderr). The position
 error is the Euclidean distance; the angle error is the geodesic angle between the desired and
 the actual orientation (not a per-axis Euler difference).
 """
@@ -57,6 +61,55 @@ def judged_rows(record: RunRecord, settling_s: float) -> np.ndarray:
     return np.flatnonzero(mask)
 
 
+#: the supervisor's life-cycle events: everything else in a run's events was ridden through
+#: (a sensor given up, a stall, a scheduling fallback) and is repeated as a warning
+LIFECYCLE_EVENTS = frozenset({"nodes", "enabled", "tracking", "complete", "interrupted",
+                              "stopped"})
+#: findings after which a cable is no longer watched by a fault detector
+DEGRADING_EVENTS = frozenset({"tension_sensor"})
+
+
+def event_warnings(events: list[dict[str, Any]], reason: str | None) -> list[str]:
+    """One line per kind of ridden-through event (the first, and how often), in order."""
+    first: dict[str, dict[str, Any]] = {}
+    count: dict[str, int] = {}
+    for e in events:
+        kind = str(e["kind"])
+        if kind in LIFECYCLE_EVENTS or f"{kind}: {e['detail']}" == reason:
+            continue
+        first.setdefault(kind, e)
+        count[kind] = count.get(kind, 0) + 1
+    out = []
+    for kind, e in first.items():
+        more = f" ({count[kind]} times; the first shown)" if count[kind] > 1 else ""
+        what = "monitoring degraded: " if kind in DEGRADING_EVENTS else ""
+        out.append(f"t = {float(e['t']):.3f} s: {what}{kind}: {e['detail']}{more}")
+    return out
+
+
+def monitoring(events: list[dict[str, Any]]) -> dict[str, Any]:
+    """Whether every fault detector watched every cable to the end of the run."""
+    lost = [f"t = {float(e['t']):.3f} s: {e['detail']}" for e in events
+            if e["kind"] in DEGRADING_EVENTS]
+    return {"degraded": bool(lost), "lost": lost}
+
+
+def tracking_not_judged(record: RunRecord, settling_s: float) -> str | None:
+    """Why no cycle was judged (every tracking figure null), or None when some were."""
+    n = record.cycles
+    if not math.isfinite(record.tracking_start_t):
+        return "no tracking figures: the run never reached tracking"
+    tracked = float(np.sum(record.state[:n] == State.TRACKING)) * _period(record)
+    return (f"no tracking figures: the run tracked {tracked:.2f} s, all within the "
+            f"{settling_s:g} s settling window that is not judged (loop.settling_s); "
+            f"run longer than {settling_s:g} s (--duration)")
+
+
+def _period(record: RunRecord) -> float:
+    n = record.cycles
+    return float(np.median(np.diff(record.t[:n]))) if n > 1 else 0.0
+
+
 def build_report(*, record: RunRecord, truth: np.ndarray | None, trajectory: str,
                  duration_s: float, rate_hz: float, settling_s: float,
                  tension_min: np.ndarray, tension_max: np.ndarray,
@@ -80,6 +133,15 @@ def build_report(*, record: RunRecord, truth: np.ndarray | None, trajectory: str
     else:
         report["tracking"] = None
     report["tracking_estimate"] = tracking_errors(desired, record.estimate[rows])
+    warnings = event_warnings(events, (extra or {}).get("reason"))
+    if rows.size == 0:
+        note = tracking_not_judged(record, settling_s)
+        report["tracking_estimate"]["note"] = note
+        if report["tracking"] is not None:
+            report["tracking"]["note"] = note
+        warnings.append(str(note))
+    report["monitoring"] = monitoring(events)
+    report["warnings"] = warnings
     on = record.state[:n] >= State.RAMP
     cmd = record.tensions_cmd[:n][on]
     report["tension"] = {

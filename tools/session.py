@@ -32,6 +32,7 @@ from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.recording import BusRecorder, RecordingError
 from cdrpr.drivers.virtual import FastVirtualBus
 from cdrpr.sim.barrier import LockstepBarrierBus
+from cdrpr.tools import interrupt
 from cdrpr.tools import report as reports
 from cdrpr.tools.config_loader import Config
 from cdrpr.tools.errors import UsageError
@@ -75,20 +76,27 @@ def telemetry(cfg: Config, sinks: Any, rate: float) -> Iterator[Any]:
 
 @contextlib.contextmanager
 def stop_on_signals(loop: ControlLoop) -> Iterator[None]:
-    """SIGINT/SIGTERM → a controlled shutdown of the loop (not an exception mid-cycle)."""
+    """SIGINT/SIGTERM → a controlled shutdown of the loop (not an exception mid-cycle); once
+    it has stopped, `interrupt.after_loop` decides whether the command goes on to report the
+    aborted run or stops (tools/interrupt.py)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
+        interrupt.note(signum)
         loop.request_stop(f"signal {signal.Signals(signum).name}")
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, on_signal) for s in interrupt.SIGNALS}
+    noted = interrupt.requested()
+    if noted is not None:   # the signal came while the run was being set up
+        loop.request_stop(f"signal {interrupt.name(noted)}")
     try:
         yield
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+    interrupt.after_loop()
 
 
 def recorded(bus: can.BusABC, path: str | None) -> tuple[Any, BusRecorder | None]:
