@@ -30,9 +30,11 @@ class RecordingError(RuntimeError):
 
 
 def _copy(msg: can.Message, timestamp: float, is_rx: bool) -> can.Message:
+    # no channel: a file records one bus, and the writers turn a channel name into a number
+    # (BLF's is 16 bits: the digits of "cdrpr-lockstep-<pid>-<ns>" overflowed it)
     return can.Message(timestamp=timestamp, arbitration_id=msg.arbitration_id,
                        is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                       is_error_frame=msg.is_error_frame, channel=msg.channel, dlc=msg.dlc,
+                       is_error_frame=msg.is_error_frame, channel=None, dlc=msg.dlc,
                        data=bytes(msg.data), is_fd=msg.is_fd, is_rx=is_rx,
                        bitrate_switch=msg.bitrate_switch,
                        error_state_indicator=msg.error_state_indicator)
@@ -42,10 +44,15 @@ class BusRecorder(can.Listener):
     """Records frames to ``path``; also a `can.Listener` (received frames) for a Notifier.
 
     ``clock``: the timestamp source for sent frames and for received frames without one
-    (default `time.time`, the clock python-can's virtual bus stamps with).
+    (default `time.time`, the clock python-can's virtual bus stamps with). ``restamp``: stamp
+    received frames with ``clock`` too, whatever the bus stamped — a lockstep run records on
+    the emulator's time, and the virtual bus stamps with the wall clock, which runs at
+    another pace: mixed, the two left the file's timestamps out of order and BLF's writer
+    refused them.
     """
 
-    def __init__(self, path: str | Path, *, clock: Callable[[], float] | None = None) -> None:
+    def __init__(self, path: str | Path, *, clock: Callable[[], float] | None = None,
+                 restamp: bool = False) -> None:
         p = Path(path)
         if p.suffix.lower() not in FORMATS:
             raise RecordingError(f"{p}: unknown CAN log format {p.suffix!r} "
@@ -56,6 +63,7 @@ class BusRecorder(can.Listener):
             raise RecordingError(f"{p}: cannot write a CAN log ({exc})") from exc
         self.path = p
         self._clock = clock or time.time
+        self._restamp = restamp
         self._q: queue.SimpleQueue[object] = queue.SimpleQueue()
         self.frames = 0
         self.error: BaseException | None = None
@@ -70,7 +78,8 @@ class BusRecorder(can.Listener):
 
     def rx(self, msg: can.Message) -> None:
         """Record a frame this process received."""
-        self._q.put((msg, msg.timestamp or self._clock(), True))
+        ts = self._clock() if self._restamp else (msg.timestamp or self._clock())
+        self._q.put((msg, ts, True))
 
     def on_message_received(self, msg: can.Message) -> None:
         self.rx(msg)

@@ -280,7 +280,7 @@ class Emulator:
         self._row = np.empty(TRUTH_WIDTH)
         self._truth_log = TruthLogWriter(truth_log) if truth_log is not None else None
         self._wall0 = time.time()
-        self._recorder = (BusRecorder(can_log, clock=self._log_clock)
+        self._recorder = (BusRecorder(can_log, clock=self.log_clock)
                           if can_log is not None else None)
         self._torque = np.zeros(N_CABLES)
         self._enabled = np.zeros(N_CABLES, dtype=bool)
@@ -433,7 +433,7 @@ class Emulator:
                 and now - self._last_sync_wall > self._idle_timeout)
 
     # -- I/O -----------------------------------------------------------------------------
-    def _log_clock(self) -> float:
+    def log_clock(self) -> float:
         """Log timestamps: emulator time in lockstep (deterministic), else wall time."""
         if self.lockstep:
             return self._wall0 + self.plant.time
@@ -472,7 +472,7 @@ class Emulator:
         self.stats.frames_received += 1
         if self._recorder is not None:
             if self.lockstep:
-                msg.timestamp = self._log_clock()
+                msg.timestamp = self.log_clock()
             self._recorder.rx(msg)
 
     def _idle_heartbeats(self, next_ns: int) -> int:

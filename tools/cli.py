@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 
 from cdrpr.controller.schema import ConfigError
+from cdrpr.drivers.recording import RecordingError
 from cdrpr.tools import (
     cmd_bench,
     cmd_calibrate,
@@ -65,6 +66,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, ConfigError) as exc:
         print(f"cdrpr: error: {exc}", file=sys.stderr)
         return 2
+    except RecordingError as exc:   # the run happened; its --can-log file did not
+        print(f"cdrpr: error: --can-log: {exc}", file=sys.stderr)
+        return 1
     except interrupt.Interrupted as exc:
         print(f"cdrpr: interrupted by {exc}: stopped before the end, nothing more written",
               file=sys.stderr)

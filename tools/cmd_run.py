@@ -38,6 +38,7 @@ from cdrpr.tools.can_args import add_bus_arguments, bus_settings
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import RATE_HZ, SECONDS, SEED
+from cdrpr.tools.rate_check import check_rate
 from cdrpr.tools.service import ControllerChoice, build_loop
 from cdrpr.tools.session import (
     RunResult,
@@ -82,8 +83,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="tracking time in seconds (default: the trajectory's own length, "
                         f"or {DEFAULT_DURATION_S:g} s for endless ones)")
     p.add_argument("--rate", type=RATE_HZ, metavar="HZ",
-                   help="control rate (default: loop.rate_hz of the config); refused when the "
-                        "CAN bus budget cannot carry it")
+                   help="control rate (default: loop.rate_hz of the config); refused, with "
+                        "the rates that work, when the CAN budget cannot carry it, the pose-rate "
+                        "filter needs more, or the emulator's physics rate is no multiple of it")
     p.add_argument("--preset", default=None,
                    help="SMC gains preset (default: control.preset of the config; 'paper' = "
                         "the paper's gains for the trajectory)")
@@ -115,10 +117,10 @@ def run(args: argparse.Namespace) -> int:
     rate = args.rate or cfg.loop.rate_hz
     frame_map = _frame_map(cfg)
     settings = bus_settings(cfg.can, args)
-    budget = compute_budget(frame_map, rate, timing=_timing(settings),
-                            load_limit=settings.load_limit)
-    if not budget.ok:
-        raise UsageError(budget.message())
+    timing = _timing(settings)
+    check_rate(rate, lambda r: compute_budget(frame_map, r, timing=timing,
+                                              load_limit=settings.load_limit),
+               cfg.emulator.physics_rate_hz if args.emulate else None)
     duration = _duration(args, cfg, trajectory)
     _precheck_trajectory(cfg, trajectory)
     choice = ControllerChoice(trajectory=trajectory, preset=preset, rate_hz=rate,

@@ -99,12 +99,14 @@ def stop_on_signals(loop: ControlLoop) -> Iterator[None]:
     interrupt.after_loop()
 
 
-def recorded(bus: can.BusABC, path: str | None) -> tuple[Any, BusRecorder | None]:
-    """``bus`` wrapped to record every frame to ``path`` (None: no recording)."""
+def recorded(bus: can.BusABC, path: str | None, clock: Callable[[], float] | None = None
+             ) -> tuple[Any, BusRecorder | None]:
+    """``bus`` wrapped to record every frame to ``path`` (None: no recording); ``clock``:
+    every frame stamped by it (a lockstep run's emulator time) instead of the wall clock."""
     if path is None:
         return bus, None
     try:
-        recorder = BusRecorder(path)
+        recorder = BusRecorder(path, clock=clock, restamp=clock is not None)
     except RecordingError as exc:
         raise UsageError(str(exc)) from None
     return RecordedBus(bus, recorder), recorder
@@ -149,7 +151,7 @@ def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
         kwargs["seed"] = seed
     try:
         emu = Emulator.from_config(cfg, emu_bus, rate_hz=rate, lockstep=True, **kwargs)
-        bus, recorder = recorded(ctrl_bus, can_log)
+        bus, recorder = recorded(ctrl_bus, can_log, clock=emu.log_clock)
         try:
             with telemetry(cfg, sinks, rate) as tel:
                 def truth(k: int) -> np.ndarray | None:
