@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from cdrpr.tools import interrupt
 from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import JOBS
 
@@ -72,8 +73,6 @@ def run(args: argparse.Namespace) -> int:
     if args.name != "all" and args.name not in EXPERIMENTS:
         raise UsageError(f"experiment {args.name!r}: unknown (known: "
                          f"{', '.join(EXPERIMENTS)}, all)")
-    if args.jobs < 1:
-        raise UsageError(f"--jobs: must be >= 1, got {args.jobs}")
     if args.config is not None and not Path(args.config).is_file():
         raise UsageError(f"--config: no such file {args.config!r}")
     names = EXPERIMENTS if args.name == "all" else (args.name,)
@@ -83,17 +82,26 @@ def run(args: argparse.Namespace) -> int:
         doc = _static(name, args)
         _done(name, doc, time.perf_counter() - t0)
     closed = [n for n in names if n not in STATIC]
+    aborted: list[str] = []
     if closed:   # every closed-loop run of every experiment in one process pool
         t0 = time.perf_counter()
         plans = [_plan(n, args) for n in closed]
-        docs = run_plans(plans, jobs=args.jobs)
+        with interrupt.reports_aborted_runs():
+            docs = run_plans(plans, jobs=args.jobs)
         for name, doc in zip(closed, docs, strict=True):
             _done(name, doc, None if len(closed) > 1 else time.perf_counter() - t0)
+            aborted += [f"{name}: {label}" for label in doc.get("aborted_runs", [])]
         if len(closed) > 1:
             print(f"closed-loop runs: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     if len(names) > 1:
         print(f"all: {time.perf_counter() - t_all:.1f} s wall, {_cpu_s():.1f} s CPU "
               "(this process and its workers)", file=sys.stderr)
+    signum = interrupt.requested()
+    if signum is not None:
+        print(f"cdrpr: experiment interrupted by {interrupt.name(signum)}: runs aborted or "
+              f"not run: {', '.join(aborted) or 'none'} (flagged in the JSON and figures; "
+              "experiments with runs not run have no figure)", file=sys.stderr)
+        return interrupt.exit_status(signum)
     return 0
 
 
@@ -107,9 +115,13 @@ def _summary(name: str, doc: dict[str, Any]) -> str:
     """One line per experiment on stdout: where the JSON went and its headline."""
     files = doc.get("files", [])
     head = files[0] if files else ""
+    if doc.get("aborted"):
+        return f"{name}: {head}: ABORTED ({doc['interrupted_by']}): " + ", ".join(
+            f"{r['label']} {r['exit']}" for r in doc["runs"])
     if name in ("c3-sweep", "q3-sweep"):
         key = name.split("-")[0]
         runs = ", ".join(f"{key}={r[key]:g}: rise {_fmt(r['rise_time_s'])} s"
+                         + (" (ABORTED)" if r["exit"] == "aborted" else "")
                          for r in doc["runs"])
         return f"{name}: {head}: {runs}"
     if name == "six-directions":

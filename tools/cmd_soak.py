@@ -1,12 +1,17 @@
 """`cdrpr soak [--minutes M]`: the wall-clock HIL with random faults, recovered by restart
-(tools/soak.py). Not for CI."""
+(tools/soak.py). Not for CI.
+
+Exit status: 0 when every check of the summary's "verdict" passed (every fault detected, no
+false trip, no run ended in an error, RSS growth below the limit); 1 when one failed, named
+on stderr; 130 / 143 when SIGINT / SIGTERM stopped the soak (the summary says "aborted")."""
 
 from __future__ import annotations
 
 import argparse
-import math
+import signal
+import sys
 
-from cdrpr.tools import jsonout
+from cdrpr.tools import interrupt, jsonout
 from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import MINUTES, SEED
 
@@ -22,19 +27,22 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not (math.isfinite(args.minutes) and args.minutes > 0):
-        raise UsageError(f"--minutes: must be a positive number, got {args.minutes}")
-    from cdrpr.tools.soak import run_soak
+    from cdrpr.tools.soak import run_soak, verdict
 
     summary = run_soak(args.minutes, args.seed, args.config)
+    summary["verdict"] = judged = verdict(summary)
     text = jsonout.dumps(summary)
     print(text)
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
-    rss = summary["rss_kib"]
-    growth = rss["growth_after_warm_up"]
-    if growth is None:   # too short for every fault kind to run once: the whole growth
-        growth = rss["growth"]
-    ok = not summary["undetected"] and growth < 0.10 and not summary["errors"]
-    return 0 if ok else 1
+        try:
+            with open(args.json, "w", encoding="utf-8") as f:
+                f.write(text + "\n")
+        except OSError as exc:
+            raise UsageError(f"--json: cannot write {args.json}: {exc.strerror}") from None
+    if judged["ok"]:
+        print(f"cdrpr: soak passed: {', '.join(judged['checks'])}", file=sys.stderr)
+        return 0
+    print(f"cdrpr: soak failed: {'; '.join(judged['failed'])}", file=sys.stderr)
+    if summary["aborted"]:
+        return interrupt.exit_status(getattr(signal, summary["interrupted_by"]))
+    return 1

@@ -25,12 +25,15 @@ _noted: int | None = None
 _reporting = 0
 
 
-class Interrupted(Exception):
+class Interrupted(BaseException):   # like KeyboardInterrupt: no "except Exception" swallows it
     """The user asked the command to stop (SIGINT / SIGTERM)."""
 
     def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
+        super().__init__(signum)   # picklable: a worker process raises it to its parent
         self.signum = signum
+
+    def __str__(self) -> str:
+        return name(self.signum)
 
     @property
     def exit_status(self) -> int:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cdrpr.sim.faults import FAULT_KINDS, NO_DEVICE_KINDS, FaultSpec
+from cdrpr.tools import interrupt
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.service import ControllerChoice
 from cdrpr.tools.session import run_wall_emulated
@@ -41,6 +42,7 @@ EXPECTED: dict[str, frozenset[str]] = {
     "cable-break": frozenset({"cable_break", "fk"}),
     "bus-silence": frozenset({"sensor_stale"}),
 }
+RSS_GROWTH_LIMIT = 0.10   # a leak shows as growth after the warm-up; 10 % is far above noise
 _STARTUP = frozenset({"nodes", "enabled", "tracking", "complete", "stopped", "scheduling"})
 NONE = "none"
 
@@ -66,6 +68,7 @@ class SoakStats:
     latency_cycles: dict[str, list[int]] = field(default_factory=dict)
     outcomes: dict[str, int] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
+    interrupted_by: str | None = None   # SIGINT / SIGTERM stopped the soak
 
     def summary(self, rss_start: int, rss_first: int, rss_end: int, wall_s: float, *,
                 rss_warm: int | None = None, warm_runs: int = 0) -> dict[str, Any]:
@@ -73,6 +76,7 @@ class SoakStats:
                for k, v in sorted(self.latency_cycles.items()) if v}
         faults = sum(n for k, n in self.injected.items() if k != NONE)
         return {
+            "aborted": self.interrupted_by is not None, "interrupted_by": self.interrupted_by,
             "wall_s": round(wall_s, 1), "runs": self.runs, "cycles": self.cycles,
             "deadline_misses": self.deadline_misses,
             "faults_injected": faults,
@@ -127,59 +131,94 @@ def run_soak(minutes: float, seed: int, config: str | None, out: Any = sys.stder
     t_end = time.monotonic() + 60.0 * minutes
     t0 = time.monotonic()
     period = 1.0 / cfg.loop.rate_hz
-    while time.monotonic() < t_end or stats.runs == 0:
-        label, fault, trajectory, duration = _pick(rng)
-        stats.injected[label] = stats.injected.get(label, 0) + 1
-        try:
-            result = run_wall_emulated(cfg, ControllerChoice(trajectory=trajectory), duration,
-                                       config_path=config, faults=[fault] if fault else [],
-                                       seed=rng.randrange(1 << 16))
-        except Exception as exc:   # reported, counted, the soak goes on
-            stats.errors.append(f"run {stats.runs + 1} ({label}): {exc!r}")
+    try:   # a signal between runs stops the soak there; within a run, after its stop
+        while time.monotonic() < t_end or stats.runs == 0:
+            label, fault, trajectory, duration = _pick(rng)
+            try:
+                with interrupt.reports_aborted_runs():
+                    result = run_wall_emulated(cfg, ControllerChoice(trajectory=trajectory),
+                                               duration, config_path=config,
+                                               faults=[fault] if fault else [],
+                                               seed=rng.randrange(1 << 16))
+            except Exception as exc:   # reported, counted, the soak goes on
+                stats.injected[label] = stats.injected.get(label, 0) + 1
+                stats.errors.append(f"run {stats.runs + 1} ({label}): {exc!r}")
+                stats.runs += 1
+                continue
+            signum = interrupt.requested()
+            if signum is not None:   # this run was cut short by the signal: not judged
+                stats.interrupted_by = interrupt.name(signum)
+                stats.runs += 1
+                stats.outcomes["aborted"] = stats.outcomes.get("aborted", 0) + 1
+                break
+            stats.injected[label] = stats.injected.get(label, 0) + 1
+            loop = result.loop
+            sup = loop.supervisor
             stats.runs += 1
-            continue
-        loop = result.loop
-        sup = loop.supervisor
-        stats.runs += 1
-        stats.cycles += loop.record.cycles
-        stats.deadline_misses += loop.timer.deadline_misses
-        outcome = result.outcome.value
-        stats.outcomes[outcome] = stats.outcomes.get(outcome, 0) + 1
-        events = [e for e in sup.events if e.kind not in _STARTUP]
-        emu_time = _emulator_clock(result.truth_arrays, period)
-        what = f"{fault}" if fault else "none"
-        if fault is None:
-            if sup.fault is not None:
-                stats.false_trips.append(f"{what} ({trajectory}): {sup.fault.kind}: "
-                                         f"{sup.fault.detail}")
+            stats.cycles += loop.record.cycles
+            stats.deadline_misses += loop.timer.deadline_misses
+            outcome = result.outcome.value
+            stats.outcomes[outcome] = stats.outcomes.get(outcome, 0) + 1
+            events = [e for e in sup.events if e.kind not in _STARTUP]
+            emu_time = _emulator_clock(result.truth_arrays, period)
+            what = f"{fault}" if fault else "none"
+            if fault is None:
+                if sup.fault is not None:
+                    stats.false_trips.append(f"{what} ({trajectory}): {sup.fault.kind}: "
+                                             f"{sup.fault.detail}")
+                else:
+                    stats.detected[NONE] = stats.detected.get(NONE, 0) + 1
             else:
-                stats.detected[NONE] = stats.detected.get(NONE, 0) + 1
-        else:
-            # on the wall clock the loop's t = k·period lags the emulator's time by the
-            # start-up pauses: judge each event at the emulator's time of its cycle
-            early = [e for e in events if emu_time(e.t) < fault.at - period / 2]
-            hits = [e for e in events if e.kind in EXPECTED[fault.kind]
-                    and emu_time(e.t) >= fault.at - period / 2]
-            if early:
-                stats.false_trips.append(f"{what} ({trajectory}): {early[0].kind} at "
-                                         f"t = {early[0].t:.3f} s, before the fault")
-            if hits:
-                stats.detected[label] = stats.detected.get(label, 0) + 1
-                stats.latency_cycles.setdefault(label, []).append(
-                    round((emu_time(hits[0].t) - fault.at) / period))
-            elif not early:
-                got = f"{sup.fault.kind}: {sup.fault.detail}" if sup.fault else outcome
-                stats.undetected.append(f"{what} ({trajectory}): {got}")
-        del result, loop, sup, events, emu_time
-        gc.collect()
-        if stats.runs == 1:
-            rss_first = rss_kib()
-        if rss_warm is None and all(stats.injected.get(k, 0) for k in (*FAULT_KINDS, NONE)):
-            rss_warm, warm_runs = rss_kib(), stats.runs
-        print(progress_line(stats, what, trajectory, outcome), file=out, flush=True)
+                # on the wall clock the loop's t = k·period lags the emulator's time by the
+                # start-up pauses: judge each event at the emulator's time of its cycle
+                early = [e for e in events if emu_time(e.t) < fault.at - period / 2]
+                hits = [e for e in events if e.kind in EXPECTED[fault.kind]
+                        and emu_time(e.t) >= fault.at - period / 2]
+                if early:
+                    stats.false_trips.append(f"{what} ({trajectory}): {early[0].kind} at "
+                                             f"t = {early[0].t:.3f} s, before the fault")
+                if hits:
+                    stats.detected[label] = stats.detected.get(label, 0) + 1
+                    stats.latency_cycles.setdefault(label, []).append(
+                        round((emu_time(hits[0].t) - fault.at) / period))
+                elif not early:
+                    got = f"{sup.fault.kind}: {sup.fault.detail}" if sup.fault else outcome
+                    stats.undetected.append(f"{what} ({trajectory}): {got}")
+            del result, loop, sup, events, emu_time
+            gc.collect()
+            if stats.runs == 1:
+                rss_first = rss_kib()
+            if rss_warm is None and all(stats.injected.get(k, 0) for k in (*FAULT_KINDS, NONE)):
+                rss_warm, warm_runs = rss_kib(), stats.runs
+            print(progress_line(stats, what, trajectory, outcome), file=out, flush=True)
+    except interrupt.Interrupted as exc:
+        stats.interrupted_by = str(exc)
     rss_end = rss_kib()
     return stats.summary(rss_start, rss_first, rss_end, time.monotonic() - t0,
                          rss_warm=rss_warm, warm_runs=warm_runs)
+
+
+def verdict(summary: dict[str, Any]) -> dict[str, Any]:
+    """What the exit status judges: every fault detected, no false trip, no run ended in an
+    error, RSS growth below `RSS_GROWTH_LIMIT` (after the warm-up when the soak was long
+    enough for every fault kind to run once, else from the first run)."""
+    rss = summary["rss_kib"]
+    growth = rss["growth_after_warm_up"]
+    growth_from = "warm-up"
+    if growth is None:
+        growth, growth_from = rss["growth"], "first run"
+    checks = {
+        "every fault detected": not summary["undetected"],
+        "no false trip": not summary["false_trips"],
+        "no run ended in an error": not summary["errors"],
+        f"RSS growth below {RSS_GROWTH_LIMIT:.0%} (since the {growth_from})":
+            growth < RSS_GROWTH_LIMIT,
+    }
+    failed = [k for k, ok in checks.items() if not ok]
+    if summary["aborted"]:
+        failed.append(f"interrupted by {summary['interrupted_by']} before the end")
+    return {"ok": not failed, "checks": checks, "failed": failed,
+            "rss_growth": growth, "rss_growth_limit": RSS_GROWTH_LIMIT}
 
 
 def progress_line(stats: SoakStats, what: str, trajectory: str, outcome: str) -> str:

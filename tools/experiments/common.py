@@ -18,11 +18,12 @@ time goes to the motion itself.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
-import json
 import math
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -37,6 +38,7 @@ from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.feasibility import check_trajectory
 from cdrpr.controller.supervisor import State
 from cdrpr.controller.trajectory import Trajectory, make_trajectory
+from cdrpr.tools import interrupt, jsonout
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.errors import UsageError
 
@@ -182,6 +184,9 @@ def run_case(case: Case) -> CaseResult:
 
     if case.feedback not in FEEDBACKS:
         raise ValueError(f"feedback: unknown {case.feedback!r} (known: {', '.join(FEEDBACKS)})")
+    signum = interrupt.requested()
+    if signum is not None:   # a worker given a case after the signal: not run
+        raise interrupt.Interrupted(signum)
     cfg = case_config(case)
     duration = case.duration_s
     if duration is None:
@@ -193,8 +198,9 @@ def run_case(case: Case) -> CaseResult:
         from cdrpr.controller.telemetry import TelemetrySinks
         sinks = TelemetrySinks(save=Path(case.rrd))
     t0 = time.perf_counter()
-    result = run_lockstep(cfg, choice, duration, seed=case.seed, sinks=sinks,
-                          configure=_configure(cfg, case))
+    with interrupt.reports_aborted_runs():   # Ctrl-C: this run's aborted result, flagged
+        result = run_lockstep(cfg, choice, duration, seed=case.seed, sinks=sinks,
+                              configure=_configure(cfg, case))
     wall = time.perf_counter() - t0
     loop = result.loop
     rec = loop.record
@@ -244,24 +250,48 @@ class Progress:
 
 
 def parallel_map(fn: Callable[[T], R], items: Sequence[T], *, jobs: int, name: str,
-                 label: Callable[[T], str] = str) -> list[R]:
+                 label: Callable[[T], str] = str) -> list[R | None]:
     """``[fn(x) for x in items]`` over ``jobs`` processes (in order), with a progress bar.
-    ``jobs <= 1`` or a single item runs in this process."""
+    ``jobs <= 1`` or a single item runs in this process.
+
+    On SIGINT/SIGTERM (tools/interrupt.py) nothing new starts: running runs stop in a
+    controlled way and return their aborted results, the items not run are None, and
+    `interrupt.requested()` tells the caller."""
     progress = Progress(name, len(items))
-    if jobs <= 1 or len(items) <= 1:
-        out = []
-        for item in items:
-            out.append(fn(item))
-            progress.step(label(item))
-        return out
     results: list[Any] = [None] * len(items)
-    with ProcessPoolExecutor(max_workers=min(jobs, len(items))) as pool:
-        futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
+    if jobs <= 1 or len(items) <= 1:
+        with contextlib.suppress(interrupt.Interrupted):   # stop where the signal came
+            for i, item in enumerate(items):
+                results[i] = fn(item)
+                progress.step(label(item))
+                if interrupt.requested() is not None:
+                    break
+        return results
+    pool = ProcessPoolExecutor(max_workers=min(jobs, len(items)), initializer=_worker_signals)
+    futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
+    try:
         for fut in as_completed(futures):
             i = futures[fut]
             results[i] = fut.result()
             progress.step(label(items[i]))
+    except interrupt.Interrupted as exc:
+        for proc in list(getattr(pool, "_processes", {}).values()):   # a signal sent to this
+            with contextlib.suppress(ProcessLookupError):             # process only: pass it on
+                os.kill(proc.pid, exc.signum)
+        pool.shutdown(wait=True, cancel_futures=True)
+        for fut, i in futures.items():
+            if fut.done() and not fut.cancelled() and fut.exception() is None:
+                results[i] = fut.result()
+        return results
+    pool.shutdown(wait=True)
     return results
+
+
+def _worker_signals() -> None:
+    """In a worker: a signal outside a run is noted (the next run stops at once), never a
+    traceback; inside a run the loop stops in a controlled way (session.stop_on_signals)."""
+    for s in interrupt.SIGNALS:
+        signal.signal(s, lambda signum, frame: interrupt.note(signum))
 
 
 def default_jobs() -> int:
@@ -276,6 +306,7 @@ class Plan:
     name: str
     cases: list[Case]
     finish: Callable[[list[CaseResult]], dict[str, Any]]
+    json_path: Path | None = None   # where finish writes its JSON (an interrupted plan's too)
 
 
 def run_plans(plans: Sequence[Plan], *, jobs: int) -> list[dict[str, Any]]:
@@ -298,15 +329,41 @@ def run_plans(plans: Sequence[Plan], *, jobs: int) -> list[dict[str, Any]]:
     name = plans[0].name if len(plans) == 1 else "experiments"
     done = parallel_map(run_case, [unique[i] for i in order], jobs=jobs, name=name,
                         label=lambda c: c.label)
-    results: list[CaseResult] = [None] * len(unique)  # type: ignore[list-item]
+    results: list[CaseResult | None] = [None] * len(unique)
     for i, res in zip(order, done, strict=True):
         results[i] = res
     docs = []
     for plan, rows in zip(plans, index, strict=True):
-        mine = [dataclasses.replace(results[i], case=case)
-                for i, case in zip(rows, plan.cases, strict=True)]
+        got = [results[i] for i in rows]
+        if any(r is None for r in got):   # interrupted before every run of it had finished
+            docs.append(_unfinished(plan, got))
+            continue
+        mine = [dataclasses.replace(r, case=case)
+                for r, case in zip(got, plan.cases, strict=True) if r is not None]
         docs.append(plan.finish(mine))
     return docs
+
+
+def aborted_labels(results: Iterable[CaseResult]) -> list[str]:
+    """The labels of the runs stopped by a signal (their JSON, figure and exit flag them)."""
+    return [r.case.label for r in results if r.exit == "aborted"]
+
+
+def _unfinished(plan: Plan, got: list[CaseResult | None]) -> dict[str, Any]:
+    """The document of an experiment interrupted before all its runs finished: no figure,
+    which runs finished and how; written where its JSON goes."""
+    signum = interrupt.requested()
+    runs = [{"label": c.label, "exit": r.exit if r is not None else "not run"}
+            for c, r in zip(plan.cases, got, strict=True)]
+    doc: dict[str, Any] = {
+        "experiment": plan.name, "aborted": True,
+        "interrupted_by": interrupt.name(signum) if signum is not None else None,
+        "runs": runs,
+        "aborted_runs": [r["label"] for r in runs if r["exit"] != "completed"],
+    }
+    if plan.json_path is not None:
+        doc["files"] = [str(write_json(plan.json_path, doc))]
+    return doc
 
 
 def _cost(case: Case) -> float:
@@ -393,13 +450,5 @@ def out_dir(base: Path, name: str) -> Path:
 
 
 def write_json(path: Path, doc: dict[str, Any]) -> Path:
-    path.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
+    path.write_text(jsonout.dumps(doc) + "\n")
     return path
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

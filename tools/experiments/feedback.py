@@ -25,6 +25,7 @@ from cdrpr.tools.experiments.common import (
     Case,
     CaseResult,
     Plan,
+    aborted_labels,
     out_dir,
     run_plans,
     write_json,
@@ -121,7 +122,8 @@ def plan_feedback_comparison(out: Path, *, config_path: str | None = None,
                "joint_space_gains": _joint_gains(),
                "duration_s": duration_s, "blend_s": BLEND_S,
                "settling_s": results[0].report["settling_s"] if results else None,
-               "rows": rows, "table_markdown": table}
+               "rows": rows, "table_markdown": table,
+               "aborted_runs": aborted_labels(results)}
         write_json(d / "feedback-comparison.json", doc)
         (d / "feedback-comparison.md").write_text(table)
         plots.comparison_bars(rows, d / "feedback-comparison.png")
@@ -130,7 +132,7 @@ def plan_feedback_comparison(out: Path, *, config_path: str | None = None,
                                              "feedback-comparison.png")]
         return doc
 
-    return Plan("feedback-comparison", cases, finish)
+    return Plan("feedback-comparison", cases, finish, d / "feedback-comparison.json")
 
 
 def run_feedback_comparison(out: Path, *, jobs: int, config_path: str | None = None,

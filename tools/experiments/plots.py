@@ -31,6 +31,11 @@ def _save(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
+def flagged(label: str, res: CaseResult) -> str:
+    """A curve's label, with "ABORTED" when its run was stopped by a signal (cut short)."""
+    return f"{label} (ABORTED: cut short)" if res.exit == "aborted" else label
+
+
 def step_sweep(results: Sequence[CaseResult], labels: Sequence[str], title: str,
                path: Path, axis: int = 2, window_s: float = 10.0) -> Path:
     """Figs. 9–10: the heave response of every run of a sweep against the ideal step, from
@@ -51,8 +56,8 @@ def step_sweep(results: Sequence[CaseResult], labels: Sequence[str], title: str,
                 a.plot(t, res.desired[rows, axis], "r-", lw=1.6, label="ideal")
             first = False
         for a in (ax, zoom):
-            a.plot(t, res.truth[rows, axis], lw=1.0, label=label)
-        ten.plot(t, res.tensions_cmd[rows, 0], lw=0.9, label=label)
+            a.plot(t, res.truth[rows, axis], lw=1.0, label=flagged(label, res))
+        ten.plot(t, res.tensions_cmd[rows, 0], lw=0.9, label=flagged(label, res))
     ax.set(title=title, xlabel="time after the step (s)", ylabel=AXIS_NAMES[axis])
     zoom.set(title="first 2 s", xlabel="time after the step (s)", xlim=(-0.2, 2.0))
     ax.legend(fontsize=7, ncol=2, loc="lower right")
@@ -78,7 +83,7 @@ def tracking_panels(res: CaseResult, axis: int, title: str, path: Path) -> Path:
     a.plot(t, res.desired[rows, axis] * s, "r-", lw=1.6, label="desired")
     a.plot(t, res.truth[rows, axis] * s, "b-", lw=1.0, label="true (emulator)")
     a.plot(t, res.estimate[rows, axis] * s, "g--", lw=0.8, label="FK estimate")
-    a.set(title=f"(a) {title}", xlabel="time (s)", ylabel=AXIS_NAMES[axis])
+    a.set(title=f"(a) {flagged(title, res)}", xlabel="time (s)", ylabel=AXIS_NAMES[axis])
     a.legend(fontsize=8)
     err = res.desired[rows] - res.truth[rows]
     for k in range(3):
@@ -160,4 +165,7 @@ def comparison_bars(table: Sequence[dict], path: Path) -> Path:
     axes[0].set_title("position (true pose vs desired)")
     axes[1].set_title("orientation")
     axes[1].legend(fontsize=7, ncol=3)
+    cut = [f"{r['trajectory']}/{r['feedback']}" for r in table if r["exit"] == "aborted"]
+    if cut:
+        fig.suptitle(f"ABORTED (cut short by a signal): {', '.join(cut)}", color="red")
     return _save(fig, path)

@@ -16,6 +16,7 @@ from cdrpr.tools.experiments.common import (
     Case,
     CaseResult,
     Plan,
+    aborted_labels,
     out_dir,
     run_plans,
     write_json,
@@ -71,12 +72,13 @@ def plan_six_directions(out: Path, *, config_path: str | None = None, rrd: bool 
             files.append(str(plots.tracking_panels(res, m.axis, title,
                                                    d / f"{res.case.trajectory}.png")))
         doc = {"experiment": "six-directions", "figures": "Figs. 11–16",
-               "runs": [direction_summary(r) for r in results]}
+               "runs": [direction_summary(r) for r in results],
+               "aborted_runs": aborted_labels(results)}
         write_json(d / "six-directions.json", doc)
         doc["files"] = [str(d / "six-directions.json"), *files]
         return doc
 
-    return Plan("six-directions", cases, finish)
+    return Plan("six-directions", cases, finish, d / "six-directions.json")
 
 
 def run_six_directions(out: Path, *, jobs: int, config_path: str | None = None,

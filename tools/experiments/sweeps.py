@@ -23,6 +23,7 @@ from cdrpr.tools.experiments.common import (
     Case,
     CaseResult,
     Plan,
+    aborted_labels,
     out_dir,
     run_plans,
     step_metrics,
@@ -69,7 +70,7 @@ def sweep_doc(parameter: str, values: tuple[float, ...] | list[float],
     settling_time_s, rms_position_mm, ...}, ...], ...}``."""
     runs = []
     for v, res in zip(values, results, strict=True):
-        runs.append({parameter: float(v), **step_metrics(res),
+        runs.append({parameter: float(v), "exit": res.exit, **step_metrics(res),
                      "tension_min_n": float(res.tensions_cmd[res.state >= 2].min()),
                      "tension_max_n": float(res.tensions_cmd[res.state >= 2].max()),
                      "wall_s": res.wall_s})
@@ -105,6 +106,7 @@ def plan_sweep(parameter: str, out: Path, *, values: list[float] | None = None,
 
     def finish(results: list[CaseResult]) -> dict[str, Any]:
         doc = sweep_doc(parameter, vals, results)
+        doc["aborted_runs"] = aborted_labels(results)
         write_json(d / f"{name}.json", doc)
         title = ("Fig. 9: heave step, surface slope c3 (Q = 8)" if parameter == "c3"
                  else "Fig. 10: heave step, reaching rate q3 (c3 = 25)")
@@ -113,7 +115,7 @@ def plan_sweep(parameter: str, out: Path, *, values: list[float] | None = None,
         doc["files"] = [str(d / f"{name}.json"), str(d / f"{name}.png")]
         return doc
 
-    return Plan(name, cases, finish)
+    return Plan(name, cases, finish, d / f"{name}.json")
 
 
 def run_sweep(parameter: str, out: Path, *, jobs: int, values: list[float] | None = None,
