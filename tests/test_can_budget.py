@@ -113,6 +113,6 @@ def test_can_map_reads_the_config(tmp_path: Path, capsys: pytest.CaptureFixture[
 
 def test_can_map_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["can-map", "--rate", "-5"]) == 2
-    assert "-5 is outside (0, 10000] Hz" in capsys.readouterr().err
+    assert "-5 is outside [1, 10000] Hz" in capsys.readouterr().err
     assert main(["can-map", "--data-bitrate", "5000000"]) == 2
     assert "needs CAN FD" in capsys.readouterr().err

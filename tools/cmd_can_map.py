@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from cdrpr.drivers.budget import DEFAULT_RATE_HZ, BusTiming, compute_budget
+from cdrpr.drivers.budget import DEFAULT_RATE_HZ, Budget, BusTiming, compute_budget
 from cdrpr.drivers.frames import FrameMap, FrameMapError
 from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
@@ -47,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     budget = compute_budget(fm, rate, timing, limit)
     out: dict[str, object] = budget.to_dict()
+    out["notes"] = _notes(budget)
     out["dbc"] = str(fm.path)
     if not args.no_frames:
         out["frames"] = fm.to_dict()["frames"]
@@ -55,3 +56,18 @@ def run(args: argparse.Namespace) -> int:
         print(f"cdrpr: error: {budget.message()}", file=sys.stderr)
         return 2
     return 0
+
+
+def _notes(budget: Budget) -> dict[str, str]:
+    """What "ok" judges, and what a peak cycle load above 1 means beside it."""
+    peak = budget.peak_bits_per_cycle / budget.timing.bitrate * budget.rate_hz
+    spill = (f"{peak:.2f} > 1: that cycle's frames spill into the next period, so devices "
+             "must stagger their periodic frames (e.g. by node id) rather than send them all "
+             "on the same SYNC" if peak > 1 else f"{peak:.2f} <= 1: even that cycle fits")
+    return {
+        "ok": f"the average bus load bus_load ({budget.bus_load:.1%}) against load_limit "
+              f"({budget.load_limit:.0%})",
+        "peak_cycle_load": "the worst single cycle, every periodic frame (heartbeats, drive "
+                           "status) on the same SYNC as the cyclic ones, as a fraction of a "
+                           f"period; not judged by ok; {spill}",
+    }

@@ -21,6 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=run)
 
 
+#: the largest magnitude a pose coordinate, a length or an encoder count may have on the CLI
+PLAUSIBLE = 1e12
+
+
 def parse_floats(values: list[str], what: str) -> np.ndarray:
     out = np.empty(len(values))
     for i, v in enumerate(values):
@@ -30,6 +34,8 @@ def parse_floats(values: list[str], what: str) -> np.ndarray:
             raise UsageError(f"{what}: value {i + 1} is not a number: {v!r}") from None
         if not math.isfinite(out[i]):
             raise UsageError(f"{what}: value {i + 1} is not finite: {v!r}")
+        if abs(out[i]) > PLAUSIBLE:   # metres, radians or counts: 1e300 only overflows
+            raise UsageError(f"{what}: value {i + 1} is outside ±{PLAUSIBLE:g}: {v!r}")
     return out
 
 

@@ -19,7 +19,12 @@ from cdrpr.tools import jsonout
 from cdrpr.tools.cmd_ik import parse_floats
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
-from cdrpr.tools.numbers import BLEND_SECONDS, FRACTION_OR_ZERO, SECONDS, STEP_SECONDS
+from cdrpr.tools.numbers import (
+    BLEND_SECONDS,
+    FRACTION_OR_ZERO,
+    STEP_SECONDS,
+    TRAJECTORY_SECONDS,
+)
 
 _AXES = ("x", "y", "z", "rx", "ry", "rz")
 
@@ -37,7 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="heave-step rise time, s (default 0: a true step)")
     p.add_argument("--check-step", type=STEP_SECONDS, default=0.01,
                    help="check sample spacing, s (default 0.01)")
-    p.add_argument("--duration", type=SECONDS,
+    p.add_argument("--duration", type=TRAJECTORY_SECONDS,
                    help="seconds to check (default: the natural length; endless ones a horizon)")
     p.add_argument("--margin", type=FRACTION_OR_ZERO, default=0.05,
                    help="tension margin, fraction of each cable's range (default 0.05)")

@@ -4,7 +4,8 @@ Each option says what it accepts (``Number(0, 3600, unit="s")``); a value outsid
 naming the option, the value and the range. Integers accept a whole number in exponent
 notation ("1e4"). Bounds are what the tool can honour: a duration longer than a day, a rate
 above 10 kHz or a sample count above ten million is refused before anything starts rather
-than left to run out of memory or time.
+than left to run out of memory or time; a rate below 1 Hz, a sampling step below 1 ms or a
+trajectory checked over more than an hour likewise.
 """
 
 from __future__ import annotations
@@ -54,12 +55,13 @@ class Number:
 #: a coordinate or a length: any sane finite number (the tool checks its meaning)
 FINITE = Number(-1e12, 1e12)
 SECONDS = Number(0.0, DAY_S, lo_open=True, unit="s")
-RATE_HZ = Number(0.0, MAX_RATE_HZ, lo_open=True, unit="Hz")
+RATE_HZ = Number(1.0, MAX_RATE_HZ, unit="Hz")   # below 1 Hz there is no control loop
 COUNT = Number(1, MAX_COUNT, integer=True)
 SEED = Number(0, MAX_SEED, integer=True)
 MINUTES = Number(0.0, DAY_S / 60.0, lo_open=True, unit="min")
 BLEND_SECONDS = Number(0.0, 3600.0, unit="s")
-STEP_SECONDS = Number(0.0, 60.0, lo_open=True, unit="s")
+STEP_SECONDS = Number(1e-3, 60.0, unit="s")       # a sampling step: 1 ms at the finest
+TRAJECTORY_SECONDS = Number(0.0, 3600.0, lo_open=True, unit="s")
 SWITCH_INTERVAL_S = Number(0.0, 1.0, lo_open=True, unit="s")
 FRACTION = Number(0.0, 1.0, lo_open=True)
 FRACTION_OR_ZERO = Number(0.0, 0.5)
