@@ -54,9 +54,12 @@ class Result:
     u_max: float
 
 
+SETTLE_S = 3.0   # the start-up window not judged (s)
+
+
 def simulate(cfg: Config, preset: str, trajectory: str, *, mass_scale: float = 1.0,
              estimate: bool = True, winch: Winch = Winch(), duration: float | None = None,
-             settle_s: float = 3.0, physics_substeps: int = 10, trace: bool = False
+             settle_s: float = SETTLE_S, physics_substeps: int = 10, trace: bool = False
              ) -> tuple[Result, dict[str, np.ndarray] | None]:
     robot: RobotConfig = cfg.robot
     rate = cfg.loop.rate_hz
@@ -146,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=None)
     p.add_argument("--plot", help="save a figure of the last preset/trajectory pair's errors")
     args = p.parse_args(argv)
+    if args.duration is not None and not args.duration > SETTLE_S:
+        p.error(f"--duration: must be longer than the {SETTLE_S:g} s settling window that is "
+                f"not judged, got {args.duration:g}")
     cfg = load_config(args.config)
     winch = Winch(coulomb=args.friction)
     print(f"mass x{args.mass_scale}, estimate {'off' if args.no_estimate else 'on'}, "
