@@ -44,6 +44,8 @@ import pytest
 from cdrpr.tools import cli
 from cdrpr.tools.experiments import common
 
+pytestmark = pytest.mark.xdist_group("wall_clock")   # wall-clock runs and benchmarks
+
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 COMMAND_WORDS = ("cdrpr", "cantools", "rerun", "candump", "python", "python3", "sudo", "ip",
