@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import threading
 from collections.abc import Iterator
 from types import FrameType
 
@@ -70,6 +71,9 @@ def commands() -> Iterator[None]:
     """For the duration of a CLI command: SIGINT/SIGTERM raise `Interrupted`."""
     global _noted
     _noted = None
+    if threading.current_thread() is not threading.main_thread():   # signals reach main only
+        yield
+        return
     old = {s: signal.signal(s, _raise) for s in SIGNALS}
     try:
         yield
