@@ -191,7 +191,7 @@ def _reference(words: list[str]) -> bool:
     `rerun rrd verify` (no file)."""
     if words[0] in ("rerun", ".venv/bin/rerun"):
         return not any(w.endswith(".rrd") or w == "analytics" for w in words)
-    if words[0] != "cdrpr" or words[1:] == ["--help"]:
+    if words[0] != "cdrpr" or words[1:] in (["--help"], ["--version"]):
         return False
     parser, path = _subparser(words[1:])
     rest = words[1 + len(path):]
@@ -243,7 +243,7 @@ def test_what_needs_hardware_says_so(q: Quoted) -> None:
 
 def _check_synopsis(words: list[str]) -> None:
     parser, path = _subparser(words[1:])
-    assert path or words[1:2] in ([], ["--help"]), f"no such command: {' '.join(words)}"
+    assert path or all(w.startswith("-") for w in words[1:]), f"no such command: {words}"
     known = {o for a in parser._actions for o in a.option_strings}
     for w in words[1 + len(path):]:
         for opt in re.findall(r"(?<![\w-])(--?[a-z][\w-]*)", w):

@@ -80,6 +80,7 @@ def commands() -> Iterator[None]:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        _noted = None   # the next command in this process (a test's) starts afresh
 
 
 @contextlib.contextmanager
