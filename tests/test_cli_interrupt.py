@@ -95,3 +95,19 @@ def test_ctrl_c_stops_a_benchmark(tmp_path: Path) -> None:
     assert took < STOP_WITHIN_S, took
     assert err.strip().splitlines()[-1].startswith("cdrpr: interrupted by SIGINT")
     assert "Traceback" not in err and out == ""
+
+
+def test_ctrl_c_ends_a_run_with_its_aborted_report(tmp_path: Path) -> None:
+    proc = _start(tmp_path, "run", "--emulate", "--lockstep", "--duration", "600",
+                  "--report", "r.json", "--rerun-save", "run.rrd")
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "run.rrd").exists():   # telemetry open: the loop is starting
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.1)
+    time.sleep(2.0)
+    took, out, err = _interrupt(proc)
+    assert proc.returncode == 130, err
+    assert took < STOP_WITHIN_S, took
+    assert json.loads(out)["exit"] == "aborted"
+    assert json.loads((tmp_path / "r.json").read_text())["exit"] == "aborted"
+    assert "cdrpr: aborted: interrupted: signal SIGINT" in err
