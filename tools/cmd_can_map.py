@@ -7,44 +7,32 @@ exit status)."""
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 
-from cdrpr.drivers.budget import DEFAULT_RATE_HZ, BusTiming, canopen_budget, compute_budget
+from cdrpr.drivers.budget import (
+    DEFAULT_RATE_HZ,
+    Budget,
+    BusTiming,
+    canopen_budget,
+    compute_budget,
+)
 from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.frames import FrameMap, FrameMapError
-from cdrpr.tools.can_args import positive_int
+from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
-
-
-def _rate(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number of Hz, got {text}")
-    return v
-
-
-def _fraction(text: str) -> float:
-    v = _rate(text)
-    if v > 1:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
-    return v
+from cdrpr.tools.numbers import BITRATE, FRACTION, RATE_HZ
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("can-map", help="CAN frame map and bus-load budget (JSON)")
-    p.add_argument("--rate", type=_rate, help="loop (SYNC) rate in Hz (default: loop.rate_hz "
+    p.add_argument("--rate", type=RATE_HZ, help="loop (SYNC) rate in Hz (default: loop.rate_hz "
                                               f"of the config, else {DEFAULT_RATE_HZ:g})")
-    p.add_argument("--bitrate", type=positive_int, help="nominal bit rate (default: can.bitrate)")
+    p.add_argument("--bitrate", type=BITRATE, help="nominal bit rate (default: can.bitrate)")
     p.add_argument("--fd", action=argparse.BooleanOptionalAction, default=None,
                    help="CAN FD (default: can.fd)")
-    p.add_argument("--data-bitrate", type=positive_int, help="CAN FD data-phase bit rate")
-    p.add_argument("--load-limit", type=_fraction, help="bus-load limit (default: can.load_limit)")
+    p.add_argument("--data-bitrate", type=BITRATE, help="CAN FD data-phase bit rate")
+    p.add_argument("--load-limit", type=FRACTION, help="bus-load limit (default: can.load_limit)")
     p.add_argument("--dbc", help="frame map (default: can.dbc, else the shipped cdrpr.dbc)")
     p.add_argument("--config", help="config YAML (default: the shipped prototype)")
     p.add_argument("--no-frames", action="store_true", help="the budget only")
@@ -70,14 +58,30 @@ def run(args: argparse.Namespace) -> int:
     budget = compute_budget(fm, rate, timing, limit)
     pdo_budget = canopen_budget(canopen_config_of(cfg.raw, cfg.path.parent), rate, timing, limit)
     out: dict[str, object] = budget.to_dict()
+    out["notes"] = _notes(budget)
     out["dbc"] = str(fm.path)
     out["canopen"] = pdo_budget.to_dict()
     if not args.no_frames:
         out["frames"] = fm.to_dict()["frames"]
-    print(json.dumps(out, indent=2))
+    print(jsonout.dumps(out))
     if not pdo_budget.ok:
         print(f"cdrpr: warning: the CANopen PDO set: {pdo_budget.message()}", file=sys.stderr)
     if not budget.ok:
         print(f"cdrpr: error: {budget.message()}", file=sys.stderr)
         return 2
     return 0
+
+
+def _notes(budget: Budget) -> dict[str, str]:
+    """What "ok" judges, and what a peak cycle load above 1 means beside it."""
+    peak = budget.peak_bits_per_cycle / budget.timing.bitrate * budget.rate_hz
+    spill = (f"{peak:.2f} > 1: that cycle's frames spill into the next period, so devices "
+             "must stagger their periodic frames (e.g. by node id) rather than send them all "
+             "on the same SYNC" if peak > 1 else f"{peak:.2f} <= 1: even that cycle fits")
+    return {
+        "ok": f"the average bus load bus_load ({budget.bus_load:.1%}) against load_limit "
+              f"({budget.load_limit:.0%})",
+        "peak_cycle_load": "the worst single cycle, every periodic frame (heartbeats, drive "
+                           "status) on the same SYNC as the cyclic ones, as a fraction of a "
+                           f"period; not judged by ok; {spill}",
+    }

@@ -32,6 +32,7 @@ from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.recording import BusRecorder, RecordingError
 from cdrpr.drivers.virtual import FastVirtualBus
 from cdrpr.sim.barrier import LockstepBarrierBus
+from cdrpr.tools import interrupt
 from cdrpr.tools import report as reports
 from cdrpr.tools.config_loader import Config
 from cdrpr.tools.cpu_meter import CpuMeter
@@ -76,28 +77,37 @@ def telemetry(cfg: Config, sinks: Any, rate: float) -> Iterator[Any]:
 
 @contextlib.contextmanager
 def stop_on_signals(loop: ControlLoop) -> Iterator[None]:
-    """SIGINT/SIGTERM → a controlled shutdown of the loop (not an exception mid-cycle)."""
+    """SIGINT/SIGTERM → a controlled shutdown of the loop (not an exception mid-cycle); once
+    it has stopped, `interrupt.after_loop` decides whether the command goes on to report the
+    aborted run or stops (tools/interrupt.py)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
+        interrupt.note(signum)
         loop.request_stop(f"signal {signal.Signals(signum).name}")
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, on_signal) for s in interrupt.SIGNALS}
+    noted = interrupt.requested()
+    if noted is not None:   # the signal came while the run was being set up
+        loop.request_stop(f"signal {interrupt.name(noted)}")
     try:
         yield
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+    interrupt.after_loop()
 
 
-def recorded(bus: can.BusABC, path: str | None) -> tuple[Any, BusRecorder | None]:
-    """``bus`` wrapped to record every frame to ``path`` (None: no recording)."""
+def recorded(bus: can.BusABC, path: str | None, clock: Callable[[], float] | None = None
+             ) -> tuple[Any, BusRecorder | None]:
+    """``bus`` wrapped to record every frame to ``path`` (None: no recording); ``clock``:
+    every frame stamped by it (a lockstep run's emulator time) instead of the wall clock."""
     if path is None:
         return bus, None
     try:
-        recorder = BusRecorder(path)
+        recorder = BusRecorder(path, clock=clock, restamp=clock is not None)
     except RecordingError as exc:
         raise UsageError(str(exc)) from None
     return RecordedBus(bus, recorder), recorder
@@ -142,7 +152,7 @@ def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
         kwargs["seed"] = seed
     try:
         emu = Emulator.from_config(cfg, emu_bus, rate_hz=rate, lockstep=True, **kwargs)
-        bus, recorder = recorded(ctrl_bus, can_log)
+        bus, recorder = recorded(ctrl_bus, can_log, clock=emu.log_clock)
         try:
             with telemetry(cfg, sinks, rate) as tel:
                 def truth(k: int) -> np.ndarray | None:
