@@ -64,7 +64,6 @@ def compile_kernels(robot: RobotConfig) -> None:
                                       np.empty((6, n)))
     kinematics.angles_from_rotation(kinematics.rotation(0.0, 0.0, 0.0))
     poses = pose[None].copy()
-    kinematics.rotations_into(np.ascontiguousarray(poses[:, 3:]), np.empty((1, 3, 3)))
     kinematics.structure_matrices_into(model.anchors, model.cable_points, poses,
                                        np.empty((1, 6, n)))
     kinematics.attachments_into(model.cable_points, poses, np.empty((1, n, 3)))

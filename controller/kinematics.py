@@ -23,7 +23,6 @@ kernel                                                     writes (returns ``out
 ``structure_at_pose_into(anchors, points, pose, r,``        the two above in one call
 ``arms, units, lengths, out)``
 ``pose_jacobian_into(at, ry, rz, out)``                     J_X (m, 6), L̇ = J_X Ẋ = −A·diag(I, T) Ẋ
-``rotations_into(angles, out)``                             R per row: (n, 3) → (n, 3, 3)
 ``structure_matrices_into(anchors, points, poses, out)``    Aᵀ per pose: (n, 6) → (n, 6, m)
 ``attachments_into(points, poses, out)``                    x + R p_i per pose: (n, m, 3)
 =========================================================  ======================================
@@ -190,14 +189,6 @@ def pose_jacobian_into(at: np.ndarray, ry: float, rz: float, out: np.ndarray) ->
         out[i, 3] = -(m0 * t00 + m1 * t10 + m2 * t20)
         out[i, 4] = -(m0 * t01 + m1 * t11)
         out[i, 5] = -m2
-    return out
-
-
-@njit(cache=True)
-def rotations_into(angles: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """R (eq. 12) for each row [rx, ry, rz] of ``angles`` (n, 3) into ``out`` (n, 3, 3)."""
-    for k in range(angles.shape[0]):
-        rotation_into(angles[k, 0], angles[k, 1], angles[k, 2], out[k])
     return out
 
 

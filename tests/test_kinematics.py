@@ -121,12 +121,10 @@ def test_batched_forms_match_the_single_pose_kernels(robot: RobotConfig) -> None
     anchors, points = _geometry(robot)
     m = anchors.shape[0]
     poses = _poses(robot, 7, seed=5)
-    rots = kin.rotations_into(np.ascontiguousarray(poses[:, 3:]), np.empty((7, 3, 3)))
     ats = kin.structure_matrices_into(anchors, points, poses, np.empty((7, 6, m)))
     ends = kin.attachments_into(points, poses, np.empty((7, m, 3)))
     for k, pose in enumerate(poses):
         rot = _reference_rotation(*pose[3:])
-        np.testing.assert_allclose(rots[k], rot, atol=1e-15)
         at = np.empty((6, m))
         kin.structure_at_pose_into(anchors, points, pose, np.empty((3, 3)), np.empty((m, 3)),
                                    np.empty((m, 3)), np.empty(m), at)
