@@ -83,15 +83,16 @@ def terms_into(mass: float, inertia_p: np.ndarray, com_p: np.ndarray, weight: np
     for i in range(3):
         for j in range(3):
             rot_block[i, j] = ib[i, j] - mass * tmp[i, j]
-    mm[:, :] = 0.0
-    mm[0, 0] = mm[1, 1] = mm[2, 2] = mass
     _mat3_mul(cx, t, tmp)
     for i in range(3):
         for j in range(3):
+            mm[i, j] = mass if i == j else 0.0
             mm[i, 3 + j] = -mass * tmp[i, j]
             mm[3 + i, j] = mass * cx[i, j]
     _mat3_mul(rot_block, t, tmp)
-    mm[3:, 3:] = tmp
+    for i in range(3):
+        for j in range(3):
+            mm[3 + i, 3 + j] = tmp[i, j]
     _mat3_vec(ib, omega[0], omega[1], omega[2], iw)
     _cross_into(omega, c, wxc)
     _cross_into(omega, wxc, centripetal)

@@ -86,6 +86,21 @@ def _evaluate(anchors: np.ndarray, points: np.ndarray, lengths: np.ndarray, pose
 
 
 @njit(cache=True)
+def _copy(src: np.ndarray, dst: np.ndarray) -> None:
+    """dst = src for 1-D arrays (an explicit loop compiles far faster than slice assignment)."""
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
+
+
+@njit(cache=True)
+def _copy2(src: np.ndarray, dst: np.ndarray) -> None:
+    """dst = src for 2-D arrays."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[i, j] = src[i, j]
+
+
+@njit(cache=True)
 def _factor(h: np.ndarray, mu: float, low: np.ndarray, inv: np.ndarray) -> bool:
     """Cholesky factor L (lower, ``low``) and 1/L_jj (``inv``) of H + μ·diag(H); False when
     not positive definite."""
@@ -143,7 +158,7 @@ def _lm_run(anchors: np.ndarray, points: np.ndarray, lengths: np.ndarray, start:
     ell, resid, ell_new, resid_new, k_ell = lens[0], lens[1], lens[2], lens[3], lens[4]
     g, g_new, k_g = mats_n[0], mats_n[1], mats_n[2]
     h, h_new, low, k_low = mats6[0], mats6[1], mats6[2], mats6[3]
-    x[:] = start
+    _copy(start, x)
     mu = damping
     iterations = 0
     rows = 0
@@ -156,9 +171,9 @@ def _lm_run(anchors: np.ndarray, points: np.ndarray, lengths: np.ndarray, start:
     flags[0] = 0.0
     have_factor = False
     if stale:
-        g[:, :] = k_g
-        low[:, :] = k_low
-        inv[:] = k_inv
+        _copy2(k_g, g)
+        _copy2(k_low, low)
+        _copy(k_inv, inv)
         have_factor = True
         cost = 0.0
         for i in range(n):
@@ -191,7 +206,8 @@ def _lm_run(anchors: np.ndarray, points: np.ndarray, lengths: np.ndarray, start:
         if want_trace:
             if rows < trace.shape[0]:
                 trace[rows, 0] = iterations
-                trace[rows, 1:7] = x
+                for k in range(6):
+                    trace[rows, 1 + k] = x[k]
                 trace[rows, 7] = math.sqrt(cost / n)
                 trace[rows, 8] = size
                 trace[rows, 9] = mu
@@ -210,34 +226,35 @@ def _lm_run(anchors: np.ndarray, points: np.ndarray, lengths: np.ndarray, start:
                 cost_new = 0.0
             if mu == 0.0 and not stale:
                 flags[0] = 1.0
-                k_pose[:] = new
+                _copy(new, k_pose)
                 for i in range(n):
                     acc = ell[i]
                     for k in range(6):
                         acc -= step[k] * g[k, i]
                     k_ell[i] = acc
-                k_g[:, :] = g
-                k_low[:, :] = low
-                k_inv[:] = inv
+                _copy2(g, k_g)
+                _copy2(low, k_low)
+                _copy(inv, k_inv)
             if want_trace:
                 if rows < trace.shape[0]:
                     trace[rows, 0] = iterations + 1
-                    trace[rows, 1:7] = new
+                    for k in range(6):
+                        trace[rows, 1 + k] = new[k]
                     trace[rows, 7] = math.sqrt(cost_new / n)
                     trace[rows, 8] = 0.0
                     trace[rows, 9] = mu
                 rows += 1
-            x[:] = new
+            _copy(new, x)
             return _CONVERGED, iterations, cost_new, rows
         cost_new = _evaluate(anchors, points, lengths, new, scratch, arms, units, at, ell_new,
                              g_new, resid_new, h_new, grad_new)
         if cost_new <= cost * (1.0 + 1e-9) + 1e-30:
-            x[:] = new
-            ell[:] = ell_new
-            resid[:] = resid_new
-            g[:, :] = g_new
-            h[:, :] = h_new
-            grad[:] = grad_new
+            _copy(new, x)
+            _copy(ell_new, ell)
+            _copy(resid_new, resid)
+            _copy2(g_new, g)
+            _copy2(h_new, h)
+            _copy(grad_new, grad)
             cost = cost_new
             previous = size
             have_factor = False
