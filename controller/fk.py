@@ -152,8 +152,10 @@ class ForwardKinematics:
             raise ValueError("robot.home_pose: the home pose lies in the anchors' plane, so the "
                              "hanging branch is undefined")
         self._side = (float(centre @ normal), *normal.tolist())
-        self._side_array = np.array(self._side)
-        self._no_trace = np.zeros((1, 10))
+        # `_warm_solve`'s arguments after the guess (fixed arrays, built once)
+        self._warm_args = (float(tol), int(max_iterations), *self._direct.buffers,
+                           np.zeros((1, 10)), float(self._limit_ss), np.array(self._side))
+        self._warm_pose = self._direct.buffers[0][0]   # where `_warm_solve` leaves the pose
         self._init_coarse(model, centre, normal)
         turn = 0.5 * np.asarray(cfg.angle_max, dtype=float)
         self._turns = [tuple(sign * turn[k] if k == axis else 0.0 for k in range(3))
@@ -207,13 +209,13 @@ class ForwardKinematics:
     def _warm(self, lengths: np.ndarray, guess: np.ndarray) -> FKResult:
         """`solve` from a float64 ``guess`` without a trace, direct method: one compiled call
         (`_warm_solve`) on the common path; the rare outcomes continue as `solve` does."""
-        d = self._direct
-        code, lm_code, iterations, cost = _warm_solve(
-            self.model.anchors, self.model.cable_points, lengths, guess, self.tol,
-            self.max_iterations, *d.buffers, self._no_trace, self._limit_ss, self._side_array)
+        code, lm_code, iterations, cost = _warm_solve(self.model.anchors,
+                                                      self.model.cable_points, lengths, guess,
+                                                      *self._warm_args)
         if code == _SOLVED:
-            return FKResult(d.buffers[0][0].copy(), True, iterations,
+            return FKResult(self._warm_pose.copy(), True, iterations,
                             math.sqrt(cost / self.n_cables), None)
+        d = self._direct
         if code == _BAD_LENGTHS:
             return self._failure(0, math.nan, self._bad_input(lengths))
         if code == _BAD_GUESS:
