@@ -10,6 +10,10 @@ Units (S is a velocity error: m/s on x, y, z and rad/s on rx, ry, rz):
 * ``d_lower`` / ``d_upper`` (D_L, D_U; N and N·m): the disturbance bounds of eqs. 32–34.
 * ``estimator_gain`` (λ, 1/s): the integral disturbance estimate's rate, D̂̇ = −λ·g·S with g
   the law's wrench per unit S (see controller/smc.py); a constant disturbance decays ≈ e^(−λt).
+* ``approach_acc`` (a, m/s² | rad/s²) and ``approach_speed`` (v, m/s | rad/s): the sliding
+  surface's approach to a large error, S = ė + φ(e) with φ = Ce·e while |e| ≤ a/Ce², beyond
+  it the braking curve √(2a(|e| − a/(2Ce²))) and at most v (controller/smc.py); 0: off (the
+  paper's straight surface).
 
 The paper (section 5) prints K = 2, Δ = 5 and Ce, Q per experiment; it gives no disturbance
 bounds, so the presets carry this project's bounds (±30 N lateral, ±60 N vertical, ±6 N·m).
@@ -27,7 +31,8 @@ from cdrpr.controller import schema as s
 from cdrpr.controller.schema import ConfigError
 
 SECTION = "control"
-GAIN_FIELDS = ("c_e", "k", "q", "delta", "d_lower", "d_upper", "estimator_gain")
+GAIN_FIELDS = ("c_e", "k", "q", "delta", "d_lower", "d_upper", "estimator_gain",
+               "approach_acc", "approach_speed")
 DISTRIBUTION_METHODS = ("auto", "osqp", "daqp-direct", "qpsolvers-osqp", "daqp", "quadprog",
                         "closed-form")
 FALLBACKS = ("osqp", "daqp-direct")
@@ -60,6 +65,8 @@ class SmcGains:
     d_lower: np.ndarray = field(default_factory=lambda: -_D_BOUND.copy())
     d_upper: np.ndarray = field(default_factory=lambda: _D_BOUND.copy())
     estimator_gain: np.ndarray = field(default_factory=lambda: np.full(6, 2.0))
+    approach_acc: np.ndarray = field(default_factory=lambda: np.zeros(6))     # 0: off
+    approach_speed: np.ndarray = field(default_factory=lambda: np.zeros(6))   # 0: off
 
     def __post_init__(self) -> None:
         for name in GAIN_FIELDS:
@@ -68,7 +75,7 @@ class SmcGains:
             if np.any(getattr(self, name) <= 0.0):
                 raise ValueError(f"SmcGains.{name}: every entry must be > 0, "
                                  f"got {getattr(self, name).tolist()}")
-        for name in ("k", "q", "estimator_gain"):
+        for name in ("k", "q", "estimator_gain", "approach_acc", "approach_speed"):
             if np.any(getattr(self, name) < 0.0):
                 raise ValueError(f"SmcGains.{name}: every entry must be >= 0, "
                                  f"got {getattr(self, name).tolist()}")
@@ -119,12 +126,18 @@ PAPER_PRESETS: dict[str, SmcGains] = {
 # emulated rig turns into an ry oscillation); rx and rz take Δ = 1: at 0.2 their derivative
 # gain (≈ 150 1/s) and the 20 Hz rate filter made a ~18 Hz mode that only the winches'
 # Coulomb friction damped (gain margin 1.2 on rz without friction; 2.7 at Δ = 1).
+# A large translation error is approached on a braking curve the cables can follow (4 m/s²:
+# below the ≈ 5 m/s² by which gravity less the minimum tensions can stop an upward motion)
+# at no more than 0.5 m/s, half the speed watchdog's limit: a stiff surface would otherwise
+# demand ~Ce·e (4.5 m/s for the heave step), saturate and overshoot (docs/control.md).
 DEFAULT_PRESET = SmcGains(
     c_e=np.array([30.0, 30.0, 30.0, 40.0, 50.0, 40.0]),
     k=2.0,
     q=20.0,
     delta=np.array([0.5, 0.5, 0.5, 1.0, 5.0, 1.0]),
     estimator_gain=5.0,
+    approach_acc=np.array([4.0, 4.0, 4.0, 0.0, 0.0, 0.0]),
+    approach_speed=np.array([0.5, 0.5, 0.5, 0.0, 0.0, 0.0]),
 )
 
 PRESETS: dict[str, SmcGains] = {"default": DEFAULT_PRESET, **PAPER_PRESETS}
@@ -195,7 +208,8 @@ def _gain_overrides(m: Mapping[str, Any], path: str, base: SmcGains) -> SmcGains
     changes: dict[str, np.ndarray] = {}
     for name in GAIN_FIELDS:
         if name in m:
-            lo = 0.0 if name in ("c_e", "k", "q", "delta", "estimator_gain") else None
+            lo = 0.0 if name in ("c_e", "k", "q", "delta", "estimator_gain", "approach_acc",
+                                 "approach_speed") else None
             changes[name] = s.array(m, name, path, (6,), min=lo)
     try:
         return base.replace(**changes)

@@ -177,6 +177,8 @@ class ControlLoop:
         self.stretch = CableStretch(robot.cable_stiffness)   # FK on L_drum + T/k
         self.nodes = NodeWatch(len(receiver.heartbeat_nodes))
         self.active = np.ones(8, dtype=bool)   # False: a cable found broken (drive off)
+        # the infeasibility watchdog's own distribution of the static wrench (full limits)
+        self._holding = TensionDistributor(robot)
         self._events_sent = 0
         self._send_frames = batch_sender(bus)
         self._frames: list[can.Message] = []
@@ -379,6 +381,7 @@ class ControlLoop:
         # of the broken cable goes off at once, the distribution excludes it, controlled stop.
         self.active[i] = False
         self.distributor.set_active(self.active)
+        self._holding.set_active(self.active)
         self.controlword[i] = cia402.DISABLE_OPERATION
         self.supervisor.trip(t, "cable_break", found.detail, estimate_ok=False)
         return True
@@ -604,10 +607,37 @@ class ControlLoop:
         dist = self.distributor.solve(at, w)
         self._smc_ns = b - a
         self._dist_ns = time.perf_counter_ns() - b
-        reason = self.supervisor.watch_distribution(dist.feasible, dist.wrench_error)
-        if reason is not None:
-            self.supervisor.trip(t, "infeasible", reason, estimate_ok=True)
+        if dist.feasible:
+            self.smc.note_saturation(None)
+            self.supervisor.watch_distribution(t, True, "estimated", None)
+        else:   # saturated: the SMC learns the shortfall; a fault only if it cannot hold itself
+            self.smc.note_saturation(w - at.dot(dist.tensions))
+            where, miss = self._static_miss(self.pose, at)
+            if miss is None:
+                where, miss = self._static_miss(self.desired, None)
+            reason = self.supervisor.watch_distribution(t, False, where, miss)
+            if reason is not None:
+                self.supervisor.trip(t, "infeasible", reason, estimate_ok=True)
+                if self.supervisor.state == State.HOLD:   # entered after HOLD's own capture
+                    self.hold_pose[:] = self.pose
+                    self.smc.freeze_integrator(True)
         return dist.tensions
+
+    def _static_miss(self, pose: np.ndarray, at: np.ndarray | None
+                     ) -> tuple[str, tuple[float, float] | None]:
+        """The static wrench at ``pose`` — gravity and the reference's feed-forward,
+        M·Ẍ_d + C·Ẋ_d − G (eq. 25, no feedback) — against the full tension limits: by how much
+        (N, N·m) the closest bounded tensions miss it, None when they meet it."""
+        if at is None:
+            at = self.model.structure_matrix(self.model.cable_state(pose))
+        mm, c_term, g_term = self.dynamics.terms(pose, self.desired_rate)
+        static = mm.dot(self.desired_acc) + c_term - g_term
+        held = self._holding.solve(at, static)
+        where = "estimated" if pose is self.pose else "reference"
+        if held.feasible:
+            return where, None
+        r = static - at.dot(held.tensions)
+        return where, (math.sqrt(float(r[:3].dot(r[:3]))), math.sqrt(float(r[3:].dot(r[3:]))))
 
     def _structure(self) -> np.ndarray:
         """Aᵀ at this cycle's pose estimate, computed once per cycle (the winch feed-forward

@@ -3,9 +3,9 @@
 The law, in the pose coordinates X = [x, y, z, rx, ry, rz] (Euler rates, docs/conventions.md):
 
     e  = Xd − X̂            (angles: the Euler-angle difference wrapped to (−π, π])
-    S  = ė + Ce·e           (eq. 26, ė = Ẋd − X̂̇)
+    S  = ė + φ(e)           (eq. 26, ė = Ẋd − X̂̇; φ(e) = Ce·e as the paper, or below)
     Ṡ  = −K·sat(S/Δ) − Q·S  (the exponential reaching law, eq. 28 with eq. 35's boundary layer)
-    w  = M(X̂)·(Ẍd + Ce·ė + K·sat(S/Δ) + Q·S) + C(X̂, X̂̇)·X̂̇ − G − Dc     (eq. 30 solved for w)
+    w  = M(X̂)·(Ẍd + φ′(e)·ė + K·sat(S/Δ) + Q·S) + C(X̂, X̂̇)·X̂̇ − G − Dc (eq. 30 solved for w)
     Dc = D2 − D1·sat(S/Δ),  D1 = (D_U − D_L)/2,  D2 = (D_U + D_L)/2        (eqs. 32–34)
 
 Substituting w into the plant M·Ẍ + C·Ẋ − G − D = w (eq. 25) gives
@@ -16,6 +16,14 @@ garbled in the OCR, these are the ones that make V̇ < 0).
 sat: the OCR of eq. 35 reads "1 if s > Δ, s/Δ if |s| ≤ Δ, −1 if s < −Δ", i.e. sat(s/Δ) with the
 unit saturation: continuous at ±Δ and bounded by 1 so K keeps its meaning of a maximal
 reaching acceleration. That is what is implemented (also for Dc's switching term).
+
+Approach to a large error (``approach_acc`` a, ``approach_speed`` v; 0 turns each off): on
+S = 0 the paper's surface asks for the speed Ce·|e|, which bounded cables cannot brake in
+time for a large error (a 0.15 m heave step at Ce = 30: 4.5 m/s, against ≈ 5 m/s² of
+braking). φ(e) = sign(e)·ψ(|e|) with ψ = Ce·|e| up to |e| = a/Ce², then the braking curve
+ψ = √(2a(|e| − a/(2Ce²))) (C¹ at the join), and ψ ≤ v; φ′ = dψ/d|e| (0 where capped). On
+S = 0 the platform then closes a large error at most at v and decelerates at most at a;
+inside |e| ≤ a/Ce² (4.4 mm for the default's translations) the law is the paper's.
 
 Orientation error: the plain Euler-angle difference. The whole law lives in Euler coordinates
 (M and C carry T and Ṫ), so e, ė = Ẋd − X̂̇ and S are consistent: S = 0 means every Euler-angle
@@ -32,8 +40,15 @@ with λ = ``estimator_gain`` (1/s) and M₀ = [m, m, m, Ixx, Iyy, Izz] of the mo
 wrench the law returns per unit of S inside the boundary layer, so the estimate is a PI action
 on S whose integral zero sits at λ whatever the gains: per axis the closed loop is
 M₀·Ṡ = −g·S + (D − D̂), D̂̇ = −λ·g·S, i.e. s² + (g/M₀)·s + λ·g/M₀, and a constant disturbance
-decays with a time constant ≈ 1/λ. The clip is the anti-windup and keeps Dc within eqs.
-32–34's bounds; `freeze_integrator` holds D̂ (the supervisor does so during faults). Without
+decays with a time constant ≈ 1/λ. The clip keeps Dc within eqs.
+32–34's bounds; `freeze_integrator` holds D̂ (the supervisor does so during faults).
+
+Saturation (anti-windup by conditional integration): when the tension distribution cannot
+produce w (bounded cables; the closest feasible wrench is commanded instead), the loop passes
+the shortfall r = w − Aᵀu to `note_saturation`. The next cycle's D̂ step on axis i is skipped
+when it would grow that axis's shortfall (r_i·S_i > 0: the step adds λ·g·S_i·dt to w_i);
+steps that reduce it still run, so the estimate neither winds up during a saturated reaching
+phase (a heave step) nor sticks. D̂ is the only integrator of the law. Without
 the estimate a payload 20 % heavier than the model leaves S = 0.2·m·g/g_z and a sag e = S/Ce
 in steady state (8.6 mm with the paper's heave-step gains); with it the sag goes to zero.
 Off, the law is the paper's (D̂ ≡ D2).
@@ -82,13 +97,20 @@ class SlidingModeController:
         self.disturbance = self._d2.copy()   # D̂ (the centre D2 when the estimate is off)
         self.compensation = self._d2.copy()  # last Dc
         self._frozen = False
+        self._excess = [0.0] * 6   # the last cycle's wrench shortfall r = w − Aᵀu (0: met)
+        self._saturated = False
         self._one = np.ones(6)
         self._minus_one = -self._one
         # the per-axis constants as Python floats for the scalar arithmetic of `update`
+        acc_lim = np.array(gains.approach_acc)
+        # where the braking curve starts (|e| beyond it), inf when off
+        knee = np.where(acc_lim > 0.0, acc_lim / np.maximum(self._c_e, 1e-300) ** 2, np.inf)
+        speed = np.where(np.array(gains.approach_speed) > 0.0, gains.approach_speed, np.inf)
         self._axes = tuple(zip(self._c_e.tolist(), self._k.tolist(), self._q.tolist(),
                                self._inv_delta.tolist(), np.asarray(self._d1).tolist(),
                                np.asarray(self._d2).tolist(), self._est_step.tolist(),
-                               self._d_lo.tolist(), self._d_hi.tolist(), strict=True))
+                               self._d_lo.tolist(), self._d_hi.tolist(), knee.tolist(),
+                               acc_lim.tolist(), speed.tolist(), strict=True))
 
     def reset(self, pose: np.ndarray, disturbance: np.ndarray | None = None) -> None:
         """Forget the last cycle; the estimate restarts from ``disturbance`` (default D2)."""
@@ -102,6 +124,8 @@ class SlidingModeController:
         self.disturbance[:] = np.minimum(np.maximum(d, self._d_lo), self._d_hi)
         self.compensation[:] = self.disturbance
         self._frozen = False
+        self._excess = [0.0] * 6
+        self._saturated = False
 
     def freeze_integrator(self, frozen: bool) -> None:
         """Hold (True) or release (False) the disturbance estimate."""
@@ -110,6 +134,17 @@ class SlidingModeController:
     @property
     def integrator_frozen(self) -> bool:
         return self._frozen
+
+    def note_saturation(self, shortfall: np.ndarray | None) -> None:
+        """The wrench the last `update` asked for and the bounded tensions did not deliver,
+        r = w − Aᵀu (6,), or None when it was met: the next update integrates D̂ only on the
+        axes where that does not grow r (conditional integration, the module docstring)."""
+        if shortfall is not None:
+            self._excess = shortfall.tolist()
+            self._saturated = True
+        elif self._saturated:
+            self._excess = [0.0] * 6
+            self._saturated = False
 
     def update(self, desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
                pose: np.ndarray, pose_rate: np.ndarray) -> np.ndarray:
@@ -123,14 +158,24 @@ class SlidingModeController:
         pi = math.pi
         e, s, sat, dc, acc = [], [], [], [], []
         dist = self.disturbance.tolist()
-        for i, (xd, x, vd, v, ad, (ce, k, q, inv_d, d1, d2, step, lo, hi)) in enumerate(zip(
-                desired.tolist(), pose.tolist(), desired_rate.tolist(), pose_rate.tolist(),
-                desired_acc.tolist(), self._axes, strict=True)):
+        excess = self._excess
+        for i, (xd, x, vd, v, ad, (ce, k, q, inv_d, d1, d2, step, lo, hi, knee, a_lim, v_lim)
+                ) in enumerate(zip(desired.tolist(), pose.tolist(), desired_rate.tolist(),
+                                   pose_rate.tolist(), desired_acc.tolist(), self._axes,
+                                   strict=True)):
             ei = xd - x
             if i >= 3 and (ei > pi or ei <= -pi):   # wrap the angle differences to (−π, π]
                 ei = ei - _TWO_PI * math.floor((ei + pi) / _TWO_PI)
             edot = vd - v
-            si = edot + ce * ei
+            mag = abs(ei)
+            if mag <= knee:                      # the paper's straight surface
+                psi, slope = ce * mag, ce
+            else:                                # the braking curve
+                psi = math.sqrt(2.0 * a_lim * (mag - 0.5 * knee))
+                slope = a_lim / psi
+            if psi > v_lim:                      # the approach speed cap
+                psi, slope = v_lim, 0.0
+            si = edot + math.copysign(psi, ei)
             ui = si * inv_d
             if ui < -1.0:
                 ui = -1.0
@@ -138,7 +183,7 @@ class SlidingModeController:
                 ui = 1.0
             if estimate:
                 di = dist[i]
-                if integrate:
+                if integrate and excess[i] * si <= 0.0:   # not winding up a saturation
                     di = di - step * si
                     if di < lo:
                         di = lo
@@ -151,7 +196,7 @@ class SlidingModeController:
             e.append(ei)
             s.append(si)
             sat.append(ui)
-            acc.append(ad + ce * edot + k * ui + q * si)
+            acc.append(ad + slope * edot + k * ui + q * si)
         if integrate:
             self.disturbance[:] = dist
         dc_arr = np.array(dc)

@@ -71,7 +71,8 @@ class Supervisor:
         self.fault: Event | None = None
         self.estimate_trusted = False
         self._fk_failures = 0
-        self._infeasible = 0
+        self._infeasible = 0     # cycles in a row the static wrench is infeasible
+        self._saturated = 0      # cycles of the present saturated spell
         self._last_residual: float | None = None
 
     # -- transitions -------------------------------------------------------------------
@@ -161,11 +162,29 @@ class Supervisor:
                     "(a cable length is inconsistent)")
         return None
 
-    def watch_distribution(self, feasible: bool, wrench_error: float) -> str | None:
-        self._infeasible = 0 if feasible else self._infeasible + 1
-        if self._infeasible >= self.cfg.infeasible_cycles:
-            return (f"tension distribution infeasible {self._infeasible} cycles in a row "
-                    f"(wrench error {wrench_error:.1f})")
+    def watch_distribution(self, t: float, met: bool, where: str,
+                           miss: tuple[float, float] | None) -> str | None:
+        """Saturation or infeasibility (docs/control.md). ``met``: the tensions produce the
+        control law's wrench. ``miss``: None when the static wrench (gravity and the
+        reference's feed-forward) is feasible at the estimated and the reference pose, else
+        by how much (N, N·m) bounded tensions miss it at the ``where`` pose. Not met but
+        holdable is saturation: the closest feasible wrench is commanded, no fault; a
+        saturated spell of ``infeasible_cycles`` or more becomes one event when it ends. Not
+        holdable ``infeasible_cycles`` cycles in a row is the fault."""
+        if met:
+            self._infeasible = 0
+            n, self._saturated = self._saturated, 0
+            if n >= self.cfg.infeasible_cycles:
+                self.event(t, "saturation", f"tensions saturated for {n * self.period_s:.3f} s "
+                           f"({n} cycles): the closest feasible wrench was commanded")
+            return None
+        self._saturated += 1
+        self._infeasible = 0 if miss is None else self._infeasible + 1
+        if miss is not None and self._infeasible >= self.cfg.infeasible_cycles:
+            return (f"the robot cannot hold itself: the static wrench at the {where} pose "
+                    f"(gravity and the reference's feed-forward) is infeasible "
+                    f"{self._infeasible} cycles in a row (the closest bounded tensions miss it "
+                    f"by {miss[0]:.1f} N and {miss[1]:.2f} N·m)")
         return None
 
     def watch_overruns(self, overruns_in_a_row: int) -> str | None:

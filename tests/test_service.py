@@ -71,6 +71,53 @@ def test_heave_step_settles_with_the_paper_gains(cfg: Config) -> None:
     assert_tensions_within_limits(cfg, result)
 
 
+def test_heave_step_settles_with_the_default_gains(cfg: Config) -> None:
+    """The default preset's stiff surface would demand ~4.5 m/s for the 150 mm step and
+    saturate; its braking-curve approach (docs/control.md) completes it, no watchdog trips,
+    within the 2 % band well inside a second of the step, tensions within their limits."""
+    result, report = run(cfg, "heave-step", 10.0)
+    assert report["exit"] == "completed", report["events"]
+    assert not any(e["kind"] == "infeasible" for e in report["events"])
+    rec, truth = result.loop.record, result.truth
+    n = rec.cycles
+    tracking = rec.state[:n] == State.TRACKING
+    t = rec.t[:n] - rec.tracking_start_t
+    step_time = result.loop.trajectory.step_time
+    z_err = np.abs(truth[:n, 2] - rec.desired[:n, 2])
+    after = tracking & (t >= step_time + 1.0)
+    assert after.sum() > 900
+    assert z_err[after].max() <= 0.02 * 0.15
+    speed = np.abs(np.diff(truth[:n, 2])) / np.diff(rec.t[:n])
+    assert speed[tracking[1:]].max() < cfg.safety.max_speed_m_s
+    assert truth[:n, 2][tracking].max() < -1.04 + 0.02 * 0.15    # no overshoot past the band
+    assert_tensions_within_limits(cfg, result)
+
+
+def test_a_reference_the_cables_cannot_hold_trips_the_infeasible_watchdog(
+        cfg: Config, tmp_path: Path) -> None:
+    """Past x ≈ 0.26 m at the home height no bounded tensions hold the platform's weight. A
+    reference that goes there (the pre-start check skipped) saturates the tensions, and the
+    watchdog stops it as infeasible: the static wrench at the reference pose cannot be held."""
+    from cdrpr.controller.trajectory import make_trajectory
+
+    csv = tmp_path / "beyond.csv"
+    csv.write_text("t,x,y,z,rx,ry,rz\n0,0,0,-1.19,0,0,0\n4,0.3,0,-1.19,0,0,0\n")
+
+    def unchecked(loop, emu) -> None:   # run_lockstep's configure hook
+        loop.trajectory_factory = lambda start: make_trajectory(csv, start, cfg.robot)
+
+    # the 3 s start blend, then 4 s to x = 0.3 m
+    result = run_lockstep(cfg, ControllerChoice(trajectory="hold"), 8.0, configure=unchecked)
+    fault = result.loop.supervisor.fault
+    assert result.outcome.value == "safe_stop"
+    assert fault is not None and fault.kind == "infeasible", result.loop.supervisor.events
+    assert "cannot hold itself" in fault.detail and " N and " in fault.detail
+    assert "N·m" in fault.detail
+    rec = result.loop.record
+    x_at_trip = rec.desired[: rec.cycles, 0][rec.t[: rec.cycles] <= fault.t].max()
+    assert 0.25 < x_at_trip < 0.3
+
+
 @pytest.mark.parametrize("trajectory", SINGLE_AXIS)
 def test_single_axis_tracking_meets_the_bounds(cfg: Config, trajectory: str) -> None:
     """Default settings: 0.1 mm encoders, sensor noise, winch friction all on in the

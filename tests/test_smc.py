@@ -163,6 +163,59 @@ def test_estimate_off_is_the_paper_law(robot: RobotConfig) -> None:
     np.testing.assert_allclose(ctrl.sliding, s)
 
 
+def test_saturation_stops_the_estimate_winding_up(robot: RobotConfig) -> None:
+    """Conditional integration: a step of D̂ that would grow the wrench shortfall is skipped,
+    one that shrinks it runs, and an unsaturated cycle integrates as before."""
+    ctrl = SlidingModeController(robot, PRESETS["default"], DT)
+    ctrl.reset(HOME)
+    zero = np.zeros(6)
+    low = HOME - np.array([0, 0, 0.01, 0, 0, 0])        # S_z > 0: D̂_z steps down, w_z up
+    ctrl.note_saturation(np.array([0.0, 0.0, 40.0, 0.0, 0.0, 0.0]))   # w_z short by 40 N
+    for _ in range(10):
+        ctrl.update(HOME, zero, zero, low, zero)
+    assert ctrl.disturbance[2] == 0.0
+    ctrl.note_saturation(np.array([0.0, 0.0, -40.0, 0.0, 0.0, 0.0]))  # w_z too high: unwind
+    ctrl.update(HOME, zero, zero, low, zero)
+    after_unwind = ctrl.disturbance[2]
+    assert after_unwind < 0.0
+    ctrl.note_saturation(None)
+    ctrl.update(HOME, zero, zero, low, zero)
+    assert ctrl.disturbance[2] == pytest.approx(2.0 * after_unwind)
+
+
+def test_large_errors_are_approached_on_the_braking_curve(robot: RobotConfig) -> None:
+    """S = ė + φ(e): Ce·e inside a/Ce², then √(2a(|e| − a/(2Ce²))), capped at v; w carries
+    φ′·ė in place of Ce·ė (the whole law written out independently). Inside the knee it is
+    the paper's surface exactly."""
+    gains = PRESETS["default"]
+    ce, a, vmax = gains.c_e[2], gains.approach_acc[2], gains.approach_speed[2]
+    knee = a / ce ** 2
+    assert knee == pytest.approx(4.0 / 900.0)
+    zero = np.zeros(6)
+    v = np.array([0.0, 0.0, 0.05, 0.0, 0.0, 0.0])
+    mid = np.sqrt(2 * a * (0.02 - 0.5 * knee))
+    for err, psi, slope in ((0.5 * knee, ce * 0.5 * knee, ce), (0.02, mid, a / mid),
+                            (0.15, vmax, 0.0)):
+        x = HOME - np.array([0, 0, err, 0, 0, 0])
+        ctrl = SlidingModeController(robot, gains, DT, disturbance_estimate=False)
+        w = ctrl.update(HOME, zero, zero, x, v)
+        s_exp = np.zeros(6)
+        s_exp[2] = -0.05 + psi
+        np.testing.assert_allclose(ctrl.sliding, s_exp, rtol=1e-12, atol=1e-15)
+        edot = -v
+        sat = np.clip(s_exp / gains.delta, -1, 1)
+        mm, c_term, g_term = TaskSpaceDynamics(robot).terms(x, v)
+        gain = gains.c_e.copy()
+        gain[2] = slope
+        expected = mm @ (gain * edot + gains.k * sat + gains.q * s_exp) + c_term - g_term \
+            - (gains.d2 - gains.d1 * sat)
+        np.testing.assert_allclose(w, expected, rtol=1e-12, atol=1e-9)
+    # the knee joins C¹: value and slope agree on both sides
+    outside = np.sqrt(2 * a * (knee * (1 + 1e-9) - 0.5 * knee))
+    assert outside == pytest.approx(ce * knee, rel=1e-6)
+    assert a / outside == pytest.approx(ce, rel=1e-6)
+
+
 def test_angle_error_wraps(robot: RobotConfig) -> None:
     ctrl = SlidingModeController(robot, PRESETS["default"], DT, disturbance_estimate=False)
     zero = np.zeros(6)
