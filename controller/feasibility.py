@@ -129,8 +129,9 @@ def _first(mask: np.ndarray) -> int | None:
     return int(idx[0]) if idx.size else None
 
 
-def _workspace_violation(robot: RobotConfig, pos: np.ndarray) -> tuple[int, str] | None:
-    """(first sample index, what failed) of the first pose outside the box."""
+def workspace_violation(robot: RobotConfig, pos: np.ndarray) -> tuple[int, str] | None:
+    """(index, what failed: axis, value, limit) of the first pose of ``pos`` (N, 6) outside
+    the workspace box, or None."""
     p_min = np.asarray(robot.position_min)
     p_max = np.asarray(robot.position_max)
     a_max = np.asarray(robot.angle_max)
@@ -153,8 +154,9 @@ def _workspace_violation(robot: RobotConfig, pos: np.ndarray) -> tuple[int, str]
             return k, (f"{_AXES[i]} = {v:.4f} m is above workspace.position_max[{i}] = "
                        f"{p_max[i]:.4f} m")
         if i >= 3 and abs(v) > a_max[i - 3]:
-            return k, (f"|{_AXES[i]}| = {math.degrees(abs(v)):.2f}° exceeds "
-                       f"workspace.angle_max[{i - 3}] = {math.degrees(a_max[i - 3]):.2f}°")
+            return k, (f"|{_AXES[i]}| = {abs(v):.4g} rad ({math.degrees(abs(v)):.2f}°) exceeds "
+                       f"workspace.angle_max[{i - 3}] = {a_max[i - 3]:.4g} rad "
+                       f"({math.degrees(a_max[i - 3]):.2f}°)")
     return k, "outside the workspace"  # pragma: no cover - bad[k] implies one branch above
 
 
@@ -170,10 +172,12 @@ def sample_times(duration: float, step_s: float) -> np.ndarray:
 def check_trajectory(traj: Trajectory, robot: RobotConfig, dynamics: WrenchModel, *,
                      step_s: float = DEFAULT_STEP_S, duration: float | None = None,
                      margin: float = DEFAULT_MARGIN) -> None:
-    """Refuse ``traj`` (TrajectoryError naming the first offending time and what failed) if
+    """Refuse ``traj`` (TrajectoryError naming the offending row or time and what failed) if
     over [0, duration] it leaves the workspace box or needs a wrench that tensions in
-    [u_min + m, u_max − m] cannot produce. ``duration`` defaults to the trajectory's natural
-    length, or its ``check_horizon`` when endless."""
+    [u_min + m, u_max − m] cannot produce. The workspace comes first (the poses the reference
+    is made of, then the sampled path), the wrench after it, so a pose out of range (angles in
+    degrees) is named as such, not as the wrench it would need. ``duration`` defaults to the
+    trajectory's natural length, or its ``check_horizon`` when endless."""
     if not (math.isfinite(step_s) and step_s > 0.0):
         raise TrajectoryError(f"check step: must be a positive number of seconds, got {step_s!r}")
     if duration is None:
@@ -185,24 +189,39 @@ def check_trajectory(traj: Trajectory, robot: RobotConfig, dynamics: WrenchModel
     pos, vel, acc = traj.sample_many(times)
     name = traj.name
 
-    ws = _workspace_violation(robot, pos)
-    n_ok = pos.shape[0] if ws is None else ws[0]
-    if n_ok > 0:
-        if not (np.all(np.isfinite(vel[:n_ok])) and np.all(np.isfinite(acc[:n_ok]))):
-            k = _first(~(np.all(np.isfinite(vel), axis=1) & np.all(np.isfinite(acc), axis=1)))
-            raise TrajectoryError(f"trajectory {name!r} refused at t = {times[k]:.3f} s: "
-                                  "its rate or acceleration is not finite")
-        at = structure_matrices(robot, pos[:n_ok])
-        w = np.array([dynamics.required_wrench(pos[k], vel[k], acc[k]) for k in range(n_ok)])
-        k = first_infeasible(at, w, lo, hi)
-        if k is not None:
-            raise TrajectoryError(
-                f"trajectory {name!r} refused at t = {times[k]:.3f} s: wrench infeasible: "
-                f"{_wrench_detail(at[k], w[k], lo, hi, pos[k], margin)}")
+    # the workspace first: the poses the reference is made of (a file's rows), then the path
+    for where, pose in traj.key_poses():
+        row = workspace_violation(robot, pose[None])
+        if row is not None:
+            raise TrajectoryError(f"trajectory {name!r} refused: {where} leaves the workspace: "
+                                  f"{row[1]}{_radians_hint(pose)}")
+    ws = workspace_violation(robot, pos)
     if ws is not None:
         k, what = ws
         raise TrajectoryError(f"trajectory {name!r} refused at t = {times[k]:.3f} s: leaves the "
                               f"workspace: {what}")
+    if not (np.all(np.isfinite(vel)) and np.all(np.isfinite(acc))):
+        k = _first(~(np.all(np.isfinite(vel), axis=1) & np.all(np.isfinite(acc), axis=1)))
+        raise TrajectoryError(f"trajectory {name!r} refused at t = {times[k]:.3f} s: "
+                              "its rate or acceleration is not finite")
+    at = structure_matrices(robot, pos)
+    w = np.array([dynamics.required_wrench(pos[k], vel[k], acc[k])
+                  for k in range(pos.shape[0])])
+    k = first_infeasible(at, w, lo, hi)
+    if k is not None:
+        raise TrajectoryError(
+            f"trajectory {name!r} refused at t = {times[k]:.3f} s: wrench infeasible: "
+            f"{_wrench_detail(at[k], w[k], lo, hi, pos[k], margin)}"
+            f"{traj.refusal_hint(float(times[k]))}")
+
+
+def _radians_hint(pose: np.ndarray) -> str:
+    """A note for an angle no rotation of a platform has (|angle| > π): degrees, likely."""
+    big = [f"{_AXES[3 + i]} = {v:g}" for i, v in enumerate(pose[3:].tolist()) if abs(v) > math.pi]
+    if not big:
+        return ""
+    return (f" ({', '.join(big)} read as radians: angles are in radians, "
+            "is the file in degrees?)")
 
 
 def _wrench_detail(at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,

@@ -236,6 +236,20 @@ class Trajectory(ABC):
             pos[rest], vel[rest], acc[rest] = p, v, a
         return pos, vel, acc
 
+    def jump_times(self) -> tuple[float, ...]:
+        """Times (s) where the reference jumps (a true step, at rest on both sides)."""
+        return ()
+
+    def key_poses(self) -> list[tuple[str, np.ndarray]]:
+        """Poses the reference passes through by construction, each named for a message (a
+        CSV file's rows): the check tests them against the workspace before anything else."""
+        return []
+
+    def refusal_hint(self, t: float) -> str:
+        """What to change when the check refuses the wrench at ``t`` ("" when nothing
+        specific; a CSV that ends while moving says so)."""
+        return ""
+
     def __repr__(self) -> str:
         return (f"<{type(self).__name__} {self.name!r} duration={self.duration:g} s "
                 f"blend={self.blend_duration:g} s>")
@@ -297,6 +311,9 @@ class StepTrajectory(Trajectory):
             jump = self.high - self.entry_pose
             self.jump_m = float(np.linalg.norm(jump[:3]))
             self.jump_rad = float(np.max(np.abs(jump[3:])))
+
+    def jump_times(self) -> tuple[float, ...]:
+        return (self.step_time,) if self.step_s == 0.0 else ()
 
     def _motion_into(self, tau: float, pos: np.ndarray, vel: np.ndarray,
                      acc: np.ndarray) -> None:

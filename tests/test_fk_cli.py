@@ -105,3 +105,18 @@ def test_bad_batch_exits_2(capsys, tmp_path, text, message) -> None:
     code, out, err = run(capsys, "--batch", str(path))
     assert code == 2 and out == ""
     assert err.count("\n") == 1 and message in err, err
+
+
+def test_ik_outside_the_workspace_warns_on_stderr(capsys) -> None:
+    """Lengths are geometry and still printed; a pose `calibrate` would refuse is named."""
+    assert main(["ik", "--pose", "0", "0", "-1.19", "0", "0", "0.5"]) == 0
+    out = capsys.readouterr()
+    assert len(json.loads(out.out)["lengths"]) == 8
+    err = out.err.strip().splitlines()
+    assert len(err) == 1 and "warning" in err[0] and "outside the workspace" in err[0]
+    assert "rz" in err[0] and "0.5 rad" in err[0] and "angle_max[2] = 0.45 rad" in err[0]
+    assert main(["ik", "--pose", "0.4", "0", "-1.19", "0", "0", "0"]) == 0
+    err = capsys.readouterr().err
+    assert "x = 0.4000 m is above workspace.position_max[0] = 0.3000 m" in err
+    ik(capsys, HOME)   # inside: nothing on stderr
+    assert capsys.readouterr().err == ""

@@ -293,8 +293,10 @@ def test_csv_by_name_blends_from_the_start_pose(tmp_path: Path, robot: RobotConf
     ("t,x,y,Z,rx,ry,rz\n0,0,0,-1,0,0,0\n1,0,0,-1,0,0,0\n", "line 1, column 4", "header"),
     ("t,x,y,z,rx,ry,rz,w\n0,0,0,-1,0,0,0,0\n", "line 1, column 8", "extra column"),
     ("", "line 1", "missing header"),
-    ("t,x,y,z,rx,ry,rz\n0,0,0,-1,0,0,0\n1,0,0,-1,0,0,0\n1,0,0,-1,0,0,0\n", "line 4, column 1",
-     "increase strictly"),
+    ("t,x,y,z,rx,ry,rz\n0,0,0,-1,0,0,0\n1,0,0,-1,0,0,0\n1,0,0,-1,0,0,0\n1,0,0,-1,0,0,0\n",
+     "line 5, column 1", "again after two rows' time"),
+    ("t,x,y,z,rx,ry,rz\n0,0,0,-1,0,0,0\n0,0,0,-1,0,0,0\n1,0,0,-1,0,0,0\n", "line 3, column 1",
+     "again after the first row's time"),
     ("t,x,y,z,rx,ry,rz\n0,0,0,-1,0,0,0\n2,0,0,-1,0,0,0\n1,0,0,-1,0,0,0\n", "line 4, column 1",
      "increase strictly"),
     ("t,x,y,z,rx,ry,rz\n0,0,0,-1,0,0,0\n1,0,0,nan,0,0,0\n", "line 3, column 4 (z)", "finite"),
@@ -361,7 +363,9 @@ def test_leaving_the_workspace_is_refused_at_the_first_offending_time(
     strong = dataclasses.replace(robot, tension_min=np.full(8, 0.5))
     with pytest.raises(TrajectoryError, match=rf"t = {first:.3f} s: .*x = .*position_max\[0\]"):
         check_trajectory(wide, strong, TaskSpaceDynamics(strong))
-    with pytest.raises(TrajectoryError, match=r"'wide' refused at t = .* s: wrench infeasible"):
+    # on the prototype the wrench fails first in time, but the workspace is checked first
+    with pytest.raises(TrajectoryError, match=rf"'wide' refused at t = {first:.3f} s: leaves "
+                                              r"the workspace: x = "):
         check_trajectory(wide, robot, dyn)
     tilt = MultiSineTrajectory("tilt", home, home, [(3, 0.6, 2 * math.pi / 5.0, 0.0)],
                                ramp_s=2.0, motion_s=10.0)
@@ -454,6 +458,65 @@ def test_first_infeasible_agrees_with_per_sample_lp(robot: RobotConfig) -> None:
     assert feas.first_infeasible(at[ok], w[ok], lo, hi) is None
 
 
+def test_a_repeated_time_in_a_csv_is_a_step_like_heave_step(robot: RobotConfig,
+                                                             tmp_path: Path) -> None:
+    """Two rows at one time: the reference jumps there, at rest on both sides, exactly as
+    the named heave-step, and the tracking limits allow for the jump."""
+    step = make_trajectory("heave-step", robot.home_pose, robot)
+    rows = ["t,x,y,z,rx,ry,rz", "0,0,0,-1.19,0,0,0", "0.5,0,0,-1.19,0,0,0",
+            "1,0,0,-1.19,0,0,0", "1,0,0,-1.04,0,0,0", "6,0,0,-1.04,0,0,0", "11,0,0,-1.04,0,0,0"]
+    path = tmp_path / "step.csv"
+    path.write_text("\n".join(rows) + "\n")
+    traj = load_csv_trajectory(path)
+    assert traj.jump_m == pytest.approx(0.15) and traj.jump_rad == 0.0
+    assert traj.jump_times() == (1.0,) == step.jump_times()
+    times = np.array([0.0, 0.5, 0.999, 1.0 - 1e-12, 1.0, 1.001, 4.0, 10.999, 11.0, 12.0])
+    for got, want in zip(traj.sample_many(times), step.sample_many(times), strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    for t in times:   # the hot-path form agrees
+        for got, want in zip(traj.sample(t), step.sample(t), strict=True):
+            np.testing.assert_allclose(got, want, atol=1e-12)
+    check_trajectory(traj, robot, TaskSpaceDynamics(robot))
+
+
+def test_a_csv_that_ends_while_moving_names_the_speed_and_what_to_add(
+        robot: RobotConfig, dyn: TaskSpaceDynamics, tmp_path: Path) -> None:
+    t = np.arange(0.0, 13.0 + 1e-9, 0.02)            # 3¼ periods: ends at full speed
+    z = -1.19 + 0.05 * (1.0 - np.cos(2.0 * np.pi * t / 4.0))
+    path = tmp_path / "moving.csv"
+    path.write_text("t,x,y,z,rx,ry,rz\n" + "".join(f"{a:.2f},0,0,{b:.6f},0,0,0\n"
+                                                   for a, b in zip(t, z, strict=True)))
+    traj = make_trajectory(path, robot.home_pose, robot)
+    speed = 0.05 * 2.0 * np.pi / 4.0 * np.sin(2.0 * np.pi * 12.99 / 4.0)  # row 12.98 → 13
+    with pytest.raises(TrajectoryError) as info:
+        check_trajectory(traj, robot, dyn)
+    msg = str(info.value)
+    assert "wrench infeasible" in msg and "the file ends while moving" in msg
+    assert f"({speed:.3f} m/s between its rows at t = 12.98 → 13 s)" in msg
+    assert "add rows after the last one that slow the motion to rest over at least" in msg
+    # the same motion brought to rest at its end passes
+    rest = tmp_path / "rest.csv"
+    t2 = np.arange(0.0, 12.0 + 1e-9, 0.02)
+    z2 = -1.19 + 0.05 * (1.0 - np.cos(2.0 * np.pi * t2 / 4.0))
+    rest.write_text("t,x,y,z,rx,ry,rz\n" + "".join(f"{a:.2f},0,0,{b:.6f},0,0,0\n"
+                                                   for a, b in zip(t2, z2, strict=True)))
+    check_trajectory(make_trajectory(rest, robot.home_pose, robot), robot, dyn)
+
+
+def test_a_csv_in_degrees_is_refused_by_the_workspace_naming_axis_value_and_limit(
+        robot: RobotConfig, dyn: TaskSpaceDynamics, tmp_path: Path) -> None:
+    path = tmp_path / "degrees.csv"
+    path.write_text("t,x,y,z,rx,ry,rz\n0,0,0,-1.19,0,0,0\n1,0,0,-1.19,0,0,20\n"
+                    "2,0,0,-1.19,0,0,20\n")
+    with pytest.raises(TrajectoryError) as info:
+        check_trajectory(make_trajectory(path, robot.home_pose, robot), robot, dyn)
+    msg = str(info.value)
+    assert "wrench" not in msg
+    assert ("its row at t = 1 s leaves the workspace: |rz| = 20 rad (1145.92°) exceeds "
+            "workspace.angle_max[2] = 0.45 rad (25.78°)") in msg
+    assert "degrees" in msg
+
+
 # -- the CLI --------------------------------------------------------------------------------
 
 def test_cli_checks_and_exports(tmp_path: Path, capsys: pytest.CaptureFixture[str],
@@ -476,7 +539,16 @@ def test_cli_checks_and_exports(tmp_path: Path, capsys: pytest.CaptureFixture[st
     # twelve seconds of the endless wave end mid-motion: the file's clamped end stops it within
     # one row, a deceleration the tensions cannot give, and the check names the last row's time
     assert main(["trajectory", str(out_csv)]) == 2
-    assert "refused at t = 11.990 s: wrench infeasible" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "refused at t = 11.990 s: wrench infeasible" in err
+    assert "the file ends while moving" in err
+    # the true heave step survives the round trip: its jump is two rows at one time
+    step_csv = tmp_path / "hs.csv"
+    assert main(["trajectory", "heave-step", "--export", str(step_csv)]) == 0
+    capsys.readouterr()
+    assert "1,0,0,-1.19,0,0,0\n1,0,0,-1.04,0,0,0\n" in step_csv.read_text()
+    assert main(["trajectory", str(step_csv)]) == 0
+    assert json.loads(capsys.readouterr().out)["check"] == "ok"
     # a finite motion (ramped in and out) survives the round trip
     heave_csv = tmp_path / "heave.csv"
     assert main(["trajectory", "heave", "--export", str(heave_csv)]) == 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 
 import numpy as np
 from cdrpr.controller.model import RobotModel
@@ -33,7 +34,13 @@ def parse_floats(values: list[str], what: str) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cdrpr.controller.feasibility import workspace_violation
+
     pose = parse_floats(args.pose, "--pose")
-    model = RobotModel(load_config(args.config).robot)
-    print(json.dumps({"lengths": model.lengths(pose).tolist()}))
+    robot = load_config(args.config).robot
+    outside = workspace_violation(robot, pose[None])
+    if outside is not None:   # lengths are still geometry; `calibrate` refuses such a pose
+        print(f"cdrpr: warning: --pose is outside the workspace: {outside[1]}",
+              file=sys.stderr)
+    print(json.dumps({"lengths": RobotModel(robot).lengths(pose).tolist()}))
     return 0

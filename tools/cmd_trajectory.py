@@ -89,7 +89,17 @@ def _export(traj: Trajectory, horizon: float, dt: float, path: Path) -> str:
     if not (math.isfinite(dt) and dt > 0.0):
         raise UsageError(f"--dt: must be a positive number of seconds, got {dt!r}")
     times = np.arange(0.0, horizon + 1e-12, dt)
+    # a jump (a true step) is written as two rows at its time, the poses before and after it,
+    # which the CSV reader takes for a step (controller/trajectory_csv.py)
+    jumps = [t for t in traj.jump_times() if 0.0 < t <= horizon]
+    if jumps:
+        times = np.sort(np.concatenate([
+            times[np.min(np.abs(times[:, None] - np.array(jumps)[None]), axis=1) > 1e-9],
+            jumps, jumps]))
     pos, _, _ = traj.sample_many(times)
+    for t in jumps:   # the first of the two rows: the pose just before the jump
+        k = int(np.searchsorted(times, t))
+        pos[k] = traj.sample_many(np.array([t - 1e-9]))[0][0]
     lines = ["t,x,y,z,rx,ry,rz"]
     lines += [",".join([f"{t:.6g}", *(f"{v:.9g}" for v in p)]) for t, p in zip(times, pos,
                                                                               strict=True)]
