@@ -48,7 +48,12 @@ produce w (bounded cables; the closest feasible wrench is commanded instead), th
 the shortfall r = w − Aᵀu to `note_saturation`. The next cycle's D̂ step on axis i is skipped
 when it would grow that axis's shortfall (r_i·S_i > 0: the step adds λ·g·S_i·dt to w_i);
 steps that reduce it still run, so the estimate neither winds up during a saturated reaching
-phase (a heave step) nor sticks. D̂ is the only integrator of the law. Without
+phase nor sticks. Likewise D̂ holds while an axis approaches a large error on the braking
+curve below (|e| > a/Ce²): the reaching transient of a step is no disturbance (the default's
+150 mm heave step drove D̂_z to its −60 N bound in 0.1 s before). Nothing is lost in steady
+state: a disturbance D̂ can cancel (|D| ≤ D_U) leaves, without D̂, a sag of at most
+D_U/(g·Ce), inside a/Ce² when D_U ≤ g·a/Ce (z of the default: 60 N against 69 N). D̂ is the
+only integrator of the law. Without
 the estimate a payload 20 % heavier than the model leaves S = 0.2·m·g/g_z and a sag e = S/Ce
 in steady state (8.6 mm with the paper's heave-step gains); with it the sag goes to zero.
 Off, the law is the paper's (D̂ ≡ D2).
@@ -168,7 +173,8 @@ class SlidingModeController:
                 ei = ei - _TWO_PI * math.floor((ei + pi) / _TWO_PI)
             edot = vd - v
             mag = abs(ei)
-            if mag <= knee:                      # the paper's straight surface
+            linear = mag <= knee
+            if linear:                           # the paper's straight surface
                 psi, slope = ce * mag, ce
             else:                                # the braking curve
                 psi = math.sqrt(2.0 * a_lim * (mag - 0.5 * knee))
@@ -183,7 +189,8 @@ class SlidingModeController:
                 ui = 1.0
             if estimate:
                 di = dist[i]
-                if integrate and excess[i] * si <= 0.0:   # not winding up a saturation
+                # conditional integration: in the linear zone, not winding up a saturation
+                if integrate and linear and excess[i] * si <= 0.0:
                     di = di - step * si
                     if di < lo:
                         di = lo

@@ -220,4 +220,6 @@ def test_a_trajectory_leaving_the_workspace_is_refused_before_start(tmp_path: Pa
     code = main(["run", "--emulate", "--lockstep", "--trajectory", str(csv), "--no-rerun"])
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "refused at t = " in err[0], err
+    # the file's rows are checked against the workspace first, and the row is named
+    assert len(err) == 1 and "refused: its row at t = 2 s leaves the workspace: x = 0.6000 m" \
+        in err[0], err

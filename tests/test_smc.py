@@ -128,7 +128,7 @@ def test_frozen_integrator_holds_estimate(robot: RobotConfig) -> None:
     ctrl = SlidingModeController(robot, PRESETS["default"], DT)
     ctrl.reset(HOME)
     zero = np.zeros(6)
-    low = HOME - np.array([0, 0, 0.01, 0, 0, 0])
+    low = HOME - np.array([0, 0, 0.003, 0, 0, 0])   # inside the surface's linear zone
     ctrl.update(HOME, zero, zero, low, zero)
     d1 = ctrl.disturbance.copy()
     assert d1[2] < 0.0
@@ -165,11 +165,12 @@ def test_estimate_off_is_the_paper_law(robot: RobotConfig) -> None:
 
 def test_saturation_stops_the_estimate_winding_up(robot: RobotConfig) -> None:
     """Conditional integration: a step of D̂ that would grow the wrench shortfall is skipped,
-    one that shrinks it runs, and an unsaturated cycle integrates as before."""
+    one that shrinks it runs, an unsaturated cycle integrates as before, and an error beyond
+    the surface's linear zone (a step being approached) is not integrated."""
     ctrl = SlidingModeController(robot, PRESETS["default"], DT)
     ctrl.reset(HOME)
     zero = np.zeros(6)
-    low = HOME - np.array([0, 0, 0.01, 0, 0, 0])        # S_z > 0: D̂_z steps down, w_z up
+    low = HOME - np.array([0, 0, 0.003, 0, 0, 0])       # S_z > 0: D̂_z steps down, w_z up
     ctrl.note_saturation(np.array([0.0, 0.0, 40.0, 0.0, 0.0, 0.0]))   # w_z short by 40 N
     for _ in range(10):
         ctrl.update(HOME, zero, zero, low, zero)
@@ -181,6 +182,12 @@ def test_saturation_stops_the_estimate_winding_up(robot: RobotConfig) -> None:
     ctrl.note_saturation(None)
     ctrl.update(HOME, zero, zero, low, zero)
     assert ctrl.disturbance[2] == pytest.approx(2.0 * after_unwind)
+    # approaching an error beyond the knee a/Ce² (4.4 mm) on the braking curve: D̂ holds
+    far = HOME - np.array([0, 0, 0.01, 0, 0, 0])
+    held = ctrl.disturbance.copy()
+    for _ in range(10):
+        ctrl.update(HOME, zero, zero, far, zero)
+    np.testing.assert_array_equal(ctrl.disturbance, held)
 
 
 def test_large_errors_are_approached_on_the_braking_curve(robot: RobotConfig) -> None:
