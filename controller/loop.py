@@ -612,19 +612,21 @@ class ControlLoop:
             self.supervisor.watch_distribution(t, True, "estimated", None)
         else:   # saturated: the SMC learns the shortfall; a fault only if it cannot hold itself
             self.smc.note_saturation(w - at.dot(dist.tensions))
-            where, miss = self._static_miss(self.pose, at)
+            where, miss = "estimated", self._static_miss(self.pose, at)
             if miss is None:
-                where, miss = self._static_miss(self.desired, None)
-            reason = self.supervisor.watch_distribution(t, False, where, miss)
+                where, miss = "reference", self._static_miss(self.desired, None)
+            sup = self.supervisor
+            reason = sup.watch_distribution(t, False, where, miss)
             if reason is not None:
-                self.supervisor.trip(t, "infeasible", reason, estimate_ok=True)
-                if self.supervisor.state == State.HOLD:   # entered after HOLD's own capture
+                sup.trip(t, "infeasible", reason, estimate_ok=True)
+                if sup.state == State.HOLD and sup.state_since == t:
+                    # entered now, after this cycle's HOLD handler: capture the hold here
                     self.hold_pose[:] = self.pose
                     self.smc.freeze_integrator(True)
         return dist.tensions
 
     def _static_miss(self, pose: np.ndarray, at: np.ndarray | None
-                     ) -> tuple[str, tuple[float, float] | None]:
+                     ) -> tuple[float, float] | None:
         """The static wrench at ``pose`` — gravity and the reference's feed-forward,
         M·Ẍ_d + C·Ẋ_d − G (eq. 25, no feedback) — against the full tension limits: by how much
         (N, N·m) the closest bounded tensions miss it, None when they meet it."""
@@ -633,11 +635,10 @@ class ControlLoop:
         mm, c_term, g_term = self.dynamics.terms(pose, self.desired_rate)
         static = mm.dot(self.desired_acc) + c_term - g_term
         held = self._holding.solve(at, static)
-        where = "estimated" if pose is self.pose else "reference"
         if held.feasible:
-            return where, None
+            return None
         r = static - at.dot(held.tensions)
-        return where, (math.sqrt(float(r[:3].dot(r[:3]))), math.sqrt(float(r[3:].dot(r[3:]))))
+        return math.sqrt(float(r[:3].dot(r[:3]))), math.sqrt(float(r[3:].dot(r[3:])))
 
     def _structure(self) -> np.ndarray:
         """Aᵀ at this cycle's pose estimate, computed once per cycle (the winch feed-forward

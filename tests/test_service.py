@@ -114,8 +114,13 @@ def test_a_reference_the_cables_cannot_hold_trips_the_infeasible_watchdog(
     assert "cannot hold itself" in fault.detail and " N and " in fault.detail
     assert "N·m" in fault.detail
     rec = result.loop.record
-    x_at_trip = rec.desired[: rec.cycles, 0][rec.t[: rec.cycles] <= fault.t].max()
+    n = rec.cycles
+    x_at_trip = rec.desired[:n, 0][rec.t[:n] <= fault.t].max()
     assert 0.25 < x_at_trip < 0.3
+    # the hold regulates to the pose where the fault was seen, not to an older one
+    held = rec.desired[:n, 0][rec.state[:n] == State.HOLD]
+    assert held.size > 0 and np.all(np.abs(held - rec.estimate[:n, 0][rec.t[:n] == fault.t])
+                                    < 1e-12)
 
 
 @pytest.mark.parametrize("trajectory", SINGLE_AXIS)
