@@ -117,8 +117,9 @@ def test_a_reference_the_cables_cannot_hold_trips_the_infeasible_watchdog(
     n = rec.cycles
     x_at_trip = rec.desired[:n, 0][rec.t[:n] <= fault.t].max()
     assert 0.25 < x_at_trip < 0.3
-    # the hold regulates to the pose where the fault was seen, not to an older one
-    held = rec.desired[:n, 0][rec.state[:n] == State.HOLD]
+    # the hold regulates to the pose where the fault was seen, not to an older one (the
+    # trip cycle's row, already HOLD, still carries that cycle's reference)
+    held = rec.desired[:n, 0][rec.state[:n] == State.HOLD][1:]
     assert held.size > 0 and np.all(np.abs(held - rec.estimate[:n, 0][rec.t[:n] == fault.t])
                                     < 1e-12)
 
