@@ -190,11 +190,12 @@ def check_trajectory(traj: Trajectory, robot: RobotConfig, dynamics: WrenchModel
     name = traj.name
 
     # the workspace first: the poses the reference is made of (a file's rows), then the path
-    for where, pose in traj.key_poses():
-        row = workspace_violation(robot, pose[None])
-        if row is not None:
-            raise TrajectoryError(f"trajectory {name!r} refused: {where} leaves the workspace: "
-                                  f"{row[1]}{_radians_hint(pose)}")
+    key = traj.key_poses()
+    row = workspace_violation(robot, np.array([p for _, p in key])) if key else None
+    if row is not None:
+        where, pose = key[row[0]]
+        raise TrajectoryError(f"trajectory {name!r} refused: {where} leaves the workspace: "
+                              f"{row[1]}{_radians_hint(pose)}")
     ws = workspace_violation(robot, pos)
     if ws is not None:
         k, what = ws
