@@ -49,8 +49,9 @@ the shortfall r = w − Aᵀu to `note_saturation`. The next cycle's D̂ step on
 when it would grow that axis's shortfall (r_i·S_i > 0: the step adds λ·g·S_i·dt to w_i);
 steps that reduce it still run, so the estimate neither winds up during a saturated reaching
 phase nor sticks. Likewise D̂ holds while an axis approaches a large error on the braking
-curve below (|e| > a/Ce²): the reaching transient of a step is no disturbance (the default's
-150 mm heave step drove D̂_z to its −60 N bound in 0.1 s before). Nothing is lost in steady
+curve or at the speed cap below (|e| > a/Ce², or ψ capped): the reaching transient of a
+step is no disturbance (the default's 150 mm heave step drove D̂_z to its −60 N bound in
+0.1 s before). Nothing is lost in steady
 state: a disturbance D̂ can cancel (|D| ≤ D_U) leaves, without D̂, a sag of at most
 D_U/(g·Ce), inside a/Ce² when D_U ≤ g·a/Ce (z of the default: 60 N against 69 N). D̂ is the
 only integrator of the law. Without
@@ -180,7 +181,7 @@ class SlidingModeController:
                 psi = math.sqrt(2.0 * a_lim * (mag - 0.5 * knee))
                 slope = a_lim / psi
             if psi > v_lim:                      # the approach speed cap
-                psi, slope = v_lim, 0.0
+                psi, slope, linear = v_lim, 0.0, False
             si = edot + math.copysign(psi, ei)
             ui = si * inv_d
             if ui < -1.0:
