@@ -3,9 +3,9 @@
 The law, in the pose coordinates X = [x, y, z, rx, ry, rz] (Euler rates, docs/conventions.md):
 
     e  = Xd − X̂            (angles: the Euler-angle difference wrapped to (−π, π])
-    S  = ė + Ce·e           (eq. 26, ė = Ẋd − X̂̇)
+    S  = ė + φ(e)           (eq. 26, ė = Ẋd − X̂̇; φ(e) = Ce·e as the paper, or below)
     Ṡ  = −K·sat(S/Δ) − Q·S  (the exponential reaching law, eq. 28 with eq. 35's boundary layer)
-    w  = M(X̂)·(Ẍd + Ce·ė + K·sat(S/Δ) + Q·S) + C(X̂, X̂̇)·X̂̇ − G − Dc     (eq. 30 solved for w)
+    w  = M(X̂)·(Ẍd + φ′(e)·ė + K·sat(S/Δ) + Q·S) + C(X̂, X̂̇)·X̂̇ − G − Dc (eq. 30 solved for w)
     Dc = D2 − D1·sat(S/Δ),  D1 = (D_U − D_L)/2,  D2 = (D_U + D_L)/2        (eqs. 32–34)
 
 Substituting w into the plant M·Ẍ + C·Ẋ − G − D = w (eq. 25) gives
@@ -16,6 +16,14 @@ garbled in the OCR, these are the ones that make V̇ < 0).
 sat: the OCR of eq. 35 reads "1 if s > Δ, s/Δ if |s| ≤ Δ, −1 if s < −Δ", i.e. sat(s/Δ) with the
 unit saturation: continuous at ±Δ and bounded by 1 so K keeps its meaning of a maximal
 reaching acceleration. That is what is implemented (also for Dc's switching term).
+
+Approach to a large error (``approach_acc`` a, ``approach_speed`` v; 0 turns each off): on
+S = 0 the paper's surface asks for the speed Ce·|e|, which bounded cables cannot brake in
+time for a large error (a 0.15 m heave step at Ce = 30: 4.5 m/s, against ≈ 5 m/s² of
+braking). φ(e) = sign(e)·ψ(|e|) with ψ = Ce·|e| up to |e| = a/Ce², then the braking curve
+ψ = √(2a(|e| − a/(2Ce²))) (C¹ at the join), and ψ ≤ v; φ′ = dψ/d|e| (0 where capped). On
+S = 0 the platform then closes a large error at most at v and decelerates at most at a;
+inside |e| ≤ a/Ce² (4.4 mm for the default's translations) the law is the paper's.
 
 Orientation error: the plain Euler-angle difference. The whole law lives in Euler coordinates
 (M and C carry T and Ṫ), so e, ė = Ẋd − X̂̇ and S are consistent: S = 0 means every Euler-angle
@@ -32,8 +40,21 @@ with λ = ``estimator_gain`` (1/s) and M₀ = [m, m, m, Ixx, Iyy, Izz] of the mo
 wrench the law returns per unit of S inside the boundary layer, so the estimate is a PI action
 on S whose integral zero sits at λ whatever the gains: per axis the closed loop is
 M₀·Ṡ = −g·S + (D − D̂), D̂̇ = −λ·g·S, i.e. s² + (g/M₀)·s + λ·g/M₀, and a constant disturbance
-decays with a time constant ≈ 1/λ. The clip is the anti-windup and keeps Dc within eqs.
-32–34's bounds; `freeze_integrator` holds D̂ (the supervisor does so during faults). Without
+decays with a time constant ≈ 1/λ. The clip keeps Dc within eqs.
+32–34's bounds; `freeze_integrator` holds D̂ (the supervisor does so during faults).
+
+Saturation (anti-windup by conditional integration): when the tension distribution cannot
+produce w (bounded cables; the closest feasible wrench is commanded instead), the loop passes
+the shortfall r = w − Aᵀu to `note_saturation`. The next cycle's D̂ step on axis i is skipped
+when it would grow that axis's shortfall (r_i·S_i > 0: the step adds λ·g·S_i·dt to w_i);
+steps that reduce it still run, so the estimate neither winds up during a saturated reaching
+phase nor sticks. Likewise D̂ holds while an axis approaches a large error on the braking
+curve or at the speed cap below (|e| > a/Ce², or ψ capped): the reaching transient of a
+step is no disturbance (the default's 150 mm heave step drove D̂_z to its −60 N bound in
+0.1 s before). Nothing is lost in steady
+state: a disturbance D̂ can cancel (|D| ≤ D_U) leaves, without D̂, a sag of at most
+D_U/(g·Ce), inside a/Ce² when D_U ≤ g·a/Ce (z of the default: 60 N against 69 N). D̂ is the
+only integrator of the law. Without
 the estimate a payload 20 % heavier than the model leaves S = 0.2·m·g/g_z and a sag e = S/Ce
 in steady state (8.6 mm with the paper's heave-step gains); with it the sag goes to zero.
 Off, the law is the paper's (D̂ ≡ D2).
@@ -55,11 +76,13 @@ _TWO_PI = 2.0 * math.pi
 @njit(cache=True)
 def _law_into(desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
               pose: np.ndarray, pose_rate: np.ndarray, axes: np.ndarray, estimate: bool,
-              integrate: bool, disturbance: np.ndarray, error: np.ndarray, sliding: np.ndarray,
-              compensation: np.ndarray, acc: np.ndarray) -> None:
+              integrate: bool, excess: np.ndarray, disturbance: np.ndarray, error: np.ndarray,
+              sliding: np.ndarray, compensation: np.ndarray, acc: np.ndarray) -> None:
     """e, S, D̂ (in place when integrating), Dc and the acceleration term
-    Ẍd + Ce·ė + K·sat(S/Δ) + Q·S per axis (the module docstring's law), in that order.
-    ``axes`` (6, 9): per axis Ce, K, Q, 1/Δ, D1, D2, the estimate's step, D_L, D_U."""
+    Ẍd + φ′(e)·ė + K·sat(S/Δ) + Q·S per axis (the module docstring's law), in that order.
+    ``axes`` (6, 12): per axis Ce, K, Q, 1/Δ, D1, D2, the estimate's step, D_L, D_U, the
+    braking curve's knee a/Ce², a and the speed cap v; ``excess`` the last cycle's wrench
+    shortfall r (conditional integration: D̂ steps only where r_i·S_i ≤ 0)."""
     pi = math.pi
     for i in range(6):
         ce, k, q, inv_d = axes[i, 0], axes[i, 1], axes[i, 2], axes[i, 3]
@@ -67,8 +90,18 @@ def _law_into(desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.nda
         ei = desired[i] - pose[i]
         if i >= 3 and (ei > pi or ei <= -pi):   # wrap the angle differences to (−π, π]
             ei = ei - _TWO_PI * math.floor((ei + pi) / _TWO_PI)
+        knee, a_lim, v_lim = axes[i, 9], axes[i, 10], axes[i, 11]
         edot = desired_rate[i] - pose_rate[i]
-        si = edot + ce * ei
+        mag = abs(ei)
+        linear = mag <= knee
+        if linear:                           # the paper's straight surface
+            psi, slope = ce * mag, ce
+        else:                                # the braking curve
+            psi = math.sqrt(2.0 * a_lim * (mag - 0.5 * knee))
+            slope = a_lim / psi
+        if psi > v_lim:                      # the approach speed cap
+            psi, slope, linear = v_lim, 0.0, False
+        si = edot + math.copysign(psi, ei)
         ui = si * inv_d
         if ui < -1.0:
             ui = -1.0
@@ -76,7 +109,8 @@ def _law_into(desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.nda
             ui = 1.0
         if estimate:
             di = disturbance[i]
-            if integrate:
+            # conditional integration: in the linear zone, not winding up a saturation
+            if integrate and linear and excess[i] * si <= 0.0:
                 di = di - step * si
                 if di < lo:
                     di = lo
@@ -88,13 +122,13 @@ def _law_into(desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.nda
             compensation[i] = d2 - d1 * ui
         error[i] = ei
         sliding[i] = si
-        acc[i] = desired_acc[i] + ce * edot + k * ui + q * si
+        acc[i] = desired_acc[i] + slope * edot + k * ui + q * si
 
 
 @njit(cache=True)
 def _update_into(desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
                  pose: np.ndarray, pose_rate: np.ndarray, axes: np.ndarray, estimate: bool,
-                 integrate: bool, disturbance: np.ndarray, error: np.ndarray,
+                 integrate: bool, excess: np.ndarray, disturbance: np.ndarray, error: np.ndarray,
                  sliding: np.ndarray, compensation: np.ndarray, acc: np.ndarray, mass: float,
                  inertia_p: np.ndarray, com_p: np.ndarray, weight: np.ndarray, work: np.ndarray,
                  vec: np.ndarray, mm: np.ndarray, c_term: np.ndarray, g_term: np.ndarray,
@@ -102,7 +136,7 @@ def _update_into(desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.
     """One cycle of the law: `_law_into`, eq. (25)'s terms at (X̂, X̂̇) (`terms_into`), then
     w = M·acc + C·X̂̇ − G − Dc (eq. 30 solved for w) into ``out``."""
     _law_into(desired, desired_rate, desired_acc, pose, pose_rate, axes, estimate, integrate,
-              disturbance, error, sliding, compensation, acc)
+              excess, disturbance, error, sliding, compensation, acc)
     terms_into(mass, inertia_p, com_p, weight, pose, pose_rate, mm, c_term, g_term, work, vec)
     for i in range(6):
         m_acc = 0.0
@@ -142,12 +176,19 @@ class SlidingModeController:
         self.disturbance = self._d2.copy()   # D̂ (the centre D2 when the estimate is off)
         self.compensation = self._d2.copy()  # last Dc
         self._frozen = False
-        # per axis: Ce, K, Q, 1/Δ, D1, D2, the estimate's step, D_L, D_U (`_law_into`)
+        self._excess = np.zeros(6)   # the last cycle's wrench shortfall r = w − Aᵀu (0: met)
+        self._saturated = False
+        acc_lim = np.array(gains.approach_acc, dtype=float)
+        # where the braking curve starts (|e| beyond it), inf when off
+        knee = np.where(acc_lim > 0.0, acc_lim / np.maximum(self._c_e, 1e-300) ** 2, np.inf)
+        speed = np.where(np.array(gains.approach_speed) > 0.0, gains.approach_speed, np.inf)
+        # per axis: Ce, K, Q, 1/Δ, D1, D2, the estimate's step, D_L, D_U, the braking curve's
+        # knee a/Ce², a and the speed cap v (`_law_into`)
         self._axes = np.ascontiguousarray(np.column_stack([
             self._c_e, self._k, self._q, self._inv_delta,
             np.broadcast_to(np.asarray(self._d1, dtype=float), (6,)),
             np.broadcast_to(np.asarray(self._d2, dtype=float), (6,)),
-            self._est_step, self._d_lo, self._d_hi]))
+            self._est_step, self._d_lo, self._d_hi, knee, acc_lim, speed]))
         self._acc = np.zeros(6)
         self._mm = np.zeros((6, 6))
         self._c_term = np.zeros(6)
@@ -166,6 +207,8 @@ class SlidingModeController:
         self.disturbance[:] = np.minimum(np.maximum(d, self._d_lo), self._d_hi)
         self.compensation[:] = self.disturbance
         self._frozen = False
+        self._excess[:] = 0.0
+        self._saturated = False
 
     def freeze_integrator(self, frozen: bool) -> None:
         """Hold (True) or release (False) the disturbance estimate."""
@@ -175,6 +218,17 @@ class SlidingModeController:
     def integrator_frozen(self) -> bool:
         return self._frozen
 
+    def note_saturation(self, shortfall: np.ndarray | None) -> None:
+        """The wrench the last `update` asked for and the bounded tensions did not deliver,
+        r = w − Aᵀu (6,), or None when it was met: the next update integrates D̂ only on the
+        axes where that does not grow r (conditional integration, the module docstring)."""
+        if shortfall is not None:
+            self._excess[:] = shortfall
+            self._saturated = True
+        elif self._saturated:
+            self._excess[:] = 0.0
+            self._saturated = False
+
     def update(self, desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
                pose: np.ndarray, pose_rate: np.ndarray) -> np.ndarray:
         """The wrench w (6,) in frame B, moments about O_P, for this cycle (eq. 30); the
@@ -183,8 +237,8 @@ class SlidingModeController:
         estimate = self.disturbance_estimate
         dyn = self.dynamics
         _update_into(desired, desired_rate, desired_acc, pose, pose_rate, self._axes, estimate,
-                     estimate and not self._frozen, self.disturbance, self.error, self.sliding,
-                     self.compensation, self._acc, dyn.mass, dyn.inertia_p, dyn.com_p,
-                     dyn.weight, dyn.work, dyn.vec, self._mm, self._c_term, self._g_term,
-                     self._wrench)
+                     estimate and not self._frozen, self._excess, self.disturbance, self.error,
+                     self.sliding, self.compensation, self._acc, dyn.mass, dyn.inertia_p,
+                     dyn.com_p, dyn.weight, dyn.work, dyn.vec, self._mm, self._c_term,
+                     self._g_term, self._wrench)
         return self._wrench

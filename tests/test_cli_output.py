@@ -152,8 +152,8 @@ def test_exponent_notation_is_accepted_and_json_has_one_style(capsys) -> None:
     code, out, _ = _main(capsys, "ik", "--pose", "1.5e-05", "-2.5e-05", "-1.19", "-1e-06",
                          "0", "3e-07")
     assert code == 0
-    lengths = json.loads(out)["lengths_m"]
-    assert out == jsonout.dumps({"lengths_m": lengths}) + "\n"
+    lengths = json.loads(out)["lengths"]
+    assert out == jsonout.dumps({"lengths": lengths}) + "\n"
     assert out.count("\n") == 3                       # the eight lengths on one line
     code, out, _ = _main(capsys, "fk", "--lengths", *map(str, lengths))
     assert code == 0

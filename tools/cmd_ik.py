@@ -1,10 +1,11 @@
 """`cdrpr ik --pose X Y Z RX RY RZ`: cable lengths at a pose (eq. 2), as JSON
-``{"lengths_m": [L1, ..., L8]}``."""
+``{"lengths": [L1, ..., L8]}`` (metres; the name is the CLI contract)."""
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 
 import numpy as np
 from cdrpr.controller.model import RobotModel
@@ -40,7 +41,13 @@ def parse_floats(values: list[str], what: str) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cdrpr.controller.feasibility import workspace_violation
+
     pose = parse_floats(args.pose, "--pose")
-    model = RobotModel(load_config(args.config).robot)
-    print(jsonout.dumps({"lengths_m": model.lengths(pose).tolist()}))
+    robot = load_config(args.config).robot
+    outside = workspace_violation(robot, pose[None])
+    if outside is not None:   # lengths are still geometry; `calibrate` refuses such a pose
+        print(f"cdrpr: warning: --pose is outside the workspace: {outside[1]}",
+              file=sys.stderr)
+    print(jsonout.dumps({"lengths": RobotModel(robot).lengths(pose).tolist()}))
     return 0
