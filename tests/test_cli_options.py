@@ -34,6 +34,7 @@ BASE: dict[tuple[str, ...], list[str]] = {
     ("experiment",): ["table3"],
     ("calibrate",): ["--pose", *POSE, "--counts", *["1000"] * 8],
     ("soak",): [],
+    ("commission",): [],
     **{("bench", t): [] for t in ("can-codec", "telemetry", "trajectory", "plant", "fk",
                                   "emulator", "tension", "loop", "faults", "host")},
 }

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 
 from cdrpr.drivers.bus import BusError, open_bus
 from cdrpr.drivers.canopen_config import canopen_config_of
@@ -23,16 +22,7 @@ from cdrpr.drivers.commission import CommissionReport, commission
 from cdrpr.tools.can_args import add_bus_arguments, bus_settings
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
-
-
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
-    return v
+from cdrpr.tools.numbers import SECONDS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -40,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                           "PDO mapping, CST mode) and check every node")
     add_bus_arguments(p, log=False)
     p.add_argument("--config", help="config YAML (default: the shipped prototype)")
-    p.add_argument("--boot-timeout", type=_seconds, metavar="S",
+    p.add_argument("--boot-timeout", type=SECONDS, metavar="S",
                    help="wait this long for the boot-ups (default: canopen.boot_timeout_s)")
     p.add_argument("--json", action="store_true", help="the report as JSON")
     p.set_defaults(handler=run)
