@@ -9,26 +9,39 @@ that starts with a command (`cdrpr …`, `cantools …`, `rerun …`, `python -m
   benchmark may exit 1 when one of its PASS/FAIL checks fails under the test's load, its
   figures printed;
   servers (`python -m can_remote`, `python -m cdrpr.sim.relay`) must be up and serving
-  after 2 s and are then stopped;
+  after 2 s and are then stopped; a client of the emulator's own server (`--interface
+  remote --channel ws://127.0.0.1:PORT/` where the doc says `cdrpr emulate --serve`) runs
+  against `cdrpr emulate --serve PORT --lockstep` started for it; a chain `A && B` runs
+  its parts in order in the same working directory (a file A writes is there for B), and
+  a file a doc command writes (`hs.csv`) is written by it first when another command
+  reads it; the reader's own config (`rig.yaml`) is the shipped one;
 * or, a **synopsis** (placeholders such as FILE, `[...]`, `…`) or a bare command name: the
   command must exist and every option it names must be one of that command's options;
 * or marked in the doc as needing what a test machine has not: "needs the rig" (a CAN
   interface, `--arm`), "needs a display" (the Rerun viewer), "terminal UI" (`cantools
   monitor`, whose arguments are still checked by its own parser through `--help`).
 
+Each command line runs once: two quotations that run as the same command line after the
+shortenings below are one run.
+
 Not executed, as the issue allows: the README's two set-up commands (venv + pip install).
 
 Honest shortenings (`SHORTER`), so that the whole file stays near a minute on one core:
 wall-clock runs, benchmarks and the soak get smaller sizes or durations through their own
-options (`cdrpr soak --minutes 10` runs 0.05 min: one run); the experiments run with the
-options as written but with fewer cases and shorter runs (`_short_experiments`: the sweeps'
-two end values, one direction and one comparison trajectory, every run cut at 2.5 s of
-emulator time); `cdrpr bench faults` runs the first row of its matrix.
+options (`cdrpr soak --minutes 10` runs 0.05 min: one run; `cdrpr bench loop --duration 20`
+runs 2 s, as the plain `cdrpr bench loop` does; the whole sway run runs the first 8 s, as
+`--duration 8` elsewhere in the docs; the 20 s wall-clock `wave` run runs 2 s); the
+experiments run with the options as written but with fewer cases and shorter runs
+(`_short_experiments`: the sweeps' two end values, one direction and one comparison
+trajectory, every run cut at 2.5 s of emulator time); `cdrpr bench faults` runs the first row
+of its matrix.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import json
 import math
 import os
 import re
@@ -37,6 +50,7 @@ import signal
 import socket
 import subprocess
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,13 +75,17 @@ MARKS = {"rig": "needs the rig", "display": "needs a display", "terminal": "term
 SHORTER: list[tuple[str, str]] = [
     (r"^cdrpr run --emulate$", "cdrpr run --emulate --duration 2"),
     (r"^cdrpr run --emulate --lockstep$", "cdrpr run --emulate --lockstep --duration 2"),
+    (r"^cdrpr run --emulate --trajectory wave --duration 20$",
+     "cdrpr run --emulate --trajectory wave --duration 2"),
     (r"^cdrpr soak --minutes 10$", "cdrpr soak --minutes 0.05"),
     (r"^cdrpr bench host$", "cdrpr bench host --duration 1"),
     (r"^cdrpr bench can-codec$", "cdrpr bench can-codec --calls 500"),
     (r"^cdrpr bench tension$", "cdrpr bench tension --duration 1 --random 20"),
     (r"^cdrpr bench emulator( --bridge)?$",
      r"cdrpr bench emulator\1 --wall-seconds 1 --lockstep-cycles 100 --plant-periods 100"),
-    (r"^cdrpr bench loop( --duration 60)?$", "cdrpr bench loop --duration 2 --baseline 1"),
+    (r"^cdrpr bench loop( --duration (20|60))?$", "cdrpr bench loop --duration 2 --baseline 1"),
+    (r"^cdrpr run --emulate --lockstep --trajectory sway$",     # the 8 s that control.md quotes
+     "cdrpr run --emulate --lockstep --trajectory sway --duration 8"),
     (r"^cdrpr bench telemetry$",
      "cdrpr bench telemetry --cycles 200 --rounds 1 --baseline-cycles 50"),
     (r"^cdrpr bench fk$", "cdrpr bench fk --samples 200 --cold-samples 20"),
@@ -204,8 +222,13 @@ def _reference(words: list[str]) -> bool:
     return last is not None and last.nargs != 0  # ends with an option lacking its value
 
 
-#: the docs' placeholders that the run test fills in (a run's recording, a free port)
-FILES = ("FILE.blf", "FILE.rrd", "F.rrd", "run.rrd", "PORT")
+#: the docs' placeholders that the run test fills in (a run's recording, a free port, the
+#: reader's config)
+FILES = ("FILE.blf", "FILE.rrd", "F.rrd", "run.rrd", "PORT", "rig.yaml")
+#: a file one doc command writes and another reads: its writer, run first when it is missing
+WRITTEN_BY = {"hs.csv": "cdrpr trajectory heave-step --export hs.csv"}
+#: a client of the emulator's own bus server (the doc names `cdrpr emulate --serve`)
+SERVED = re.compile(r"--interface remote --channel ws://127\.0\.0\.1:PORT/")
 
 
 def _substitute(text: str, files: dict[str, str]) -> str:
@@ -330,57 +353,100 @@ def _expected(q: Quoted) -> str | None:
     return m.group(1) if m else None
 
 
+def _shortened(text: str) -> str:
+    for pattern, repl in SHORTER:
+        text = re.sub(pattern, repl, text)
+    return text
+
+
 def _unique_runs() -> list[Quoted]:
-    """Each command line once (the README and a doc may quote the same)."""
+    """Each command line once (the README and a doc may quote the same, and two quotations
+    may be the same run once shortened)."""
     seen: dict[str, Quoted] = {}
     for q in ALL:
         if _kind(q) == "run":
-            seen.setdefault(q.text, q)
+            seen.setdefault(_shortened(q.text), q)
     return list(seen.values())
 
 
-@pytest.mark.parametrize("q", _unique_runs(), ids=str)
-def test_quoted_commands_run(q: Quoted, workdir: Path, capsys, monkeypatch,
-                             _short_experiments) -> None:
-    files = {"FILE.blf": str(workdir / "bus.blf"), "FILE.rrd": str(workdir / "run.rrd"),
-             "F.rrd": str(workdir / "run.rrd"), "run.rrd": str(workdir / "run.rrd"),
-             "PORT": str(_free_port())}
-    text = _substitute(q.text, files)
-    for pattern, repl in SHORTER:
-        text = re.sub(pattern, repl, text)
+@contextlib.contextmanager
+def _emulator_serving(port: str) -> Iterator[None]:
+    """`cdrpr emulate --serve PORT` (lockstep: it waits for its client's SYNCs), up to its
+    ready line."""
+    cmd = [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--serve", port, "--lockstep",
+           "--wall-timeout", "90", "--idle-timeout", "60"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL)
+    try:
+        for line in proc.stdout:   # type: ignore[union-attr]
+            if line.startswith("{") and json.loads(line).get("event") == "ready":
+                break
+        else:
+            raise AssertionError(f"cdrpr emulate --serve {port}: ended ({proc.wait()})")
+        yield
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+
+
+def _run(text: str, q: Quoted, workdir: Path, port: str, capsys) -> tuple[int, str, str] | None:
+    """One command line: (exit status, stdout, stderr), or None for a server that served."""
     words = shlex.split(text)
-    monkeypatch.chdir(workdir)
-    monkeypatch.setenv("HOME", str(workdir))
-    monkeypatch.setenv("CI", "1")
-    expected = _expected(q)
     if words[0] == "cdrpr":
         try:
             code = cli.main(words[1:])
         except SystemExit as exc:   # --help
             code = int(exc.code or 0)
         captured = capsys.readouterr()
-        out, err = captured.out, captured.err
-    else:
-        if words[0] == "python":
-            words[0] = sys.executable
-        elif words[0] == "rerun":
-            words[0] = str(Path(sys.executable).with_name("rerun"))
-        elif words[0] == "cantools":
-            words[:1] = [sys.executable, "-m", "cantools"]
-        proc = subprocess.Popen(words, cwd=workdir, env=_env(workdir), text=True,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        server = "-p" in words and ("can_remote" in text or "relay" in text)
-        try:
-            out, err = proc.communicate(timeout=2.0 if server else 120)
-        except subprocess.TimeoutExpired:
-            assert server, f"{q}: still running after 120 s"
-            with socket.create_connection(("127.0.0.1", int(files["PORT"])), timeout=5):
-                pass                     # serving
-            proc.send_signal(signal.SIGINT)
-            proc.communicate(timeout=20)
-            return
-        code = proc.returncode
-        assert not server, f"{q}: the server ended ({code}): {err[-300:]}"
+        return code, captured.out, captured.err
+    if words[0] == "python":
+        words[0] = sys.executable
+    elif words[0] == "rerun":
+        words[0] = str(Path(sys.executable).with_name("rerun"))
+    elif words[0] == "cantools":
+        words[:1] = [sys.executable, "-m", "cantools"]
+    proc = subprocess.Popen(words, cwd=workdir, env=_env(workdir), text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    server = "-p" in words and ("can_remote" in text or "relay" in text)
+    try:
+        out, err = proc.communicate(timeout=2.0 if server else 120)
+    except subprocess.TimeoutExpired:
+        assert server, f"{q}: still running after 120 s"
+        with socket.create_connection(("127.0.0.1", int(port)), timeout=5):
+            pass                     # serving
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=20)
+        return None
+    assert not server, f"{q}: the server ended ({proc.returncode}): {err[-300:]}"
+    return proc.returncode, out, err
+
+
+@pytest.mark.parametrize("q", _unique_runs(), ids=str)
+def test_quoted_commands_run(q: Quoted, workdir: Path, capsys, monkeypatch,
+                             _short_experiments) -> None:
+    port = str(_free_port())
+    files = {"FILE.blf": str(workdir / "bus.blf"), "FILE.rrd": str(workdir / "run.rrd"),
+             "F.rrd": str(workdir / "run.rrd"), "run.rrd": str(workdir / "run.rrd"),
+             "PORT": port, "rig.yaml": str(ROOT / "config" / "prototype.yaml")}
+    monkeypatch.chdir(workdir)
+    monkeypatch.setenv("HOME", str(workdir))
+    monkeypatch.setenv("CI", "1")
+    for name, writer in WRITTEN_BY.items():
+        if name in q.text.split() and not (workdir / name).exists() and writer not in q.text:
+            assert _run(writer, q, workdir, port, capsys)[0] == 0, f"{q}: {writer} failed"
+    served = SERVED.search(q.text) is not None and "cdrpr emulate --serve" in q.context
+    expected = _expected(q)
+    with _emulator_serving(port) if served else contextlib.nullcontext():
+        parts = q.text.split(" && ")
+        for n, part in enumerate(parts):
+            text = _shortened(_substitute(part, files))
+            result = _run(text, q, workdir, port, capsys)
+            if result is None:
+                return
+            code, out, err = result
+            if n < len(parts) - 1:
+                assert code == 0 and "Traceback" not in err, f"{q}: {text}: exit {code}: {err}"
+    words = text.split()
     assert "Traceback" not in err, f"{q}: {err[-600:]}"
     if expected is not None:
         assert code == 1 and expected in err, f"{q}: exit {code}, wanted {expected!r}: {err}"
@@ -391,5 +457,7 @@ def test_quoted_commands_run(q: Quoted, workdir: Path, capsys, monkeypatch,
 
 
 def test_the_whole_file_stays_short() -> None:
-    """A guard on what this file runs: a new long command needs a line in `SHORTER`."""
-    assert len(_unique_runs()) <= 35
+    """A guard on what this file runs: a new long command needs a line in `SHORTER`.
+    36: the rig guide's commissioning against `cdrpr emulate --serve` (~2 s on an idle core)
+    came with the CANopen work; the bench-loop and sway duplicates are one run each."""
+    assert len(_unique_runs()) <= 36
