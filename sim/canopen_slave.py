@@ -356,6 +356,11 @@ class SlaveNetwork:
         due = [n.next_heartbeat for n in self.nodes.values() if n.heartbeat_steps > 0]
         return min(due) if due else None
 
+    @property
+    def next_due(self) -> int:
+        """The first step at which `heartbeats` has a heartbeat to send."""
+        return self._next_due
+
     def heartbeat_changed(self) -> None:
         """A node's producer time changed: its next heartbeat is due now."""
         self._next_due = min(self._next_due, self.step)

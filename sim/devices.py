@@ -308,6 +308,17 @@ class Devices:
                 self._emcy(i, d.error_code, d.error_register)
                 self._status_if_changed(i)
 
+    def next_due(self) -> int:
+        """The first physics step at which a periodic status frame or a command timeout
+        comes due (the wall-clock emulator sleeps until then, or until a frame arrives)."""
+        due = self._next_status
+        for d in self.drives:
+            if d.state == _S.OPERATION_ENABLED:
+                t = d.last_command_step + d.timeout_steps + 1
+                if t < due:
+                    due = t
+        return due
+
     def apply_event(self, fault: FaultSpec) -> None:
         """A latched fault on the device side (drive-fault); cable-break is the plant's."""
         if fault.kind == "drive-fault":

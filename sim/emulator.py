@@ -16,10 +16,14 @@ period (``physics_rate / rate`` RK4 steps, an integer) per SYNC. On SYNC k the e
 Nothing in lockstep reads a clock (only the idle heartbeats before the first SYNC do, and
 they touch no state), so two runs with the same inputs are bit-identical at any load.
 
-Wall clock (``lockstep=False``): the physics runs in real time from the first SYNC, on
-absolute deadlines ``t0 + j · physics_dt`` of `time.perf_counter_ns` (no drift: a late step
-is caught up, the later deadlines do not move). A SYNC is answered at once with the
-readings of the latest step; a command acts on the plant the moment it arrives.
+Wall clock (``lockstep=False``): the physics runs in real time from the first SYNC, step j
+at ``t0 + j · physics_dt`` of `time.perf_counter_ns` (no drift). The loop is event-driven: it
+sleeps until a frame arrives or the next due step (the next control-period boundary, or an
+earlier heartbeat, drive status or command timeout), then runs every step due by now in one
+kernel call per period and handles the event. A frame acts from the step at which it
+arrived: a SYNC is answered with the state of that step, a command's torque reaches the
+plant from it. The lateness record (`sim.lateness`) is each wake-up's delay behind the due
+step it slept for.
 
 The nodes' CANopen side (`sim.canopen_slave`: NMT, SDO, heartbeats, PDOs of the configured
 mapping) gets the frames it listens to (NMT, SDO requests, enabled RPDOs) before the frame
@@ -667,14 +671,44 @@ class Emulator:
             self.stats.busy_ns += time.perf_counter_ns() - t_busy
 
     # -- wall clock ----------------------------------------------------------------------
+    def _next_due_step(self) -> int:
+        """The next physics step the wall-clock loop must wake for: the next control-period
+        boundary (latched fault events, the lateness record), or an earlier heartbeat,
+        status frame or command timeout."""
+        n = self.steps_per_cycle
+        due = (self.plant.steps // n + 1) * n
+        return min(due, self.slaves.next_due, self.devices.next_due())
+
+    def _catch_up(self, now: int, t0: int, dt_ns: int, deadline: int) -> None:
+        """Advance the physics to wall time ``now`` (every step due, in one kernel call per
+        control period); a passed ``deadline`` (the event the loop slept for) is recorded
+        as this wake-up's lateness."""
+        plant = self.plant
+        if now >= deadline:
+            lag = now - deadline
+            self.lateness.record(lag, plant.time)
+            if lag > self.stats.max_lag_ns:
+                self.stats.max_lag_ns = lag
+            if lag > self.steps_per_cycle * dt_ns:
+                self.stats.late_steps += int((now - t0) // dt_ns - plant.steps)
+        due = (now - t0) // dt_ns
+        if due > plant.steps:
+            if self.devices.inputs_changed:   # commands, timeouts, faults since the last steps
+                self._apply_inputs()
+            self._advance(int(due - plant.steps))
+
     def _run_wall(self) -> None:
+        """Event-driven real time: the loop sleeps until the next due step (`_next_due_step`)
+        or a frame, then runs every physics step due by now at once and handles the
+        event — 200 wake-ups a second plus the frames, not one per physics step."""
         bus = self.bus
         dev = self.devices
         plant = self.plant
         dt_ns = round(1e9 / self.config.physics_rate_hz)
-        n = self.steps_per_cycle
+        poll_ns = round(_LOCKSTEP_POLL_S * 1e9)
         next_hb = time.perf_counter_ns()
         t0 = 0
+        deadline = 0
         while not self._should_stop():
             if not self._started:
                 next_hb = self._idle_heartbeats(next_hb)
@@ -682,31 +716,22 @@ class Emulator:
                                        (next_hb - time.perf_counter_ns()) * 1e-9))
             else:
                 now = time.perf_counter_ns()
-                due = (now - t0) // dt_ns
-                if due > plant.steps:
-                    t_busy = now
-                    lag = now - (t0 + (plant.steps + 1) * dt_ns)
-                    self.lateness.record(lag, plant.time)
-                    if lag > self.stats.max_lag_ns:
-                        self.stats.max_lag_ns = lag
-                    if lag > n * dt_ns:
-                        self.stats.late_steps += int(due - plant.steps)
-                    self._advance(int(due - plant.steps))
-                    if dev.inputs_changed:        # a timeout or an injected drive fault
-                        self._apply_inputs()
+                if now >= deadline:
+                    self._catch_up(now, t0, dt_ns, deadline)
                     self._flush()
-                    self.stats.busy_ns += time.perf_counter_ns() - t_busy
-                timeout = max(0.0, (t0 + (plant.steps + 1) * dt_ns
-                                    - time.perf_counter_ns()) * 1e-9)
+                    deadline = t0 + self._next_due_step() * dt_ns
+                    self.stats.busy_ns += time.perf_counter_ns() - now
+                    now = time.perf_counter_ns()
+                timeout = max(0.0, min(deadline, now + poll_ns) - now) * 1e-9
             msg = bus.recv(timeout)
             if msg is None:
                 continue
             t_busy = time.perf_counter_ns()
             self._received(msg)
-            if self._canopen_frame(msg):
-                self.stats.busy_ns += time.perf_counter_ns() - t_busy
-                continue
-            sync = dev.receive(msg, plant.steps)
+            if self._started:     # the frame acts from the step at which it arrived
+                self._catch_up(t_busy, t0, dt_ns, deadline)
+            handled = self._canopen_frame(msg)
+            sync = None if handled else dev.receive(msg, plant.steps)
             if sync is not None:
                 if not self._started:
                     self._started = True
@@ -714,16 +739,10 @@ class Emulator:
                     self.stats.started_ns = t0
                     self._cpu0 = time.thread_time_ns()
                     self._first_periodic()
-                else:
-                    due = (t_busy - t0) // dt_ns
-                    if due > plant.steps:
-                        self.lateness.record(t_busy - (t0 + (plant.steps + 1) * dt_ns),
-                                             plant.time)
-                        self._advance(int(due - plant.steps))
                 self._answer(sync.cycle)
-            if msg.arbitration_id == SYNC_ID and self.slaves.sync_active:
+            if not handled and msg.arbitration_id == SYNC_ID and self.slaves.sync_active:
                 self._canopen_sync(sampled=sync is not None)
-            if self._started and dev.inputs_changed:
-                self._apply_inputs()
+            if self._started:
+                deadline = t0 + self._next_due_step() * dt_ns
             self._flush()
             self.stats.busy_ns += time.perf_counter_ns() - t_busy

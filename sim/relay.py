@@ -382,6 +382,13 @@ class RelayBus(can.BusABC):
         self._rx.append(message_from_wire(arb, flags, payload[1 + BINARY_MSG.size:], ts,
                                           is_rx=True, channel=self.channel_info))
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """python-can's ``recv`` without its per-frame log call when no filters are set
+        (the emulator's loop calls it for every frame and every wake-up)."""
+        if self._filters is not None:
+            return super().recv(timeout)
+        return self._recv_internal(timeout)[0]
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         rx = self._rx
         if rx:
