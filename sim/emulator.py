@@ -742,7 +742,9 @@ class Emulator:
                 self._answer(sync.cycle)
             if not handled and msg.arbitration_id == SYNC_ID and self.slaves.sync_active:
                 self._canopen_sync(sampled=sync is not None)
-            if self._started:
+            if self._started and (handled or sync is not None):
+                # a drive command only moves its own timeout later: the due step it may
+                # leave stale is early, never late (the loop wakes once more, that is all)
                 deadline = t0 + self._next_due_step() * dt_ns
             self._flush()
             self.stats.busy_ns += time.perf_counter_ns() - t_busy

@@ -1,9 +1,10 @@
 """The wall-clock emulator's own wake-up lateness: how late after a physics deadline it got to
 serve it (its thread woke late: a host stall of the emulator, not of the controller).
 
-Every wake-up that finds physics steps due records its lateness behind the earliest of them
-into a preallocated ring (no allocation per wake-up); the percentiles are over the ring (the
-last `CAPACITY` wake-ups), the maximum and the count of late wake-ups over the whole run.
+Every wake-up that finds its due step passed (the step the event-driven loop slept for: a
+control-period boundary, a heartbeat, a status frame, a command timeout) records its lateness
+behind it into a preallocated ring (no allocation per wake-up); the percentiles are over the
+ring (the last `CAPACITY` wake-ups), the maximum and the count of late wake-ups over the whole run.
 Wake-ups later than one control period are kept as stalls — emulator time and lateness, the
 first `MAX_STALLS` — so a safe stop in a run report can be matched to a stall of the
 emulator, or found to have none (then the controller's side was late).
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-CAPACITY = 1 << 18          # wake-ups kept for percentiles (131 s at 2 kHz physics)
+CAPACITY = 1 << 18          # wake-ups kept for percentiles (~22 min at ~200 a second)
 MAX_STALLS = 32
 
 
