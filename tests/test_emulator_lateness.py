@@ -52,10 +52,11 @@ def test_a_stalled_emulator_thread_records_its_own_lateness() -> None:
             k += 1
             while ctrl.recv(0.0) is not None:
                 pass
-            if k == 40 and stalled_at is None:   # hold the GIL ~30 ms: the emulator's
-                stalled_at = emu.time            # thread cannot run (a host stall of it)
-                sys.setswitchinterval(0.2)
-                end = time.perf_counter() + 0.03
+            if k == 40 and stalled_at is None:   # hold the GIL ~60 ms: the emulator's
+                stalled_at = emu.time            # thread cannot run (a host stall of it;
+                sys.setswitchinterval(0.2)       # its due steps are up to a period apart
+                end = time.perf_counter() + 0.06  # and a GIL wait begun before the new
+                #                                   switch interval may still get in once)
                 while time.perf_counter() < end:
                     pass
                 sys.setswitchinterval(interval)
@@ -72,3 +73,32 @@ def test_a_stalled_emulator_thread_records_its_own_lateness() -> None:
     # loaded machine may add stalls of its own: they are recorded too)
     assert stalled_at is not None
     assert any(s["late_ms"] > 20.0 and s["t_s"] >= stalled_at - 0.01 for s in d["stalls"])
+
+
+@pytest.mark.xdist_group("wall_clock")
+def test_the_wall_clock_loop_wakes_per_period_not_per_physics_step() -> None:
+    """Event-driven: the timed wake-ups come per control period (10 physics steps at 2 kHz /
+    200 Hz), not per step, while the physics still follows the wall clock."""
+    cfg = load_config(None)
+    fm = FrameMap.load(cfg.can.dbc)
+    channel = f"wakeups-{time.monotonic_ns()}"
+    ctrl, bus = FastVirtualBus(channel=channel), FastVirtualBus(channel=channel)
+    codec = Codec(fm, cfg.robot.tension_min, cfg.robot.tension_max, cfg.robot.drum_radius)
+    emu = Emulator.from_config(cfg, bus, rate_hz=200.0, lockstep=False, frame_map=fm,
+                               keep_truth=False)
+    try:
+        emu.start()
+        for k in range(60):
+            ctrl.send(codec.sync(k & 0xFF))
+            while ctrl.recv(0.0) is not None:
+                pass
+            time.sleep(0.005)
+        first = emu.stats.started_ns
+        elapsed_steps = (time.perf_counter_ns() - first) // round(1e9 / 2000.0)
+    finally:
+        emu.stop()
+        ctrl.shutdown()
+        bus.shutdown()
+    steps = emu.stats.physics_steps
+    assert steps >= 0.8 * elapsed_steps - 20          # the physics kept up with the clock
+    assert 0 < emu.lateness.count <= steps / 5        # ~one timed wake-up per 10 steps
