@@ -183,6 +183,14 @@ class CableMonitor:
         implausible, m, c, bad = self.implausible, self._mean_meas, self._mean_cmd, self.sensor_bad
         n_low, high = _screen(applied, tensions, tension_fresh, bad, self._limits,
                               self.collapsed, self.dead, implausible, m, c, self._low)
+        return self.conclude(n_low, high, applied, tensions, lengths, encoder_fresh, guess)
+
+    def conclude(self, n_low: int, high: bool, applied: np.ndarray, tensions: np.ndarray,
+                 lengths: np.ndarray, encoder_fresh: np.ndarray,
+                 guess: np.ndarray | None) -> Finding | None:
+        """The rest of `check` after `_screen` returned (``n_low``, ``high``) on this cycle's
+        readings and this monitor's counters."""
+        implausible, m, c, bad = self.implausible, self._mean_meas, self._mean_cmd, self.sensor_bad
         for i in self._low[:n_low].tolist():
             found = self._judge(i, applied, tensions, lengths, encoder_fresh, guess)
             if found is not None:

@@ -212,6 +212,12 @@ class ForwardKinematics:
         code, lm_code, iterations, cost = _warm_solve(self.model.anchors,
                                                       self.model.cable_points, lengths, guess,
                                                       *self._warm_args)
+        return self.warm_result(lengths, code, lm_code, iterations, cost)
+
+    def warm_result(self, lengths: np.ndarray, code: int, lm_code: int, iterations: int,
+                    cost: float) -> FKResult:
+        """The `FKResult` of a `_warm_solve` call on ``lengths`` that returned (``code``,
+        ``lm_code``, ``iterations``, ``cost``) with this solver's buffers."""
         if code == _SOLVED:
             return FKResult(self._warm_pose.copy(), True, iterations,
                             math.sqrt(cost / self.n_cables), None)

@@ -18,6 +18,7 @@ from typing import TextIO
 import numpy as np
 from cdrpr.controller import (
     dynamics,
+    estimate,
     fault_monitor,
     fk,
     fk_direct,
@@ -32,11 +33,13 @@ from cdrpr.controller import (
 from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.control_config import SmcGains
 from cdrpr.controller.model import RobotModel
+from cdrpr.drivers.cia402 import DriveState
 from numba.core.registry import CPUDispatcher
 
 KERNEL_MODULES: tuple[ModuleType, ...] = (kinematics, dynamics, smc, winch, tension, stretch,
-                                          velocity, fault_monitor, fk_direct, fk)
+                                          velocity, fault_monitor, fk_direct, fk, estimate)
 _DT = 0.005
+_ENABLED = int(DriveState.OPERATION_ENABLED)
 _warmed = False
 
 
@@ -102,6 +105,18 @@ def compile_kernels(robot: RobotConfig) -> None:
     rates = velocity.VelocityEstimator(model, _DT)
     rates.reset(pose)
     rates.update(pose, state.lengths)
+    # the fused estimate (controller/estimate.py) with the loop's argument types: int16 drive
+    # states, the monitor's counters, the FK's warm buffers
+    st = stretch.CableStretch(robot.cable_stiffness)
+    watch = (np.zeros(n, dtype=bool), monitor.sensor_bad, monitor._limits, monitor.collapsed,
+             monitor.dead, monitor.implausible, monitor._mean_meas, monitor._mean_cmd,
+             monitor._low)
+    estimate._estimate_step(state.lengths.copy(), tensions, fresh, tensions, st.compliance,
+                            st.max_deviation_n, True, st.tensions, st.lengths, True,
+                            np.full(n, _ENABLED, dtype=np.int16), _ENABLED, *watch, True, True,
+                            model.anchors, model.cable_points, found.pose.copy(),
+                            *solver._warm_args, True, pose.copy(), np.zeros(6), 0.5, 1.0,
+                            np.zeros(6))
 
 
 def warm_up(robot: RobotConfig, stream: TextIO | None = sys.stderr) -> float:

@@ -25,6 +25,14 @@ import can
 import numpy as np
 from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
+from cdrpr.controller.estimate import (
+    ESTIMATED,
+    ESTIMATED_NO_RATE,
+    FK_DONE,
+    INCOMPLETE,
+    SCREENED,
+    _estimate_step,
+)
 from cdrpr.controller.fault_monitor import CableMonitor, Finding, NodeWatch, drives_not_enabled
 from cdrpr.controller.fk import ForwardKinematics
 from cdrpr.controller.kernels import warm_up
@@ -179,6 +187,15 @@ class ControlLoop:
         # fault detectors beside the watchdogs (controller/fault_monitor.py, docs/faults.md)
         self.cables = CableMonitor(self.model)
         self.stretch = CableStretch(robot.cable_stiffness)   # FK on L_drum + T/k
+        st, cm = self.stretch, self.cables
+        # `_estimate_step`'s fixed arguments (controller/estimate.py)
+        self._est_stretch = (st.compliance, st.max_deviation_n, st.enabled, st.tensions,
+                             st.lengths)
+        self._est_monitor = (np.zeros(self.model.n_cables, dtype=bool), cm.sensor_bad,
+                             cm._limits, cm.collapsed, cm.dead, cm.implausible, cm._mean_meas,
+                             cm._mean_cmd, cm._low)
+        self._est_fk = (self.model.anchors, self.model.cable_points, self.pose,
+                        *fk._warm_args)
         self.nodes = NodeWatch(len(receiver.heartbeat_nodes))
         self.active = np.ones(8, dtype=bool)   # False: a cable found broken (drive off)
         # the infeasibility watchdog's own distribution of the static wrench (full limits)
@@ -330,21 +347,46 @@ class ControlLoop:
     # -- estimation -----------------------------------------------------------------------
     def _estimate(self, t: float) -> None:
         """FK on this cycle's lengths (drum lengths + stretch, controller/stretch.py),
-        warm-started from the last pose; velocity from it."""
-        rec, sup = self.receiver, self.supervisor
-        lengths = self.stretch.geometric(rec.lengths, rec.tensions, rec.tension_fresh, self.u_cmd)
-        if self.drives_on and sup.state in (State.RAMP, State.TRACKING, State.HOLD):
-            # only cables whose drive pulls: a faulted or disabled drive's cable goes slack
-            watched = rec.tension_fresh & (rec.drive_states == cia402.DriveState.OPERATION_ENABLED)
-            found = self.cables.check(self.u_cmd, rec.tensions, watched,
-                                      lengths, rec.encoder_fresh,
-                                      self.pose if self._have_pose else None)
+        warm-started from the last pose; velocity from it. The common cycle is one compiled
+        call (controller/estimate.py); what it leaves to Python continues here."""
+        rec, sup, vel = self.receiver, self.supervisor, self.velocity
+        monitor = self.drives_on and sup.state in _MONITORED and self.cables.broken is None
+        warm = self._have_pose and self.fk._ta is None
+        rate_on = self.pose_ok and vel.source == "pose" and vel._previous is not None
+        alpha, gain = vel._coefficients(self._steps) if rate_on else (0.0, 0.0)
+        stage, n_low, high, code, lm_code, iterations, cost = _estimate_step(
+            rec.lengths, rec.tensions, rec.tension_fresh, self.u_cmd, *self._est_stretch,
+            monitor, rec.drive_states, _ENABLED, *self._est_monitor, rec.encoders_complete(),
+            warm, *self._est_fk, rate_on, vel._previous if rate_on else self.pose, vel._rate,
+            alpha, gain, self.pose_rate)
+        lengths = self.stretch.lengths if self.stretch.enabled else rec.lengths
+        if stage >= ESTIMATED:
+            self.residual = math.sqrt(cost / self.model.n_cables)
+            reason = sup.watch_fk(True, self.residual, None)
+            if reason is not None:
+                sup.trip(t, "fk", reason, estimate_ok=False)
+            if stage == ESTIMATED_NO_RATE:
+                if not self.pose_ok:
+                    vel.reset(self.pose)
+                self.pose_rate[:] = vel.update(self.pose, lengths, self._steps)
+            self._have_pose = True
+            self.pose_ok = reason is None
+            return
+        if stage == SCREENED:
+            found = self.cables.conclude(n_low, high, self.u_cmd, rec.tensions, lengths,
+                                         rec.encoder_fresh,
+                                         self.pose if self._have_pose else None)
             if found is not None and self._on_finding(t, found):
                 return
-        if not rec.encoders_complete():
+            if not rec.encoders_complete():
+                stage = INCOMPLETE
+        if stage == INCOMPLETE:
             self.pose_ok = False
             return
-        result = self.fk.solve(lengths, self.pose if self._have_pose else None)
+        if stage == FK_DONE:
+            result = self.fk.warm_result(lengths, code, lm_code, iterations, cost)
+        else:
+            result = self.fk.solve(lengths, self.pose if self._have_pose else None)
         self.residual = result.residual_m
         reason = sup.watch_fk(result.converged, result.residual_m, result.failure)
         if not result.converged:
@@ -711,6 +753,7 @@ class ControlLoop:
 
 _ENABLED = int(cia402.DriveState.OPERATION_ENABLED)
 _FAULT = int(cia402.DriveState.FAULT)
+_MONITORED = (State.RAMP, State.TRACKING, State.HOLD)   # the cable monitor watches these
 
 
 def _age(age: int) -> str:
