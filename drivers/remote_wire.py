@@ -6,6 +6,7 @@ timestamp (float64), arbitration id (uint32), DLC, flags, data — big-endian.""
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 
 import can
 
@@ -13,16 +14,52 @@ BINARY_MSG = struct.Struct(">dIBB")   # timestamp, arbitration id, DLC, flags
 BINARY_ID = struct.Struct(">IBB")     # its tail: arbitration id, DLC, flags
 IS_EXT, IS_RTR, IS_ERR, IS_FD, IS_BRS, IS_ESI = 0x1, 0x2, 0x4, 0x8, 0x10, 0x20
 OPCODE_BINARY = 0x2
+#: a server -> client websocket frame (FIN, binary, unmasked, length < 126) of a binary
+#: frame message: the two header bytes, the type byte, then `BINARY_MSG`'s fields
+SERVER_FRAME = struct.Struct(">BBBdIBB")
 
 
 def binary_payload(msg: can.Message, timestamp: float) -> bytes:
     """The protocol's binary frame message for ``msg``, stamped ``timestamp``."""
-    flags = ((IS_EXT if msg.is_extended_id else 0) | (IS_RTR if msg.is_remote_frame else 0)
-             | (IS_ERR if msg.is_error_frame else 0) | (IS_FD if msg.is_fd else 0)
-             | (IS_BRS if msg.bitrate_switch else 0)
-             | (IS_ESI if msg.error_state_indicator else 0))
     return b"\x01" + BINARY_MSG.pack(timestamp, msg.arbitration_id, msg.dlc,
-                                     flags) + bytes(msg.data)
+                                     flags_of(msg)) + bytes(msg.data)
+
+
+def flags_of(msg: can.Message) -> int:
+    """The protocol's flags byte of ``msg``."""
+    return ((IS_EXT if msg.is_extended_id else 0) | (IS_RTR if msg.is_remote_frame else 0)
+            | (IS_ERR if msg.is_error_frame else 0) | (IS_FD if msg.is_fd else 0)
+            | (IS_BRS if msg.bitrate_switch else 0)
+            | (IS_ESI if msg.error_state_indicator else 0))
+
+
+def server_frames(msgs: Sequence[can.Message], timestamp: float) -> bytes:
+    """The unmasked websocket frames (server -> client) of ``msgs``' binary frame messages,
+    in order, each stamped ``timestamp``: one buffer for one socket write."""
+    pack = SERVER_FRAME.pack
+    parts = []
+    for msg in msgs:
+        data = msg.data
+        n = len(data)
+        if n + 1 + BINARY_MSG.size > 125:      # CAN FD's long frames: the general form
+            parts.append(websocket_frame(OPCODE_BINARY, binary_payload(msg, timestamp)))
+            continue
+        parts.append(pack(0x80 | OPCODE_BINARY, n + 1 + BINARY_MSG.size, 1, timestamp,
+                          msg.arbitration_id, msg.dlc, flags_of(msg)))
+        parts.append(bytes(data))
+    return b"".join(parts)
+
+
+def websocket_frame(opcode: int, payload: bytes) -> bytes:
+    """A server -> client websocket frame (unmasked, FIN set)."""
+    n = len(payload)
+    if n <= 125:
+        head = bytes((0x80 | opcode, n))
+    elif n <= 0xFFFF:
+        head = bytes((0x80 | opcode, 126)) + struct.pack(">H", n)
+    else:
+        head = bytes((0x80 | opcode, 127)) + struct.pack(">Q", n)
+    return head + payload
 
 
 def xor_mask(data: bytes, key: bytes) -> bytes:

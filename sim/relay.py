@@ -42,24 +42,18 @@ from types import FrameType
 
 import can
 from cdrpr.controller.realtime import freeze_heap
-from cdrpr.drivers.remote_wire import BINARY_MSG, binary_payload, message_from_wire, xor_mask
+from cdrpr.drivers.remote_wire import (
+    BINARY_MSG,
+    message_from_wire,
+    server_frames,
+    websocket_frame,
+    xor_mask,
+)
 
 GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
 _TS = struct.Struct(">d")
 MAX_BACKLOG = 4 << 20
 SERVER_HEADER = f"python-can/{can.__version__} cdrpr-relay"
-
-
-def _frame(opcode: int, payload: bytes) -> bytes:
-    """A server → client websocket frame (unmasked, FIN set)."""
-    n = len(payload)
-    if n <= 125:
-        head = bytes((0x80 | opcode, n))
-    elif n <= 0xFFFF:
-        head = bytes((0x80 | opcode, 126)) + struct.pack(">H", n)
-    else:
-        head = bytes((0x80 | opcode, 127)) + struct.pack(">Q", n)
-    return head + payload
 
 
 class _Client:
@@ -127,24 +121,13 @@ class Relay:
         with contextlib.suppress(OSError):
             self.listener.close()
 
-    def broadcast_many(self, payloads: Sequence[bytes]) -> None:
-        """`broadcast` each of ``payloads``, one socket write per client."""
-        if self._held is not None:    # already inside a read's forwarding
-            for p in payloads:
-                self.broadcast(p)
-            return
-        self._held = {}
-        try:
-            for p in payloads:
-                self.broadcast(p)
-        finally:
-            held, self._held = self._held, None
-            for other, data in held.items():
-                self._send(other, bytes(data))
-
     def broadcast(self, payload: bytes, sender: _Client | None = None) -> None:
         """A binary frame message to every ready client but ``sender``."""
-        frame = _frame(0x2, payload)
+        self.broadcast_frames(websocket_frame(0x2, payload), sender)
+
+    def broadcast_frames(self, frame: bytes, sender: _Client | None = None) -> None:
+        """Websocket frames already framed (`server_frames`) to every ready client but
+        ``sender``: one write each, or held with the frames of the read in progress."""
         held = self._held
         for other in self.clients:
             if other is not sender and other.ready:
@@ -276,35 +259,41 @@ class Relay:
 
     def _parse(self, c: _Client) -> None:
         buf = c.inbuf
-        while not c.closed:
-            if len(buf) < 2:
-                return
-            b1, b2 = buf[0], buf[1]
-            n = b2 & 0x7F
-            pos = 2
-            if n == 126:
-                if len(buf) < 4:
+        end = len(buf)
+        at = 0
+        try:
+            while not c.closed:
+                if end - at < 2:
                     return
-                n = int.from_bytes(buf[2:4], "big")
-                pos = 4
-            elif n == 127:
-                if len(buf) < 10:
+                b1, b2 = buf[at], buf[at + 1]
+                n = b2 & 0x7F
+                pos = at + 2
+                if n == 126:
+                    if end - at < 4:
+                        return
+                    n = int.from_bytes(buf[pos:pos + 2], "big")
+                    pos += 2
+                elif n == 127:
+                    if end - at < 10:
+                        return
+                    n = int.from_bytes(buf[pos:pos + 8], "big")
+                    pos += 8
+                masked = b2 & 0x80
+                if masked:
+                    if end < pos + 4:
+                        return
+                    mask = bytes(buf[pos:pos + 4])
+                    pos += 4
+                if end < pos + n:
                     return
-                n = int.from_bytes(buf[2:10], "big")
-                pos = 10
-            masked = b2 & 0x80
-            if masked:
-                if len(buf) < pos + 4:
-                    return
-                mask = bytes(buf[pos:pos + 4])
-                pos += 4
-            if len(buf) < pos + n:
-                return
-            payload = bytes(buf[pos:pos + n])
-            del buf[:pos + n]
-            if masked:
-                payload = xor_mask(payload, mask)
-            self._message(c, b1 & 0x0F, payload)
+                payload = bytes(buf[pos:pos + n])
+                at = pos + n
+                if masked:
+                    payload = xor_mask(payload, mask)
+                self._message(c, b1 & 0x0F, payload)
+        finally:
+            if not c.closed:
+                del buf[:at]     # the consumed frames, at once (not one memmove per frame)
 
     def _message(self, c: _Client, opcode: int, payload: bytes) -> None:
         if opcode == 0x2:                                    # binary: a CAN frame
@@ -313,36 +302,37 @@ class Relay:
         elif opcode == 0x1:                                  # text: a JSON event
             self._event(c, payload)
         elif opcode == 0x9:                                  # ping
-            self._send(c, _frame(0xA, payload))
+            self._send(c, websocket_frame(0xA, payload))
         elif opcode == 0x8:                                  # close
-            self._send(c, _frame(0x8, payload[:2]))
+            self._send(c, websocket_frame(0x8, payload[:2]))
             self._flush(c)
             self._drop(c)
 
     def _forward(self, sender: _Client, payload: bytes) -> None:
         data = bytearray(payload)
         _TS.pack_into(data, 1, time.time())
+        stamped = bytes(data)
         self.frames += 1
-        self.broadcast(bytes(data), sender)
+        self.broadcast(stamped, sender)
         if self.on_frame is not None:
-            self.on_frame(bytes(data))
+            self.on_frame(stamped)
 
     def _event(self, c: _Client, payload: bytes) -> None:
         try:
             event = json.loads(payload.decode("utf-8"))
             kind = event["type"]
         except (ValueError, KeyError, TypeError):
-            self._send(c, _frame(0x1, json.dumps(
+            self._send(c, websocket_frame(0x1, json.dumps(
                 {"type": "error", "payload": "malformed event"}).encode()))
             return
         if kind == "bus_request":
             c.ready = True
-            self._send(c, _frame(0x1, json.dumps(
+            self._send(c, websocket_frame(0x1, json.dumps(
                 {"type": "bus_response",
                  "payload": {"channel_info": f"cdrpr relay on 127.0.0.1:{self.port}"}}
             ).encode()))
         else:
-            self._send(c, _frame(0x1, json.dumps(
+            self._send(c, websocket_frame(0x1, json.dumps(
                 {"type": "error", "payload": f"cdrpr relay: {kind} is not supported"}
             ).encode()))
 
@@ -403,21 +393,19 @@ class RelayBus(can.BusABC):
             if deadline is not None and time.monotonic() >= deadline:
                 return None, False
 
-    @staticmethod
-    def _payload(msg: can.Message) -> bytes:
-        return binary_payload(msg, time.time())
-
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        payload = self._payload(msg)
+        frames = server_frames((msg,), time.time())
         with self._lock:
-            self.relay.broadcast(payload)
+            self.relay.broadcast_frames(frames)
 
     def send_batch(self, msgs: Sequence[can.Message]) -> None:
-        """``send`` for each of ``msgs`` in order, one socket write per client
-        (drivers/batch.py uses it)."""
-        payloads = [self._payload(m) for m in msgs]
+        """``send`` for each of ``msgs`` in order, framed straight into one buffer and one
+        socket write per client (drivers/batch.py uses it); the frames share one stamp."""
+        if not msgs:
+            return
+        frames = server_frames(msgs, time.time())
         with self._lock:
-            self.relay.broadcast_many(payloads)
+            self.relay.broadcast_frames(frames)
 
     def shutdown(self) -> None:
         super().shutdown()
