@@ -404,16 +404,22 @@ class Codec:
     # -- decoder -------------------------------------------------------------------------
     def decode(self, msg: can.Message) -> Decoded:
         """Decode one frame or raise `DecodeError` (never a value outside the map)."""
-        fid = msg.arbitration_id
-        if msg.is_extended_id:
+        return self.decode_data(msg.arbitration_id, msg.data, msg.is_extended_id,
+                                msg.is_remote_frame or msg.is_error_frame)
+
+    def decode_data(self, fid: int, data: bytes | bytearray, extended: bool = False,
+                    not_data: bool = False) -> Decoded:
+        """`decode` of a frame given by its fields: id, data, extended id, remote or error
+        frame (a frame read straight from the wire, without a `can.Message`)."""
+        if extended:
             raise DecodeError(ErrorKind.UNKNOWN_ID, fid, None, "extended (29-bit) id")
         dec = self._decoders.get(fid)
         if dec is None:
             raise DecodeError(ErrorKind.UNKNOWN_ID, fid, None, "id not in the frame map")
-        if msg.is_remote_frame or msg.is_error_frame:
+        if not_data:
             raise DecodeError(ErrorKind.NOT_DATA, fid, self.frame_map.by_id[fid],
                               "remote or error frame")
-        return dec(msg.data)
+        return dec(data)
 
     def info(self, frame_id: int) -> FrameInfo | None:
         return self.frame_map.by_id.get(frame_id)

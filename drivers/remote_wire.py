@@ -72,6 +72,16 @@ def xor_mask(data: bytes, key: bytes) -> bytes:
             ^ int.from_bytes(stream, "little")).to_bytes(n, "little")
 
 
+#: where a binary frame message's data starts (after the type byte and `BINARY_MSG`)
+DATA_AT = 1 + BINARY_MSG.size
+
+
+def message_of_payload(payload: bytes, **kwargs: object) -> can.Message:
+    """The `can.Message` of a binary frame message (``kwargs``: is_rx, channel)."""
+    ts, arb, _, flags = BINARY_MSG.unpack_from(payload, 1)
+    return message_from_wire(arb, flags, payload[DATA_AT:], ts, **kwargs)
+
+
 def message_from_wire(frame_id: int, flags: int, data: bytes, timestamp: float = 0.0,
                       **kwargs: object) -> can.Message:
     """The `can.Message` of a binary frame message's fields (``kwargs``: is_rx, channel)."""

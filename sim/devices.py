@@ -246,10 +246,15 @@ class Devices:
     def receive(self, msg: can.Message, step: int) -> SyncFrame | None:
         """Handle one incoming frame at physics step ``step``; a SYNC is returned (the
         emulator's clock acts on it), everything else is handled here."""
-        fid = msg.arbitration_id
+        return self.receive_data(msg.arbitration_id, msg.data, step, msg.is_extended_id,
+                                 msg.is_remote_frame or msg.is_error_frame)
+
+    def receive_data(self, fid: int, data: bytes | bytearray, step: int,
+                     extended: bool = False, not_data: bool = False) -> SyncFrame | None:
+        """`receive` of a frame given by its fields (`Codec.decode_data`)."""
         if fid == self._sync_id or fid in self._cmd_index:
             try:
-                frame = self.codec.decode(msg)
+                frame = self.codec.decode_data(fid, data, extended, not_data)
             except DecodeError as exc:
                 self.stats["bad_frames"] += 1
                 self.last_error = str(exc)

@@ -56,6 +56,14 @@ from cdrpr.drivers.canopen_config import CanopenConfig, canopen_config_of
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.recording import BusRecorder
+from cdrpr.drivers.remote_wire import (
+    BINARY_MSG,
+    DATA_AT,
+    IS_ERR,
+    IS_EXT,
+    IS_RTR,
+    message_of_payload,
+)
 from cdrpr.sim.bridge import tune_remote_bus
 from cdrpr.sim.canopen_slave import SYNC_ID, SlaveNetwork
 from cdrpr.sim.config import EmulatorConfig, steps_per_cycle
@@ -707,6 +715,9 @@ class Emulator:
         dt_ns = round(1e9 / self.config.physics_rate_hz)
         poll_ns = round(_LOCKSTEP_POLL_S * 1e9)
         next_hb = time.perf_counter_ns()
+        # a relay bus hands over its frames' bytes (no can.Message per command frame); the
+        # CAN log records messages, so with one every frame is a message
+        recv_frame = getattr(bus, "recv_frame", None) if self._recorder is None else None
         t0 = 0
         deadline = 0
         while not self._should_stop():
@@ -723,15 +734,34 @@ class Emulator:
                     self.stats.busy_ns += time.perf_counter_ns() - now
                     now = time.perf_counter_ns()
                 timeout = max(0.0, min(deadline, now + poll_ns) - now) * 1e-9
-            msg = bus.recv(timeout)
-            if msg is None:
-                continue
+            if recv_frame is None:
+                msg = bus.recv(timeout)
+                if msg is None:
+                    continue
+                fid = msg.arbitration_id
+            else:
+                payload = recv_frame(timeout)
+                if payload is None:
+                    continue
+                _, fid, _, flags = BINARY_MSG.unpack_from(payload, 1)
+                # the CANopen side takes messages; a device frame is decoded from the bytes
+                msg = (message_of_payload(payload, is_rx=True, channel=bus.channel_info)
+                       if fid in self.slaves.rx_ids else None)
             t_busy = time.perf_counter_ns()
-            self._received(msg)
+            if msg is not None:
+                self._received(msg)
+            else:
+                self.stats.frames_received += 1
             if self._started:     # the frame acts from the step at which it arrived
                 self._catch_up(t_busy, t0, dt_ns, deadline)
-            handled = self._canopen_frame(msg)
-            sync = None if handled else dev.receive(msg, plant.steps)
+            handled = msg is not None and self._canopen_frame(msg)
+            if handled:
+                sync = None
+            elif msg is not None:
+                sync = dev.receive(msg, plant.steps)
+            else:
+                sync = dev.receive_data(fid, payload[DATA_AT:], plant.steps,
+                                        bool(flags & IS_EXT), bool(flags & (IS_RTR | IS_ERR)))
             if sync is not None:
                 if not self._started:
                     self._started = True
@@ -740,7 +770,7 @@ class Emulator:
                     self._cpu0 = time.thread_time_ns()
                     self._first_periodic()
                 self._answer(sync.cycle)
-            if not handled and msg.arbitration_id == SYNC_ID and self.slaves.sync_active:
+            if not handled and fid == SYNC_ID and self.slaves.sync_active:
                 self._canopen_sync(sampled=sync is not None)
             if self._started and (handled or sync is not None):
                 # a drive command only moves its own timeout later: the due step it may

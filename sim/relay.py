@@ -43,8 +43,8 @@ from types import FrameType
 import can
 from cdrpr.controller.realtime import freeze_heap
 from cdrpr.drivers.remote_wire import (
-    BINARY_MSG,
-    message_from_wire,
+    DATA_AT,
+    message_of_payload,
     server_frames,
     websocket_frame,
     xor_mask,
@@ -297,7 +297,7 @@ class Relay:
 
     def _message(self, c: _Client, opcode: int, payload: bytes) -> None:
         if opcode == 0x2:                                    # binary: a CAN frame
-            if payload[:1] == b"\x01" and len(payload) >= 1 + BINARY_MSG.size:
+            if payload[:1] == b"\x01" and len(payload) >= DATA_AT:
                 self._forward(c, payload)
         elif opcode == 0x1:                                  # text: a JSON event
             self._event(c, payload)
@@ -350,9 +350,9 @@ class RelayBus(can.BusABC):
 
     def __init__(self, channel: str | int | None = None, host: str = "127.0.0.1",
                  port: int = 0, **kwargs: object) -> None:
-        self._rx: deque[can.Message] = deque()
+        self._rx: deque[bytes] = deque()   # binary frame messages received, re-stamped
         self._lock = threading.Lock()     # send from another thread than recv: serialised
-        self.relay = Relay(host, port, on_frame=self._on_frame)
+        self.relay = Relay(host, port, on_frame=self._rx.append)
         self.host = host
         self.port = self.relay.port
         self.channel_info = f"cdrpr relay bus on {self.url}"
@@ -367,11 +367,6 @@ class RelayBus(can.BusABC):
         """Connected, ready clients."""
         return sum(1 for c in self.relay.clients if c.ready)
 
-    def _on_frame(self, payload: bytes) -> None:
-        ts, arb, _, flags = BINARY_MSG.unpack_from(payload, 1)
-        self._rx.append(message_from_wire(arb, flags, payload[1 + BINARY_MSG.size:], ts,
-                                          is_rx=True, channel=self.channel_info))
-
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """python-can's ``recv`` without its per-frame log call when no filters are set
         (the emulator's loop calls it for every frame and every wake-up)."""
@@ -380,18 +375,26 @@ class RelayBus(can.BusABC):
         return self._recv_internal(timeout)[0]
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        payload = self.recv_frame(timeout)
+        if payload is None:
+            return None, False
+        return message_of_payload(payload, is_rx=True, channel=self.channel_info), False
+
+    def recv_frame(self, timeout: float | None = None) -> bytes | None:
+        """The next frame as its binary frame message (drivers/remote_wire.py's layout),
+        without a `can.Message`: the emulator's wall-clock loop decodes it from the bytes."""
         rx = self._rx
         if rx:
-            return rx.popleft(), False
+            return rx.popleft()
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
             with self._lock:
                 self.relay.poll(0.05 if left is None else min(left, 0.05))
             if rx:
-                return rx.popleft(), False
+                return rx.popleft()
             if deadline is not None and time.monotonic() >= deadline:
-                return None, False
+                return None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         frames = server_frames((msg,), time.time())

@@ -355,3 +355,28 @@ def test_cantools_decodes_live_traffic_with_names(fm: FrameMap, codec: Codec) ->
     for needle in ("ENCODER_1(", "Counts: 12345", "State: OPERATION_ENABLED",
                    "ErrorCode: NO_ERROR", "DRIVE_CMD_2(", "CW_QuickStop: QUICK_STOP"):
         assert needle in out.stdout
+
+
+def test_decoding_a_frames_fields_is_decoding_its_message(codec: Codec) -> None:
+    """`decode_data` (the emulator's wall-clock loop: bytes from the wire) decodes and refuses
+    exactly as `decode` does on the frame's message."""
+    good = codec.drive_command(3, 1.5, 0x0F, 7)
+    frames = [good, codec.sync(9),
+              can.Message(arbitration_id=good.arbitration_id, data=bytes(good.data)[:-1],
+                          is_extended_id=False),
+              can.Message(arbitration_id=good.arbitration_id, data=bytes(good.data),
+                          is_extended_id=True),
+              can.Message(arbitration_id=good.arbitration_id, is_remote_frame=True,
+                          is_extended_id=False),
+              can.Message(arbitration_id=0x7FE, data=b"\x00", is_extended_id=False)]
+    for msg in frames:
+        args = (msg.arbitration_id, bytes(msg.data), msg.is_extended_id,
+                msg.is_remote_frame or msg.is_error_frame)
+        try:
+            want: object = codec.decode(msg)
+        except DecodeError as exc:
+            with pytest.raises(DecodeError) as got:
+                codec.decode_data(*args)
+            assert (got.value.kind, str(got.value)) == (exc.kind, str(exc))
+        else:
+            assert codec.decode_data(*args) == want
