@@ -42,24 +42,18 @@ from types import FrameType
 
 import can
 from cdrpr.controller.realtime import freeze_heap
-from cdrpr.drivers.remote_wire import BINARY_MSG, binary_payload, message_from_wire, xor_mask
+from cdrpr.drivers.remote_wire import (
+    DATA_AT,
+    message_of_payload,
+    server_frames,
+    websocket_frame,
+    xor_mask,
+)
 
 GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
 _TS = struct.Struct(">d")
 MAX_BACKLOG = 4 << 20
 SERVER_HEADER = f"python-can/{can.__version__} cdrpr-relay"
-
-
-def _frame(opcode: int, payload: bytes) -> bytes:
-    """A server → client websocket frame (unmasked, FIN set)."""
-    n = len(payload)
-    if n <= 125:
-        head = bytes((0x80 | opcode, n))
-    elif n <= 0xFFFF:
-        head = bytes((0x80 | opcode, 126)) + struct.pack(">H", n)
-    else:
-        head = bytes((0x80 | opcode, 127)) + struct.pack(">Q", n)
-    return head + payload
 
 
 class _Client:
@@ -127,24 +121,13 @@ class Relay:
         with contextlib.suppress(OSError):
             self.listener.close()
 
-    def broadcast_many(self, payloads: Sequence[bytes]) -> None:
-        """`broadcast` each of ``payloads``, one socket write per client."""
-        if self._held is not None:    # already inside a read's forwarding
-            for p in payloads:
-                self.broadcast(p)
-            return
-        self._held = {}
-        try:
-            for p in payloads:
-                self.broadcast(p)
-        finally:
-            held, self._held = self._held, None
-            for other, data in held.items():
-                self._send(other, bytes(data))
-
     def broadcast(self, payload: bytes, sender: _Client | None = None) -> None:
         """A binary frame message to every ready client but ``sender``."""
-        frame = _frame(0x2, payload)
+        self.broadcast_frames(websocket_frame(0x2, payload), sender)
+
+    def broadcast_frames(self, frame: bytes, sender: _Client | None = None) -> None:
+        """Websocket frames already framed (`server_frames`) to every ready client but
+        ``sender``: one write each, or held with the frames of the read in progress."""
         held = self._held
         for other in self.clients:
             if other is not sender and other.ready:
@@ -276,73 +259,80 @@ class Relay:
 
     def _parse(self, c: _Client) -> None:
         buf = c.inbuf
-        while not c.closed:
-            if len(buf) < 2:
-                return
-            b1, b2 = buf[0], buf[1]
-            n = b2 & 0x7F
-            pos = 2
-            if n == 126:
-                if len(buf) < 4:
+        end = len(buf)
+        at = 0
+        try:
+            while not c.closed:
+                if end - at < 2:
                     return
-                n = int.from_bytes(buf[2:4], "big")
-                pos = 4
-            elif n == 127:
-                if len(buf) < 10:
+                b1, b2 = buf[at], buf[at + 1]
+                n = b2 & 0x7F
+                pos = at + 2
+                if n == 126:
+                    if end - at < 4:
+                        return
+                    n = int.from_bytes(buf[pos:pos + 2], "big")
+                    pos += 2
+                elif n == 127:
+                    if end - at < 10:
+                        return
+                    n = int.from_bytes(buf[pos:pos + 8], "big")
+                    pos += 8
+                masked = b2 & 0x80
+                if masked:
+                    if end < pos + 4:
+                        return
+                    mask = bytes(buf[pos:pos + 4])
+                    pos += 4
+                if end < pos + n:
                     return
-                n = int.from_bytes(buf[2:10], "big")
-                pos = 10
-            masked = b2 & 0x80
-            if masked:
-                if len(buf) < pos + 4:
-                    return
-                mask = bytes(buf[pos:pos + 4])
-                pos += 4
-            if len(buf) < pos + n:
-                return
-            payload = bytes(buf[pos:pos + n])
-            del buf[:pos + n]
-            if masked:
-                payload = xor_mask(payload, mask)
-            self._message(c, b1 & 0x0F, payload)
+                payload = bytes(buf[pos:pos + n])
+                at = pos + n
+                if masked:
+                    payload = xor_mask(payload, mask)
+                self._message(c, b1 & 0x0F, payload)
+        finally:
+            if not c.closed:
+                del buf[:at]     # the consumed frames, at once (not one memmove per frame)
 
     def _message(self, c: _Client, opcode: int, payload: bytes) -> None:
         if opcode == 0x2:                                    # binary: a CAN frame
-            if payload[:1] == b"\x01" and len(payload) >= 1 + BINARY_MSG.size:
+            if payload[:1] == b"\x01" and len(payload) >= DATA_AT:
                 self._forward(c, payload)
         elif opcode == 0x1:                                  # text: a JSON event
             self._event(c, payload)
         elif opcode == 0x9:                                  # ping
-            self._send(c, _frame(0xA, payload))
+            self._send(c, websocket_frame(0xA, payload))
         elif opcode == 0x8:                                  # close
-            self._send(c, _frame(0x8, payload[:2]))
+            self._send(c, websocket_frame(0x8, payload[:2]))
             self._flush(c)
             self._drop(c)
 
     def _forward(self, sender: _Client, payload: bytes) -> None:
         data = bytearray(payload)
         _TS.pack_into(data, 1, time.time())
+        stamped = bytes(data)
         self.frames += 1
-        self.broadcast(bytes(data), sender)
+        self.broadcast(stamped, sender)
         if self.on_frame is not None:
-            self.on_frame(bytes(data))
+            self.on_frame(stamped)
 
     def _event(self, c: _Client, payload: bytes) -> None:
         try:
             event = json.loads(payload.decode("utf-8"))
             kind = event["type"]
         except (ValueError, KeyError, TypeError):
-            self._send(c, _frame(0x1, json.dumps(
+            self._send(c, websocket_frame(0x1, json.dumps(
                 {"type": "error", "payload": "malformed event"}).encode()))
             return
         if kind == "bus_request":
             c.ready = True
-            self._send(c, _frame(0x1, json.dumps(
+            self._send(c, websocket_frame(0x1, json.dumps(
                 {"type": "bus_response",
                  "payload": {"channel_info": f"cdrpr relay on 127.0.0.1:{self.port}"}}
             ).encode()))
         else:
-            self._send(c, _frame(0x1, json.dumps(
+            self._send(c, websocket_frame(0x1, json.dumps(
                 {"type": "error", "payload": f"cdrpr relay: {kind} is not supported"}
             ).encode()))
 
@@ -360,9 +350,9 @@ class RelayBus(can.BusABC):
 
     def __init__(self, channel: str | int | None = None, host: str = "127.0.0.1",
                  port: int = 0, **kwargs: object) -> None:
-        self._rx: deque[can.Message] = deque()
+        self._rx: deque[bytes] = deque()   # binary frame messages received, re-stamped
         self._lock = threading.Lock()     # send from another thread than recv: serialised
-        self.relay = Relay(host, port, on_frame=self._on_frame)
+        self.relay = Relay(host, port, on_frame=self._rx.append)
         self.host = host
         self.port = self.relay.port
         self.channel_info = f"cdrpr relay bus on {self.url}"
@@ -377,11 +367,6 @@ class RelayBus(can.BusABC):
         """Connected, ready clients."""
         return sum(1 for c in self.relay.clients if c.ready)
 
-    def _on_frame(self, payload: bytes) -> None:
-        ts, arb, _, flags = BINARY_MSG.unpack_from(payload, 1)
-        self._rx.append(message_from_wire(arb, flags, payload[1 + BINARY_MSG.size:], ts,
-                                          is_rx=True, channel=self.channel_info))
-
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """python-can's ``recv`` without its per-frame log call when no filters are set
         (the emulator's loop calls it for every frame and every wake-up)."""
@@ -390,34 +375,40 @@ class RelayBus(can.BusABC):
         return self._recv_internal(timeout)[0]
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        payload = self.recv_frame(timeout)
+        if payload is None:
+            return None, False
+        return message_of_payload(payload, is_rx=True, channel=self.channel_info), False
+
+    def recv_frame(self, timeout: float | None = None) -> bytes | None:
+        """The next frame as its binary frame message (drivers/remote_wire.py's layout),
+        without a `can.Message`: the emulator's wall-clock loop decodes it from the bytes."""
         rx = self._rx
         if rx:
-            return rx.popleft(), False
+            return rx.popleft()
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
             with self._lock:
                 self.relay.poll(0.05 if left is None else min(left, 0.05))
             if rx:
-                return rx.popleft(), False
+                return rx.popleft()
             if deadline is not None and time.monotonic() >= deadline:
-                return None, False
-
-    @staticmethod
-    def _payload(msg: can.Message) -> bytes:
-        return binary_payload(msg, time.time())
+                return None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        payload = self._payload(msg)
+        frames = server_frames((msg,), time.time())
         with self._lock:
-            self.relay.broadcast(payload)
+            self.relay.broadcast_frames(frames)
 
     def send_batch(self, msgs: Sequence[can.Message]) -> None:
-        """``send`` for each of ``msgs`` in order, one socket write per client
-        (drivers/batch.py uses it)."""
-        payloads = [self._payload(m) for m in msgs]
+        """``send`` for each of ``msgs`` in order, framed straight into one buffer and one
+        socket write per client (drivers/batch.py uses it); the frames share one stamp."""
+        if not msgs:
+            return
+        frames = server_frames(msgs, time.time())
         with self._lock:
-            self.relay.broadcast_many(payloads)
+            self.relay.broadcast_frames(frames)
 
     def shutdown(self) -> None:
         super().shutdown()
