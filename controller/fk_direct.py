@@ -71,11 +71,8 @@ def _evaluate(anchors: np.ndarray, points: np.ndarray, lengths: np.ndarray, pose
     cost = 0.0
     for i in range(n):
         cost += resid[i] * resid[i]
+    _gradient_into(g, resid, grad)
     for a in range(6):
-        acc = 0.0
-        for i in range(n):
-            acc += g[a, i] * resid[i]
-        grad[a] = acc
         for b in range(a, 6):
             acc = 0.0
             for i in range(n):
@@ -83,6 +80,17 @@ def _evaluate(anchors: np.ndarray, points: np.ndarray, lengths: np.ndarray, pose
             h[a, b] = acc
             h[b, a] = acc
     return cost
+
+
+@njit(cache=True)
+def _gradient_into(g: np.ndarray, resid: np.ndarray, grad: np.ndarray) -> None:
+    """G·r into ``grad`` (the normal equations' right-hand side)."""
+    n = resid.shape[0]
+    for a in range(6):
+        acc = 0.0
+        for i in range(n):
+            acc += g[a, i] * resid[i]
+        grad[a] = acc
 
 
 @njit(cache=True)
@@ -180,11 +188,7 @@ def _lm_run(anchors: np.ndarray, points: np.ndarray, lengths: np.ndarray, start:
             ell[i] = k_ell[i]
             resid[i] = ell[i] - lengths[i]
             cost += resid[i] * resid[i]
-        for a in range(6):
-            acc = 0.0
-            for i in range(n):
-                acc += g[a, i] * resid[i]
-            grad[a] = acc
+        _gradient_into(g, resid, grad)
     else:
         cost = _evaluate(anchors, points, lengths, x, scratch, arms, units, at, ell, g, resid,
                          h, grad)
