@@ -2,8 +2,9 @@
 drive commands, at the configured rate, with the supervisor deciding what is commanded.
 
 The loop owns time (`controller/timing.py`): wall clock with absolute deadlines, or lockstep with
-the emulator; the code path is the same. The hardware interface (the bus, the codec, the
-receiver) is passed in, so the rig and the emulator differ by configuration only. Nothing heavy
+the emulator; the code path is the same. The hardware (drivers/hardware.py: read, write, a
+lifecycle) is passed in and the loop knows no frame, so the rig and the emulator differ by
+configuration only. Nothing heavy
 on the hot path: arrays are preallocated, the garbage collector is frozen while the loop runs,
 telemetry is a copy into a ring buffer, and nothing is logged per cycle.
 
@@ -21,7 +22,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-import can
 import numpy as np
 from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
@@ -49,10 +49,8 @@ from cdrpr.controller.trajectory import Trajectory
 from cdrpr.controller.velocity import VelocityEstimator
 from cdrpr.controller.winch import WinchTorques
 from cdrpr.drivers import cia402
-from cdrpr.drivers.batch import raw_batch_sender
-from cdrpr.drivers.codec import Codec
-from cdrpr.drivers.receiver import NEVER, CycleReceiver
-from cdrpr.drivers.remote_reader import frame_source
+from cdrpr.drivers.hardware import Hardware
+from cdrpr.drivers.receiver import NEVER
 
 # The GIL switch interval while a wall-clock loop runs: another thread of the process (the
 # telemetry sender) holds the GIL at most this long when the loop wants it (Python's default,
@@ -119,8 +117,8 @@ class RunRecord:
 class ControlLoop:
     """One controller instance on one bus."""
 
-    def __init__(self, robot: RobotConfig, *, bus: can.BusABC, codec: Codec,
-                 receiver: CycleReceiver, clock: Clock, loop_cfg: LoopConfig,
+    def __init__(self, robot: RobotConfig, *, hardware: Hardware, clock: Clock,
+                 loop_cfg: LoopConfig,
                  safety_cfg: SafetyConfig, smc: SlidingModeController,
                  distributor: TensionDistributor, fk: ForwardKinematics,
                  velocity: VelocityEstimator,
@@ -134,7 +132,7 @@ class ControlLoop:
         self.robot = robot
         self.model = RobotModel(robot)
         self.dynamics = TaskSpaceDynamics(robot)
-        self.bus, self.codec, self.receiver, self.clock = bus, codec, receiver, clock
+        self.hardware, self.receiver, self.clock = hardware, hardware.snapshot, clock
         self.loop_cfg, self.safety_cfg = loop_cfg, safety_cfg
         self.smc, self.distributor, self.fk, self.velocity = smc, distributor, fk, velocity
         self.trajectory_factory = trajectory_factory
@@ -181,9 +179,9 @@ class ControlLoop:
         self.residual = 0.0
         self._have_pose = False
         self._emcy_seen = 0
-        fm = codec.frame_map
+        receiver = self.receiver
         self._required_nodes = np.array([s for s, n in enumerate(receiver.heartbeat_nodes)
-                                         if n != fm.controller_node_id])
+                                         if n in hardware.node_names])
         # fault detectors beside the watchdogs (controller/fault_monitor.py, docs/faults.md)
         self.cables = CableMonitor(self.model)
         self.stretch = CableStretch(robot.cable_stiffness)   # FK on L_drum + T/k
@@ -201,11 +199,6 @@ class ControlLoop:
         # the infeasibility watchdog's own distribution of the static wrench (full limits)
         self._holding = TensionDistributor(robot)
         self._events_sent = 0
-        self._send_raw = raw_batch_sender(bus, codec.message)   # one write on a bridge client
-        self._source = frame_source(bus)
-        self._cmd_ids = fm.drive_cmd_ids
-        self._sync_id = (fm.sync_id,)
-        self._datas: list[bytes] = []
 
     def _cycles_for(self, duration_s: float) -> int:
         # start-up, tracking for the duration, the stop sequence, and margin
@@ -242,16 +235,16 @@ class ControlLoop:
             gc.collect()
             gc.freeze()
             gc.disable()
-        self._send_raw = raw_batch_sender(self.bus, self.codec.message)   # the bus may be
-        self._source = frame_source(self.bus)                            # wrapped after init
         try:
+            self.hardware.configure()
+            self.hardware.activate()
             self.clock.start()
             k = 0
             record = self.record
             while self.supervisor.state != State.STOPPED and record.cycles < record.capacity:
                 k = self._cycle(k) + 1
             if self.supervisor.state != State.STOPPED:
-                self._send_disable(k)
+                self.hardware.deactivate(k)
                 self.supervisor.event(k * self.period, "record_full",
                                       "the run record is full: drives disabled")
         finally:
@@ -284,11 +277,9 @@ class ControlLoop:
         self._last_k = k
         jitter_us = 0.0 if clock.lockstep else (wake - clock.deadline_ns(k)) * 1e-3
         t = k * self.period
-        rec.start_cycle(k)
         sync_ns = time.perf_counter_ns()
-        self._send_raw(self._sync_id, (self.codec.sync_data(k & 0xFF),))
-        decode_ns = rec.receive(self._source,
-                                clock.receive_deadline_ns(k, self.loop_cfg.receive_fraction))
+        decode_ns = self.hardware.read(
+            k, clock.receive_deadline_ns(k, self.loop_cfg.receive_fraction))
         t0 = time.perf_counter_ns()
         if rec.complete_ns:
             self.timer.record_sync_to_last_frame((rec.complete_ns - sync_ns) * 1e-3)
@@ -458,7 +449,7 @@ class ControlLoop:
         s = self.nodes.check(rec.heartbeat_boots)
         if s is not None:
             node = rec.heartbeat_nodes[s]
-            name = self.codec.frame_map.node_names.get(node, f"0x{node:02X}")
+            name = self.hardware.node_names.get(node, f"0x{node:02X}")
             sup.trip(t, "node_reset", f"{name} (node 0x{node:02X}) sent a boot-up heartbeat: "
                      "it restarted", estimate_ok=False)
         if self.drives_on and sup.state in (State.RAMP, State.TRACKING, State.HOLD) \
@@ -589,7 +580,7 @@ class ControlLoop:
             return
         if t >= self.safety_cfg.heartbeat_timeout_s:
             if missing:
-                names = ", ".join(self.codec.frame_map.node_names.get(n, f"0x{n:02X}")
+                names = ", ".join(self.hardware.node_names.get(n, f"0x{n:02X}")
                                   for n in missing[:4])
                 more = f" and {len(missing) - 4} more" if len(missing) > 4 else ""
                 sup.abort_startup(t, "startup", f"no heartbeat from {names}{more} within "
@@ -718,20 +709,12 @@ class ControlLoop:
     def _send_commands(self, k: int) -> None:
         if self.supervisor.state == State.WAIT_NODES:
             return
-        codec = self.codec
-        cycle = k & 0xFF
-        torques = self.winch.torques(self.u_cmd, self._torques).tolist()
-        datas = self._datas
-        datas.clear()
-        on = self.drives_on
-        for i, cw in enumerate(self.controlword.tolist()):
-            torque = torques[i] if on or cia402.is_enable_operation(cw) else 0.0
-            datas.append(codec.drive_command_data(i, torque, cw, cycle))
-        self._send_raw(self._cmd_ids, datas)   # one write on a bridge client, else 8 sends
-
-    def _send_disable(self, k: int) -> None:
-        for i in range(8):
-            self.bus.send(self.codec.drive_command(i, 0.0, cia402.DISABLE_OPERATION, k & 0xFF))
+        torques = self.winch.torques(self.u_cmd, self._torques)
+        if not self.drives_on:
+            for i, cw in enumerate(self.controlword.tolist()):
+                if not cia402.is_enable_operation(cw):
+                    torques[i] = 0.0
+        self.hardware.write(k, torques, self.controlword)
 
     def _store(self, k: int, t: float) -> None:
         """The record's next row (``cycles``): cycle ``k`` (rows are the cycles run, so rows and

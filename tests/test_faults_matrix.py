@@ -92,7 +92,7 @@ def test_junk_bursts_are_counted_and_do_not_starve_the_loop() -> None:
     _check_common(run)
     assert run.result.outcome.value == "completed"
     junk = run.wrappers["junk"]
-    errors = run.loop.receiver.stats.to_dict()["errors"]
+    errors = run.loop.hardware.snapshot.stats.to_dict()["errors"]
     assert junk.injected_unknown > 0
     assert errors["unknown_id"] == junk.injected_unknown
     assert errors["wrong_length"] == junk.injected_wrong_length

@@ -81,8 +81,8 @@ def _run_once(sink: StallingSink, cfg: Config, duration_s: float
         try:
             loop = build_loop(cfg, bus, choice=ControllerChoice(trajectory="hold"),
                               lockstep=False, duration_s=duration_s, telemetry=sink)
-            tap = CommandTap(loop.bus, loop.codec)
-            loop.bus = tap
+            tap = CommandTap(loop.hardware.bus, loop.hardware.codec)
+            loop.hardware.bus = tap
             loop.run()
         finally:
             bus.shutdown()

@@ -2,10 +2,10 @@
 
 Two phases on the same bridge and emulator set-up, in one run:
 
-1. baseline, I/O only: every cycle sends SYNC, receives and decodes the 16 sensor frames with
-   the loop's own receive (`CycleReceiver.receive`) and sends 8 (disable) drive commands (one
-   write, as the loop does), with no estimation or control: the floor that the transport and
-   the codecs set;
+1. baseline, I/O only: every cycle is the loop's own hardware boundary and nothing else —
+   `FrameHardware.read` (SYNC, the cycle's sensor frames received and decoded) and
+   `FrameHardware.write` (every drive's command, torque 0 and shutdown, in one write) — with no
+   estimation or control: the floor that the transport and the codecs set;
 2. the controller service itself (`cdrpr run --emulate`, the real loop): the full cycle, with
    its per-stage breakdown (decode, FK, supervisor, SMC, distribution, encode, telemetry).
 
@@ -22,14 +22,14 @@ import argparse
 import math
 import time
 
+import numpy as np
 from cdrpr.controller.realtime import set_fifo, set_normal
 from cdrpr.controller.timing import CycleTimer, WallClock
 from cdrpr.drivers import cia402
-from cdrpr.drivers.batch import raw_batch_sender
 from cdrpr.drivers.codec import Codec
+from cdrpr.drivers.frame_hardware import FrameHardware
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.receiver import CycleReceiver
-from cdrpr.drivers.remote_reader import frame_source
 from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.numbers import SECONDS
@@ -61,7 +61,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def io_baseline(cfg: Config, duration_s: float,
                 transport: str = DEFAULT_TRANSPORT) -> dict[str, object]:
-    """SYNC → 16 sensor frames → 8 commands per cycle, nothing else (phase 1)."""
+    """The hardware's read and write per cycle, nothing else (phase 1)."""
     rate = cfg.loop.rate_hz
     fm = FrameMap.load(cfg.can.dbc)
     r = cfg.robot
@@ -70,11 +70,14 @@ def io_baseline(cfg: Config, duration_s: float,
     clock = WallClock(1.0 / rate)
     timer = CycleTimer()
     incomplete = 0
+    m = len(r.tension_min)
+    torques = np.zeros(m)
+    controlwords = np.full(m, cia402.SHUTDOWN, dtype=np.int64)
     with emulator_process(cfg, rate_hz=rate, transport=transport) as emu:
         bus = emu.connect()
-        send_raw = raw_batch_sender(bus, codec.message)   # as the loop sends: one write
-        sync_id, cmd_ids = (fm.sync_id,), fm.drive_cmd_ids
-        source = frame_source(bus)        # the frames read as the loop reads them
+        hardware = FrameHardware(bus, codec, receiver)   # the loop's own (tools/service.py)
+        hardware.configure()
+        hardware.activate()
         warning = set_fifo(cfg.loop.realtime_priority)
         try:
             time.sleep(0.3)  # heartbeats flowing
@@ -82,18 +85,15 @@ def io_baseline(cfg: Config, duration_s: float,
             clock.start()
             for k in range(n):
                 wake = clock.wait_until(k)
-                receiver.start_cycle(k)
                 sync_ns = time.perf_counter_ns()
-                send_raw(sync_id, (codec.sync_data(k & 0xFF),))
-                decode_ns = receiver.receive(   # the loop's own receive (controller/loop.py)
-                    source, clock.receive_deadline_ns(k, cfg.loop.receive_fraction))
+                decode_ns = hardware.read(
+                    k, clock.receive_deadline_ns(k, cfg.loop.receive_fraction))
                 if receiver.complete_ns:
                     timer.record_sync_to_last_frame((receiver.complete_ns - sync_ns) * 1e-3)
                 else:
                     incomplete += 1
                 t0 = time.perf_counter_ns()
-                send_raw(cmd_ids, [codec.drive_command_data(i, 0.0, cia402.SHUTDOWN, k & 0xFF)
-                                   for i in range(8)])
+                hardware.write(k, torques, controlwords)
                 t1 = time.perf_counter_ns()
                 missed = time.perf_counter_ns() > clock.deadline_ns(k + 1)
                 timer.record((t1 - t0 + decode_ns) * 1e-3, (wake - clock.deadline_ns(k)) * 1e-3,

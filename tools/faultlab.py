@@ -269,8 +269,9 @@ def run_fault(cfg: Config, trajectory: str, duration_s: float,
 
     def configure(loop: ControlLoop, emu: Any) -> None:
         rate = 1.0 / loop.period
-        barrier = (loop.bus if isinstance(loop.bus, LockstepBarrierBus)
-                   else LockstepBarrierBus(loop.bus, emu, fm.sync_id))
+        hw = loop.hardware
+        barrier = (hw.bus if isinstance(hw.bus, LockstepBarrierBus)
+                   else LockstepBarrierBus(hw.bus, emu, fm.sync_id))
         bus: Any = barrier
         if extras.loss > 0.0:
             bus = state.setdefault("loss", LossyBus(
@@ -283,9 +284,9 @@ def run_fault(cfg: Config, trajectory: str, duration_s: float,
         if extras.restart_at_s is not None:
             bus = state.setdefault("restart", Restarter(bus, cfg, emu, barrier, fm,
                                                         round(extras.restart_at_s * rate)))
-        tap = CommandTap(bus, loop.codec)
+        tap = CommandTap(bus, hw.codec)
         state["tap"] = tap
-        loop.bus = tap
+        hw.bus = tap
 
     try:
         result = run_lockstep(cfg, ControllerChoice(trajectory=trajectory), duration_s,
@@ -333,5 +334,5 @@ def detection_cycles(run: FaultRun, fault_time_s: float) -> int | None:
 
 def frame_kind_counts(loop: ControlLoop) -> dict[str, int]:
     """Accepted frames per kind (the receiver's counters), for reports."""
-    stats = loop.receiver.stats
+    stats = loop.hardware.snapshot.stats
     return {k.name.lower(): int(stats.received[k]) for k in FrameKind}

@@ -22,6 +22,7 @@ from cdrpr.controller.timing import LockstepClock, WallClock
 from cdrpr.controller.trajectory import Trajectory, make_trajectory
 from cdrpr.controller.velocity import VelocityEstimator
 from cdrpr.drivers.codec import Codec
+from cdrpr.drivers.frame_hardware import FrameHardware
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.receiver import CycleReceiver
 from cdrpr.drivers.recording import BusRecorder
@@ -100,7 +101,7 @@ def build_loop(cfg: Config, bus: can.BusABC, *, choice: ControllerChoice, lockst
     clock = (LockstepClock(period, loop_cfg.lockstep_timeout_s) if lockstep
              else WallClock(period))
     return ControlLoop(
-        robot, bus=bus, codec=codec, receiver=receiver, clock=clock, loop_cfg=loop_cfg,
+        robot, hardware=FrameHardware(bus, codec, receiver), clock=clock, loop_cfg=loop_cfg,
         safety_cfg=cfg.safety, smc=smc, distributor=distributor,
         fk=ForwardKinematics(model), velocity=VelocityEstimator(model, period),
         trajectory_factory=trajectory_factory(cfg, choice.trajectory),

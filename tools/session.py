@@ -167,7 +167,8 @@ def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
                                   frame_map=fm)
                 # exact lockstep receive: a frame missing when the emulator answered SYNC k
                 # is missing from cycle k (no per-cycle timeout; sim/barrier.py)
-                loop.bus = LockstepBarrierBus(loop.bus, emu, fm.sync_id)
+                hw = loop.hardware
+                hw.bus = LockstepBarrierBus(hw.bus, emu, fm.sync_id)
                 if configure is not None:
                     configure(loop, emu)
                 emu.start()
@@ -398,7 +399,7 @@ def make_report(cfg: Config, result: RunResult, *, trajectory: str, duration_s: 
     """The run report (`tools/report.py`) of ``result``."""
     loop = result.loop
     sup = loop.supervisor
-    extra: dict[str, Any] = {"mode": result.mode, "frames": loop.receiver.stats.to_dict(),
+    extra: dict[str, Any] = {"mode": result.mode, "frames": loop.hardware.snapshot.stats.to_dict(),
                              **result.extra}
     if sup.fault is not None:
         extra["reason"] = f"{sup.fault.kind}: {sup.fault.detail}"
