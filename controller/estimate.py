@@ -12,11 +12,18 @@ tetrahedron method), or a warm solve that did not end on an accepted pose.
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
-from cdrpr.controller.fault_monitor import _screen
-from cdrpr.controller.fk import _SOLVED, _warm_solve
-from cdrpr.controller.stretch import _geometric_into
-from cdrpr.controller.velocity import _pose_rate_into
+from cdrpr.controller.context import LoopContext
+from cdrpr.controller.fault_monitor import CableMonitor, Finding, _screen
+from cdrpr.controller.fk import _SOLVED, ForwardKinematics, _warm_solve
+from cdrpr.controller.model import RobotModel
+from cdrpr.controller.stretch import CableStretch, _geometric_into
+from cdrpr.controller.supervisor import State
+from cdrpr.controller.velocity import VelocityEstimator, _pose_rate_into
+from cdrpr.drivers import cia402
 from numba import njit
 
 # `_estimate_step`'s stages
@@ -70,3 +77,87 @@ def _estimate_step(drum: np.ndarray, measured: np.ndarray, tension_fresh: np.nda
     for k in range(6):
         pose_rate[k] = rate[k]
     return ESTIMATED, 0, False, code, lm_code, iterations, cost
+
+
+_ENABLED = int(cia402.DriveState.OPERATION_ENABLED)
+_MONITORED = (State.RAMP, State.TRACKING, State.HOLD)   # the cable monitor watches these
+
+
+class Estimator:
+    """The loop's estimate stage: FK on this cycle's lengths (drum lengths + stretch,
+    controller/stretch.py), warm-started from the last pose; the rate from it; the cable
+    monitor's screen on the way. The common cycle is one `_estimate_step`; the rest continues
+    here. It judges nothing: what it found (``finding``: the cable monitor's; ``solved``: the
+    FK outcome, None when no solve ran; ``failure``) goes to the safety monitor
+    (controller/safety.py), which may still withdraw ``ctx.pose_ok``."""
+
+    def __init__(self, ctx: LoopContext, model: RobotModel, fk: ForwardKinematics,
+                 velocity: VelocityEstimator, stretch: CableStretch,
+                 cables: CableMonitor) -> None:
+        self.ctx, self.model, self.fk, self.velocity = ctx, model, fk, velocity
+        self.stretch, self.cables = stretch, cables
+        self.finding: Finding | None = None
+        self.solved: bool | None = None
+        self.failure: str | None = None
+        st, cm = stretch, cables
+        # `_estimate_step`'s fixed arguments
+        self._stretch_args = (st.compliance, st.max_deviation_n, st.enabled, st.tensions,
+                              st.lengths)
+        self._monitor_args = (np.zeros(model.n_cables, dtype=bool), cm.sensor_bad,
+                              cm._limits, cm.collapsed, cm.dead, cm.implausible, cm._mean_meas,
+                              cm._mean_cmd, cm._low)
+        self._fk_args = (model.anchors, model.cable_points, ctx.pose, *fk._warm_args)
+
+    def update(self, rec: Any, state: State) -> None:
+        """This cycle's estimate from the snapshot ``rec`` in supervisor state ``state``."""
+        ctx, vel = self.ctx, self.velocity
+        self.finding = None
+        self.solved = None
+        steps = ctx.steps
+        monitor = ctx.drives_on and state in _MONITORED and self.cables.broken is None
+        warm = ctx.have_pose and self.fk._ta is None
+        rate_on = ctx.pose_ok and vel.source == "pose" and vel._previous is not None
+        alpha, gain = vel._coefficients(steps) if rate_on else (0.0, 0.0)
+        stage, n_low, high, code, lm_code, iterations, cost = _estimate_step(
+            rec.lengths, rec.tensions, rec.tension_fresh, ctx.u_cmd, *self._stretch_args,
+            monitor, rec.drive_states, _ENABLED, *self._monitor_args, rec.encoders_complete(),
+            warm, *self._fk_args, rate_on, vel._previous if rate_on else ctx.pose, vel._rate,
+            alpha, gain, ctx.pose_rate)
+        lengths = self.stretch.lengths if self.stretch.enabled else rec.lengths
+        if stage >= ESTIMATED:
+            ctx.residual = math.sqrt(cost / self.model.n_cables)
+            self.solved, self.failure = True, None
+            if stage == ESTIMATED_NO_RATE:
+                if not ctx.pose_ok:
+                    vel.reset(ctx.pose)
+                ctx.pose_rate[:] = vel.update(ctx.pose, lengths, steps)
+            ctx.have_pose = True
+            ctx.pose_ok = True
+            return
+        if stage == SCREENED:
+            found = self.cables.conclude(n_low, high, ctx.u_cmd, rec.tensions, lengths,
+                                         rec.encoder_fresh,
+                                         ctx.pose if ctx.have_pose else None)
+            self.finding = found
+            if found is not None and found.kind == "cable_break":
+                return   # the last pose stays the trustworthy one
+            if not rec.encoders_complete():
+                stage = INCOMPLETE
+        if stage == INCOMPLETE:
+            ctx.pose_ok = False
+            return
+        if stage == FK_DONE:
+            result = self.fk.warm_result(lengths, code, lm_code, iterations, cost)
+        else:
+            result = self.fk.solve(lengths, ctx.pose if ctx.have_pose else None)
+        ctx.residual = result.residual_m
+        self.solved, self.failure = result.converged, result.failure
+        if not result.converged:
+            ctx.pose_ok = False
+            return
+        if not ctx.pose_ok:
+            vel.reset(result.pose)
+        ctx.have_pose = True
+        ctx.pose[:] = result.pose
+        ctx.pose_rate[:] = vel.update(ctx.pose, lengths, steps)
+        ctx.pose_ok = True

@@ -22,6 +22,7 @@ from cdrpr.controller import (
     fault_monitor,
     fk,
     fk_direct,
+    gate,
     kinematics,
     numba_cache,
     smc,
@@ -36,8 +37,9 @@ from cdrpr.controller.model import RobotModel
 from cdrpr.drivers.cia402 import DriveState
 from numba.core.registry import CPUDispatcher
 
-KERNEL_MODULES: tuple[ModuleType, ...] = (kinematics, dynamics, smc, winch, tension, stretch,
-                                          velocity, fault_monitor, fk_direct, fk, estimate)
+KERNEL_MODULES: tuple[ModuleType, ...] = (kinematics, dynamics, smc, winch, gate, tension,
+                                          stretch, velocity, fault_monitor, fk_direct, fk,
+                                          estimate)
 _DT = 0.005
 _ENABLED = int(DriveState.OPERATION_ENABLED)
 _warmed = False
@@ -87,8 +89,8 @@ def compile_kernels(robot: RobotConfig) -> None:
     ff = np.zeros(n)
     winch._feedforward_into(at, pose, rate, wt._coefficients, _DT, False, np.empty((3, 3)),
                             np.zeros(n), ff)
-    winch._torques_into(np.full(n, 10.0), wt.radius, ff, True, wt._tau_min, wt._tau_max,
-                        np.empty(n))
+    gate._torques_into(np.full(n, 10.0), np.full(n, 10.0), ff, np.zeros(n), wt.radius, 10.0,
+                       True, np.full(n, 0.1), np.full(n, 4.0), np.empty(n))
     # estimation: stretch (directly: a config may have it off), the cable monitor, FK, rate
     fresh = np.ones(n, dtype=bool)
     tensions = np.full(n, 20.0)

@@ -12,9 +12,17 @@ with normal scheduling and says so once.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import os
+import sys
 import threading
+from collections.abc import Callable, Iterator
+
+# The GIL switch interval while a wall-clock loop runs: another thread of the process (the
+# telemetry sender) holds the GIL at most this long when the loop wants it (Python's default,
+# 5 ms, is a whole period at 200 Hz).
+SWITCH_INTERVAL_S = 2e-4
 
 
 def set_fifo(priority: int, pid: int = 0) -> str | None:
@@ -84,3 +92,41 @@ def freeze_heap() -> None:
     loop itself freezes and disables the collector while it runs (`loop.gc_freeze`)."""
     gc.collect()
     gc.freeze()
+
+
+@contextlib.contextmanager
+def loop_policy(priority: int, wall_clock: bool, gc_freeze: bool,
+                warn: Callable[[str], None]) -> Iterator[None]:
+    """The OS policy around a control loop's run, set once and undone on exit: on the wall
+    clock SCHED_FIFO at ``priority`` for the loop thread (its process's other threads one
+    below; ``warn`` gets the reason once when refused) and the short GIL switch interval;
+    with ``gc_freeze`` the heap frozen and the collector off (nothing is collected mid-run)."""
+    gc_was_enabled = gc.isenabled()
+    fifo = wall_clock and priority > 0
+    helpers: list[int] = []
+    if fifo:
+        warning = set_fifo(priority)
+        if warning is not None:
+            warn(warning)
+            fifo = False
+        else:   # the process's other threads below the loop, above ordinary jobs
+            helpers = set_fifo_threads(max(1, priority - 1))
+    switch_interval = sys.getswitchinterval()
+    if wall_clock:
+        sys.setswitchinterval(min(switch_interval, SWITCH_INTERVAL_S))
+    if gc_freeze:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(switch_interval)
+        for tid in helpers:
+            set_normal(tid)
+        if fifo:
+            set_normal()
+        if gc_freeze:
+            gc.unfreeze()
+            if gc_was_enabled:
+                gc.enable()

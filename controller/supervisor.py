@@ -1,8 +1,10 @@
-"""The safety supervisor: the start-up sequence, the watchdogs, and the safe states.
+"""The safety supervisor: the start-up sequence and the safe states.
 
-A pure state machine. The loop feeds it what it observed in a cycle; the supervisor answers with
-its state, and the first fault it sees becomes an event with a reason that the loop reports,
-logs and streams. It never commands anything itself.
+A pure state machine, the only one who decides transitions: the safety monitor
+(controller/safety.py) hands it every finding of the watchdogs and detectors (`trip`), the
+state handlers (controller/handlers.py) report where the sequence is (`nodes_ready`,
+`ramp_done`, ...); the first fault becomes an event with a reason that the loop reports, logs
+and streams. It never commands anything itself; `on_enter` tells the handlers a state began.
 
 States and what the loop commands in each:
 
@@ -24,6 +26,7 @@ States and what the loop commands in each:
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from cdrpr.controller.loop_config import SafetyConfig
@@ -61,24 +64,24 @@ class Event:
 class Supervisor:
     """Start-up, watchdogs and safe states (see the module docstring)."""
 
-    def __init__(self, cfg: SafetyConfig, period_s: float) -> None:
+    def __init__(self, cfg: SafetyConfig, period_s: float,
+                 on_enter: Callable[[State, float], None] | None = None) -> None:
         self.cfg = cfg
         self.period_s = period_s
+        self.on_enter = on_enter
         self.state = State.WAIT_NODES
         self.state_since = 0.0
         self.events: list[Event] = []
         self.outcome: Outcome | None = None
         self.fault: Event | None = None
         self.estimate_trusted = False
-        self._fk_failures = 0
-        self._infeasible = 0     # cycles in a row the static wrench is infeasible
-        self._saturated = 0      # cycles of the present saturated spell
-        self._last_residual: float | None = None
 
     # -- transitions -------------------------------------------------------------------
     def _enter(self, state: State, t: float) -> None:
         self.state = state
         self.state_since = t
+        if self.on_enter is not None:
+            self.on_enter(state, t)
 
     def event(self, t: float, kind: str, detail: str) -> Event:
         e = Event(t, kind, detail)
@@ -146,56 +149,3 @@ class Supervisor:
     def stopped(self, t: float) -> None:
         self.event(t, "stopped", "drives disabled")
         self._enter(State.STOPPED, t)
-
-    # -- watchdogs: each returns a fault reason or None ------------------------------------
-    def watch_fk(self, converged: bool, residual_m: float, failure: str | None) -> str | None:
-        if not converged:
-            self._fk_failures += 1
-            self._last_residual = None
-            if self._fk_failures >= self.cfg.fk_failures:
-                return f"FK failed {self._fk_failures} cycles in a row: {failure}"
-            return None
-        self._fk_failures = 0
-        last, self._last_residual = self._last_residual, residual_m
-        if last is not None and residual_m - last > self.cfg.fk_residual_jump_m:
-            return (f"FK residual jumped from {last * 1e3:.2f} mm to {residual_m * 1e3:.2f} mm "
-                    "(a cable length is inconsistent)")
-        return None
-
-    def watch_distribution(self, t: float, met: bool, where: str,
-                           miss: tuple[float, float] | None) -> str | None:
-        """Saturation or infeasibility (docs/control.md). ``met``: the tensions produce the
-        control law's wrench. ``miss``: None when the static wrench (gravity and the
-        reference's feed-forward) is feasible at the estimated and the reference pose, else
-        by how much (N, N·m) bounded tensions miss it at the ``where`` pose. Not met but
-        holdable is saturation: the closest feasible wrench is commanded, no fault; a
-        saturated spell of ``infeasible_cycles`` or more becomes one event when it ends. Not
-        holdable ``infeasible_cycles`` cycles in a row is the fault."""
-        if met:
-            self._infeasible = 0
-            n, self._saturated = self._saturated, 0
-            if n >= self.cfg.infeasible_cycles:
-                self.event(t, "saturation", f"tensions saturated for {n * self.period_s:.3f} s "
-                           f"({n} cycles): the closest feasible wrench was commanded")
-            return None
-        self._saturated += 1
-        self._infeasible = 0 if miss is None else self._infeasible + 1
-        if miss is not None and self._infeasible >= self.cfg.infeasible_cycles:
-            return (f"the robot cannot hold itself: the static wrench at the {where} pose "
-                    f"(gravity and the reference's feed-forward) is infeasible "
-                    f"{self._infeasible} cycles in a row (the closest bounded tensions miss it "
-                    f"by {miss[0]:.1f} N and {miss[1]:.2f} N·m)")
-        return None
-
-    def watch_overruns(self, overruns_in_a_row: int) -> str | None:
-        if overruns_in_a_row >= self.cfg.overruns_in_a_row:
-            return f"{overruns_in_a_row} cycles in a row took longer than a period"
-        return None
-
-    def watch_stall(self, late_s: float, skipped: int) -> str | None:
-        """A wake-up ``late_s`` after its deadline that skipped ``skipped`` cycles: ridden
-        through up to ``max_stall_s`` (the drives hold the last command meanwhile)."""
-        if late_s > self.cfg.max_stall_s:
-            return (f"the loop woke up {late_s * 1e3:.1f} ms late ({skipped} cycles skipped), "
-                    f"over the {self.cfg.max_stall_s * 1e3:g} ms stall limit")
-        return None

@@ -116,6 +116,13 @@ class Percentiles:
         return {"p50": self.p50, "p99": self.p99, "max": self.max}
 
 
+#: the control loop's breakdown (`CycleTimer.set_breakdown`): its stages in cycle order, with
+#: the SMC and the distribution measured inside the state handler's stage and "supervisor" the
+#: rest of the safety monitor and the handler
+STAGES = ("decode", "fk", "supervisor", "smc", "distribution", "encode", "telemetry")
+DECODE, FK, SUPERVISOR, SMC, DIST, ENCODE, TELEMETRY = range(len(STAGES))
+
+
 class CycleTimer:
     """Per-cycle compute time, period jitter and deadline misses in a preallocated ring."""
 
@@ -181,7 +188,12 @@ class CycleTimer:
             self.max_sync_us = us
 
     def record_stage(self, stage: int, us: float) -> None:
+        """This cycle's time in ``stage`` (the row `record` closes)."""
         self._breakdown_us[self.count % self.capacity, stage] = us
+
+    def stage_us(self, stage: int) -> float:
+        """What this cycle recorded for ``stage`` so far."""
+        return float(self._breakdown_us[self.count % self.capacity, stage])
 
     def _window(self, a: np.ndarray) -> np.ndarray:
         return a[: min(self.count, self.capacity)]

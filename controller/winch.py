@@ -1,6 +1,6 @@
-"""Drive torques from cable tensions: τ = r·u (the wrench distribution's tensions at the drum),
-plus, optionally, a feed-forward of the winch's own friction and rotor inertia along the
-reference, so the cable — not the motor — carries the commanded tension.
+"""The winch's own friction and rotor inertia along the reference, as a drive-torque
+feed-forward (τ = r·u + it, formed and limited by the command gate, controller/gate.py), so the
+cable — not the motor — carries the commanded tension.
 
 The winch, in cable units (L_w paid out, positive torque reels in):
     (J/r)·L̈_w = r·T − τ − (b/r)·L̇_w − τ_c·tanh(L̇_w / (r·v_band))
@@ -47,23 +47,8 @@ def _feedforward_into(at: np.ndarray, desired: np.ndarray, desired_rate: np.ndar
         rate[i] = r
 
 
-@njit(cache=True)
-def _torques_into(tensions: np.ndarray, radius: float, feedforward: np.ndarray, enabled: bool,
-                  tau_min: np.ndarray, tau_max: np.ndarray, out: np.ndarray) -> None:
-    """τ = r·u (+ the feed-forward, kept within r·[u_min, u_max] when enabled)."""
-    for i in range(tensions.shape[0]):
-        tau = tensions[i] * radius
-        if enabled:
-            tau += feedforward[i]
-            if tau < tau_min[i]:
-                tau = tau_min[i]
-            if tau > tau_max[i]:
-                tau = tau_max[i]
-        out[i] = tau
-
-
 class WinchTorques:
-    """Tensions → drive torques, with the feed-forward along the reference when enabled."""
+    """The feed-forward (``feedforward``, N·m per drive) along the reference when enabled."""
 
     def __init__(self, robot: RobotConfig, dt: float) -> None:
         self.radius = float(robot.drum_radius)
@@ -74,8 +59,6 @@ class WinchTorques:
                                        f.rotor_inertia / self.radius,
                                        1.0 / (self.radius * f.friction_velocity_band)])
         self._dt = float(dt)
-        self._tau_min = np.array(robot.tension_min, dtype=float) * self.radius
-        self._tau_max = np.array(robot.tension_max, dtype=float) * self.radius
         n = len(robot.tension_min)
         self._rate = np.zeros(n)        # −L̇_d of the previous call
         self._have_rate = False
@@ -103,10 +86,3 @@ class WinchTorques:
         _feedforward_into(at, desired, desired_rate, self._coefficients, dt, self._have_rate,
                           self._t, self._rate, self.feedforward)
         self._have_rate = True
-
-    def torques(self, tensions: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """τ = r·u + feed-forward, kept within r·[u_min, u_max] (the drives' torque window
-        that the codec enforces)."""
-        _torques_into(tensions, self.radius, self.feedforward, self.enabled, self._tau_min,
-                      self._tau_max, out)
-        return out

@@ -1,5 +1,5 @@
-"""Winch torques: the feed-forward's cable rates through the structure matrix equal eq. 2's
-pose Jacobian times the reference rate; the torque window; a stall's longer interval."""
+"""Winch feed-forward: its cable rates through the structure matrix equal eq. 2's pose
+Jacobian times the reference rate; a stall's longer interval (the torque window: test_gate)."""
 
 from __future__ import annotations
 
@@ -44,13 +44,3 @@ def test_the_inertia_term_uses_the_interval_since_the_last_call() -> None:
     np.testing.assert_allclose(winch.feedforward, -(1e-3 / CFG.robot.drum_radius) * acc,
                                rtol=1e-9)
 
-
-def test_torques_stay_in_the_drives_window() -> None:
-    winch, model = _winch(coulomb_friction=5.0)
-    at = model.structure_matrix(model.cable_state(POSE))
-    winch.update_reference(at, POSE, RATE)
-    r = CFG.robot.drum_radius
-    u = np.array(CFG.robot.tension_min, dtype=float)
-    out = winch.torques(u, np.zeros(8))
-    assert np.all(out >= np.array(CFG.robot.tension_min) * r - 1e-15)
-    assert np.all(out <= np.array(CFG.robot.tension_max) * r + 1e-15)

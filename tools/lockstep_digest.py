@@ -32,8 +32,11 @@ RUNS: dict[str, tuple[str, tuple[str, ...]]] = {
     "wave+cable-break": ("wave", ("cable-break:3@3",)),
     "wave+tension-dead": ("wave", ("tension-dead:3@2",)),
 }
-#: the report's wall-clock parts (not deterministic in lockstep either)
+#: the report's wall-clock parts (not deterministic in lockstep either): the timing, and the
+#: count of heartbeats received, since the emulator's heartbeats before the first SYNC are
+#: on the wall clock (sim/emulator.py) while the controller waits for every node's first
 WALL_CLOCK_KEYS = ("timing",)
+WALL_CLOCK_FRAMES = ("heartbeat",)
 RECORD_ARRAYS = ("t", "cycle", "state", "desired", "estimate", "tensions_cmd",
                  "tensions_meas", "lengths")
 
@@ -41,6 +44,10 @@ RECORD_ARRAYS = ("t", "cycle", "state", "desired", "estimate", "tensions_cmd",
 def report_digest(report: dict[str, Any]) -> str:
     """SHA-256 of the report without its wall-clock parts (floats in repr: every bit)."""
     kept = {k: v for k, v in report.items() if k not in WALL_CLOCK_KEYS}
+    frames = kept.get("frames")
+    if isinstance(frames, dict) and isinstance(frames.get("received"), dict):
+        received = {k: v for k, v in frames["received"].items() if k not in WALL_CLOCK_FRAMES}
+        kept["frames"] = {**frames, "received": received}
     text = json.dumps(kept, sort_keys=True, default=repr, allow_nan=True)
     return hashlib.sha256(text.encode()).hexdigest()
 

@@ -14,7 +14,7 @@ from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.feasibility import check_trajectory
 from cdrpr.controller.fk import ForwardKinematics
 from cdrpr.controller.kernels import warm_up
-from cdrpr.controller.loop import ControlLoop, TelemetrySink
+from cdrpr.controller.loop import Controller, ControlLoop, TelemetrySink
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.smc import SlidingModeController
 from cdrpr.controller.tension import TensionDistributor
@@ -100,12 +100,11 @@ def build_loop(cfg: Config, bus: can.BusABC, *, choice: ControllerChoice, lockst
                                      rate_limit_n=d.rate_limit_n)
     clock = (LockstepClock(period, loop_cfg.lockstep_timeout_s) if lockstep
              else WallClock(period))
-    return ControlLoop(
-        robot, hardware=FrameHardware(bus, codec, receiver), clock=clock, loop_cfg=loop_cfg,
-        safety_cfg=cfg.safety, smc=smc, distributor=distributor,
-        fk=ForwardKinematics(model), velocity=VelocityEstimator(model, period),
-        trajectory_factory=trajectory_factory(cfg, choice.trajectory),
-        duration_s=duration_s, telemetry=telemetry, truth=truth)
+    controller = Controller(robot, loop_cfg, cfg.safety, smc, distributor,
+                            ForwardKinematics(model), VelocityEstimator(model, period),
+                            trajectory_factory(cfg, choice.trajectory))
+    return ControlLoop(controller, FrameHardware(bus, codec, receiver), clock,
+                       duration_s=duration_s, telemetry=telemetry, truth=truth)
 
 
 def _with_rate(cfg: Config, rate: float):  # type: ignore[no-untyped-def]

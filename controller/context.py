@@ -1,0 +1,49 @@
+"""What one run's stages share: the loop's per-cycle buffers (Drake's Context to the stages'
+Systems). Preallocated once; the stages read and write them in place, in the cycle's order
+(controller/loop.py): the estimate writes the pose, the state's handler the reference and the
+wanted tensions, the gate the commanded ones, the record copies them."""
+
+from __future__ import annotations
+
+import numpy as np
+from cdrpr.controller.config import RobotConfig
+from cdrpr.controller.trajectory import Trajectory
+from cdrpr.drivers import cia402
+
+
+class LoopContext:
+    """The run's state between stages; m = the robot's cable count."""
+
+    def __init__(self, robot: RobotConfig, period_s: float) -> None:
+        m = len(robot.tension_min)
+        self.period = period_s
+        self.k = -1                  # the cycle being run (un-wrapped)
+        self.steps = 1               # periods since the cycle run before it (> 1 after a stall)
+        self.stall_us = 0.0          # this cycle: how late the wake-up was when it skipped
+        # the estimate (controller/estimate.py)
+        self.pose = np.array(robot.home_pose, dtype=float)
+        self.pose_rate = np.zeros(6)
+        self.pose_ok = False         # this cycle's pose is trustworthy
+        self.have_pose = False       # a pose was ever estimated (the warm start)
+        self.residual = 0.0          # FK residual (m, RMS over the cables)
+        # the reference (controller/handlers.py)
+        self.desired = self.pose.copy()
+        self.desired_rate = np.zeros(6)
+        self.desired_acc = np.zeros(6)
+        self.hold_pose = self.pose.copy()
+        self.trajectory: Trajectory | None = None
+        self.tracking_t0 = 0.0
+        # tensions: start and target of a ramp or blend; the gate's output (controller/gate.py)
+        self.u_min = np.array(robot.tension_min, dtype=float)
+        self.u_max = np.array(robot.tension_max, dtype=float)
+        self.u_cmd = np.clip(0.5 * (self.u_min + self.u_max), self.u_min, self.u_max)
+        self.u_start = self.u_cmd.copy()
+        self.u_target = self.u_cmd.copy()
+        # the drives
+        self.controlword = np.full(m, cia402.SHUTDOWN, dtype=np.int64)
+        self.drives_on = False
+        self.active = np.ones(m, dtype=bool)   # False: a cable found broken (drive off)
+
+    @property
+    def n_cables(self) -> int:
+        return self.active.shape[0]

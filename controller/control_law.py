@@ -1,0 +1,119 @@
+"""The control law a state's handler asks for tensions: the SMC wrench (eq. 30) distributed
+over the cables, Aᵀ(X̂)·u = w within [u_min, u_max] (controller/tension.py) — or a tension law
+in their place (e.g. controller/joint_space.py) — and the static tensions of a pose (gravity
+only, for ramps and stops). The distribution's outcome goes to the safety monitor's watchdog;
+the tensions returned still pass the command gate (controller/gate.py)."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Protocol
+
+import numpy as np
+from cdrpr.controller.context import LoopContext
+from cdrpr.controller.dynamics import TaskSpaceDynamics
+from cdrpr.controller.kinematics import structure_at_pose_into
+from cdrpr.controller.model import RobotModel
+from cdrpr.controller.safety import SafetyMonitor
+from cdrpr.controller.smc import SlidingModeController
+from cdrpr.controller.tension import TensionDistributor
+from cdrpr.controller.timing import DIST, SMC, CycleTimer
+
+
+class TensionLaw(Protocol):
+    """A control law that maps the reference and the measured cable lengths straight to
+    tensions, in place of SMC + distribution (e.g. controller/joint_space.py). The loop still
+    runs FK for its watchdogs, and every tension it returns passes the command gate."""
+
+    def reset(self, lengths: np.ndarray) -> None: ...
+
+    def update(self, desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
+               lengths: np.ndarray) -> np.ndarray: ...
+
+
+class ControlLaw:
+    """SMC + distribution (or ``tension_law``) on the loop's context."""
+
+    def __init__(self, ctx: LoopContext, model: RobotModel, dynamics: TaskSpaceDynamics,
+                 smc: SlidingModeController, distributor: TensionDistributor,
+                 monitor: SafetyMonitor, timer: CycleTimer,
+                 tension_law: TensionLaw | None = None) -> None:
+        self.ctx, self.model, self.dynamics = ctx, model, dynamics
+        self.smc, self.distributor, self.monitor, self.timer = smc, distributor, monitor, timer
+        self.tension_law = tension_law
+        # the infeasibility watchdog's own distribution of the static wrench (full limits)
+        self._holding = TensionDistributor(model.config)
+        m = model.n_cables
+        self._at = np.zeros((6, m))   # Aᵀ at the pose estimate of cycle `_at_k`
+        self._at_k = -1
+        self._ik = (np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m))
+
+    def set_active(self, active: np.ndarray) -> None:
+        """Distribute over the ``active`` cables only (a broken one left out)."""
+        self.distributor.set_active(active)
+        self._holding.set_active(active)
+
+    def reset(self, lengths: np.ndarray) -> None:
+        """The drives are on: the law starts from the pose (and ``lengths``) it is at."""
+        self.smc.reset(self.ctx.pose)
+        if self.tension_law is not None:
+            self.tension_law.reset(lengths)
+
+    def structure(self) -> np.ndarray:
+        """Aᵀ at this cycle's pose estimate, computed once per cycle (the winch feed-forward
+        and the distribution share it)."""
+        ctx = self.ctx
+        if self._at_k != ctx.k:
+            structure_at_pose_into(self.model.anchors, self.model.cable_points, ctx.pose,
+                                   *self._ik, self._at)
+            self._at_k = ctx.k
+        return self._at
+
+    def tensions(self, t: float, lengths: np.ndarray) -> np.ndarray:
+        """This cycle's tensions toward the context's reference (``lengths``: the measured
+        ones, for a tension law); the SMC and distribution times go to the timer."""
+        ctx = self.ctx
+        if self.tension_law is not None:
+            return self.tension_law.update(ctx.desired, ctx.desired_rate, ctx.desired_acc,
+                                           lengths)
+        a = time.perf_counter_ns()
+        at = self.structure()
+        w = self.smc.update(ctx.desired, ctx.desired_rate, ctx.desired_acc, ctx.pose,
+                            ctx.pose_rate)
+        b = time.perf_counter_ns()
+        dist = self.distributor.solve(at, w)
+        timer = self.timer
+        timer.record_stage(SMC, (b - a) * 1e-3)
+        timer.record_stage(DIST, (time.perf_counter_ns() - b) * 1e-3)
+        if dist.feasible:
+            self.smc.note_saturation(None)
+            self.monitor.distribution(t, True, "estimated", None)
+        else:   # saturated: the SMC learns the shortfall; a fault only if it cannot hold itself
+            self.smc.note_saturation(w - at.dot(dist.tensions))
+            where, miss = "estimated", self._static_miss(ctx.pose, at)
+            if miss is None:
+                where, miss = "reference", self._static_miss(ctx.desired, None)
+            self.monitor.distribution(t, False, where, miss)
+        return dist.tensions
+
+    def static_tensions(self, pose: np.ndarray) -> np.ndarray:
+        """The distribution of the gravity wrench at ``pose`` (no feedback)."""
+        at = self.model.structure_matrix(self.model.cable_state(pose))
+        return self.distributor.solve(at, self.dynamics.static_wrench(pose)).tensions
+
+    def _static_miss(self, pose: np.ndarray, at: np.ndarray | None
+                     ) -> tuple[float, float] | None:
+        """The static wrench at ``pose`` — gravity and the reference's feed-forward,
+        M·Ẍ_d + C·Ẋ_d − G (eq. 25, no feedback) — against the full tension limits: by how much
+        (N, N·m) the closest bounded tensions miss it, None when they meet it."""
+        if at is None:
+            at = self.model.structure_matrix(self.model.cable_state(pose))
+        ctx = self.ctx
+        mm, c_term, g_term = self.dynamics.terms(pose, ctx.desired_rate)
+        static = mm.dot(ctx.desired_acc) + c_term - g_term
+        held = self._holding.solve(at, static)
+        if held.feasible:
+            return None
+        r = static - at.dot(held.tensions)
+        return math.sqrt(float(r[:3].dot(r[:3]))), math.sqrt(float(r[3:].dot(r[3:])))
