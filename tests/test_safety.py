@@ -1,0 +1,153 @@
+"""The safety monitor: each watchdog's finding reaches the supervisor, which alone decides —
+hold while the estimate is trustworthy, stop otherwise; a ridden-through finding is an event;
+a broken cable is isolated at once. The FK and distribution watchdogs on their own."""
+
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+import numpy as np
+from cdrpr.controller.context import LoopContext
+from cdrpr.controller.fault_monitor import Finding
+from cdrpr.controller.safety import DistributionWatch, FkWatch, SafetyMonitor
+from cdrpr.controller.supervisor import Outcome, State, Supervisor
+from cdrpr.controller.timing import CycleTimer
+from cdrpr.drivers import cia402
+from cdrpr.tools.config_loader import load_config
+
+CFG = load_config(None)
+DT = 0.005
+M = len(CFG.robot.tension_min)
+ENABLED = int(cia402.DriveState.OPERATION_ENABLED)
+
+
+def _snapshot() -> SimpleNamespace:
+    nodes = (1, 2, 0x11)
+    return SimpleNamespace(
+        complete=lambda: True, sensor_age=np.zeros(2 * M, dtype=np.int64),
+        encoder_age=np.zeros(M, dtype=np.int64), tension_age=np.zeros(M, dtype=np.int64),
+        drive_states=np.full(M, ENABLED, dtype=np.int16), drive_errors=np.zeros(M, np.int64),
+        emcy_count=0, emcy_events=[], heartbeat_nodes=nodes,
+        heartbeat_boots=np.zeros(len(nodes), dtype=np.int64))
+
+
+def _tracking(**safety: float):  # type: ignore[no-untyped-def]
+    cfg = dataclasses.replace(CFG.safety, **safety)
+    ctx = LoopContext(CFG.robot, DT)
+    sup = Supervisor(cfg, DT)
+    for step in (sup.nodes_ready, sup.drives_enabled, sup.ramp_done):
+        step(0.0)
+    ctx.drives_on = True
+    ctx.pose_ok = True
+    isolated: list[np.ndarray] = []
+    snap = _snapshot()
+    mon = SafetyMonitor(ctx, sup, snap, {1: "DRIVE_1", 2: "DRIVE_2", 0x11: "ENC_1"},
+                        CycleTimer(), cfg, CFG.robot, lambda a: isolated.append(a.copy()))
+    mon.watch(0.0)    # arms the node watch; nothing to find
+    assert sup.state == State.TRACKING
+    return mon, sup, ctx, snap, isolated
+
+
+def test_a_clean_cycle_finds_nothing() -> None:
+    mon, sup, _, _, _ = _tracking()
+    mon.watch(0.1)
+    assert sup.state == State.TRACKING and sup.fault is None
+
+
+def test_a_stale_encoder_stops_naming_it() -> None:
+    mon, sup, _, snap, _ = _tracking()
+    snap.complete = lambda: False
+    snap.encoder_age[4] = 3
+    snap.sensor_age[4] = 3
+    mon.watch(0.2)
+    assert sup.state == State.STOPPING and sup.outcome == Outcome.SAFE_STOP
+    assert sup.fault.kind == "sensor_stale"
+    assert sup.fault.detail == "encoder 5: no fresh frame for 3 cycles"
+
+
+def test_a_drive_fault_with_a_good_estimate_holds() -> None:
+    mon, sup, _, snap, _ = _tracking()
+    snap.drive_states[2] = int(cia402.DriveState.FAULT)
+    snap.drive_errors[2] = 0x2310
+    mon.watch(0.3)
+    assert sup.state == State.HOLD
+    assert sup.fault.detail == "drive 3 in fault (error code 0x2310)"
+
+
+def test_a_node_restart_stops_and_names_the_node() -> None:
+    mon, sup, _, snap, _ = _tracking()
+    snap.heartbeat_boots[2] = 1
+    mon.watch(0.3)
+    assert sup.state == State.STOPPING
+    assert sup.fault.detail == "ENC_1 (node 0x11) sent a boot-up heartbeat: it restarted"
+
+
+def test_a_tracking_error_holds_then_a_second_finding_stops() -> None:
+    mon, sup, ctx, snap, _ = _tracking()
+    ctx.desired[0] = ctx.pose[0] + 0.2
+    mon.watch(0.4)
+    assert sup.state == State.HOLD and sup.fault.kind == "tracking"
+    snap.drive_states[0] = int(cia402.DriveState.SWITCHED_ON)   # left operation enabled
+    mon.watch(0.41)
+    assert sup.state == State.STOPPING
+    assert sup.events[-1].detail.endswith("(during hold: stopping)")
+
+
+def test_a_stall_within_the_limit_is_an_event_not_a_fault() -> None:
+    mon, sup, ctx, _, _ = _tracking(max_stall_s=0.05)
+    ctx.stall_us, ctx.steps = 20_000.0, 5
+    mon.watch(0.5)
+    assert sup.state == State.TRACKING and sup.events[-1].kind == "stall"
+    ctx.stall_us = 80_000.0
+    mon.watch(0.6)
+    assert sup.state == State.HOLD and sup.fault.kind == "overrun"
+
+
+def test_a_broken_cable_is_isolated_and_stops() -> None:
+    mon, sup, ctx, _, isolated = _tracking()
+    est = SimpleNamespace(finding=Finding("cable_break", 2, "cable 3 broken"), solved=None,
+                          failure=None)
+    mon.estimated(0.7, est)
+    assert sup.state == State.STOPPING and sup.fault.kind == "cable_break"
+    assert not ctx.active[2] and ctx.active.sum() == M - 1
+    assert ctx.controlword[2] == cia402.DISABLE_OPERATION
+    assert len(isolated) == 1 and not isolated[0][2]
+
+
+def test_a_dead_sensor_finding_is_ridden_through() -> None:
+    mon, sup, _, _, _ = _tracking()
+    est = SimpleNamespace(finding=Finding("tension_sensor", 1, "sensor 2 dead"), solved=None,
+                          failure=None)
+    mon.estimated(0.7, est)
+    assert sup.state == State.TRACKING and sup.events[-1].kind == "tension_sensor"
+
+
+def test_fk_failing_withdraws_the_estimate_and_stops() -> None:
+    mon, sup, ctx, _, _ = _tracking(fk_failures=2)
+    est = SimpleNamespace(finding=None, solved=False, failure="no convergence")
+    mon.estimated(0.8, est)
+    assert sup.state == State.TRACKING
+    mon.estimated(0.805, est)
+    assert not ctx.pose_ok and sup.state == State.STOPPING
+    assert sup.fault.detail == "FK failed 2 cycles in a row: no convergence"
+
+
+def test_fk_watch_residual_jump() -> None:
+    w = FkWatch(dataclasses.replace(CFG.safety, fk_residual_jump_m=0.005))
+    assert w.check(True, 1e-4, None) is None
+    assert w.check(True, 2e-3, None) is None
+    reason = w.check(True, 9e-3, None)
+    assert reason is not None and "jumped from 2.00 mm to 9.00 mm" in reason
+
+
+def test_distribution_watch_saturation_spell_and_infeasibility() -> None:
+    w = DistributionWatch(dataclasses.replace(CFG.safety, infeasible_cycles=3), DT)
+    for _ in range(4):
+        assert w.check(False, "estimated", None) == (None, None)   # saturated, holdable
+    reason, event = w.check(True, "estimated", None)
+    assert reason is None and event is not None and "(4 cycles)" in event
+    assert w.check(False, "reference", (5.0, 0.1))[0] is None
+    assert w.check(False, "reference", (5.0, 0.1))[0] is None
+    reason, _ = w.check(False, "reference", (5.0, 0.1))
+    assert reason is not None and "at the reference pose" in reason and "3 cycles" in reason
