@@ -37,6 +37,7 @@ from cdrpr.controller.kernels import warm_up
 from cdrpr.controller.loop_config import LoopConfig, SafetyConfig
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.realtime import loop_policy
+from cdrpr.controller.record import RunRecord, TelemetryFeed, TelemetrySink
 from cdrpr.controller.safety import SafetyMonitor
 from cdrpr.controller.smc import SlidingModeController
 from cdrpr.controller.stretch import CableStretch
@@ -62,17 +63,6 @@ from cdrpr.drivers.hardware import Hardware
 __all__ = ["STAGES", "ControlLoop", "Controller", "RunRecord", "TelemetrySink", "TensionLaw"]
 
 
-class TelemetrySink:
-    """What the loop needs of telemetry (controller/telemetry.py's Telemetry is one)."""
-
-    def log_cycle(self, t: float, desired: np.ndarray, estimate: np.ndarray,
-                  truth: np.ndarray | None, tensions_cmd: np.ndarray,
-                  tensions_meas: np.ndarray, lengths: np.ndarray, sliding: np.ndarray,
-                  compute_us: float, jitter_us: float, state: int) -> None: ...
-
-    def log_event(self, t: float, kind: str, detail: str) -> None: ...
-
-
 # (cycle) -> (pose, pose rate) replacing the FK estimate, or None to keep it: an evaluation
 # hook (the emulator's truth as an oracle); a rig has no such source.
 PoseSource = Callable[[int], "tuple[np.ndarray, np.ndarray] | None"]
@@ -93,32 +83,6 @@ class Controller:
     tension_law: TensionLaw | None = None
 
 
-@dataclass
-class RunRecord:
-    """Per-cycle history of a run (preallocated; rows 0..cycles-1 are valid)."""
-
-    t: np.ndarray            # (n,) s
-    cycle: np.ndarray        # (n,) the loop's un-wrapped cycle number (a stall skips some)
-    state: np.ndarray        # (n,) supervisor state
-    desired: np.ndarray      # (n, 6)
-    estimate: np.ndarray     # (n, 6)
-    tensions_cmd: np.ndarray  # (n, m)
-    tensions_meas: np.ndarray  # (n, m)
-    lengths: np.ndarray      # (n, m)
-    cycles: int = 0
-    tracking_start_t: float = math.nan
-
-    @classmethod
-    def allocate(cls, n: int, m: int) -> RunRecord:
-        return cls(np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int8),
-                   np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, m)), np.zeros((n, m)),
-                   np.zeros((n, m)))
-
-    @property
-    def capacity(self) -> int:
-        return self.t.shape[0]
-
-
 class ControlLoop:
     """One controller instance on one piece of hardware."""
 
@@ -129,7 +93,7 @@ class ControlLoop:
         c = controller
         self.robot, self.loop_cfg, self.safety_cfg = c.robot, c.loop_cfg, c.safety_cfg
         self.hardware, self.clock = hardware, clock
-        self.duration_s, self.telemetry, self.truth = duration_s, telemetry, truth
+        self.duration_s = duration_s
         self.pose_source: PoseSource | None = None
         self.period = c.loop_cfg.period_s
         self.distributor, self.smc = c.distributor, c.smc
@@ -157,9 +121,10 @@ class ControlLoop:
         # indexed by State: WAIT_NODES, ENABLING, RAMP, TRACKING, HOLD, STOPPING, STOPPED
         self._handlers = (self.wait, Enable(parts), Ramp(parts, self.record),
                           Track(parts, self.winch), self.hold, Stop(parts), None)
+        self.telemetry = (TelemetryFeed(telemetry, sup, truth) if telemetry is not None
+                          else None)
         self._stop_request: str | None = None
         self._paused = False
-        self._events_sent = 0
 
     def _cycles_for(self, duration_s: float) -> int:
         # start-up, tracking for the duration, the stop sequence, and margin
@@ -289,9 +254,9 @@ class ControlLoop:
         else:
             timer.record(compute_us, jitter_us, missed)
         # record and telemetry
-        self._store(k, t, snap)
+        self.record.store(k, t, int(sup.state), ctx, snap)
         if self.telemetry is not None:
-            self._telemetry(k, t, snap, compute_us, jitter_us)
+            self.telemetry.send(k, t, ctx, snap, self.smc.sliding, compute_us, jitter_us)
         end = time.perf_counter_ns()
         timer.record_stage(TELEMETRY, (end - t4) * 1e-3)
         if not clock.lockstep:   # the cycle's work: all but the wait for its sensor frames
@@ -304,33 +269,3 @@ class ControlLoop:
         if got is not None:
             self.ctx.pose[:] = got[0]
             self.ctx.pose_rate[:] = got[1]
-
-    def _store(self, k: int, t: float, snap: object) -> None:
-        """The record's next row (``cycles``): cycle ``k`` (rows are the cycles run, so rows and
-        cycle numbers part after a skip)."""
-        rec, ctx = self.record, self.ctx
-        i = rec.cycles
-        if i >= rec.capacity:
-            return
-        rec.t[i] = t
-        rec.cycle[i] = k
-        rec.state[i] = int(self.supervisor.state)
-        rec.desired[i] = ctx.desired
-        rec.estimate[i] = ctx.pose
-        rec.tensions_cmd[i] = ctx.u_cmd
-        rec.tensions_meas[i] = snap.tensions  # type: ignore[attr-defined]
-        rec.lengths[i] = snap.lengths  # type: ignore[attr-defined]
-        rec.cycles = i + 1
-
-    def _telemetry(self, k: int, t: float, snap: object, compute_us: float,
-                   jitter_us: float) -> None:
-        tel, sup, ctx = self.telemetry, self.supervisor, self.ctx
-        assert tel is not None
-        truth = self.truth(k) if self.truth is not None else None
-        tel.log_cycle(t, ctx.desired, ctx.pose, truth, ctx.u_cmd,
-                      snap.tensions, snap.lengths,  # type: ignore[attr-defined]
-                      self.smc.sliding, compute_us, jitter_us, int(sup.state))
-        if len(sup.events) != self._events_sent:
-            for e in sup.events[self._events_sent:]:
-                tel.log_event(e.t, e.kind, e.detail)
-            self._events_sent = len(sup.events)

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 from cdrpr.controller.kinematics import rotation
-from cdrpr.controller.loop import RunRecord
+from cdrpr.controller.record import RunRecord
 from cdrpr.controller.supervisor import State
 
 
