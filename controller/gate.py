@@ -19,6 +19,26 @@ from numba import njit
 
 
 @njit(cache=True)
+def _tensions_into(u: np.ndarray, step: float, lo: np.ndarray, hi: np.ndarray,
+                   cmd: np.ndarray) -> None:
+    """``cmd`` ← ``u`` within ``cmd`` ± ``step``, then within [``lo``, ``hi``]: NumPy's
+    ``minimum(maximum(u, cmd − step), cmd + step)`` then ``minimum(maximum(·, lo), hi)`` to
+    the bit (its comparisons: the first operand wins a tie and a NaN propagates)."""
+    for i in range(u.shape[0]):
+        c = cmd[i]
+        x = u[i]
+        b = c - step
+        x = x if (x >= b or x != x) else b
+        b = c + step
+        x = x if (x <= b or x != x) else b
+        b = lo[i]
+        x = x if (x >= b or x != x) else b
+        b = hi[i]
+        x = x if (x <= b or x != x) else b
+        cmd[i] = x
+
+
+@njit(cache=True)
 def _torques_into(u: np.ndarray, u_sent: np.ndarray, feedforward: np.ndarray,
                   ff_sent: np.ndarray, radius: float, step: float, with_ff: bool,
                   tau_min: np.ndarray, tau_max: np.ndarray, out: np.ndarray) -> None:
@@ -68,11 +88,8 @@ class CommandGate:
 
     def tensions(self, u: np.ndarray) -> None:
         """``ctx.u_cmd`` ← ``u`` rate-limited, then clipped into [u_min, u_max]."""
-        # np.minimum(np.maximum(...)) is np.clip's arithmetic without its Python-level wrapper
-        ctx, step = self.ctx, self.step
-        cmd = ctx.u_cmd
-        np.minimum(np.maximum(u, cmd - step), cmd + step, out=cmd)
-        np.minimum(np.maximum(cmd, ctx.u_min, out=cmd), ctx.u_max, out=cmd)
+        ctx = self.ctx
+        _tensions_into(u, self.step, ctx.u_min, ctx.u_max, ctx.u_cmd)
 
     def torques(self) -> np.ndarray:
         """This cycle's drive torques (N·m at the drum) for ``ctx.u_cmd``: `torques_nm`."""

@@ -25,6 +25,7 @@ from cdrpr.controller import (
     gate,
     kinematics,
     numba_cache,
+    safety,
     smc,
     stretch,
     tension,
@@ -39,7 +40,7 @@ from numba.core.registry import CPUDispatcher
 
 KERNEL_MODULES: tuple[ModuleType, ...] = (kinematics, dynamics, smc, winch, gate, tension,
                                           stretch, velocity, fault_monitor, fk_direct, fk,
-                                          estimate)
+                                          estimate, safety)
 _DT = 0.005
 _ENABLED = int(DriveState.OPERATION_ENABLED)
 _warmed = False
@@ -89,6 +90,8 @@ def compile_kernels(robot: RobotConfig) -> None:
     ff = np.zeros(n)
     winch._feedforward_into(at, pose, rate, wt._coefficients, _DT, False, np.empty((3, 3)),
                             np.zeros(n), ff)
+    safety._tracking_errors(pose, pose, rate, np.full(3, -1.0), np.ones(3))
+    gate._tensions_into(np.full(n, 10.0), 10.0, np.zeros(n), np.full(n, 100.0), np.ones(n))
     gate._torques_into(np.full(n, 10.0), np.full(n, 10.0), ff, np.zeros(n), wt.radius, 10.0,
                        True, np.full(n, 0.1), np.full(n, 4.0), np.empty(n))
     # estimation: stretch (directly: a config may have it off), the cable monitor, FK, rate

@@ -27,11 +27,31 @@ from cdrpr.controller.supervisor import State, Supervisor
 from cdrpr.controller.timing import CycleTimer
 from cdrpr.drivers import cia402
 from cdrpr.drivers.receiver import NEVER
+from numba import njit
 
 _ENABLED = int(cia402.DriveState.OPERATION_ENABLED)
 _FAULT = int(cia402.DriveState.FAULT)
 _UNWATCHED = (State.WAIT_NODES, State.STOPPING, State.STOPPED)
 _RUNNING = (State.RAMP, State.TRACKING, State.HOLD)
+
+
+@njit(cache=True)
+def _tracking_errors(desired: np.ndarray, pose: np.ndarray, rate: np.ndarray, lo: np.ndarray,
+                     hi: np.ndarray) -> tuple[float, float, float, float, int]:
+    """(|x_d − x| m, the largest |θ_d − θ| rad, |ẋ| m/s, the largest |θ̇| rad/s, the first
+    axis of x outside [lo, hi] or −1)."""
+    e0, e1, e2 = desired[0] - pose[0], desired[1] - pose[1], desired[2] - pose[2]
+    pos_err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    ang_err = max(abs(desired[3] - pose[3]), abs(desired[4] - pose[4]),
+                  abs(desired[5] - pose[5]))
+    speed = math.sqrt(rate[0] * rate[0] + rate[1] * rate[1] + rate[2] * rate[2])
+    turn = max(abs(rate[3]), abs(rate[4]), abs(rate[5]))
+    outside = -1
+    for i in range(3):
+        if not lo[i] <= pose[i] <= hi[i]:
+            outside = i
+            break
+    return pos_err, ang_err, speed, turn, outside
 
 
 class FkWatch:
@@ -107,7 +127,8 @@ class SafetyMonitor:
         self.distribution_watch = DistributionWatch(cfg, ctx.period)
         self.nodes = NodeWatch(len(snapshot.heartbeat_nodes))
         self._isolate = isolate
-        self._lo, self._hi = robot.position_min, robot.position_max
+        self._lo = np.array(robot.position_min, dtype=float)
+        self._hi = np.array(robot.position_max, dtype=float)
         self._emcy_seen = 0
 
     # -- the estimate's findings -------------------------------------------------------------
@@ -211,36 +232,30 @@ class SafetyMonitor:
 
     def _tracking(self, t: float) -> None:
         cfg, sup, ctx = self.cfg, self.sup, self.ctx
-        d, pose = ctx.desired.tolist(), ctx.pose.tolist()
-        e0, e1, e2 = d[0] - pose[0], d[1] - pose[1], d[2] - pose[2]
+        lo, hi = self._lo, self._hi
+        pos_err, ang_err, speed, rate, outside = _tracking_errors(ctx.desired, ctx.pose,
+                                                                  ctx.pose_rate, lo, hi)
         traj = ctx.trajectory
         pos_limit = cfg.max_position_error_m + (traj.jump_m if traj is not None else 0.0)
         ang_limit = cfg.max_angle_error_rad + (traj.jump_rad if traj is not None else 0.0)
-        pos_err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
         if pos_err > pos_limit:
             sup.trip(t, "tracking", f"position error {pos_err * 1e3:.1f} mm over the "
                      f"{pos_limit * 1e3:.1f} mm limit", estimate_ok=True)
             return
-        ang_err = max(abs(d[3] - pose[3]), abs(d[4] - pose[4]), abs(d[5] - pose[5]))
         if ang_err > ang_limit:
             sup.trip(t, "tracking", f"angle error {math.degrees(ang_err):.2f}° over the "
                      f"{math.degrees(ang_limit):.2f}° limit", estimate_ok=True)
             return
-        v = ctx.pose_rate.tolist()
-        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        rate = max(abs(v[3]), abs(v[4]), abs(v[5]))
         if speed > cfg.max_speed_m_s:
             sup.trip(t, "velocity", f"speed {speed:.2f} m/s over the {cfg.max_speed_m_s} m/s "
                      "limit", estimate_ok=True)
         elif rate > cfg.max_angular_rate_rad_s:
             sup.trip(t, "velocity", f"angular rate {rate:.2f} rad/s "
                      f"over the {cfg.max_angular_rate_rad_s} rad/s limit", estimate_ok=True)
-        lo, hi = self._lo, self._hi
-        for i in range(3):
-            if not lo[i] <= pose[i] <= hi[i]:
-                sup.trip(t, "workspace", f"{'xyz'[i]} = {pose[i]:.3f} m outside the workspace "
-                         f"[{lo[i]}, {hi[i]}]", estimate_ok=True)
-                return
+        if outside >= 0:
+            i, x = outside, float(ctx.pose[outside])
+            sup.trip(t, "workspace", f"{'xyz'[i]} = {x:.3f} m outside the workspace "
+                     f"[{lo[i]}, {hi[i]}]", estimate_ok=True)
 
     # -- the control law's finding ----------------------------------------------------------
     def distribution(self, t: float, met: bool, where: str,

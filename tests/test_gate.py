@@ -91,3 +91,16 @@ def test_a_drive_that_is_off_gets_zero_torque() -> None:
     out = gate.torques()
     assert out[1] > 0.0
     assert np.all(np.delete(out, 1) == 0.0)
+
+
+def test_the_tension_gate_is_numpys_clip_arithmetic_to_the_bit() -> None:
+    gate, ctx, _ = _gate()
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        u = rng.uniform(-50.0, 400.0, ctx.n_cables)
+        u[rng.integers(ctx.n_cables)] = ctx.u_cmd[0] + STEP   # a tie with the rate limit
+        cmd = ctx.u_cmd.copy()
+        want = np.minimum(np.maximum(u, cmd - STEP), cmd + STEP)
+        want = np.minimum(np.maximum(want, ctx.u_min), ctx.u_max)
+        gate.tensions(u)
+        np.testing.assert_array_equal(ctx.u_cmd, want)
