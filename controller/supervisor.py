@@ -74,7 +74,6 @@ class Supervisor:
         self.events: list[Event] = []
         self.outcome: Outcome | None = None
         self.fault: Event | None = None
-        self.estimate_trusted = False
 
     # -- transitions -------------------------------------------------------------------
     def _enter(self, state: State, t: float) -> None:
@@ -130,12 +129,10 @@ class Supervisor:
         if self.state in (State.STOPPING, State.STOPPED) or self.fault is not None:
             if self.state == State.HOLD and not estimate_ok:
                 self.event(t, kind, detail + " (during hold: stopping)")
-                self.estimate_trusted = False
                 self._enter(State.STOPPING, t)
             return
         self.fault = self.event(t, kind, detail)
         self.outcome = Outcome.SAFE_STOP
-        self.estimate_trusted = estimate_ok
         if self.state in (State.WAIT_NODES, State.ENABLING):
             self.outcome = Outcome.ABORTED
         if estimate_ok and self.state in (State.RAMP, State.TRACKING):
