@@ -1,29 +1,26 @@
-"""The emulator runner: the plant and its CAN devices behind one bus, on one of two clocks.
+"""The emulator runner: the plant and its CAN devices behind one bus, one run loop over a clock.
 
-Lockstep (``lockstep=True``, the mode tests use): the physics advances exactly one control
-period (``physics_rate / rate`` RK4 steps, an integer) per SYNC. On SYNC k the emulator
+The loop (`_run_loop`) waits for a frame, lets the clock (sim/emulator_clock.py) move the
+physics to it, hands it to the CANopen side or the devices (the place where commands arrive)
+and answers a SYNC (`_answer`, the place where the devices answer). On SYNC k the emulator
 
-1. applies the drive commands received so far (their CiA 402 transitions happened on
-   arrival; the torques and power stages reach the plant now) and advances the physics one
-   period — except on the very first SYNC, which starts the emulator's time at 0;
+1. lets the clock advance the physics: lockstep (``lockstep=True``, the mode tests use)
+   applies the drive commands received so far (their CiA 402 transitions happened on
+   arrival; the torques and power stages reach the plant now) and advances exactly one
+   control period (``physics_rate / rate`` RK4 steps, an integer) — except on the very first
+   SYNC, which starts the emulator's time at 0; the wall clock (``lockstep=False``) has run
+   every step due by the SYNC's arrival, step j at ``t0 + j · physics_dt``;
 2. hands out latched fault events due by then (cable-break, drive-fault), checks the
    drives' command timeouts, queues the status / EMCY / heartbeat frames due;
 3. samples the encoders and tension sensors and sends their frames with SYNC k's Cycle,
    after every other queued frame, so a controller that waits for the 16 sensor frames has
    everything else of the cycle already;
-4. records the ground truth of that instant (`truth_at`).
+4. records the ground truth of that instant (`truth_at`; sim/truth.py).
 
 Nothing in lockstep reads a clock (only the idle heartbeats before the first SYNC do, and
-they touch no state), so two runs with the same inputs are bit-identical at any load.
-
-Wall clock (``lockstep=False``): the physics runs in real time from the first SYNC, step j
-at ``t0 + j · physics_dt`` of `time.perf_counter_ns` (no drift). The loop is event-driven: it
-sleeps until a frame arrives or the next due step (the next control-period boundary, or an
-earlier heartbeat, drive status or command timeout), then runs every step due by now in one
-kernel call per period and handles the event. A frame acts from the step at which it
-arrived: a SYNC is answered with the state of that step, a command's torque reaches the
-plant from it. The lateness record (`sim.lateness`) is each wake-up's delay behind the due
-step it slept for.
+they touch no state), so two runs with the same inputs are bit-identical at any load. On the
+wall clock the loop is event-driven (200 wake-ups a second plus the frames, not one per
+physics step) and records its own wake-up lateness (`sim.lateness`).
 
 The nodes' CANopen side (`sim.canopen_slave`: NMT, SDO, heartbeats, PDOs of the configured
 mapping) gets the frames it listens to (NMT, SDO requests, enabled RPDOs) before the frame
@@ -34,19 +31,18 @@ bus — the virtual bus in tests, the loopback bridge (`sim.bridge`) between pro
 adapter — or in the calling thread (`run`, used by ``cdrpr emulate``).
 
 Ground truth never goes on the bus: `truth_at(cycle)` / `truth_arrays()` in-process and a
-truth log file (``.npz`` or ``.jsonl``) in process mode.
+truth log file (``.npz`` or ``.jsonl``, sim/truth_log.py) in process mode.
 """
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import Any
 
 import can
 import numpy as np
@@ -68,182 +64,24 @@ from cdrpr.sim.bridge import tune_remote_bus
 from cdrpr.sim.canopen_slave import SYNC_ID, SlaveNetwork
 from cdrpr.sim.config import EmulatorConfig, steps_per_cycle
 from cdrpr.sim.devices import Devices, DeviceTiming
+from cdrpr.sim.emulator_clock import POLL_S, EmulatorClock, LockstepClock, WallClock
 from cdrpr.sim.faults import FaultSchedule, FaultSpec
 from cdrpr.sim.lateness import WakeLateness
-from cdrpr.sim.plant import Plant, Truth
+from cdrpr.sim.plant import Plant
 from cdrpr.sim.run_config import DEFAULT_COMMAND_TIMEOUT_CYCLES
+from cdrpr.sim.truth import (
+    TRUTH_WIDTH,
+    TruthRecord,
+    TruthStore,
+    record_from_row,
+    split_rows,
+    truth_row,
+)
+from cdrpr.sim.truth_log import TruthLogWriter
+from cdrpr.sim.truth_log import read_truth_log as read_truth_log  # the process mode's reader
 
 DEFAULT_RATE_HZ = 200.0
-_LOCKSTEP_POLL_S = 0.05          # how often a waiting lockstep thread looks at its stop flag
 _COST_RING = 1 << 16             # per-period physics costs kept for statistics
-
-# One truth record = one row of floats; the layout of `truth_arrays`.
-TRUTH_FIELDS: tuple[tuple[str, int], ...] = (
-    ("cycle", 1), ("sync", 1), ("time", 1), ("pose", 6), ("twist", 6), ("pose_rate", 6),
-    ("tensions", 8), ("cable_lengths", 8), ("paid_out", 8), ("winch_angles", 8),
-    ("winch_velocities", 8), ("motor_torques", 8), ("mass", 1), ("drive_states", 8),
-)
-_SLICES: dict[str, slice] = {}
-_o = 0
-for _name, _n in TRUTH_FIELDS:
-    _SLICES[_name] = slice(_o, _o + _n)
-    _o += _n
-TRUTH_WIDTH = _o
-
-
-@dataclass(frozen=True)
-class TruthRecord:
-    """The ground truth when SYNC ``cycle`` was answered (the un-wrapped SYNC count)."""
-
-    cycle: int
-    sync: int                  # the SYNC's Cycle byte (cycle & 0xFF when counted from 0)
-    truth: Truth
-    drive_states: tuple[int, ...]
-
-
-class TruthStore:
-    """Per-cycle truth rows in a growing float64 array (thread-safe append / read)."""
-
-    def __init__(self, capacity: int = 4096) -> None:
-        self._rows = np.empty((capacity, TRUTH_WIDTH))
-        self._n = 0
-        self._first_cycle: int | None = None
-        self._lock = threading.Lock()
-
-    def __len__(self) -> int:
-        return self._n
-
-    def append(self, row: np.ndarray) -> None:
-        with self._lock:
-            if self._n == self._rows.shape[0]:
-                grown = np.empty((2 * self._n, TRUTH_WIDTH))
-                grown[:self._n] = self._rows
-                self._rows = grown
-            self._rows[self._n] = row
-            if self._first_cycle is None:
-                self._first_cycle = int(row[0])
-            self._n += 1
-
-    def rows(self) -> np.ndarray:
-        with self._lock:
-            return self._rows[:self._n].copy()
-
-    def row_of(self, cycle: int) -> np.ndarray:
-        with self._lock:
-            if self._first_cycle is None:
-                raise KeyError(f"no truth recorded yet (cycle {cycle} asked)")
-            j = cycle - self._first_cycle
-            if not 0 <= j < self._n or int(self._rows[j, 0]) != cycle:
-                # cycles are contiguous unless SYNC counters jumped: search
-                hits = np.nonzero(self._rows[:self._n, 0] == cycle)[0]
-                if hits.size == 0:
-                    last = int(self._rows[self._n - 1, 0])
-                    raise KeyError(f"no truth for cycle {cycle} (recorded "
-                                   f"{self._first_cycle}..{last})")
-                j = int(hits[0])
-            return self._rows[j].copy()
-
-
-def truth_row(cycle: int, sync: int, t: Truth, states: Sequence[int], out: np.ndarray) -> None:
-    out[0] = cycle
-    out[1] = sync
-    out[2] = t.time
-    out[_SLICES["pose"]] = t.pose
-    out[_SLICES["twist"]] = t.twist
-    out[_SLICES["pose_rate"]] = t.pose_rate
-    out[_SLICES["tensions"]] = t.tensions
-    out[_SLICES["cable_lengths"]] = t.cable_lengths
-    out[_SLICES["paid_out"]] = t.paid_out
-    out[_SLICES["winch_angles"]] = t.winch_angles
-    out[_SLICES["winch_velocities"]] = t.winch_velocities
-    out[_SLICES["motor_torques"]] = t.motor_torques
-    out[_SLICES["mass"]] = t.mass
-    out[_SLICES["drive_states"]] = states
-
-
-def split_rows(rows: np.ndarray) -> dict[str, np.ndarray]:
-    """Truth rows as named arrays (``cycle`` and ``sync`` as int64)."""
-    out: dict[str, np.ndarray] = {}
-    for name, n in TRUTH_FIELDS:
-        col = rows[:, _SLICES[name]]
-        if n == 1:
-            col = col[:, 0]
-        if name in ("cycle", "sync", "drive_states"):
-            col = col.astype(np.int64)
-        out[name] = col
-    return out
-
-
-def record_from_row(row: np.ndarray) -> TruthRecord:
-    a = {name: row[_SLICES[name]].copy() for name, _ in TRUTH_FIELDS}
-    truth = Truth(time=float(a["time"][0]), pose=a["pose"], twist=a["twist"],
-                  pose_rate=a["pose_rate"], tensions=a["tensions"],
-                  cable_lengths=a["cable_lengths"], paid_out=a["paid_out"],
-                  winch_angles=a["winch_angles"], winch_velocities=a["winch_velocities"],
-                  motor_torques=a["motor_torques"], mass=float(a["mass"][0]))
-    return TruthRecord(int(row[0]), int(row[1]), truth,
-                       tuple(int(v) for v in a["drive_states"]))
-
-
-class TruthLogWriter:
-    """The truth log of process mode: ``.jsonl`` streams one JSON object per cycle (with the
-    wall time), ``.npz`` writes every row at the end (``truth_arrays`` + ``wall_time``)."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        suffix = self.path.suffix.lower()
-        if suffix not in (".npz", ".jsonl"):
-            raise ValueError(f"{self.path}: truth log must be .npz or .jsonl, got {suffix!r}")
-        self.jsonl = suffix == ".jsonl"
-        self._file: IO[str] | None = None
-        self._rows: list[np.ndarray] = []
-        self._wall: list[float] = []
-        try:
-            if self.jsonl:
-                self._file = open(self.path, "w", encoding="utf-8")
-            else:
-                self.path.touch()
-        except OSError as exc:
-            raise ValueError(f"{self.path}: cannot write the truth log "
-                             f"({exc.strerror or exc})") from exc
-
-    def write(self, row: np.ndarray, wall: float) -> None:
-        if self._file is not None:
-            rec: dict[str, Any] = {"wall_time": wall}
-            for name, n in TRUTH_FIELDS:
-                v = row[_SLICES[name]]
-                if name in ("cycle", "sync", "drive_states"):
-                    rec[name] = int(v[0]) if n == 1 else [int(x) for x in v]
-                else:
-                    rec[name] = float(v[0]) if n == 1 else v.tolist()
-            self._file.write(json.dumps(rec, separators=(",", ":")) + "\n")
-        else:
-            self._rows.append(row.copy())
-            self._wall.append(wall)
-
-    def close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
-            return
-        rows = np.array(self._rows).reshape(-1, TRUTH_WIDTH)
-        arrays = split_rows(rows)
-        np.savez_compressed(self.path, wall_time=np.array(self._wall), **arrays)
-
-
-def read_truth_log(path: str | Path) -> dict[str, np.ndarray]:
-    """A truth log (either format) as named arrays, as `Emulator.truth_arrays` gives them."""
-    p = Path(path)
-    if p.suffix.lower() == ".npz":
-        with np.load(p) as z:
-            return {k: z[k] for k in z.files}
-    recs = [json.loads(line) for line in p.read_text(encoding="utf-8").splitlines() if line]
-    out: dict[str, np.ndarray] = {"wall_time": np.array([r["wall_time"] for r in recs])}
-    for name, _ in TRUTH_FIELDS:
-        dtype = np.int64 if name in ("cycle", "sync", "drive_states") else float
-        out[name] = np.array([r[name] for r in recs], dtype=dtype)
-    return out
-
 
 @dataclass
 class EmulatorStats:
@@ -280,6 +118,7 @@ class Emulator:
         tune_remote_bus(bus)   # a bridge client: no Nagle delays on bursts of frames
         self.rate_hz = float(rate_hz)
         self.lockstep = lockstep
+        self.clock: EmulatorClock = LockstepClock(self) if lockstep else WallClock(self)
         self.steps_per_cycle = steps_per_cycle(config.physics_rate_hz, self.rate_hz)
         self.frame_map = frame_map if frame_map is not None else FrameMap.load()
         self.codec = Codec(self.frame_map, robot.tension_min, robot.tension_max,
@@ -451,12 +290,9 @@ class Emulator:
         self._boot_ns = time.perf_counter_ns()
         self.slaves.boot()
         self.devices.boot()
-        self._flush()
+        self.flush()
         try:
-            if self.lockstep:
-                self._run_lockstep()
-            else:
-                self._run_wall()
+            self._run_loop()
         finally:
             if self._started:
                 self.stats.cpu_ns = time.thread_time_ns() - self._cpu0
@@ -481,7 +317,8 @@ class Emulator:
             return self._wall0 + self.plant.time
         return time.time()
 
-    def _flush(self) -> None:
+    def flush(self) -> None:
+        """Send the devices' queued frames (one batch on a bridge client)."""
         out = self.devices.outbox
         if not out:
             return
@@ -560,19 +397,20 @@ class Emulator:
             out.clear()
             dt_ns = round(1e9 / self.config.physics_rate_hz)
             self.slaves.heartbeats((now - self._boot_ns) // dt_ns)
-            self._flush()
+            self.flush()
             out.extend(pending)
             due = self.slaves.next_heartbeat()
-            next_ns = (now + round(_LOCKSTEP_POLL_S * 1e9) if due is None
+            next_ns = (now + round(POLL_S * 1e9) if due is None
                        else self._boot_ns + due * dt_ns)
         return next_ns
 
     # -- the cycle -----------------------------------------------------------------------
-    def _apply_inputs(self) -> None:
+    def apply_inputs(self) -> None:
+        """The drives' commanded torques and power stages reach the plant."""
         self.devices.drive_inputs(self._torque, self._enabled)
         self.plant.set_drive_inputs(self._torque, self._enabled)
 
-    def _advance(self, steps: int) -> None:
+    def advance(self, steps: int) -> None:
         """``steps`` physics steps, in chunks that end on control-period boundaries, with the
         drives' timeouts and the due periodic frames and fault events after each chunk."""
         n = self.steps_per_cycle
@@ -623,7 +461,7 @@ class Emulator:
         net.counts = plant.encoder_counts()
         net.tensions = plant.measured_tensions()
         dev.answer_sync(raw, net.counts, net.tensions)
-        self._flush()
+        self.flush()
         self._count_sync(raw)
         self.stats.syncs += 1
         if self._idle_timeout is not None:
@@ -638,48 +476,7 @@ class Emulator:
         with self._cycle_event:
             self._cycle_event.notify_all()
 
-    def _first_periodic(self) -> None:
-        """The first SYNC starts the step clock: heartbeats and statuses due at step 0."""
-        self.slaves.restart_clock()
-        self.slaves.heartbeats(0)
-        self.devices.periodic(0, None)
-
-    # -- lockstep ------------------------------------------------------------------------
-    def _run_lockstep(self) -> None:
-        bus = self.bus
-        dev = self.devices
-        next_hb = time.perf_counter_ns()
-        n = self.steps_per_cycle
-        while not self._should_stop():
-            timeout = _LOCKSTEP_POLL_S
-            if not self._started:
-                next_hb = self._idle_heartbeats(next_hb)
-                timeout = max(0.0, min(timeout, (next_hb - time.perf_counter_ns()) * 1e-9))
-            msg = bus.recv(timeout)
-            if msg is None:
-                continue
-            t_busy = time.perf_counter_ns()
-            self._received(msg)
-            if self._canopen_frame(msg):
-                self.stats.busy_ns += time.perf_counter_ns() - t_busy
-                continue
-            sync = dev.receive(msg, self.plant.steps)
-            if sync is not None:
-                if self._started:
-                    self._apply_inputs()
-                    self._advance(n)
-                else:
-                    self._started = True
-                    self.stats.started_ns = t_busy
-                    self._cpu0 = time.thread_time_ns()
-                    self._first_periodic()
-                self._answer(sync.cycle)
-            if msg.arbitration_id == SYNC_ID and self.slaves.sync_active:
-                self._canopen_sync(sampled=sync is not None)
-            self.stats.busy_ns += time.perf_counter_ns() - t_busy
-
-    # -- wall clock ----------------------------------------------------------------------
-    def _next_due_step(self) -> int:
+    def next_due_step(self) -> int:
         """The next physics step the wall-clock loop must wake for: the next control-period
         boundary (latched fault events, the lateness record), or an earlier heartbeat,
         status frame or command timeout."""
@@ -687,53 +484,35 @@ class Emulator:
         due = (self.plant.steps // n + 1) * n
         return min(due, self.slaves.next_due, self.devices.next_due())
 
-    def _catch_up(self, now: int, t0: int, dt_ns: int, deadline: int) -> None:
-        """Advance the physics to wall time ``now`` (every step due, in one kernel call per
-        control period); a passed ``deadline`` (the event the loop slept for) is recorded
-        as this wake-up's lateness."""
-        plant = self.plant
-        if now >= deadline:
-            lag = now - deadline
-            self.lateness.record(lag, plant.time)
-            if lag > self.stats.max_lag_ns:
-                self.stats.max_lag_ns = lag
-            if lag > self.steps_per_cycle * dt_ns:
-                self.stats.late_steps += int((now - t0) // dt_ns - plant.steps)
-        due = (now - t0) // dt_ns
-        if due > plant.steps:
-            if self.devices.inputs_changed:   # commands, timeouts, faults since the last steps
-                self._apply_inputs()
-            self._advance(int(due - plant.steps))
+    def _start(self, now_ns: int) -> None:
+        """The first SYNC starts the step clock: heartbeats and statuses due at step 0."""
+        self._started = True
+        self.clock.start(now_ns)
+        self.stats.started_ns = now_ns
+        self._cpu0 = time.thread_time_ns()
+        self.slaves.restart_clock()
+        self.slaves.heartbeats(0)
+        self.devices.periodic(0, None)
 
-    def _run_wall(self) -> None:
-        """Event-driven real time: the loop sleeps until the next due step (`_next_due_step`)
-        or a frame, then runs every physics step due by now at once and handles the
-        event — 200 wake-ups a second plus the frames, not one per physics step."""
+    # -- the run loop --------------------------------------------------------------------
+    def _run_loop(self) -> None:
+        """The one run loop, over `self.clock` (sim/emulator_clock.py): wait for a frame
+        (before the first SYNC: heartbeats on the wall clock), let the clock move the physics
+        to it, hand it to the CANopen side or the devices, answer a SYNC."""
         bus = self.bus
         dev = self.devices
         plant = self.plant
-        dt_ns = round(1e9 / self.config.physics_rate_hz)
-        poll_ns = round(_LOCKSTEP_POLL_S * 1e9)
+        clock = self.clock
         next_hb = time.perf_counter_ns()
         # a relay bus hands over its frames' bytes (no can.Message per command frame); the
         # CAN log records messages, so with one every frame is a message
         recv_frame = getattr(bus, "recv_frame", None) if self._recorder is None else None
-        t0 = 0
-        deadline = 0
         while not self._should_stop():
             if not self._started:
                 next_hb = self._idle_heartbeats(next_hb)
-                timeout = max(0.0, min(_LOCKSTEP_POLL_S,
-                                       (next_hb - time.perf_counter_ns()) * 1e-9))
+                timeout = max(0.0, min(POLL_S, (next_hb - time.perf_counter_ns()) * 1e-9))
             else:
-                now = time.perf_counter_ns()
-                if now >= deadline:
-                    self._catch_up(now, t0, dt_ns, deadline)
-                    self._flush()
-                    deadline = t0 + self._next_due_step() * dt_ns
-                    self.stats.busy_ns += time.perf_counter_ns() - now
-                    now = time.perf_counter_ns()
-                timeout = max(0.0, min(deadline, now + poll_ns) - now) * 1e-9
+                timeout = clock.wait_s()
             if recv_frame is None:
                 msg = bus.recv(timeout)
                 if msg is None:
@@ -752,8 +531,9 @@ class Emulator:
                 self._received(msg)
             else:
                 self.stats.frames_received += 1
-            if self._started:     # the frame acts from the step at which it arrived
-                self._catch_up(t_busy, t0, dt_ns, deadline)
+            if self._started:
+                clock.frame_arrived(t_busy)
+            # commands arrive here: the CANopen side's (NMT, SDO, RPDOs), the frame map's
             handled = msg is not None and self._canopen_frame(msg)
             if handled:
                 sync = None
@@ -762,19 +542,14 @@ class Emulator:
             else:
                 sync = dev.receive_data(fid, payload[DATA_AT:], plant.steps,
                                         bool(flags & IS_EXT), bool(flags & (IS_RTR | IS_ERR)))
+            # the devices answer a SYNC here
             if sync is not None:
-                if not self._started:
-                    self._started = True
-                    t0 = t_busy
-                    self.stats.started_ns = t0
-                    self._cpu0 = time.thread_time_ns()
-                    self._first_periodic()
+                if self._started:
+                    clock.sync()
+                else:
+                    self._start(t_busy)
                 self._answer(sync.cycle)
             if not handled and fid == SYNC_ID and self.slaves.sync_active:
                 self._canopen_sync(sampled=sync is not None)
-            if self._started and (handled or sync is not None):
-                # a drive command only moves its own timeout later: the due step it may
-                # leave stale is early, never late (the loop wakes once more, that is all)
-                deadline = t0 + self._next_due_step() * dt_ns
-            self._flush()
+            clock.frame_done(self._started and (handled or sync is not None))
             self.stats.busy_ns += time.perf_counter_ns() - t_busy

@@ -22,7 +22,7 @@ from cdrpr.drivers.codec import Codec, EncoderFrame, SyncFrame
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.sim.bridge import Bridge, tune_remote_bus
 from cdrpr.sim.bus_client import BusClient
-from cdrpr.sim.emulator import read_truth_log
+from cdrpr.sim.truth_log import read_truth_log
 from cdrpr.tools.cli import main
 from emu_rig import config
 

@@ -1,0 +1,124 @@
+"""The emulator's ground truth: one row of floats per answered SYNC, never on the bus.
+
+`TRUTH_FIELDS` is the row layout (`Emulator.truth_arrays` names its columns so); `TruthStore`
+keeps the rows of a run (the emulator thread appends, the test or tool reads); `truth_row`
+writes one row from the plant's `Truth`, `split_rows` and `record_from_row` read them back.
+The truth log of process mode (sim/truth_log.py) writes the same rows to a file.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from cdrpr.sim.plant import Truth
+
+# One truth record = one row of floats; the layout of `truth_arrays`.
+TRUTH_FIELDS: tuple[tuple[str, int], ...] = (
+    ("cycle", 1), ("sync", 1), ("time", 1), ("pose", 6), ("twist", 6), ("pose_rate", 6),
+    ("tensions", 8), ("cable_lengths", 8), ("paid_out", 8), ("winch_angles", 8),
+    ("winch_velocities", 8), ("motor_torques", 8), ("mass", 1), ("drive_states", 8),
+)
+INT_FIELDS = frozenset(("cycle", "sync", "drive_states"))   # stored as floats, read as int64
+TRUTH_SLICES: dict[str, slice] = {}
+_o = 0
+for _name, _n in TRUTH_FIELDS:
+    TRUTH_SLICES[_name] = slice(_o, _o + _n)
+    _o += _n
+TRUTH_WIDTH = _o
+
+
+@dataclass(frozen=True)
+class TruthRecord:
+    """The ground truth when SYNC ``cycle`` was answered (the un-wrapped SYNC count)."""
+
+    cycle: int
+    sync: int                  # the SYNC's Cycle byte (cycle & 0xFF when counted from 0)
+    truth: Truth
+    drive_states: tuple[int, ...]
+
+
+class TruthStore:
+    """Per-cycle truth rows in a growing float64 array (thread-safe append / read)."""
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self._rows = np.empty((capacity, TRUTH_WIDTH))
+        self._n = 0
+        self._first_cycle: int | None = None
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, row: np.ndarray) -> None:
+        with self._lock:
+            if self._n == self._rows.shape[0]:
+                grown = np.empty((2 * self._n, TRUTH_WIDTH))
+                grown[:self._n] = self._rows
+                self._rows = grown
+            self._rows[self._n] = row
+            if self._first_cycle is None:
+                self._first_cycle = int(row[0])
+            self._n += 1
+
+    def rows(self) -> np.ndarray:
+        with self._lock:
+            return self._rows[:self._n].copy()
+
+    def row_of(self, cycle: int) -> np.ndarray:
+        with self._lock:
+            if self._first_cycle is None:
+                raise KeyError(f"no truth recorded yet (cycle {cycle} asked)")
+            j = cycle - self._first_cycle
+            if not 0 <= j < self._n or int(self._rows[j, 0]) != cycle:
+                # cycles are contiguous unless SYNC counters jumped: search
+                hits = np.nonzero(self._rows[:self._n, 0] == cycle)[0]
+                if hits.size == 0:
+                    last = int(self._rows[self._n - 1, 0])
+                    raise KeyError(f"no truth for cycle {cycle} (recorded "
+                                   f"{self._first_cycle}..{last})")
+                j = int(hits[0])
+            return self._rows[j].copy()
+
+
+def truth_row(cycle: int, sync: int, t: Truth, states: Sequence[int], out: np.ndarray) -> None:
+    out[0] = cycle
+    out[1] = sync
+    out[2] = t.time
+    out[TRUTH_SLICES["pose"]] = t.pose
+    out[TRUTH_SLICES["twist"]] = t.twist
+    out[TRUTH_SLICES["pose_rate"]] = t.pose_rate
+    out[TRUTH_SLICES["tensions"]] = t.tensions
+    out[TRUTH_SLICES["cable_lengths"]] = t.cable_lengths
+    out[TRUTH_SLICES["paid_out"]] = t.paid_out
+    out[TRUTH_SLICES["winch_angles"]] = t.winch_angles
+    out[TRUTH_SLICES["winch_velocities"]] = t.winch_velocities
+    out[TRUTH_SLICES["motor_torques"]] = t.motor_torques
+    out[TRUTH_SLICES["mass"]] = t.mass
+    out[TRUTH_SLICES["drive_states"]] = states
+
+
+def split_rows(rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Truth rows as named arrays (``cycle`` and ``sync`` as int64)."""
+    out: dict[str, np.ndarray] = {}
+    for name, n in TRUTH_FIELDS:
+        col = rows[:, TRUTH_SLICES[name]]
+        if n == 1:
+            col = col[:, 0]
+        if name in INT_FIELDS:
+            col = col.astype(np.int64)
+        out[name] = col
+    return out
+
+
+def record_from_row(row: np.ndarray) -> TruthRecord:
+    a = {name: row[TRUTH_SLICES[name]].copy() for name, _ in TRUTH_FIELDS}
+    truth = Truth(time=float(a["time"][0]), pose=a["pose"], twist=a["twist"],
+                  pose_rate=a["pose_rate"], tensions=a["tensions"],
+                  cable_lengths=a["cable_lengths"], paid_out=a["paid_out"],
+                  winch_angles=a["winch_angles"], winch_velocities=a["winch_velocities"],
+                  motor_torques=a["motor_torques"], mass=float(a["mass"][0]))
+    return TruthRecord(int(row[0]), int(row[1]), truth,
+                       tuple(int(v) for v in a["drive_states"]))
