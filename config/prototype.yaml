@@ -243,7 +243,7 @@ control:
   disturbance_estimate: true
   distribution:
     # auto: the unconstrained optimum when it is inside the bounds, else the fallback QP;
-    # also osqp, daqp-direct, closed-form (Pott), qpsolvers-osqp, daqp, quadprog (benchmarks).
+    # also osqp, daqp-direct, closed-form (Pott); qpsolvers' are `cdrpr bench tension` only.
     method: auto
     fallback: daqp-direct        # osqp | daqp-direct (see `cdrpr bench tension`)
     reference: mid               # mid: (u_min + u_max)/2 | previous: last cycle's tensions

@@ -33,8 +33,7 @@ from cdrpr.controller.schema import ConfigError
 SECTION = "control"
 GAIN_FIELDS = ("c_e", "k", "q", "delta", "d_lower", "d_upper", "estimator_gain",
                "approach_acc", "approach_speed")
-DISTRIBUTION_METHODS = ("auto", "osqp", "daqp-direct", "qpsolvers-osqp", "daqp", "quadprog",
-                        "closed-form")
+DISTRIBUTION_METHODS = ("auto", "osqp", "daqp-direct", "closed-form")
 FALLBACKS = ("osqp", "daqp-direct")
 REFERENCES = ("mid", "previous")
 

@@ -1,5 +1,5 @@
 """Tension distribution: cable tensions u with Aᵀ(X̂)·u = w and u_min ≤ u ≤ u_max, closest to a
-reference tension; and tensions → drive torques.
+reference tension.
 
 The problem (the QP every solver here answers):
 
@@ -22,8 +22,7 @@ One cycle (`TensionDistributor.solve`):
    changes, or ``update`` would silently mis-index), the bounds and q change; warm-started,
    polished, eps 1e-7; ``daqp-direct`` — daqp's own call on the slack-free form
    min ρ‖Aᵀu − w‖² + ‖u − u_ref‖² with box bounds (dual active set: exact, no tolerance);
-   ``qpsolvers-osqp``, ``daqp``, ``quadprog`` — the same QP through qpsolvers' ``solve_qp``
-   (a fresh problem per call: benchmark comparisons); ``closed-form`` — Pott's improved
+   ``closed-form`` — Pott's improved
    closed form: the worst violator is fixed at its bound and removed, the rest recomputed,
    while at least six cables remain (fast, not optimal, its failure no proof of
    infeasibility).
@@ -35,8 +34,9 @@ One cycle (`TensionDistributor.solve`):
    ``feasible=False`` and the error are reported.
 5. u is clipped to [lo, hi] as the last line: no command ever leaves the box.
 
-`cdrpr bench tension` compares the methods on the same wrenches; the default is ``auto`` with
-the ``daqp-direct`` fallback (docs/control.md has the table and the reasons).
+`cdrpr bench tension` compares the methods on the same wrenches, and with them the same QP
+through qpsolvers (tools/tension_qpsolvers.py, the ``bench`` extra); the default is ``auto``
+with the ``daqp-direct`` fallback (docs/control.md has the table and the reasons).
 """
 
 from __future__ import annotations
@@ -48,14 +48,13 @@ from dataclasses import dataclass
 import daqp
 import numpy as np
 import osqp
-import qpsolvers
 import scipy.optimize
 import scipy.sparse as sp
 from cdrpr.controller.config import RobotConfig
 from numba import njit
 from scipy.linalg.lapack import dposv as _dposv
 
-METHODS = ("auto", "osqp", "daqp-direct", "qpsolvers-osqp", "daqp", "quadprog", "closed-form")
+METHODS = ("auto", "osqp", "daqp-direct", "closed-form")
 FALLBACKS = ("osqp", "daqp-direct")
 REFERENCES = ("mid", "previous")
 N_DOF = 6
@@ -157,12 +156,15 @@ class Distribution:
 class TensionDistributor:
     """Per-cycle tension distribution for one robot (see the module docstring)."""
 
+    methods: tuple[str, ...] = METHODS
+
     def __init__(self, robot: RobotConfig, method: str = "auto", reference: str = "mid",
                  rate_limit_n: float | None = None, *, wrench_weight: float = 1.0e4,
                  eps: float = 1.0e-7, feasibility_tol: float = 1.0e-6,
                  max_iter: int = 4000, fallback: str = "daqp-direct") -> None:
-        if method not in METHODS:
-            raise ValueError(f"method: must be one of {', '.join(METHODS)}, got {method!r}")
+        if method not in self.methods:
+            raise ValueError(f"method: must be one of {', '.join(self.methods)}, "
+                             f"got {method!r}")
         if fallback not in FALLBACKS:
             raise ValueError(f"fallback: must be one of {', '.join(FALLBACKS)}, "
                              f"got {fallback!r}")
@@ -208,17 +210,6 @@ class TensionDistributor:
         self._diag = np.diag_indices(self.n)
         if method == "osqp" or (method == "auto" and fallback == "osqp"):
             self._setup_osqp(max_iter)
-        elif method.startswith("qpsolvers") or method in ("daqp", "quadprog"):
-            self._qp_solver = "osqp" if method == "qpsolvers-osqp" else method
-            self._p_dense = np.diag(self._p_diag)
-            self._a_eq = np.zeros((N_DOF, n + N_DOF))
-            self._a_eq[:, n:] = -np.eye(N_DOF)
-            inf = 1.0e9 if method == "quadprog" else np.inf
-            self._qp_lb = np.concatenate([self.u_min, np.full(N_DOF, -inf)])
-            self._qp_ub = np.concatenate([self.u_max, np.full(N_DOF, inf)])
-            self._qp_kwargs: dict = (
-                {"eps_abs": self.eps, "eps_rel": self.eps, "polishing": True,
-                 "max_iter": max_iter} if method == "qpsolvers-osqp" else {})
 
     # -- set-up -----------------------------------------------------------------------------
 
@@ -326,14 +317,7 @@ class TensionDistributor:
         inside = u is not None
         if u is None:
             solver = self.fallback if method == "auto" else method
-            if solver == "osqp":
-                u, iters, status = self._solve_osqp(at, wrench, lo, hi, ref)
-            elif solver == "daqp-direct":
-                u, iters, status = self._solve_daqp(at, wrench, lo, hi, ref)
-            elif method == "closed-form":
-                u, iters, status = self._solve_closed_form(at, wrench, lo, hi, ref)
-            else:
-                u, iters, status = self._solve_qpsolvers(at, wrench, lo, hi, ref)
+            u, iters, status = self._solve_bounded(solver, at, wrench, lo, hi, ref)
         if inside:   # the unconstrained optimum, accepted because it lies within [lo, hi]
             violation = 0.0
         else:
@@ -359,6 +343,15 @@ class TensionDistributor:
                     feasible = err <= self.feasibility_tol * scale
         self.previous = u.copy()
         return Distribution(u, feasible, err, iters, status, violation)
+
+    def _solve_bounded(self, solver: str, at: np.ndarray, w: np.ndarray, lo: np.ndarray,
+                       hi: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, int, str]:
+        """Stage 2 of the module docstring: ``solver``'s answer, its iterations and status."""
+        if solver == "osqp":
+            return self._solve_osqp(at, w, lo, hi, ref)
+        if solver == "daqp-direct":
+            return self._solve_daqp(at, w, lo, hi, ref)
+        return self._solve_closed_form(at, w, lo, hi, ref)
 
     def _correct(self, at: np.ndarray, w: np.ndarray, u: np.ndarray, ref: np.ndarray,
                  lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
@@ -444,21 +437,6 @@ class TensionDistributor:
             return np.minimum(np.maximum(ref, lo), hi), iters, f"daqp exit flag {flag}"
         return x, iters, "solved"
 
-    def _solve_qpsolvers(self, at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                         ref: np.ndarray) -> tuple[np.ndarray, int, str]:
-        n = self.n
-        self._a_eq[:, :n] = at
-        self._q[:n] = -2.0 * ref
-        self._qp_lb[:n] = lo
-        self._qp_ub[:n] = hi
-        p = sp.csc_matrix(self._p_dense) if self._qp_solver == "osqp" else self._p_dense
-        a = sp.csc_matrix(self._a_eq) if self._qp_solver == "osqp" else self._a_eq
-        x = qpsolvers.solve_qp(p, self._q, A=a, b=w, lb=self._qp_lb, ub=self._qp_ub,
-                               solver=self._qp_solver, **self._qp_kwargs)
-        if x is None or not np.all(np.isfinite(x[:n])):
-            return np.clip(ref, lo, hi), 0, "failed"
-        return np.array(x[:n]), 0, "solved"
-
     def _solve_closed_form(self, at: np.ndarray, w: np.ndarray, lo: np.ndarray,
                            hi: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, int, str]:
         u = ref.copy()
@@ -506,24 +484,3 @@ def is_wrench_feasible(structure_matrix: np.ndarray, wrench: np.ndarray, u_min: 
     res = scipy.optimize.linprog(np.zeros(n), A_eq=at, b_eq=np.asarray(wrench, dtype=float),
                                  bounds=list(zip(lo, hi, strict=True)), method="highs")
     return bool(res.status == 0)
-
-
-def tensions_to_torques(tensions: np.ndarray, drum_radius: float,
-                        friction_ff: np.ndarray | float | None = None,
-                        cable_speed: np.ndarray | None = None) -> np.ndarray:
-    """Drive torques (N·m): τ = u·r, plus an optional friction feed-forward.
-
-    ``friction_ff`` is the winch's friction torque (N·m, per drive or one for all); with
-    ``cable_speed`` (L̇, m/s) it is applied against the motion, sign(L̇)·τ_f (a reeling-in
-    drum, L̇ < 0, needs extra torque in the pulling direction), else added as a constant.
-    """
-    u = np.asarray(tensions, dtype=float)
-    if not (math.isfinite(drum_radius) and drum_radius > 0):
-        raise ValueError(f"drum_radius: must be a positive length in metres, got {drum_radius!r}")
-    tau = u * drum_radius
-    if friction_ff is None:
-        return tau
-    f = np.broadcast_to(np.asarray(friction_ff, dtype=float), u.shape)
-    if cable_speed is None:
-        return tau + f
-    return tau - f * np.sign(np.asarray(cable_speed, dtype=float))

@@ -1,5 +1,5 @@
 """Tension distribution: equality, bounds, infeasible wrenches, broken cables, warm start, rate
-limit; the drive-torque conversion."""
+limit; the benchmark's qpsolvers methods against the runtime's."""
 
 from __future__ import annotations
 
@@ -11,18 +11,14 @@ import pytest
 from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.tension import (
-    METHODS,
-    TensionDistributor,
-    is_wrench_feasible,
-    tensions_to_torques,
-)
+from cdrpr.controller.tension import METHODS, TensionDistributor, is_wrench_feasible
+from cdrpr.tools.tension_qpsolvers import QPSOLVERS_METHODS, QpsolversDistributor
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
 
 HOME = np.array([0.0, 0.0, -1.19, 0.0, 0.0, 0.0])
-# The per-cycle methods a loop may use (qpsolvers' ones are slow: benchmark only, one test).
+# The per-cycle methods a loop may use (qpsolvers' are slow: tools/, benchmark only, one test).
 FAST = ("auto", "osqp", "daqp-direct", "closed-form")
 
 
@@ -121,10 +117,12 @@ def test_qpsolvers_methods_agree(robot: RobotConfig, model: RobotModel) -> None:
     at = _structure(model, pose)
     w = TaskSpaceDynamics(robot).required_wrench(pose, np.full(6, 0.1), np.full(6, 0.5))
     ref = TensionDistributor(robot, method="osqp").solve(at, w)
-    for m in ("qpsolvers-osqp", "daqp", "quadprog"):
-        d = TensionDistributor(robot, method=m).solve(at, w)
+    for m in QPSOLVERS_METHODS:
+        d = QpsolversDistributor(robot, method=m).solve(at, w)
         assert d.feasible
         np.testing.assert_allclose(d.tensions, ref.tensions, atol=1e-5, err_msg=m)
+        with pytest.raises(ValueError, match=f"method: must be one of .*got '{m}'"):
+            TensionDistributor(robot, method=m)     # the runtime has no qpsolvers path
 
 
 @pytest.mark.parametrize("method", FAST)
@@ -224,17 +222,6 @@ def test_is_wrench_feasible(robot: RobotConfig, model: RobotModel) -> None:
                                   robot.tension_max)   # cables cannot push down
     assert not is_wrench_feasible(at, np.array([0, 0, 5000.0, 0, 0, 0]), robot.tension_min,
                                   robot.tension_max)
-
-
-def test_tensions_to_torques() -> None:
-    u = np.array([10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0])
-    np.testing.assert_allclose(tensions_to_torques(u, 0.03), u * 0.03)
-    np.testing.assert_allclose(tensions_to_torques(u, 0.03, friction_ff=0.1), u * 0.03 + 0.1)
-    speed = np.array([-1.0, 1.0, 0.0, -0.2, 0.2, 0.0, -1.0, 1.0])
-    np.testing.assert_allclose(tensions_to_torques(u, 0.03, 0.1, speed),
-                               u * 0.03 - 0.1 * np.sign(speed))
-    with pytest.raises(ValueError, match="drum_radius"):
-        tensions_to_torques(u, 0.0)
 
 
 def test_bad_inputs_named(robot: RobotConfig) -> None:

@@ -1,5 +1,8 @@
 """Tension distribution: OSQP (direct and via qpsolvers), daqp, quadprog, Pott's closed form.
 
+The qpsolvers methods (``qpsolvers-osqp``, ``daqp``, ``quadprog``: tools/tension_qpsolvers.py)
+need the ``bench`` extra; without it they are left out of the default set.
+
 Every method gets the same wrenches: (1) ``trajectory`` — the six single-axis trajectories
 of the paper's Figs. 11–16 at 200 Hz, w from the task-space dynamics (eq. 25) along the path,
 solved in sequence (warm start matters); (2) ``random`` — poses over the workspace with
@@ -16,6 +19,7 @@ and the feasible wrenches wrongly flagged ("missed").
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import time
 
 import numpy as np
@@ -31,12 +35,20 @@ from cdrpr.tools.numbers import COUNT, SECONDS, SEED
 BASELINE = "osqp"
 SINGLE_AXIS = ("sway", "surge", "heave", "pitch", "roll", "yaw")
 DEFAULT = "auto/daqp-direct"
+# the same QP through qpsolvers (the bench extra): tools/tension_qpsolvers.QPSOLVERS_METHODS
+QPSOLVERS_LABELS = ("qpsolvers-osqp", "daqp", "quadprog")
+HAVE_QPSOLVERS = all(importlib.util.find_spec(m) is not None for m in ("qpsolvers", "quadprog"))
 # every method; "auto" with each of its fallbacks ("auto/daqp-direct" is the default)
-LABELS = (*(m for m in METHODS if m != "auto"), *(f"auto/{f}" for f in FALLBACKS))
+LABELS = (*(m for m in METHODS if m != "auto"), *QPSOLVERS_LABELS,
+          *(f"auto/{f}" for f in FALLBACKS))
+DEFAULT_LABELS = tuple(m for m in LABELS if HAVE_QPSOLVERS or m not in QPSOLVERS_LABELS)
 
 
 def make(cfg: RobotConfig, label: str) -> TensionDistributor:
     method, _, fallback = label.partition("/")
+    if method in QPSOLVERS_LABELS:
+        from cdrpr.tools.tension_qpsolvers import QpsolversDistributor
+        return QpsolversDistributor(cfg, method=method)
     if fallback:
         return TensionDistributor(cfg, method=method, fallback=fallback)
     return TensionDistributor(cfg, method=method)
@@ -47,8 +59,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=SECONDS, default=18.0,
                    help="seconds of each single-axis trajectory at 200 Hz (default: all, 18)")
     p.add_argument("--random", type=COUNT, default=1000, help="random wrenches (default 1000)")
-    p.add_argument("--methods", default=",".join(LABELS),
-                   help=f"comma-separated subset of {', '.join(LABELS)}")
+    p.add_argument("--methods", default=",".join(DEFAULT_LABELS),
+                   help=f"comma-separated subset of {', '.join(LABELS)} (the qpsolvers ones "
+                   "need the bench extra: pip install 'cdrpr[bench]')")
     p.add_argument("--seed", type=SEED, default=1,
                    help="seed of the random wrenches (default 1)")
 
@@ -132,6 +145,9 @@ def run(args: argparse.Namespace) -> int:
     for m in methods:
         if m not in LABELS:
             raise UsageError(f"bench tension: unknown method {m!r} (known: {', '.join(LABELS)})")
+        if m in QPSOLVERS_LABELS and not HAVE_QPSOLVERS:
+            raise UsageError(f"bench tension: method {m!r} needs qpsolvers and quadprog "
+                             "(pip install 'cdrpr[bench]')")
     rng = np.random.default_rng(args.seed)
     scenarios = {
         "trajectory": _cases(model, dyn, *trajectory_samples(cfg, args.duration)),
