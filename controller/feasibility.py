@@ -24,8 +24,8 @@ import math
 from typing import Protocol
 
 import numpy as np
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import kinematics as kin
-from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.trajectory import Trajectory, TrajectoryError
 from scipy import sparse
 from scipy.optimize import linprog, lsq_linear

@@ -16,6 +16,7 @@ from types import ModuleType
 from typing import TextIO
 
 import numpy as np
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import (
     dynamics,
     estimate,
@@ -30,7 +31,6 @@ from cdrpr.controller import (
     velocity,
     winch,
 )
-from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.control_config import SmcGains
 from cdrpr.controller.model import RobotModel
 from cdrpr.drivers.cia402 import DriveState

@@ -23,7 +23,7 @@ from typing import Protocol
 
 import can
 import numpy as np
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.estimate import (
     ESTIMATED,

@@ -6,7 +6,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from cdrpr.controller import schema as s
+from cdrpr.config import schema as s
 
 _LOOP_KEYS = frozenset({"rate_hz", "receive_fraction", "lockstep_timeout_s", "gc_freeze",
                         "settling_s", "realtime_priority"})

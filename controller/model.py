@@ -7,8 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import kinematics as kin
-from cdrpr.controller.config import RobotConfig
 
 
 @dataclass(frozen=True)

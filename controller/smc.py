@@ -65,7 +65,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.control_config import SmcGains
 from cdrpr.controller.dynamics import TaskSpaceDynamics, terms_into
 from numba import njit

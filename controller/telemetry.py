@@ -35,8 +35,8 @@ from types import TracebackType
 
 import numpy as np
 import rerun as rr
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import telemetry_scene as sc
-from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.telemetry_blueprint import build_blueprint
 
 log = logging.getLogger("cdrpr.telemetry")

@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import kinematics as kin
-from cdrpr.controller.config import RobotConfig
 
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 POSE_SOURCES = ("desired", "estimate", "truth")

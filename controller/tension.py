@@ -51,7 +51,7 @@ import osqp
 import qpsolvers
 import scipy.optimize
 import scipy.sparse as sp
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from numba import njit
 from scipy.linalg.lapack import dposv as _dposv
 

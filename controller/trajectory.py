@@ -30,8 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from cdrpr.controller.config import RobotConfig
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config.robot import RobotConfig
+from cdrpr.config.schema import ConfigError
 
 NAMES: tuple[str, ...] = (
     "hold", "heave-step", "sway", "surge", "heave", "pitch", "roll", "yaw", "wave",

@@ -18,8 +18,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import kinematics as kin
-from cdrpr.controller.config import RobotConfig
 from numba import njit
 
 

@@ -24,8 +24,8 @@ from typing import Any
 import canopen
 from canopen.objectdictionary import ObjectDictionary, ODVariable
 from cdrpr.config import DEFAULT_CONFIG, config_path
-from cdrpr.controller import schema as s
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config import schema as s
+from cdrpr.config.schema import ConfigError
 
 SECTION = "canopen"
 ROLES = ("drive", "encoder", "tension")

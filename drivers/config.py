@@ -23,8 +23,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from cdrpr.controller import schema as s
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config import schema as s
+from cdrpr.config.schema import ConfigError
 
 SECTION = "can"
 _KEYS = frozenset({"interface", "channel", "bitrate", "fd", "data_bitrate", "load_limit",

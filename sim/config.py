@@ -2,7 +2,7 @@
 
 Every parameter has a default (the values are documented in ``config/prototype.yaml``), so an
 absent section gives a working emulator. Parsed with the strict readers of
-`cdrpr.controller.schema`: every error names the key.
+`cdrpr.config.schema`: every error names the key.
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from cdrpr.controller import schema as s
-from cdrpr.controller.config import N_CABLES
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config import schema as s
+from cdrpr.config.robot import N_CABLES
+from cdrpr.config.schema import ConfigError
 
 SECTION = "emulator"
 DEFAULT_CONTROL_RATE_HZ = 200.0   # the loop section's default rate (loop.rate_hz)

@@ -50,7 +50,7 @@ from typing import IO, Any
 
 import can
 import numpy as np
-from cdrpr.controller.config import N_CABLES, RobotConfig
+from cdrpr.config.robot import N_CABLES, RobotConfig
 from cdrpr.drivers.batch import batch_sender, is_batching
 from cdrpr.drivers.canopen_config import CanopenConfig, canopen_config_of
 from cdrpr.drivers.codec import Codec

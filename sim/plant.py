@@ -43,11 +43,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from cdrpr.config.robot import N_CABLES, RobotConfig
+from cdrpr.config.schema import ConfigError
 from cdrpr.controller import kinematics as kin
 from cdrpr.controller import numba_cache
-from cdrpr.controller.config import N_CABLES, RobotConfig
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.schema import ConfigError
 from cdrpr.sim import plant_kernel as kernel
 from cdrpr.sim.config import EmulatorConfig
 from cdrpr.sim.disturbance import WaveDisturbance

@@ -33,8 +33,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from cdrpr.config.robot import N_CABLES
 from cdrpr.controller import kinematics as kin
-from cdrpr.controller.config import N_CABLES
 from numba import njit
 
 N_STATE = 13 + 2 * N_CABLES

@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from cdrpr.controller import schema as s
+from cdrpr.config import schema as s
 from cdrpr.sim.faults import FaultSpec, parse_faults
 
 SECTION = "emulator"

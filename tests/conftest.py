@@ -6,9 +6,8 @@ import copy
 from typing import Any
 
 import pytest
-from cdrpr.config import config_path
-from cdrpr.controller import schema
-from cdrpr.controller.config import RobotConfig, parse_robot_config
+from cdrpr.config import config_path, schema
+from cdrpr.config.robot import RobotConfig, parse_robot_config
 from cdrpr.controller.model import RobotModel
 
 

@@ -12,7 +12,7 @@ from typing import Any
 import can
 import numpy as np
 import pytest
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config.schema import ConfigError
 from cdrpr.drivers import cia402
 from cdrpr.drivers.bus import BusError, open_bus, resolve
 from cdrpr.drivers.codec import Codec

@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 from cdrpr.config import config_path
-from cdrpr.controller.schema import ConfigError, load_yaml
+from cdrpr.config.schema import ConfigError, load_yaml
 from cdrpr.drivers.budget import BusTiming, canopen_budget
 from cdrpr.drivers.canopen_config import canopen_config_of, parse_canopen_config
 

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from cdrpr.controller.config import parse_robot_config
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config.robot import parse_robot_config
+from cdrpr.config.schema import ConfigError
 from cdrpr.tools.config_loader import load_config
 
 

@@ -6,9 +6,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from cdrpr.config.schema import ConfigError
 from cdrpr.controller import control_config as cc
 from cdrpr.controller import tension
-from cdrpr.controller.schema import ConfigError
 from cdrpr.tools.config_loader import load_config
 
 

@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.model import RobotModel

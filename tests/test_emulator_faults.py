@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config.schema import ConfigError
 from cdrpr.sim.faults import (
     FAULT_KINDS,
     FaultSchedule,

@@ -24,7 +24,7 @@ import can
 import numpy as np
 import pytest
 import yaml
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config.schema import ConfigError
 from cdrpr.drivers.codec import Codec, DecodeError, ErrorKind
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.receiver import CycleReceiver

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from cdrpr.controller.config import parse_robot_config
+from cdrpr.config.robot import parse_robot_config
 from cdrpr.controller.fk import METHODS, ForwardKinematics
 from cdrpr.controller.fk_direct import DirectLM
 from cdrpr.controller.fk_tetrahedron import Tetrahedron

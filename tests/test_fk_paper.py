@@ -119,7 +119,7 @@ def test_the_printed_method_misses_table_3_the_corrected_one_does_not(model, fk)
 
 
 def test_the_printed_method_needs_the_papers_pairing(doc) -> None:
-    from cdrpr.controller.config import parse_robot_config
+    from cdrpr.config.robot import parse_robot_config
     from cdrpr.controller.model import RobotModel
 
     doc["robot"]["cable_corners"] = [1, 2, 2, 3, 3, 4, 4, 1]

@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import kinematics as kin
-from cdrpr.controller.config import RobotConfig
 
 
 def _rx(a: float) -> np.ndarray:

@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 import pytest
-from cdrpr.controller.config import RobotConfig, parse_robot_config
+from cdrpr.config.robot import RobotConfig, parse_robot_config
+from cdrpr.config.schema import ConfigError
 from cdrpr.controller.kinematics import euler_rate_into, rotation
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.schema import ConfigError
 from cdrpr.sim import plant_kernel as kernel
 from cdrpr.sim.config import EmulatorConfig, parse_emulator_config, steps_per_cycle
 from cdrpr.sim.disturbance import WaveDisturbance

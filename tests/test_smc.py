@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.control_config import PAPER_PRESETS, PRESETS, SmcGains
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.smc import SlidingModeController

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from cdrpr.controller.config import parse_robot_config
+from cdrpr.config.robot import parse_robot_config
 from cdrpr.controller.fk import ForwardKinematics
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.stretch import CableStretch

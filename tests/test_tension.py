@@ -8,7 +8,7 @@ import ctypes
 import daqp
 import numpy as np
 import pytest
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.tension import (

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from cdrpr.config import config_path
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import feasibility as feas
 from cdrpr.controller import trajectory as tj
-from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.trajectory import (

@@ -19,7 +19,7 @@ import argparse
 import time
 
 import numpy as np
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.tension import FALLBACKS, METHODS, TensionDistributor, is_wrench_feasible

@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config.schema import ConfigError
 from cdrpr.drivers.recording import RecordingError
 from cdrpr.tools import (
     cmd_bench,

@@ -21,7 +21,7 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.control_config import resolve_preset_name
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.fk import ForwardKinematics

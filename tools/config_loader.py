@@ -6,9 +6,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cdrpr.config import DEFAULT_CONFIG, config_path
-from cdrpr.controller import schema
-from cdrpr.controller.config import ROBOT_SECTIONS, RobotConfig, parse_robot_config
+from cdrpr.config import DEFAULT_CONFIG, config_path, schema
+from cdrpr.config.robot import ROBOT_SECTIONS, RobotConfig, parse_robot_config
 from cdrpr.controller.control_config import SECTION as CONTROL_SECTION
 from cdrpr.controller.control_config import ControlConfig, parse_control_config
 from cdrpr.controller.loop_config import (

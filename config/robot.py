@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from cdrpr.controller import schema as s
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config import schema as s
+from cdrpr.config.schema import ConfigError
 
 N_CABLES = 8
 N_CORNERS = 4
