@@ -1,15 +1,18 @@
 """The robot's configuration: geometry, inertia, limits, winch and encoder (the YAML sections
 ``robot``, ``cables``, ``workspace``, ``winch``, ``encoder``).
 
-Nothing about the paper's rig is hard-coded: any 8-cable robot with 4 corners carrying two
-cables each loads from its own YAML. Validation raises `ConfigError` naming the key.
+Any 6-DOF cable robot with m cables (6 ≤ m ≤ 16) loads from its own YAML: m is the number of
+``robot.base_anchors``; ``robot.platform_points`` holds one point per cable, or (the paper's
+form) the platform's corners with ``robot.cable_corners`` naming each cable's corner. Both forms
+give the same `RobotConfig`: the distinct platform points and each cable's index into them.
+Validation raises `ConfigError` naming the key (docs/conventions.md, "Describing a robot").
 """
 
 from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,8 +20,8 @@ import numpy as np
 from cdrpr.config import schema as s
 from cdrpr.config.schema import ConfigError
 
-N_CABLES = 8
-N_CORNERS = 4
+MIN_CABLES = 6    # a 6-DOF platform needs at least six cables; six: no redundancy
+MAX_CABLES = 16
 
 ROBOT_SECTIONS = frozenset({"robot", "cables", "workspace", "winch", "encoder"})
 
@@ -50,35 +53,49 @@ class RobotConfig:
     """Validated robot parameters (SI units). Arrays are read-only."""
 
     name: str
-    base_anchors: np.ndarray      # (8, 3) B_i in frame B
-    platform_points: np.ndarray   # (4, 3) p_j in frame P
-    cable_corners: tuple[int, ...]  # 0-based corner index of each cable, length 8
+    base_anchors: np.ndarray      # (m, 3) B_i in frame B
+    platform_points: np.ndarray   # (k, 3) the distinct platform points p_j in frame P, k ≤ m
+    cable_corners: tuple[int, ...]  # 0-based index into platform_points of each cable, length m
     mass: float
     inertia: np.ndarray           # (3, 3) about the centroid, in frame P
     center_of_mass: np.ndarray    # (3,) in frame P
     gravity: np.ndarray           # (3,) in frame B
     home_pose: np.ndarray         # (6,) [x, y, z, rx, ry, rz]
-    tension_min: np.ndarray       # (8,) N
-    tension_max: np.ndarray       # (8,) N
+    tension_min: np.ndarray       # (m,) N
+    tension_max: np.ndarray       # (m,) N
     position_min: np.ndarray      # (3,) m
     position_max: np.ndarray      # (3,) m
     angle_max: np.ndarray         # (3,) rad, |rx|, |ry|, |rz| bounds
     drum_radius: float            # m
     winch_friction: WinchFriction  # the controller's model of the winch (feed-forward)
-    metres_per_count: np.ndarray  # (8,)
-    length_at_zero: np.ndarray    # (8,) m
-    # (8,) N/m, the controller's cable stiffness for the stretch compensation
+    metres_per_count: np.ndarray  # (m,)
+    length_at_zero: np.ndarray    # (m,) m
+    # (m,) N/m, the controller's cable stiffness for the stretch compensation
     # (controller/stretch.py); 0: that cable's drum length is taken as its geometric length
-    cable_stiffness: np.ndarray = field(
-        default_factory=lambda: _frozen(np.zeros(N_CABLES)))
+    cable_stiffness: np.ndarray
+
+    @property
+    def n_cables(self) -> int:
+        """m, the number of cables (of base anchors)."""
+        return int(self.base_anchors.shape[0])
+
+    @property
+    def redundancy(self) -> int:
+        """m − 6: the dimension of the tensions' null space (0: fully determined)."""
+        return self.n_cables - 6
 
     @property
     def cable_points(self) -> np.ndarray:
-        """(8, 3) platform attachment point of each cable, in frame P."""
+        """(m, 3) platform attachment point of each cable, in frame P."""
         return self.platform_points[list(self.cable_corners)]
 
+    @property
+    def pairs_at_corners(self) -> bool:
+        """Every platform point carries exactly two cables (the tetrahedron FK's geometry)."""
+        return all(self.cable_corners.count(j) == 2 for j in range(len(self.platform_points)))
+
     def corner_cables(self, corner: int) -> tuple[int, int]:
-        """The two 0-based cable indices attached to 0-based ``corner``."""
+        """The two 0-based cable indices attached to 0-based ``corner`` (`pairs_at_corners`)."""
         a, b = (i for i, c in enumerate(self.cable_corners) if c == corner)
         return a, b
 
@@ -93,13 +110,9 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
     robot = s.section(doc, "robot")
     s.reject_unknown(robot, _ROBOT_KEYS, "robot")
     name = s.string(robot, "name", "robot", default="cdrpr")
-    anchors = s.array(robot, "base_anchors", "robot", (N_CABLES, 3))
-    points = s.array(robot, "platform_points", "robot", (N_CORNERS, 3))
-    corners = s.int_list(robot, "cable_corners", "robot", N_CABLES, min=1, max=N_CORNERS)
-    for j in range(1, N_CORNERS + 1):
-        if corners.count(j) != 2:
-            raise ConfigError(f"robot.cable_corners: corner {j} must carry exactly 2 cables, "
-                              f"got {corners.count(j)}")
+    m = cable_count(robot)
+    anchors = s.array(robot, "base_anchors", "robot", (m, 3))
+    points, corners = _platform(robot, m)
     _check_anchors(anchors)
     _check_platform(points)
     mass = s.number(robot, "mass", "robot", min=0.0, min_exclusive=True)
@@ -113,8 +126,8 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
 
     cables = s.section(doc, "cables")
     s.reject_unknown(cables, {"tension_min", "tension_max"}, "cables")
-    t_min = s.array(cables, "tension_min", "cables", (N_CABLES,), min=0.0)
-    t_max = s.array(cables, "tension_max", "cables", (N_CABLES,))
+    t_min = s.per_cable(cables, "tension_min", "cables", m, min=0.0)
+    t_max = s.per_cable(cables, "tension_max", "cables", m)
     if np.any(t_max <= t_min):
         raise ConfigError("cables.tension_max: must exceed cables.tension_min for every cable, "
                           f"got min {t_min.tolist()} max {t_max.tolist()}")
@@ -144,22 +157,21 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
     )
 
     # 0 (or absent): no stretch compensation for that cable
-    stiffness = s.array(winch, "cable_stiffness", "winch", (N_CABLES,),
-                        default=[0.0] * N_CABLES, min=0.0)
+    stiffness = s.per_cable(winch, "cable_stiffness", "winch", m, default=0.0, min=0.0)
 
     enc = s.section(doc, "encoder")
     s.reject_unknown(enc, {"metres_per_count", "length_at_zero"}, "encoder")
-    scale = s.array(enc, "metres_per_count", "encoder", (N_CABLES,))
+    scale = s.per_cable(enc, "metres_per_count", "encoder", m)
     if np.any(scale == 0.0):
         raise ConfigError("encoder.metres_per_count: every entry must be non-zero, "
                           f"got {scale.tolist()}")
-    zero = s.array(enc, "length_at_zero", "encoder", (N_CABLES,), default=[0.0] * N_CABLES)
+    zero = s.per_cable(enc, "length_at_zero", "encoder", m, default=0.0)
 
     return RobotConfig(
         name=name,
         base_anchors=_frozen(anchors),
         platform_points=_frozen(points),
-        cable_corners=tuple(c - 1 for c in corners),
+        cable_corners=corners,
         mass=mass,
         inertia=_frozen(inertia),
         center_of_mass=_frozen(com),
@@ -183,8 +195,61 @@ def load_robot_config(path: str | Path) -> RobotConfig:
     return parse_robot_config(s.load_yaml(path))
 
 
+def cable_count(robot: Mapping[str, Any]) -> int:
+    """m, the number of ``robot.base_anchors``, checked against 6 ≤ m ≤ 16."""
+    anchors = robot.get("base_anchors")
+    if anchors is None:
+        raise ConfigError("robot.base_anchors: missing required key")
+    if not isinstance(anchors, (list, tuple)):
+        raise ConfigError("robot.base_anchors: must be a list of [x, y, z] (one per cable), got "
+                          f"{type(anchors).__name__} {anchors!r}")
+    m = len(anchors)
+    if m < MIN_CABLES:
+        raise ConfigError(f"robot.base_anchors: {m} cables cannot hold a 6-DOF platform (a "
+                          f"wrench has 6 components; at least {MIN_CABLES} cables, got {m})")
+    if m > MAX_CABLES:
+        raise ConfigError(f"robot.base_anchors: at most {MAX_CABLES} cables, got {m}")
+    return m
+
+
+def _platform(robot: Mapping[str, Any], m: int) -> tuple[np.ndarray, tuple[int, ...]]:
+    """The distinct platform points and each cable's 0-based index into them.
+
+    With ``cable_corners`` (the paper's form) ``platform_points`` lists the corners and every
+    corner must carry a cable; without it, one point per cable, where cables that share a
+    point exactly are gathered onto one corner (the two forms describe the same robot)."""
+    raw = robot.get("platform_points")
+    if "cable_corners" in robot:
+        n_points = len(raw) if isinstance(raw, (list, tuple)) else 0
+        points = s.array(robot, "platform_points", "robot", (max(n_points, 1), 3))
+        k = points.shape[0]
+        listed = robot["cable_corners"]
+        if isinstance(listed, (list, tuple)) and len(listed) != m:
+            raise ConfigError(f"robot.cable_corners: must have {m} entries (one per cable of "
+                              f"robot.base_anchors), got {len(listed)}")
+        corners = s.int_list(robot, "cable_corners", "robot", m, min=1, max=k)
+        for j in range(1, k + 1):
+            if corners.count(j) == 0:
+                raise ConfigError(f"robot.cable_corners: corner {j} of robot.platform_points "
+                                  "carries no cable")
+        return points, tuple(c - 1 for c in corners)
+    if isinstance(raw, (list, tuple)) and len(raw) != m:
+        raise ConfigError(f"robot.platform_points: must have {m} entries (one per cable of "
+                          f"robot.base_anchors), got {len(raw)}; or list the corners and give "
+                          "robot.cable_corners")
+    per_cable = s.array(robot, "platform_points", "robot", (m, 3))
+    distinct: list[np.ndarray] = []
+    index: list[int] = []
+    for p in per_cable:
+        same = [j for j, q in enumerate(distinct) if np.array_equal(p, q)]
+        if not same:
+            distinct.append(p)
+        index.append(same[0] if same else len(distinct) - 1)
+    return np.array(distinct), tuple(index)
+
+
 def _check_anchors(anchors: np.ndarray) -> None:
-    for i, j in itertools.combinations(range(N_CABLES), 2):
+    for i, j in itertools.combinations(range(anchors.shape[0]), 2):
         gap = float(np.linalg.norm(anchors[i] - anchors[j]))
         if gap < _MIN_ANCHOR_GAP_M:
             raise ConfigError(f"robot.base_anchors: anchors {i + 1} and {j + 1} coincide "
@@ -192,10 +257,10 @@ def _check_anchors(anchors: np.ndarray) -> None:
 
 
 def _check_platform(points: np.ndarray) -> None:
-    for i, j in itertools.combinations(range(N_CORNERS), 2):
+    for i, j in itertools.combinations(range(points.shape[0]), 2):
         gap = float(np.linalg.norm(points[i] - points[j]))
         if gap < _MIN_PLATFORM_SPREAD_M:
-            raise ConfigError(f"robot.platform_points: corners {i + 1} and {j + 1} coincide "
+            raise ConfigError(f"robot.platform_points: points {i + 1} and {j + 1} coincide "
                               f"({gap * 1e3:.3f} mm apart)")
     # The corners must span a plane (at least): collinear corners leave a rotation unobservable.
     centred = points - points.mean(axis=0)

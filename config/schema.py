@@ -162,6 +162,19 @@ def array(doc: Mapping[str, Any], key: str, path: str, shape: tuple[int, ...], *
     return out
 
 
+def per_cable(doc: Mapping[str, Any], key: str, path: str, n_cables: int, *,
+              default: Any = _MISSING, min: float | None = None, max: float | None = None,
+              ) -> np.ndarray:
+    """A per-cable float array (n_cables,): one value for every cable, or one per cable.
+
+    A wrong count names the key and both counts (the robot's cable count and the entries)."""
+    value = doc.get(key, default)
+    if isinstance(value, (list, tuple)) and len(value) != n_cables:
+        raise ConfigError(f"{join(path, key)}: must have {n_cables} entries (one per cable of "
+                          f"robot.base_anchors; or one value for all), got {len(value)}")
+    return array(doc, key, path, (n_cables,), default=default, min=min, max=max)
+
+
 def _fill(out: np.ndarray, value: Any, where: str, shape: tuple[int, ...]) -> None:
     if not isinstance(value, (list, tuple)):
         raise ConfigError(f"{where}: must be a list of length {shape[0]}, "

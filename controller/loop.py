@@ -99,17 +99,17 @@ class RunRecord:
     state: np.ndarray        # (n,) supervisor state
     desired: np.ndarray      # (n, 6)
     estimate: np.ndarray     # (n, 6)
-    tensions_cmd: np.ndarray  # (n, 8)
-    tensions_meas: np.ndarray  # (n, 8)
-    lengths: np.ndarray      # (n, 8)
+    tensions_cmd: np.ndarray  # (n, m)
+    tensions_meas: np.ndarray  # (n, m)
+    lengths: np.ndarray      # (n, m)
     cycles: int = 0
     tracking_start_t: float = math.nan
 
     @classmethod
-    def allocate(cls, n: int) -> RunRecord:
+    def allocate(cls, n: int, m: int) -> RunRecord:
         return cls(np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int8),
-                   np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 8)), np.zeros((n, 8)),
-                   np.zeros((n, 8)))
+                   np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, m)), np.zeros((n, m)),
+                   np.zeros((n, m)))
 
     @property
     def capacity(self) -> int:
@@ -148,7 +148,8 @@ class ControlLoop:
         self.timer = CycleTimer()
         self.timer.set_breakdown(STAGES)
         n = max_cycles if max_cycles is not None else self._cycles_for(duration_s)
-        self.record = RunRecord.allocate(n)
+        m = self.model.n_cables
+        self.record = RunRecord.allocate(n, m)
         self._stop_request: str | None = None
         self._smc_ns = 0
         self._dist_ns = 0
@@ -156,9 +157,9 @@ class ControlLoop:
         self._last_k = -1        # the cycle run before this one
         self._steps = 1          # periods since the cycle run before this one
         self._stall_us = 0.0     # this cycle: how late the wake-up was when it skipped cycles
-        self._at = np.zeros((6, 8))  # Aᵀ at the pose estimate of cycle `_at_k`
+        self._at = np.zeros((6, m))  # Aᵀ at the pose estimate of cycle `_at_k`
         self._at_k = -1
-        self._ik = (np.zeros((3, 3)), np.zeros((8, 3)), np.zeros((8, 3)), np.zeros(8))  # scratch
+        self._ik = (np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m))  # scratch
 
         self.winch = WinchTorques(robot, self.period)
         self._torques = np.zeros(len(robot.tension_min))
@@ -167,7 +168,7 @@ class ControlLoop:
         self.u_cmd = np.clip(0.5 * (self.u_min + self.u_max), self.u_min, self.u_max)
         self.u_start = self.u_cmd.copy()
         self.u_target = self.u_cmd.copy()
-        self.controlword = np.full(8, cia402.SHUTDOWN, dtype=np.int64)
+        self.controlword = np.full(m, cia402.SHUTDOWN, dtype=np.int64)
         self.drives_on = False
         self.pose = np.array(robot.home_pose, dtype=float)
         self.pose_rate = np.zeros(6)
@@ -197,7 +198,7 @@ class ControlLoop:
         self._est_fk = (self.model.anchors, self.model.cable_points, self.pose,
                         *fk._warm_args)
         self.nodes = NodeWatch(len(receiver.heartbeat_nodes))
-        self.active = np.ones(8, dtype=bool)   # False: a cable found broken (drive off)
+        self.active = np.ones(m, dtype=bool)   # False: a cable found broken (drive off)
         # the infeasibility watchdog's own distribution of the static wrench (full limits)
         self._holding = TensionDistributor(robot)
         self._events_sent = 0
@@ -601,7 +602,7 @@ class ControlLoop:
     def _enabling(self, t: float) -> None:
         sup, rec = self.supervisor, self.receiver
         states = rec.drive_states
-        for i in range(8):
+        for i in range(len(states)):
             self.controlword[i] = cia402.command_towards_enabled(int(states[i]))
         self.drives_on = True
         if bool(np.all(states == cia402.DriveState.OPERATION_ENABLED)):
@@ -727,10 +728,10 @@ class ControlLoop:
         for i, cw in enumerate(self.controlword.tolist()):
             torque = torques[i] if on or cia402.is_enable_operation(cw) else 0.0
             datas.append(codec.drive_command_data(i, torque, cw, cycle))
-        self._send_raw(self._cmd_ids, datas)   # one write on a bridge client, else 8 sends
+        self._send_raw(self._cmd_ids, datas)   # one write on a bridge client, else m sends
 
     def _send_disable(self, k: int) -> None:
-        for i in range(8):
+        for i in range(self.model.n_cables):
             self.bus.send(self.codec.drive_command(i, 0.0, cia402.DISABLE_OPERATION, k & 0xFF))
 
     def _store(self, k: int, t: float) -> None:

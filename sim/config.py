@@ -13,14 +13,14 @@ from typing import Any
 
 import numpy as np
 from cdrpr.config import schema as s
-from cdrpr.config.robot import N_CABLES
+from cdrpr.config.robot import cable_count
 from cdrpr.config.schema import ConfigError
 
 SECTION = "emulator"
 DEFAULT_CONTROL_RATE_HZ = 200.0   # the loop section's default rate (loop.rate_hz)
 
 _AXES = ("x", "y", "z", "rx", "ry", "rz")
-_NO_OFFSET = np.zeros(N_CABLES)
+_NO_OFFSET = np.zeros(1)
 _NO_OFFSET.setflags(write=False)
 
 _TOP_KEYS = frozenset({
@@ -59,7 +59,7 @@ class EncoderParams:
 @dataclass(frozen=True)
 class TensionSensorParams:
     noise_std: float             # N, white noise on every reading
-    offset: np.ndarray           # (8,) N, constant bias
+    offset: np.ndarray           # (1,) N for every cable, or (m,) one per cable: constant bias
     cutoff_hz: float             # first-order low-pass cut-off (0: no filter)
     full_scale: float            # N, the reading saturates to [0, full_scale]
 
@@ -94,11 +94,13 @@ class PayloadParams:
 @dataclass(frozen=True)
 class FloorParams:
     enabled: bool
-    height: float                # m, z of the floor in frame B
+    height: float | None         # m, z of the floor in frame B; None: below the workspace
+                                 # (sim/geometry.py)
     stiffness: float             # N/m per contact point
     damping: float               # N·s/m per contact point
     friction: float              # Coulomb coefficient of the tangential contact force
-    contact_points: np.ndarray | None  # (k, 3) in frame P; None: platform corners at z_P = 0
+    contact_points: np.ndarray | None  # (k, 3) in frame P; None: the platform points dropped
+                                       # onto its bottom plane (sim/geometry.py)
 
 
 @dataclass(frozen=True)
@@ -116,7 +118,7 @@ class EmulatorConfig:
     disturbance: DisturbanceParams = DisturbanceParams(False, ())
     mismatch: MismatchParams = MismatchParams(1.0, 1.0)
     payload: PayloadParams = PayloadParams(0.0, None, None)
-    floor: FloorParams = FloorParams(True, -1.6, 2.0e4, 300.0, 0.5, None)
+    floor: FloorParams = FloorParams(True, None, 2.0e4, 300.0, 0.5, None)
 
     @property
     def physics_dt(self) -> float:
@@ -208,7 +210,10 @@ def parse_emulator_config(doc: Mapping[str, Any], control_rate_hz: float | None 
     t = s.section(sec, "tension_sensor", p, default={})
     tp = f"{p}.tension_sensor"
     s.reject_unknown(t, {"noise_std", "offset", "cutoff_hz", "full_scale"}, tp)
-    offset = s.array(t, "offset", tp, (N_CABLES,), default=d.tension_sensor.offset.tolist())
+    raw_offset = t.get("offset", 0.0)
+    n_offsets = len(raw_offset) if isinstance(raw_offset, (list, tuple)) else 1
+    # one value or one per cable: the plant checks the count against the robot's m
+    offset = s.array(t, "offset", tp, (n_offsets,), default=0.0)
     offset.setflags(write=False)
     sensor = TensionSensorParams(
         noise_std=s.number(t, "noise_std", tp, default=d.tension_sensor.noise_std, min=0.0),
@@ -257,7 +262,8 @@ def parse_emulator_config(doc: Mapping[str, Any], control_rate_hz: float | None 
         points.setflags(write=False)
     floor = FloorParams(
         enabled=s.boolean(f, "enabled", fp, default=d.floor.enabled),
-        height=s.number(f, "height", fp, default=d.floor.height),
+        height=(None if f.get("height") is None
+                else s.number(f, "height", fp)),
         stiffness=s.number(f, "stiffness", fp, default=d.floor.stiffness, min=0.0,
                            min_exclusive=True),
         damping=s.number(f, "damping", fp, default=d.floor.damping, min=0.0),
@@ -265,11 +271,22 @@ def parse_emulator_config(doc: Mapping[str, Any], control_rate_hz: float | None 
         contact_points=points,
     )
 
-    return EmulatorConfig(
+    cfg = EmulatorConfig(
         physics_rate_hz=rate, initial_pose=initial, cable=cable, winch=winch, drive=drive,
         encoder=encoder, tension_sensor=sensor, disturbance=disturbance, mismatch=mismatch,
         payload=payload, floor=floor,
     )
+    if isinstance(doc.get("robot"), Mapping):
+        check_cable_count(cfg, cable_count(doc["robot"]))
+    return cfg
+
+
+def check_cable_count(cfg: EmulatorConfig, n_cables: int) -> None:
+    """The per-cable keys of the ``emulator`` section against the robot's cable count."""
+    got = cfg.tension_sensor.offset.shape[0]
+    if got not in (1, n_cables):
+        raise ConfigError(f"{SECTION}.tension_sensor.offset: must have {n_cables} entries (one "
+                          f"per cable of robot.base_anchors; or one value for all), got {got}")
 
 
 def _loop_rate(doc: Mapping[str, Any]) -> float:

@@ -50,7 +50,7 @@ from typing import IO, Any
 
 import can
 import numpy as np
-from cdrpr.config.robot import N_CABLES, RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.drivers.batch import batch_sender, is_batching
 from cdrpr.drivers.canopen_config import CanopenConfig, canopen_config_of
 from cdrpr.drivers.codec import Codec
@@ -305,8 +305,8 @@ class Emulator:
         self._wall0 = time.time()
         self._recorder = (BusRecorder(can_log, clock=self.log_clock)
                           if can_log is not None else None)
-        self._torque = np.zeros(N_CABLES)
-        self._enabled = np.zeros(N_CABLES, dtype=bool)
+        self._torque = np.zeros(robot.n_cables)
+        self._enabled = np.zeros(robot.n_cables, dtype=bool)
         self._started = False
         self._cycle = -1             # un-wrapped SYNC count
         self._last_sync = 0

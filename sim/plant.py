@@ -22,7 +22,8 @@ Model (SI units, frame B; see ``config/prototype.yaml`` for every parameter):
   disabled drive: a stick–slip clamp (locked while |r T| ≤ brake torque, else slipping against
   the brake torque).
 - Floor: penalty contact (spring–damper, regularised Coulomb friction) at contact points of the
-  platform, so a dropped platform lands and its cables go slack.
+  platform, so a dropped platform lands and its cables go slack (`sim.geometry`: where the
+  floor and the contact points are when the configuration does not say).
 - Integration: classical RK4 at a fixed step (``emulator.physics_rate_hz``). At construction the
   linearisation at the initial state is checked to lie inside RK4's stability region; a
   configuration that would blow up is refused with a message. With the shipped values the
@@ -43,20 +44,20 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from cdrpr.config.robot import N_CABLES, RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.config.schema import ConfigError
 from cdrpr.controller import kinematics as kin
 from cdrpr.controller import numba_cache
 from cdrpr.controller.model import RobotModel
 from cdrpr.sim import plant_kernel as kernel
-from cdrpr.sim.config import EmulatorConfig
+from cdrpr.sim.config import EmulatorConfig, check_cable_count
 from cdrpr.sim.disturbance import WaveDisturbance
+from cdrpr.sim.equilibrium import tension_distribution
+from cdrpr.sim.geometry import contact_points, floor_height
 from cdrpr.sim.sensors import AbsoluteEncoders, TensionSensors
-from scipy.optimize import lsq_linear
 
 # State layout (a flat float64 array, `plant_kernel`'s).
-_PC, _VC, _Q, _WB, _LW, _LWD = 0, 3, 6, 10, kernel.LW, kernel.LWD
-N_STATE = kernel.N_STATE
+_PC, _VC, _Q, _WB, _LW = 0, 3, 6, 10, kernel.LW
 _RK4_LIMIT = 1.0 + 1e-9       # |amplification| allowed for every linearised mode
 
 
@@ -68,12 +69,12 @@ class Truth:
     pose: np.ndarray           # (6,) [x, y, z, rx, ry, rz] of O_P (eq. 12 angles)
     twist: np.ndarray          # (6,) [v of O_P; ω], frame B
     pose_rate: np.ndarray      # (6,) [ẋ, ẏ, ż, ṙx, ṙy, ṙz]
-    tensions: np.ndarray       # (8,) N, true cable tensions
-    cable_lengths: np.ndarray  # (8,) m, geometric lengths (eq. 2)
-    paid_out: np.ndarray       # (8,) m, winch paid-out lengths L_w
-    winch_angles: np.ndarray   # (8,) rad
-    winch_velocities: np.ndarray  # (8,) rad/s
-    motor_torques: np.ndarray  # (8,) N·m, actual
+    tensions: np.ndarray       # (m,) N, true cable tensions
+    cable_lengths: np.ndarray  # (m,) m, geometric lengths (eq. 2)
+    paid_out: np.ndarray       # (m,) m, winch paid-out lengths L_w
+    winch_angles: np.ndarray   # (m,) rad
+    winch_velocities: np.ndarray  # (m,) rad/s
+    motor_torques: np.ndarray  # (m,) N·m, actual
     mass: float                # kg, the true mass now (mismatch and payload included)
 
 
@@ -102,28 +103,6 @@ def matrix_from_quaternion(q: list[float] | np.ndarray) -> np.ndarray:
     return kin.rotation_from_quaternion_into(w, x, y, z, np.empty((3, 3)))
 
 
-def tension_distribution(at: np.ndarray, wrench: np.ndarray, t_min: np.ndarray,
-                         t_max: np.ndarray) -> np.ndarray:
-    """Tensions u with ``Aᵀ u = w`` inside [t_min, t_max], near the minimum-norm solution.
-
-    Bounded least squares (scipy's lsq_linear) on ``[Aᵀ; ε I] u ≈ [w; 0]``, then the small
-    residual is removed along the pseudo-inverse. Raises ValueError when the wrench cannot be
-    produced within the limits.
-    """
-    eps = 1e-4
-    n = at.shape[1]
-    a = np.vstack([at, eps * np.eye(n)])
-    b = np.concatenate([wrench, np.zeros(n)])
-    sol = lsq_linear(a, b, bounds=(t_min, t_max), method="bvls", tol=1e-12)
-    u = sol.x + np.linalg.pinv(at) @ (wrench - at @ sol.x)
-    scale = max(1.0, float(np.linalg.norm(wrench)))
-    if (np.linalg.norm(at @ u - wrench) > 1e-6 * scale or np.any(u < t_min - 1e-6)
-            or np.any(u > t_max + 1e-6)):
-        raise ValueError(f"the wrench {np.round(wrench, 4).tolist()} cannot be held with "
-                         f"tensions within [{t_min.min():g}, {t_max.max():g}] N")
-    return np.clip(u, t_min, t_max)
-
-
 class Plant:
     """The emulated robot: rigid body + cables + winches + drives + sensors (see module doc).
 
@@ -137,9 +116,13 @@ class Plant:
         self.rng = np.random.Generator(np.random.PCG64(seed))
         self.physics_dt = cfg.physics_dt
         self._steps = 0
+        self.n_cables = n = robot.n_cables
+        self._lwd = _LW + n                      # the paid-out lengths' rates in the state
+        n_state = kernel.n_state(n)
+        check_cable_count(cfg, n)
 
-        self._points_p = np.array(robot.cable_points, dtype=float)   # (8, 3) frame P
-        self._anchors_arr = np.array(robot.base_anchors, dtype=float)        # (8, 3)
+        self._points_p = np.array(robot.cable_points, dtype=float)   # (m, 3) frame P
+        self._anchors_arr = np.array(robot.base_anchors, dtype=float)        # (m, 3)
         self._r = float(robot.drum_radius)
         self._zero_arr = np.array(robot.length_at_zero, dtype=float)
         self._k = cfg.cable.stiffness
@@ -147,12 +130,9 @@ class Plant:
         self._inv_j = 1.0 / cfg.winch.rotor_inertia
         self._tau_max = cfg.winch.torque_limit
         self._g = np.array(robot.gravity, dtype=float)
-        if cfg.floor.contact_points is not None:
-            contacts = np.array(cfg.floor.contact_points, dtype=float)
-        else:
-            contacts = np.array(robot.platform_points, dtype=float)
-            contacts[:, 2] = 0.0
+        contacts = contact_points(robot, cfg.floor)
         self._contacts_p = contacts
+        self.floor_z = floor_height(robot, cfg.floor, contacts)
         self._dist_axis, self._dist_coef = WaveDisturbance(cfg.disturbance).as_arrays()
 
         # Mass properties (true plant: mismatch applied), set by _set_mass_properties.
@@ -165,26 +145,26 @@ class Plant:
         self._com = np.zeros(3)
         self._inertia = np.eye(3)
         self._params = np.zeros(kernel.N_PARAMS)
-        self._points_c = np.zeros((N_CABLES, 3))   # cable points from the centre of mass
+        self._points_c = np.zeros((n, 3))   # cable points from the centre of mass
         self._contacts = np.zeros_like(contacts)   # contact points from it
-        self._stiff = np.zeros(N_CABLES)
-        self._damp = np.zeros(N_CABLES)
+        self._stiff = np.zeros(n)
+        self._damp = np.zeros(n)
         # the kernel's constants and the kinematics kernels' outputs (`plant_kernel`)
         self._model = (self._params, self._anchors_arr, self._points_c, self._stiff,
                        self._damp, self._contacts, self._dist_axis, self._dist_coef)
-        self._scratch = (np.zeros((3, 3)), np.zeros((N_CABLES, 3)), np.zeros((N_CABLES, 3)),
-                         np.zeros(N_CABLES), np.zeros((6, N_CABLES)))
+        self._scratch = (np.zeros((3, 3)), np.zeros((n, 3)), np.zeros((n, 3)),
+                         np.zeros(n), np.zeros((6, n)))
 
         # State, drive inputs and per-winch modes (the kernel's arrays, updated in place).
-        self._alive = np.ones(N_CABLES, dtype=bool)
-        self._drives = np.zeros((5, N_CABLES))
+        self._alive = np.ones(n, dtype=bool)
+        self._drives = np.zeros((5, n))
         self._drives[kernel.ENABLED] = 1.0
-        self._tensions = np.zeros(N_CABLES)    # at the current state
-        self._stages = np.zeros((5, N_STATE))  # RK4's k1..k4 and zeros
-        self._torques = np.zeros((3, N_CABLES))
+        self._tensions = np.zeros(n)    # at the current state
+        self._stages = np.zeros((5, n_state))  # RK4's k1..k4 and zeros
+        self._torques = np.zeros((3, n))
         self._k1: np.ndarray | None = None     # derivative at the current state (FSAL)
-        self._y = np.zeros(N_STATE)
-        self._inputs = (np.zeros(N_CABLES), np.zeros(N_CABLES))   # command, enabled (kernel types)
+        self._y = np.zeros(n_state)
+        self._inputs = (np.zeros(n), np.zeros(n))   # command, enabled (kernel types)
 
         pose = robot.home_pose if cfg.initial_pose is None else cfg.initial_pose
         self._set_mass_properties(self._base_mass, self._base_com, self._base_inertia,
@@ -202,12 +182,12 @@ class Plant:
     def _warm_up(self) -> None:
         """Compile (or load from numba's cache) every kernel the plant calls, with the types
         of its calls, before any loop starts: no step taken, no state touched."""
-        y, drives, n = self._y.copy(), self._drives.copy(), N_CABLES
+        y, drives, n = self._y.copy(), self._drives.copy(), self.n_cables
         eye = np.eye(3)
         numba_cache.warm_up([
             (kernel.derivative, (y, self._stages[4], 0.0, 0.0, drives[kernel.TAU],
                                  drives[kernel.LOCKED], self._model, self._scratch,
-                                 np.empty(N_STATE), np.empty(n))),
+                                 np.empty(y.shape[0]), np.empty(n))),
             (kernel.run_steps, (0, 0, False, y, drives, np.empty(n), np.empty(n), 1.0,
                                 self._stages.copy(), self._torques.copy(), self._model,
                                 self._scratch)),
@@ -248,7 +228,7 @@ class Plant:
                  r * w.coulomb_friction * inv_j, 1.0 / (r * w.friction_velocity_band))
         fl = cfg.floor
         reach = float(np.max(np.linalg.norm(self._contacts, axis=1))) + 1e-9
-        floor = (float(fl.enabled), fl.height, fl.stiffness, fl.damping, fl.friction, reach)
+        floor = (float(fl.enabled), self.floor_z, fl.stiffness, fl.damping, fl.friction, reach)
         td = cfg.drive.torque_time_constant
         brake_t = cfg.drive.brake_torque
         drive = (h, math.exp(-0.5 * h / td) if td > 0.0 else 0.0,
@@ -289,9 +269,9 @@ class Plant:
         y[_VC:_VC + 3] = [0.0, 0.0, 0.0]
         y[_Q:_Q + 4] = quaternion_from_matrix(r)
         y[_WB:_WB + 3] = [0.0, 0.0, 0.0]
-        for i in range(N_CABLES):
+        for i in range(self.n_cables):
             y[_LW + i] = float(paid[i])
-            y[_LWD + i] = 0.0
+            y[self._lwd + i] = 0.0
         self._drives[kernel.TAU] = self._r * tensions
         self._drives[kernel.CMD] = self._drives[kernel.TAU]
         self._k1 = None
@@ -301,8 +281,9 @@ class Plant:
         y0 = self._y.copy()
         tau = self._drives[kernel.TAU].copy()
         f0 = self._derivative(y0, 0.0, tau)
-        jac = np.empty((N_STATE, N_STATE))
-        for j in range(N_STATE):
+        n_state = y0.shape[0]
+        jac = np.empty((n_state, n_state))
+        for j in range(n_state):
             d = 1e-7 * max(1.0, abs(y0[j]))
             yp = y0.copy()
             yp[j] += d
@@ -324,7 +305,7 @@ class Plant:
                     out: np.ndarray | None = None) -> np.ndarray:
         """dy/dt at state ``y`` and time ``t`` under net shaft torques ``tau_net`` (motor
         minus brake, N·m); records the tensions there."""
-        out = np.empty(N_STATE) if out is None else out
+        out = np.empty(y.shape[0]) if out is None else out
         kernel.derivative(y, self._stages[4], 0.0, t, tau_net, self._drives[kernel.LOCKED],
                           self._model, self._scratch, out, self._tensions)
         return out
@@ -373,8 +354,8 @@ class Plant:
         The command saturates at ``emulator.winch.torque_limit``; a disabled drive produces no
         torque (its power stage is off) and re-enables from zero torque.
         """
-        if np.shape(torque_command) != (N_CABLES,) or np.shape(enabled) != (N_CABLES,):
-            raise ValueError(f"torque_command and enabled must have shape ({N_CABLES},), "
+        if np.shape(torque_command) != (self.n_cables,) or np.shape(enabled) != (self.n_cables,):
+            raise ValueError(f"torque_command and enabled must have shape ({self.n_cables},), "
                              f"got {np.shape(torque_command)} and {np.shape(enabled)}")
         cmd, en = self._inputs
         cmd[:] = torque_command
@@ -387,8 +368,8 @@ class Plant:
 
     def break_cable(self, i: int) -> None:
         """Cable ``i`` (0-based) breaks: its tension is zero for ever."""
-        if not 0 <= i < N_CABLES:
-            raise ValueError(f"cable index must be in 0..{N_CABLES - 1}, got {i}")
+        if not 0 <= i < self.n_cables:
+            raise ValueError(f"cable index must be in 0..{self.n_cables - 1}, got {i}")
         self._alive[i] = False
         self._rebuild_cables()
         self._refresh()
@@ -430,18 +411,18 @@ class Plant:
         return self._payload_mass
 
     def paid_out_lengths(self) -> np.ndarray:
-        return np.array(self._y[_LW:_LW + N_CABLES])
+        return np.array(self._y[_LW:_LW + self.n_cables])
 
     def encoder_counts(self) -> np.ndarray:
-        """Absolute encoder readings (int64, (8,)) of the paid-out lengths."""
+        """Absolute encoder readings (int64, (m,)) of the paid-out lengths."""
         return self.encoders.read(self.paid_out_lengths())
 
     def measured_tensions(self) -> np.ndarray:
-        """Tension sensor readings (N, (8,)): filtered, offset, noisy, saturated."""
+        """Tension sensor readings (N, (m,)): filtered, offset, noisy, saturated."""
         return self.sensors.read()
 
     def motor_torques(self) -> np.ndarray:
-        """Actual motor torques after the torque loop (N·m, (8,))."""
+        """Actual motor torques after the torque loop (N·m, (m,))."""
         return self._drives[kernel.TAU].copy()
 
     def true_tensions(self) -> np.ndarray:
@@ -457,9 +438,9 @@ class Plant:
         pose = np.array([pos[0], pos[1], pos[2], rx, ry, rz])
         # Euler-angle rates: ω = T(angles) · rates, solved for the rates
         rates = np.linalg.solve(kin.euler_rate_into(ry, rz, np.empty((3, 3))), omega)
-        lengths = np.empty(N_CABLES)   # eq. 2 at the true pose
+        lengths = np.empty(self.n_cables)   # eq. 2 at the true pose
         kin.cable_geometry_into(self._anchors_arr, self._points_p, pos[0], pos[1], pos[2], r,
-                                np.empty((N_CABLES, 3)), np.empty((N_CABLES, 3)), lengths)
+                                np.empty((self.n_cables, 3)), np.empty((self.n_cables, 3)), lengths)
         return Truth(
             time=self.time,
             pose=pose,
@@ -468,8 +449,8 @@ class Plant:
             tensions=np.array(self._tensions),
             cable_lengths=lengths,
             paid_out=self.paid_out_lengths(),
-            winch_angles=(np.array(y[_LW:_LW + N_CABLES]) - self._zero_arr) / self._r,
-            winch_velocities=np.array(y[_LWD:_LWD + N_CABLES]) / self._r,
+            winch_angles=(np.array(y[_LW:_LW + self.n_cables]) - self._zero_arr) / self._r,
+            winch_velocities=np.array(y[self._lwd:self._lwd + self.n_cables]) / self._r,
             motor_torques=self._drives[kernel.TAU].copy(),
             mass=self._mass,
         )
@@ -480,12 +461,12 @@ class Plant:
 
     def state_vector(self) -> np.ndarray:
         """The integrator's state: [p_c (3), v_c (3), q (4: w, x, y, z), ω in frame P (3),
-        paid-out lengths L_w (8), their rates (8)] — a copy."""
+        paid-out lengths L_w (m), their rates (m)] — a copy."""
         return np.array(self._y)
 
     @property
     def cable_intact(self) -> np.ndarray:
-        """(8,) bool: False for a broken cable."""
+        """(m,) bool: False for a broken cable."""
         return np.array(self._alive)
 
     def static_tensions(self, pose: np.ndarray | None = None) -> np.ndarray:

@@ -8,20 +8,23 @@ fastmath is off, so a run is bit-identical to the next.
 
 Array layouts (all float64 unless said):
 
-- ``y`` (29,): p_c (3), v_c (3), q = [w, x, y, z] (4), ω in frame P (3), L_w (8), L̇_w (8).
-- ``drives`` (5, 8): rows `TAU` (actual motor torque), `CMD` (saturated command), `BRAKE`
+m is the robot's cable count (the rows of ``anchors``).
+
+- ``y`` (13 + 2m,): p_c (3), v_c (3), q = [w, x, y, z] (4), ω in frame P (3), L_w (m), L̇_w (m)
+  (L_w from index `LW`, L̇_w from `LW` + m).
+- ``drives`` (5, m): rows `TAU` (actual motor torque), `CMD` (saturated command), `BRAKE`
   (slipping brake torque, constant over a step), `LOCKED` (1.0 while the brake clamps the drum),
   `ENABLED` (1.0 while the drive's power stage is on).
 - ``model``: the constants, a tuple (params, anchors, points, stiff, damp, contacts,
   dist_axis, dist_coef): ``params`` (`N_PARAMS`,) the scalars at the `P_*` indices;
-  ``anchors`` (8, 3) B_i; ``points`` (8, 3) the cables' platform points in frame P from the
-  centre of mass; ``stiff``, ``damp`` (8,) per cable (both 0 once broken); ``contacts`` (n, 3)
+  ``anchors`` (m, 3) B_i; ``points`` (m, 3) the cables' platform points in frame P from the
+  centre of mass; ``stiff``, ``damp`` (m,) per cable (both 0 once broken); ``contacts`` (n, 3)
   the floor contact points, frame P, from the centre of mass; ``dist_axis`` (n,) int64 and
   ``dist_coef`` (n, 3) = [amplitude, 2π / period, phase] of the wave disturbance's sinusoids
   (none: the disturbance is off).
-- ``scratch``: the kinematics kernels' outputs, a tuple (R (3, 3), arms R p_i (8, 3), units
-  e_i (8, 3), lengths L_i (8,), Aᵀ (6, 8)).
-- ``stages`` (5, 29): k1..k4 of RK4 and a row of zeros; ``torques`` (3, 8): the net shaft
+- ``scratch``: the kinematics kernels' outputs, a tuple (R (3, 3), arms R p_i (m, 3), units
+  e_i (m, 3), lengths L_i (m,), Aᵀ (6, m)).
+- ``stages`` (5, 13 + 2m): k1..k4 of RK4 and a row of zeros; ``torques`` (3, m): the net shaft
   torques at a step's start, middle and end.
 
 Geometry and wrench come from `controller.kinematics` (R of the quaternion, eq. 2, Aᵀ): the
@@ -33,12 +36,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from cdrpr.config.robot import N_CABLES
 from cdrpr.controller import kinematics as kin
 from numba import njit
 
-N_STATE = 13 + 2 * N_CABLES
-LW, LWD = 13, 13 + N_CABLES
+LW = 13               # the paid-out lengths start here; their rates at LW + m
 TAU, CMD, BRAKE, LOCKED, ENABLED = 0, 1, 2, 3, 4
 
 # params indices
@@ -63,6 +64,11 @@ P_DRUM_RADIUS = 39
 N_PARAMS = 40
 
 FLOOR_FRICTION_BAND = 0.01   # m/s: regularisation of the floor's Coulomb friction
+
+
+def n_state(n_cables: int) -> int:
+    """Length of the state vector of an ``n_cables`` robot."""
+    return LW + 2 * n_cables
 
 
 def pack_params(weight, inv_mass, inertia, inertia_inv, winch, floor, drive) -> np.ndarray:
@@ -117,9 +123,10 @@ def derivative(y, k, hs, t, tau, locked, model, scratch, out, tensions):
     a_v = params[P_WINCH + 2]
     a_c = params[P_WINCH + 3]
     inv_band = params[P_WINCH + 4]
+    lwd_at = LW + anchors.shape[0]
     for i in range(anchors.shape[0]):
         lw = y[LW + i] + hs * k[LW + i]
-        lwd = y[LWD + i] + hs * k[LWD + i]
+        lwd = y[lwd_at + i] + hs * k[lwd_at + i]
         out[LW + i] = lwd
         stretch = lengths[i] - lw
         tension = 0.0
@@ -134,9 +141,9 @@ def derivative(y, k, hs, t, tau, locked, model, scratch, out, tensions):
                 tension = 0.0
         tensions[i] = tension
         if locked[i] != 0.0:   # a drum held by its brake does not accelerate
-            out[LWD + i] = 0.0
+            out[lwd_at + i] = 0.0
         else:
-            out[LWD + i] = (a_t * tension - a_m * tau[i] - a_v * lwd
+            out[lwd_at + i] = (a_t * tension - a_m * tau[i] - a_v * lwd
                             - a_c * math.tanh(lwd * inv_band))
     # the cables' wrench about the centre of mass: w = Aᵀ T (eq. 23–24's Σ f_i, Σ a_i × f_i)
     kin.structure_into(arms, units, at)
@@ -239,6 +246,7 @@ def update_brakes(y, drives, tensions, params):
     r = params[P_DRUM_RADIUS]
     brake_t = params[P_BRAKE_TORQUE]
     stop_speed = params[P_BRAKE_STOP]
+    lwd_at = LW + drives.shape[1]
     changed = False
     for i in range(drives.shape[1]):
         if drives[ENABLED, i] != 0.0:
@@ -253,13 +261,13 @@ def update_brakes(y, drives, tensions, params):
                 drives[LOCKED, i] = 0.0
                 drives[BRAKE, i] = -math.copysign(brake_t, load)
                 changed = True
-        elif abs(y[LWD + i]) <= stop_speed and abs(load) <= brake_t:
+        elif abs(y[lwd_at + i]) <= stop_speed and abs(load) <= brake_t:
             drives[LOCKED, i] = 1.0
             drives[BRAKE, i] = 0.0
-            y[LWD + i] = 0.0
+            y[lwd_at + i] = 0.0
             changed = True
         else:
-            speed = y[LWD + i]
+            speed = y[lwd_at + i]
             new = -math.copysign(brake_t, speed if speed != 0.0 else load)
             if new != drives[BRAKE, i]:
                 drives[BRAKE, i] = new
@@ -288,6 +296,7 @@ def run_steps(n, first_step, k1_valid, y, drives, tensions, sensor_state, sensor
     tau_net, tau_half, tau_end = torques[0], torques[1], torques[2]
     tau, cmd, brake, locked = drives[TAU], drives[CMD], drives[BRAKE], drives[LOCKED]
     m = tau.shape[0]
+    lwd_at = LW + m
     for s in range(n):
         step = first_step + s
         if brakes and update_brakes(y, drives, tensions, params):
@@ -316,7 +325,7 @@ def run_steps(n, first_step, k1_valid, y, drives, tensions, sensor_state, sensor
             y[9] *= inv
         for i in range(m):
             if locked[i] != 0.0:
-                y[LWD + i] = 0.0
+                y[lwd_at + i] = 0.0
         derivative(y, zeros, 0.0, (step + 1) * h, tau_end, locked, model, scratch, k1,
                    tensions)
         k1_valid = True

@@ -49,7 +49,9 @@ class TensionSensors:
         fc = params.cutoff_hz
         self.alpha = 1.0 if fc <= 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * dt)
         self.state = np.array(initial, dtype=float)   # the filter's output (N), per cell
-        self._offset = np.asarray(params.offset, dtype=float).copy()
+        # one offset for every cell, or one per cell
+        self._offset = np.broadcast_to(np.asarray(params.offset, dtype=float),
+                                       self.state.shape).copy()
         self._std = params.noise_std
         self._full_scale = params.full_scale
         self._rng = rng

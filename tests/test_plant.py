@@ -554,7 +554,10 @@ def test_defaults_without_a_section_and_the_shipped_values(prototype_doc) -> Non
     d = parse_emulator_config({})
     assert d.physics_rate_hz == 2000.0 and d.physics_dt == 5e-4
     shipped = parse_emulator_config(prototype_doc)
-    assert shipped.cable == d.cable and shipped.winch == d.winch and shipped.floor == d.floor
+    assert shipped.cable == d.cable and shipped.winch == d.winch
+    # the floor height follows the geometry by default; the prototype's file sets its own
+    assert dataclasses.replace(shipped.floor, height=None) == d.floor
+    assert shipped.floor.height == -1.6
     assert shipped.steps_per_cycle(200.0) == 10
 
 
@@ -581,7 +584,8 @@ def test_physics_rate_must_be_an_integer_multiple_of_the_control_rate() -> None:
         ({"winch": {"rotor_inertia": 0.0}}, "emulator.winch.rotor_inertia: must be >"),
         ({"winch": {"coulomb_friction": math.nan}}, "emulator.winch.coulomb_friction: must be"),
         ({"drive": {"holding_brake": "yes"}}, "emulator.drive.holding_brake: must be true"),
-        ({"tension_sensor": {"offset": [1, 2]}}, "emulator.tension_sensor.offset: must have 8"),
+        ({"robot": {"base_anchors": [[0, 0, 0]] * 8}, "tension_sensor": {"offset": [1, 2]}},
+         "emulator.tension_sensor.offset: must have 8"),
         ({"disturbance": {"components": [{"axis": "w", "amplitude": 1, "period": 1}]}},
          r"emulator.disturbance.components\[0\].axis: must be one of"),
         ({"disturbance": {"components": [{"axis": "z", "amplitude": 1, "period": 0}]}},
@@ -596,8 +600,11 @@ def test_physics_rate_must_be_an_integer_multiple_of_the_control_rate() -> None:
     ],
 )
 def test_config_errors_name_the_key(section: dict[str, Any], needle: str) -> None:
+    doc = {"emulator": section}
+    if "robot" in section:   # the per-cable keys are counted against the robot's cables
+        doc["robot"] = section.pop("robot")
     with pytest.raises(ConfigError, match=needle):
-        parse_emulator_config({"emulator": section})
+        parse_emulator_config(doc)
 
 
 def test_an_unstable_step_is_refused(robot) -> None:

@@ -27,8 +27,6 @@ from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import COUNT, RATE_HZ
 from scipy.integrate import solve_ivp
 
-N = 8
-
 
 def reference_derivative(plant: Plant, y: np.ndarray, t: float, tau: np.ndarray,
                          disturbance: WaveDisturbance | None = None) -> np.ndarray:
@@ -38,7 +36,8 @@ def reference_derivative(plant: Plant, y: np.ndarray, t: float, tau: np.ndarray,
     robot, cfg = plant.robot, plant.cfg
     mass, com, inertia_p = plant.mass_properties()
     pc, vc, q, wb = y[0:3], y[3:6], y[6:10], y[10:13]
-    paid, paid_rate = y[13:13 + N], y[13 + N:13 + 2 * N]
+    n = plant.n_cables
+    paid, paid_rate = y[13:13 + n], y[13 + n:13 + 2 * n]
     r = matrix_from_quaternion(q)
     w = r @ wb
     arms = (np.asarray(robot.cable_points) - com) @ r.T
@@ -65,8 +64,8 @@ def reference_derivative(plant: Plant, y: np.ndarray, t: float, tau: np.ndarray,
         c_arms = (pts - com) @ r.T
         z = pc[2] + c_arms[:, 2]
         v_pts = vc + np.cross(w, c_arms)
-        for k in np.nonzero(z < fl.height)[0]:
-            fn = fl.stiffness * (fl.height - z[k]) - fl.damping * v_pts[k, 2]
+        for k in np.nonzero(z < plant.floor_z)[0]:
+            fn = fl.stiffness * (plant.floor_z - z[k]) - fl.damping * v_pts[k, 2]
             if fn <= 0:
                 continue
             vt = v_pts[k, :2]
@@ -145,10 +144,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     plant = Plant(cfg.robot, cfg.emulator, seed=1)
     hold = plant.static_torques(cfg.robot.home_pose)
-    enabled = np.ones(N, dtype=bool)
+    enabled = np.ones(plant.n_cables, dtype=bool)
     per_cycle = cfg.emulator.steps_per_cycle(args.control_rate)
     rng = np.random.default_rng(1)
-    wiggle = rng.normal(0.0, 0.01, size=(args.steps // per_cycle + 2, N))  # N·m
+    wiggle = rng.normal(0.0, 0.01, size=(args.steps // per_cycle + 2, plant.n_cables))  # N·m
 
     periods = args.steps // per_cycle
     times = np.empty(periods, dtype=np.int64)
