@@ -45,6 +45,22 @@ from cdrpr.drivers import cia402
 from cdrpr.drivers.canopen_config import TT_EVENT, CanopenConfig, DeviceRole
 from cdrpr.drivers.cia402 import NmtState
 from cdrpr.sim.devices import Devices
+from cdrpr.sim.slave_pdos import (
+    ERROR_CODE,
+    ERROR_REGISTER,
+    MODE,
+    N_LIVE,
+    OUT_OF_RANGE_COUNTS,
+    OUT_OF_RANGE_PROCESS_VALUE,
+    POSITION,
+    PROCESS_VALUE,
+    STATUSWORD,
+    TORQUE_ACTUAL,
+    Pdo,
+    position_value,
+    process_value,
+    torque_permille,
+)
 
 NMT_ID = 0x000
 SYNC_ID = 0x080
@@ -57,6 +73,7 @@ ABORT_DEVICE_STATE = 0x08000022    # not in the present device state
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_LENGTH = 0x06040042
 ABORT_VALUE_RANGE = 0x06090030
+_STORE_SLOTS = 8                   # a TPDO's slots for mapped objects that are not live
 _NODEID_RE = re.compile(r"\+?\$NODEID\+?", re.IGNORECASE)
 
 
@@ -73,24 +90,6 @@ def _variables(od: ObjectDictionary) -> list[ODVariable]:
         obj = od[index]
         out.extend([obj] if isinstance(obj, ODVariable) else obj.values())
     return out
-
-
-class _Pdo:
-    """One PDO of a node as its parameters stand: COB-ID, type, timing, the mapped layout."""
-
-    __slots__ = ("cob_id", "entries", "event_steps", "inhibit_steps", "last", "last_step",
-                 "syncs", "transmission", "valid")
-
-    def __init__(self) -> None:
-        self.cob_id = 0
-        self.valid = False
-        self.transmission = 0
-        self.inhibit_steps = 0
-        self.event_steps = 0
-        self.entries: tuple[tuple[int, int, int], ...] = ()   # (index, subindex, bytes)
-        self.syncs = 0
-        self.last = b""
-        self.last_step = -(1 << 60)
 
 
 class _Funnel:
@@ -121,8 +120,15 @@ class EmulatedNode(canopen.LocalNode):
         self.sdo.network = _Funnel(net, self)   # type: ignore[assignment]
         od = self.object_dictionary
         self._relative = [v for v in _variables(od) if v.relative and v.default_raw]
-        self.tpdos = {n: _Pdo() for n in range(1, 5) if 0x1800 + n - 1 in od}
-        self.rpdos = {n: _Pdo() for n in range(1, 5) if 0x1400 + n - 1 in od}
+        self.tpdos = {n: Pdo() for n in range(1, 5) if 0x1800 + n - 1 in od}
+        self.rpdos = {n: Pdo() for n in range(1, 5) if 0x1400 + n - 1 in od}
+        #: this SYNC's live values and mapped store objects (`sim.slave_pdos` slots)
+        self.live: list[Any] = [0] * (N_LIVE + _STORE_SLOTS * len(self.tpdos))
+        self.active_tpdos: tuple[Pdo, ...] = ()
+        self.preset = 0            # 0x6003 (encoder)
+        self.scale = 1.0           # 10 ** 0x6132:1 (tension sensor)
+        self.rated = 0             # 0x6076 mN·m (drive)
+        self.mode = 0              # 0x6060 (drive): its display 0x6061
         self.nmt_state = NmtState.BOOT_UP
         self.heartbeat_steps = 0
         self.next_heartbeat = 0
@@ -147,6 +153,19 @@ class EmulatedNode(canopen.LocalNode):
             self._load_pdo(self.tpdos[n], 0x1800 + n - 1)
         for n in self.rpdos:
             self._load_pdo(self.rpdos[n], 0x1400 + n - 1)
+        self._load_scales()
+
+    def _load_scales(self) -> None:
+        """The application objects a live value is computed with, cached."""
+        od = self.object_dictionary
+        if 0x6003 in od:
+            self.preset = self.value(0x6003)
+        if 0x6132 in od:
+            self.scale = float(10 ** self.value(0x6132, 1))
+        if 0x6076 in od:
+            self.rated = self.value(0x6076)
+        if 0x6060 in od:
+            self.mode = self.value(0x6060)
 
     def power_on_application(self) -> None:
         """Every object back to its EDS value (NMT reset node)."""
@@ -171,16 +190,14 @@ class EmulatedNode(canopen.LocalNode):
             if index == 0x1001:
                 return d.error_register
             if index == 0x6061:
-                return self.value(0x6060)
+                return self.mode
             if index == 0x6077:
-                rated = self.value(0x6076)
-                tq = float(net.torques()[w]) if d.enabled else 0.0
-                return int(max(-32768, min(32767, round(tq * 1e6 / rated)))) if rated else 0
+                return torque_permille(float(net.torques()[w]) if d.enabled else 0.0,
+                                       self.rated)
         elif self.role == "encoder" and index == 0x6004:
-            return (int(net.counts[w]) + self.value(0x6003)) & 0xFFFFFFFF
+            return position_value(int(net.counts[w]), self.preset)
         elif self.role == "tension" and index == 0x9130 and subindex == 1:
-            raw = round(float(net.tensions[w]) * 10 ** self.value(0x6132, 1))
-            return max(-(1 << 31), min((1 << 31) - 1, raw))
+            return process_value(float(net.tensions[w]), self.scale)
         return None
 
     def _check_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
@@ -234,17 +251,21 @@ class EmulatedNode(canopen.LocalNode):
             n = (index & 0xFF) + 1
             self._load_pdo(self.rpdos[n], 0x1400 + n - 1)
         elif self.role == "drive" and index in (0x6040, 0x6071):
-            self.command(net.step)
-        else:
+            self.command(self.value(0x6040), self.value(0x6071), net.step)
+            return
+        elif index in (0x6003, 0x6132, 0x6076, 0x6060):
+            self._load_scales()
+            return
+        elif index != 0x1019:
             return
         net.refresh()
 
-    def command(self, step: int) -> None:
+    def command(self, controlword: int, target_permille: int, step: int) -> None:
         """The drive's controlword and target torque (‰ of 0x6076) to its state machine."""
-        torque = self.value(0x6071) * self.value(0x6076) * 1e-6      # ‰ × mN·m → N·m
-        self._net.devices.control(self.winch, torque, self.value(0x6040) & 0xFF, step)
+        torque = target_permille * self.rated * 1e-6                 # ‰ × mN·m → N·m
+        self._net.devices.control(self.winch, torque, controlword & 0xFF, step)
 
-    def _load_pdo(self, pdo: _Pdo, comm: int) -> None:
+    def _load_pdo(self, pdo: Pdo, comm: int) -> None:
         cob = self.value(comm, 1)
         pdo.cob_id = cob & 0x7FF
         pdo.valid = not cob & COB_ID_INVALID
@@ -258,20 +279,25 @@ class EmulatedNode(canopen.LocalNode):
             entries.append((m >> 16, (m >> 8) & 0xFF, (m & 0xFF) // 8))
         pdo.entries = tuple(entries)
         pdo.syncs = 0
+        pdo.held = None
+        first_slot = N_LIVE + _STORE_SLOTS * ((comm & 0xFF) if comm >= 0x1800 else 0)
+        pdo.compile([self._find_object(i, s) for i, s, _ in entries], first_slot)
+        self.active_tpdos = tuple(p for p in self.tpdos.values() if p.active)
 
     # -- PDOs ----------------------------------------------------------------------------
-    def tpdo_data(self, pdo: _Pdo) -> bytes:
-        return b"".join(self.get_data(i, s) for i, s, _ in pdo.entries)
-
-    def receive_rpdo(self, pdo: _Pdo, data: bytes, step: int) -> None:
-        if len(data) < sum(n for _, _, n in pdo.entries):
-            return                          # too short: CiA 301 ignores it (EMCY 0x8210)
-        off = 0
-        for index, sub, n in pdo.entries:
-            self.data_store.setdefault(index, {})[sub] = bytes(data[off:off + n])
-            off += n
-        if self.role == "drive" and any(i in (0x6040, 0x6071) for i, _, _ in pdo.entries):
-            self.command(step)
+    def receive_rpdo(self, pdo: Pdo, data: bytes, step: int) -> bool:
+        """An RPDO's data into its objects (False: too short, ignored as CiA 301 asks)."""
+        if len(data) < pdo.size:
+            return False
+        store = self.data_store
+        for index, sub, off, n in pdo.offsets:
+            store.setdefault(index, {})[sub] = bytes(data[off:off + n])
+        if pdo.command and self.role == "drive":
+            values = pdo.packer.unpack_from(data)
+            cw = values[pdo.i_controlword] if pdo.i_controlword >= 0 else self.value(0x6040)
+            tq = values[pdo.i_torque] if pdo.i_torque >= 0 else self.value(0x6071)
+            self.command(cw, tq, step)
+        return True
 
 
 class SlaveNetwork:
@@ -306,8 +332,11 @@ class SlaveNetwork:
                     self.nodes[n] = EmulatedNode(n, role, winch, self, n in wrong_identity)
         self._next_due = 0                 # no heartbeat is due before this step
         self.rx_ids: set[int] = set()
-        self._rpdo: dict[int, tuple[EmulatedNode, _Pdo]] = {}
+        self._rpdo: dict[int, tuple[EmulatedNode, Pdo]] = {}
         self._sync_nodes: list[EmulatedNode] = []
+        #: the SYNC counter's cycle (0x1019 overflow when the nodes have one, else the frame
+        #: map's cycle byte, 256)
+        self.sync_modulus = 256
         for node in self.nodes.values():
             node.power_on_application()
         self.refresh()
@@ -416,22 +445,32 @@ class SlaveNetwork:
     def refresh(self) -> None:
         """Rebuild what the network listens to and which nodes answer SYNC."""
         ids = {NMT_ID}
-        rpdo: dict[int, tuple[EmulatedNode, _Pdo]] = {}
+        rpdo: dict[int, tuple[EmulatedNode, Pdo]] = {}
         sync_nodes = []
+        m = len(self.devices.drives)
+        speaks = {"drive": [False] * m, "encoder": [False] * m, "tension": [False] * m}
+        overflow = 0
         for node in self.nodes.values():
+            overflow = max(overflow, node.value(0x1019))
+            tpdo1 = node.tpdos.get(1)
+            speaks[node.role][node.winch] = tpdo1 is not None and tpdo1.active
             if node.nmt_state != NmtState.STOPPED:
                 ids.add(0x600 + node.id)
             if node.nmt_state != NmtState.OPERATIONAL:
                 continue
             for pdo in node.rpdos.values():
-                if pdo.valid and pdo.entries:
+                if pdo.active:
                     rpdo[pdo.cob_id] = (node, pdo)
-            if any(p.valid and p.entries for p in node.tpdos.values()):
+            if node.active_tpdos:
                 sync_nodes.append(node)
         ids.update(rpdo)
         self.rx_ids = ids
         self._rpdo = rpdo
         self._sync_nodes = sync_nodes
+        dev = self.devices
+        dev.pdo_drive, dev.pdo_encoder, dev.pdo_tension = (
+            speaks["drive"], speaks["encoder"], speaks["tension"])
+        self.sync_modulus = overflow if overflow > 1 else 256
 
     def receive(self, msg: can.Message, step: int) -> None:
         """A frame whose id is in `rx_ids`: NMT, an SDO request, an active RPDO."""
@@ -442,22 +481,56 @@ class SlaveNetwork:
             return
         hit = self._rpdo.get(fid)
         if hit is not None:
-            hit[0].receive_rpdo(hit[1], bytes(msg.data), step)
+            if not hit[0].receive_rpdo(hit[1], msg.data, step):
+                self.devices.stats["bad_frames"] += 1
             return
         node = self.nodes.get(fid - 0x600)
         if node is not None and len(msg.data) == 8:
             node.sdo.on_request(fid, bytes(msg.data), 0.0)
 
-    def on_sync(self, step: int) -> None:
-        """A SYNC: every operational node's due TPDOs, with its objects' values now."""
+    def on_sync(self, step: int, cycle: int) -> None:
+        """SYNC ``cycle`` (its counter, or the frame map's cycle byte): every operational
+        node's due TPDOs into the devices' outbox, packed from this SYNC's readings
+        (`counts`, `tensions`: the faults already applied) and the drives' state, after the
+        frame faults: drop and bus-silence send nothing; delay holds a sensor's TPDO to the
+        next SYNC; corrupt sends a sensor's TPDO one byte short (even cycles) or with an
+        out-of-range value (odd cycles)."""
         self.step = step
+        dev = self.devices
+        f = dev.faults
+        counts = self.counts.tolist()
+        tensions = self.tensions.tolist()
+        odd = cycle & 1
+        torques = None
+        drives = dev.drives
         for node in self._sync_nodes:
-            for pdo in node.tpdos.values():
-                if not (pdo.valid and pdo.entries):
-                    continue
+            w = node.winch
+            live = node.live
+            role = node.role
+            sensor = role != "drive"
+            corrupt = sensor and f.corrupt[w]
+            if role == "encoder":
+                live[POSITION] = position_value(
+                    OUT_OF_RANGE_COUNTS if corrupt and odd else counts[w], node.preset)
+            elif role == "tension":
+                live[PROCESS_VALUE] = (OUT_OF_RANGE_PROCESS_VALUE if corrupt and odd
+                                       else process_value(tensions[w], node.scale))
+            else:
+                d = drives[w]
+                if torques is None:
+                    torques = self.torques()
+                live[STATUSWORD] = cia402.statusword(d.state)
+                live[TORQUE_ACTUAL] = torque_permille(
+                    float(torques[w]) if d.enabled else 0.0, node.rated)
+                live[ERROR_CODE] = d.error_code
+                live[ERROR_REGISTER] = d.error_register
+                live[MODE] = node.mode
+            for pdo in node.active_tpdos:
+                for slot, var in pdo.store:
+                    live[slot] = var.decode_raw(node.get_data(var.index, var.subindex))
                 tt = pdo.transmission
                 if tt in TT_EVENT:
-                    data = node.tpdo_data(pdo)
+                    data = pdo.pack(live)
                     since = step - pdo.last_step
                     if since < pdo.inhibit_steps or (
                             data == pdo.last and not (pdo.event_steps
@@ -468,9 +541,21 @@ class SlaveNetwork:
                     if pdo.syncs < tt:
                         continue
                     pdo.syncs = 0
-                    data = node.tpdo_data(pdo)
+                    data = pdo.pack(live)
                 pdo.last = data
                 pdo.last_step = step
-                self._queue(self.outbox, node, can.Message(
-                    arbitration_id=pdo.cob_id, data=data, is_extended_id=False))
-
+                if corrupt:
+                    dev.stats["corrupted"] += 1
+                    if not odd:
+                        data = data[:-1]
+                msg = can.Message(arbitration_id=pdo.cob_id, data=data, is_extended_id=False)
+                if sensor and f.delay[w]:
+                    dev.stats["delayed"] += 1
+                    msg, pdo.held = pdo.held, msg
+                    if msg is not None:
+                        dev.emit(msg, w)
+                    continue
+                if pdo.held is not None:
+                    dev.emit(pdo.held, w)
+                    pdo.held = None
+                dev.emit(msg, w)

@@ -207,6 +207,14 @@ class Devices:
         self._enc_bad_raw = enc.raw_min - 1          # just outside the DBC range
         self._ten_bad_raw = ten.raw_max + 1
         self._stuck: list[int | None] = [None] * N
+        self._counts_read = np.zeros(N, dtype=np.int64)   # readings with the faults applied
+        self._tensions_read = np.zeros(N)
+        # winches whose encoder / tension sensor / drive send their CANopen TPDO instead of
+        # the frame map's frame (`sim.canopen_slave` sets them: TPDO1 valid, OPERATIONAL)
+        self.pdo_encoder = [False] * N
+        self.pdo_tension = [False] * N
+        self.pdo_drive = [False] * N
+        self.frame_map_sync = True     # the last SYNC carried a cycle byte
         self._delayed: list[deque[can.Message]] = [deque() for _ in range(N)]
         self._sent_state = [-1] * N                  # last state put in a status frame
         self._next_status = 0
@@ -252,6 +260,14 @@ class Devices:
     def receive_data(self, fid: int, data: bytes | bytearray, step: int,
                      extended: bool = False, not_data: bool = False) -> SyncFrame | None:
         """`receive` of a frame given by its fields (`Codec.decode_data`)."""
+        if fid == self._sync_id and not data and not extended and not not_data:
+            # a CANopen SYNC without counter (0x1019 = 0): the next cycle, answered by the
+            # nodes' TPDOs only (the frame map's devices answer their own SYNC)
+            self.stats["sync"] += 1
+            self.frame_map_sync = False
+            cycle = (self._last_cycle + 1) & 0xFF
+            self.sync_seen(cycle)
+            return SyncFrame(cycle)
         if fid == self._sync_id or fid in self._cmd_index:
             try:
                 frame = self.codec.decode_data(fid, data, extended, not_data)
@@ -261,6 +277,7 @@ class Devices:
                 return None
             if isinstance(frame, SyncFrame):
                 self.stats["sync"] += 1
+                self.frame_map_sync = True
                 self.sync_seen(frame.cycle)
                 return frame
             assert isinstance(frame, DriveCommandFrame)
@@ -339,6 +356,8 @@ class Devices:
         self._emit(self.codec.emcy(self.frame_map.drive_node_ids[i], code, register), i)
 
     def _status(self, i: int, torque: float) -> None:
+        if self.pdo_drive[i]:
+            return                 # the drive speaks its TPDO (statusword, torque actual)
         d = self.drives[i]
         t = min(self._tq_hi, max(self._tq_lo, torque if d.enabled else 0.0))
         self._sent_state[i] = int(d.state)
@@ -370,25 +389,52 @@ class Devices:
 
     def sync_seen(self, cycle: int) -> None:
         """Every node saw SYNC ``cycle`` (0..255): the drives report it in their status."""
+        self._last_cycle = cycle
         for d in self.drives:
             d.last_cycle = cycle
 
+    def sensor_readings(self, counts: np.ndarray,
+                        tensions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What the encoders and tension sensors read at this SYNC: the plant's readings with
+        the reading faults applied (stuck-encoder, encoder-jump, tension-dead, tension-bias),
+        for the frame map's frames and the CANopen objects alike. Call once per SYNC (a
+        stuck encoder holds the counts of the first SYNC of its fault)."""
+        f = self.faults
+        stuck = self._stuck
+        if f is not NO_FAULTS or any(h is not None for h in stuck):
+            c_out = self._counts_read
+            t_out = self._tensions_read
+            c_out[:] = counts
+            t_out[:] = tensions
+            for i in range(N):
+                if f.stuck_encoder[i]:
+                    held = stuck[i]
+                    if held is None:
+                        stuck[i] = held = int(counts[i])
+                    c_out[i] = held
+                elif stuck[i] is not None:
+                    stuck[i] = None
+                if f.encoder_jump[i]:
+                    c_out[i] += self._jump_counts[i]
+                if f.tension_dead[i]:
+                    t_out[i] = 0.0
+                elif f.tension_bias[i]:
+                    t_out[i] *= TENSION_BIAS_FACTOR
+            return c_out, t_out
+        return counts, tensions
+
     def answer_sync(self, cycle: int, counts: np.ndarray, tensions: np.ndarray) -> None:
-        """The 8 encoder and 8 tension frames answering SYNC ``cycle`` (0..255), with the
-        readings of this instant and the active faults applied."""
+        """The frame map's encoder and tension frames answering SYNC ``cycle`` (0..255),
+        with the readings of this instant (`sensor_readings`) and the frame faults applied;
+        none of a device that sends its TPDO instead (`pdo_encoder`, `pdo_tension`)."""
+        if not self.frame_map_sync:
+            return
         f = self.faults
         codec = self.codec
         for i in range(N):
+            if self.pdo_encoder[i]:
+                continue
             c = int(counts[i])
-            if f.stuck_encoder[i]:
-                held = self._stuck[i]
-                if held is None:
-                    self._stuck[i] = held = c
-                c = held
-            elif self._stuck[i] is not None:
-                self._stuck[i] = None
-            if f.encoder_jump[i]:
-                c += self._jump_counts[i]
             c = min(self._enc_hi, max(self._enc_lo, c))
             if f.corrupt[i]:
                 msg = self._corrupt_encoder(i, c, cycle)
@@ -396,11 +442,9 @@ class Devices:
                 msg = codec.encoder(i, c, cycle)
             self._sensor(msg, i)
         for i in range(N):
+            if self.pdo_tension[i]:
+                continue
             t = float(tensions[i])
-            if f.tension_dead[i]:
-                t = 0.0
-            elif f.tension_bias[i]:
-                t *= TENSION_BIAS_FACTOR
             status = cia402.STATUS_OK
             if not self._ten_lo <= t <= self._ten_hi:
                 t = min(self._ten_hi, max(self._ten_lo, t))
@@ -417,7 +461,8 @@ class Devices:
         if self.faults.delay[i]:
             q.append(msg)
             self.stats["delayed"] += 1
-            if len(q) > 2:  # only encoder + tension of the previous cycle wait
+            # only the previous cycle's frame-map sensor frames wait
+            if len(q) > (not self.pdo_encoder[i]) + (not self.pdo_tension[i]):
                 self._emit(q.popleft(), i)
             return
         while q:

@@ -65,7 +65,7 @@ from cdrpr.drivers.remote_wire import (
     message_of_payload,
 )
 from cdrpr.sim.bridge import tune_remote_bus
-from cdrpr.sim.canopen_slave import SYNC_ID, SlaveNetwork
+from cdrpr.sim.canopen_slave import SlaveNetwork
 from cdrpr.sim.config import EmulatorConfig, steps_per_cycle
 from cdrpr.sim.devices import Devices, DeviceTiming
 from cdrpr.sim.faults import FaultSchedule, FaultSpec
@@ -533,16 +533,6 @@ class Emulator:
         self._flush_canopen()
         return True
 
-    def _canopen_sync(self, sampled: bool) -> None:
-        """The TPDOs answering a SYNC; readings sampled now unless the frame map's SYNC
-        answer just did."""
-        net = self.slaves
-        if not sampled:
-            net.counts = self.plant.encoder_counts()
-            net.tensions = self.plant.measured_tensions()
-        net.on_sync(self.plant.steps)
-        self._flush_canopen()
-
     def _received(self, msg: can.Message) -> None:
         self.stats.frames_received += 1
         if self._recorder is not None:
@@ -607,11 +597,12 @@ class Emulator:
         if self._cycle < 0:
             self._cycle = raw
         else:
-            self._cycle += ((raw - self._last_sync - 1) & 0xFF) + 1
+            self._cycle += (raw - self._last_sync - 1) % self.slaves.sync_modulus + 1
         self._last_sync = raw
 
     def _answer(self, raw: int) -> None:
-        """Sample and send the 16 sensor frames answering SYNC ``raw``; record the truth."""
+        """Sample and send the sensor frames (frame map) and TPDOs (`sim.canopen_slave`)
+        answering SYNC ``raw`` in one flush; record the truth."""
         plant = self.plant
         dev = self.devices
         k = plant.steps // self.steps_per_cycle
@@ -620,9 +611,11 @@ class Emulator:
         self.slaves.heartbeats(plant.steps)
         dev.periodic(plant.steps, plant.motor_torques)
         net = self.slaves
-        net.counts = plant.encoder_counts()
-        net.tensions = plant.measured_tensions()
+        net.counts, net.tensions = dev.sensor_readings(plant.encoder_counts(),
+                                                       plant.measured_tensions())
         dev.answer_sync(raw, net.counts, net.tensions)
+        if net.sync_active:
+            net.on_sync(plant.steps, raw)
         self._flush()
         self._count_sync(raw)
         self.stats.syncs += 1
@@ -674,8 +667,6 @@ class Emulator:
                     self._cpu0 = time.thread_time_ns()
                     self._first_periodic()
                 self._answer(sync.cycle)
-            if msg.arbitration_id == SYNC_ID and self.slaves.sync_active:
-                self._canopen_sync(sampled=sync is not None)
             self.stats.busy_ns += time.perf_counter_ns() - t_busy
 
     # -- wall clock ----------------------------------------------------------------------
@@ -770,8 +761,6 @@ class Emulator:
                     self._cpu0 = time.thread_time_ns()
                     self._first_periodic()
                 self._answer(sync.cycle)
-            if not handled and fid == SYNC_ID and self.slaves.sync_active:
-                self._canopen_sync(sampled=sync is not None)
             if self._started and (handled or sync is not None):
                 # a drive command only moves its own timeout later: the due step it may
                 # leave stale is early, never late (the loop wakes once more, that is all)

@@ -1,0 +1,145 @@
+"""The emulated nodes' cyclic PDOs, compiled: a TPDO's mapping becomes one `struct` packer
+over the node's live values, an RPDO's one unpacker into its objects (CiA 301 §7.4.7).
+
+A PDO is compiled when its parameters are loaded (power-on, an NMT reset, an SDO write of
+its communication or mapping parameter, or of an object that scales a live value), never
+per SYNC. Per SYNC a node fills its slots of live values once (`LIVE`), from the plant's
+readings of this SYNC with the reading faults applied (`sim.devices`), and each due TPDO is
+``packer.pack(*values)``: no object-dictionary look-up, no per-object callback.
+
+The live values are written once here, and the SDO server reads the same functions:
+
+- CiA 406 position value 0x6004 (U32) = encoder counts + preset 0x6003, modulo 2³²;
+- CiA 404 process value 0x9130:1 (I32) = tension (N) × 10^decimals (0x6132:1), rounded,
+  saturated to INT32;
+- CiA 402 torque actual 0x6077 (I16, ‰ of the rated torque 0x6076 in mN·m), saturated;
+  statusword 0x6041, error code 0x603F, error register 0x1001 and the mode display 0x6061
+  from the winch's drive (`sim.devices.Drive`).
+
+A mapped object that is none of these is read from the node's store at each SYNC.
+"""
+
+from __future__ import annotations
+
+import struct
+from operator import itemgetter
+from typing import Any
+
+from canopen.objectdictionary import ODVariable
+
+# the live objects' slots in a node's value list
+POSITION, PROCESS_VALUE, STATUSWORD, TORQUE_ACTUAL, ERROR_CODE, ERROR_REGISTER, MODE = range(7)
+LIVE: dict[tuple[int, int], int] = {
+    (0x6004, 0): POSITION, (0x9130, 1): PROCESS_VALUE, (0x6041, 0): STATUSWORD,
+    (0x6077, 0): TORQUE_ACTUAL, (0x603F, 0): ERROR_CODE, (0x1001, 0): ERROR_REGISTER,
+    (0x6061, 0): MODE,
+}
+N_LIVE = len(LIVE)
+CONTROLWORD, TARGET_TORQUE = (0x6040, 0), (0x6071, 0)
+_I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
+POSITION_MODULUS = 1 << 32
+OUT_OF_RANGE_COUNTS = _I32_MIN     # corrupt: counts −2³¹ (±214 km at 0.1 mm/count)
+OUT_OF_RANGE_PROCESS_VALUE = _I32_MIN   # corrupt: −2³¹ (a negative tension of meganewtons)
+
+
+def position_value(counts: int, preset: int) -> int:
+    """CiA 406 0x6004: counts + preset 0x6003, modulo 2³² (UNSIGNED32)."""
+    return (counts + preset) % POSITION_MODULUS
+
+
+def process_value(tension_n: float, scale: float) -> int:
+    """CiA 404 0x9130:n: tension × 10^decimals (``scale``), rounded, saturated to INT32."""
+    raw = round(tension_n * scale)
+    return _I32_MIN if raw < _I32_MIN else _I32_MAX if raw > _I32_MAX else raw
+
+
+def torque_permille(torque_nm: float, rated_mnm: int) -> int:
+    """CiA 402 0x6077: torque in ‰ of the rated torque 0x6076 (mN·m), saturated to INT16."""
+    if not rated_mnm:
+        return 0
+    return int(max(-32768, min(32767, round(torque_nm * 1e6 / rated_mnm))))
+
+
+def _format(var: ODVariable) -> str:
+    fmt = ODVariable.STRUCT_TYPES.get(var.data_type)
+    if fmt is None:
+        raise ValueError(f"0x{var.index:04X}:{var.subindex} ({var.name}): data type "
+                         f"0x{var.data_type:02X} cannot be mapped to a PDO here")
+    return fmt.format.lstrip("<")
+
+
+class Pdo:
+    """One PDO of a node as its parameters stand (COB-ID, type, timing, the mapped layout)
+    and its compiled form: `packer` (the frame's layout) with `values` (a TPDO's slots of
+    the node's live values), `offsets` and the command's positions (an RPDO)."""
+
+    __slots__ = ("cob_id", "command", "entries", "event_steps", "held", "i_controlword",
+                 "i_torque", "inhibit_steps", "last", "last_step", "offsets", "packer", "size",
+                 "store", "syncs", "transmission", "valid", "values")
+
+    def __init__(self) -> None:
+        self.cob_id = 0
+        self.valid = False
+        self.transmission = 0
+        self.inhibit_steps = 0
+        self.event_steps = 0
+        self.entries: tuple[tuple[int, int, int], ...] = ()   # (index, subindex, bytes)
+        self.syncs = 0
+        self.last = b""
+        self.last_step = -(1 << 60)
+        self.held: Any = None            # a delayed TPDO (can.Message) waiting for its SYNC
+        self.packer = struct.Struct("<")
+        self.size = 0
+        self.values: Any = None          # live values list -> the packer's arguments
+        self.store: tuple[tuple[int, ODVariable], ...] = ()   # (slot, object) from the store
+        self.offsets: tuple[tuple[int, int, int, int], ...] = ()  # (index, sub, offset, n)
+        self.command = False             # an RPDO carrying the drive's controlword / torque
+        self.i_controlword = -1
+        self.i_torque = -1
+
+    @property
+    def active(self) -> bool:
+        return self.valid and bool(self.entries)
+
+    def compile(self, variables: list[ODVariable], n_slots: int) -> int:
+        """Build the packer from the mapped objects (``variables``, in frame order); a
+        TPDO's objects that are not live get slots from ``n_slots`` on. Returns the slots
+        used."""
+        fmt = "<" + "".join(_format(v) for v in variables)
+        self.packer = struct.Struct(fmt)
+        self.size = self.packer.size
+        slots: list[int] = []
+        store: list[tuple[int, ODVariable]] = []
+        for var in variables:
+            slot = LIVE.get((var.index, var.subindex))
+            if slot is None:
+                slot = n_slots
+                n_slots += 1
+                store.append((slot, var))
+            slots.append(slot)
+        self.store = tuple(store)
+        if not slots:
+            self.values = lambda live: ()
+        elif len(slots) == 1:
+            one = slots[0]
+            self.values = lambda live: (live[one],)
+        else:
+            self.values = itemgetter(*slots)
+        offsets = []
+        off = 0
+        self.i_controlword = self.i_torque = -1
+        for i, var in enumerate(variables):
+            n = struct.calcsize("<" + _format(var))
+            offsets.append((var.index, var.subindex, off, n))
+            off += n
+            if (var.index, var.subindex) == CONTROLWORD:
+                self.i_controlword = i
+            elif (var.index, var.subindex) == TARGET_TORQUE:
+                self.i_torque = i
+        self.offsets = tuple(offsets)
+        self.command = self.i_controlword >= 0 or self.i_torque >= 0
+        return n_slots
+
+    def pack(self, live: list[Any]) -> bytes:
+        """The TPDO's data from the node's live values."""
+        return self.packer.pack(*self.values(live))
