@@ -7,9 +7,9 @@ without the fault (lockstep, one seed: the same readings)."""
 from __future__ import annotations
 
 import itertools
-import time
 from typing import Any
 
+import can
 import canopen
 import pytest
 from cdrpr.sim.faults import parse_fault
@@ -44,7 +44,9 @@ def _windows(fault: str | None) -> tuple[list[list[tuple[int, bytes]]], Any]:
     """Map winch 2, start its nodes, enable its drive, run SYNCS SYNCs: per SYNC the frames
     of that window (id, data), and the emulator."""
     faults = (parse_fault(fault),) if fault else ()
-    with master(faults=faults) as (emu, net, frames):
+    with master(faults=faults) as (emu, net, _):
+        # a third station on the bus sees the master's SYNCs and the answers in bus order
+        observer = can.Bus(interface="virtual", channel=net.bus.channel_id)
         enc, ten, drv = node(net, ENC), node(net, TEN), node(net, DRV)
         for n in (enc, ten, drv):
             n.nmt.state = "PRE-OPERATIONAL"
@@ -56,18 +58,21 @@ def _windows(fault: str | None) -> tuple[list[list[tuple[int, bytes]]], Any]:
         for n in (enc, ten, drv):
             n.nmt.state = "OPERATIONAL"
         assert wait_until(lambda: 0x202 in emu.slaves.rx_ids)
-        windows = []
         for k in range(1, SYNCS + 1):
             control = 0x06 if k == 1 else 0x0F
             torque = 0 if k == 1 else TORQUE_PERMILLE
             net.send_message(0x202, control.to_bytes(2, "little")
                              + torque.to_bytes(2, "little", signed=True))
-            start = len(frames.frames)
             net.sync.transmit(k)
-            assert emu.wait_for_cycle(k, 2.0)
-            time.sleep(0.03)                       # the master's notifier catches up
-            windows.append([(m.arbitration_id, bytes(m.data))
-                            for m in frames.frames[start:]])
+            assert emu.wait_for_cycle(k, 2.0)      # answered: its frames are on the bus
+        windows: list[list[tuple[int, bytes]]] = []
+        while (msg := observer.recv(0.0)) is not None:
+            if msg.arbitration_id == 0x080:
+                windows.append([])
+            elif windows:
+                windows[-1].append((msg.arbitration_id, bytes(msg.data)))
+        observer.shutdown()
+        assert len(windows) == SYNCS
         return windows, emu
 
 
@@ -119,7 +124,7 @@ def test_silencing_faults_stop_the_tpdos(fault: str,
     for w in windows[first:]:
         assert not [i for i, _ in w if i in (0x192, 0x1A2, 0x182, 0x702, 0x712, 0x722)]
         if fault == "bus-silence":
-            assert w == []
+            assert [i for i, _ in w if i != 0x202] == []     # only the master's RPDO
         else:
             assert _of(w, 0x191)                   # winch 1 still sends
 
