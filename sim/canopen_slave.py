@@ -73,6 +73,7 @@ ABORT_DEVICE_STATE = 0x08000022    # not in the present device state
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_LENGTH = 0x06040042
 ABORT_VALUE_RANGE = 0x06090030
+_STATUSWORDS = {int(s): cia402.statusword(s) for s in cia402.DriveState}
 _STORE_SLOTS = 8                   # a TPDO's slots for mapped objects that are not live
 _NODEID_RE = re.compile(r"\+?\$NODEID\+?", re.IGNORECASE)
 
@@ -282,6 +283,8 @@ class EmulatedNode(canopen.LocalNode):
         pdo.held = None
         first_slot = N_LIVE + _STORE_SLOTS * ((comm & 0xFF) if comm >= 0x1800 else 0)
         pdo.compile([self._find_object(i, s) for i, s, _ in entries], first_slot)
+        pdo.message = can.Message(arbitration_id=pdo.cob_id, data=bytes(pdo.size),
+                                  is_extended_id=False)
         self.active_tpdos = tuple(p for p in self.tpdos.values() if p.active)
 
     # -- PDOs ----------------------------------------------------------------------------
@@ -319,6 +322,10 @@ class SlaveNetwork:
         self.counts = np.zeros(len(devices.drives), dtype=np.int64)
         self.tensions = np.zeros(len(devices.drives))
         self.outbox: list[can.Message] = []
+        #: a TPDO's frame object is refilled each SYNC: the bus keeps no sent message
+        #: (virtual copies, the relay and bridge clients frame at once); off when something
+        #: holds on to sent messages (the emulator's CAN log)
+        self.reuse_messages = True
         self.step = 0
         configured = {n for n, _ in cfg.nodes()}
         for n in absent | wrong_identity:
@@ -494,68 +501,87 @@ class SlaveNetwork:
         (`counts`, `tensions`: the faults already applied) and the drives' state, after the
         frame faults: drop and bus-silence send nothing; delay holds a sensor's TPDO to the
         next SYNC; corrupt sends a sensor's TPDO one byte short (even cycles) or with an
-        out-of-range value (odd cycles)."""
+        out-of-range value (odd cycles). A drive's values are looked at only when one of
+        its TPDOs may go out (past its inhibit time)."""
         self.step = step
         dev = self.devices
         f = dev.faults
         counts = self.counts.tolist()
         tensions = self.tensions.tolist()
         odd = cycle & 1
-        torques = None
+        torques: list[float] | None = None
         drives = dev.drives
+        out = dev.outbox
+        reuse = self.reuse_messages
+        silence = f.bus_silence
+        drop = f.drop
         for node in self._sync_nodes:
             w = node.winch
             live = node.live
             role = node.role
             sensor = role != "drive"
             corrupt = sensor and f.corrupt[w]
+            silent = silence or drop[w]
             if role == "encoder":
                 live[POSITION] = position_value(
                     OUT_OF_RANGE_COUNTS if corrupt and odd else counts[w], node.preset)
             elif role == "tension":
                 live[PROCESS_VALUE] = (OUT_OF_RANGE_PROCESS_VALUE if corrupt and odd
                                        else process_value(tensions[w], node.scale))
-            else:
-                d = drives[w]
-                if torques is None:
-                    torques = self.torques()
-                live[STATUSWORD] = cia402.statusword(d.state)
-                live[TORQUE_ACTUAL] = torque_permille(
-                    float(torques[w]) if d.enabled else 0.0, node.rated)
-                live[ERROR_CODE] = d.error_code
-                live[ERROR_REGISTER] = d.error_register
-                live[MODE] = node.mode
+            looked = sensor
             for pdo in node.active_tpdos:
-                for slot, var in pdo.store:
-                    live[slot] = var.decode_raw(node.get_data(var.index, var.subindex))
                 tt = pdo.transmission
-                if tt in TT_EVENT:
-                    data = pdo.pack(live)
+                event = tt in TT_EVENT
+                if event:
                     since = step - pdo.last_step
-                    if since < pdo.inhibit_steps or (
-                            data == pdo.last and not (pdo.event_steps
-                                                      and since >= pdo.event_steps)):
+                    if since < pdo.inhibit_steps:
                         continue
                 else:
                     pdo.syncs += 1
                     if pdo.syncs < tt:
                         continue
                     pdo.syncs = 0
-                    data = pdo.pack(live)
+                if not looked:             # a drive: its values of this SYNC
+                    looked = True
+                    d = drives[w]
+                    if torques is None:
+                        torques = self.torques().tolist()
+                    live[STATUSWORD] = _STATUSWORDS[d.state]
+                    live[TORQUE_ACTUAL] = torque_permille(
+                        torques[w] if d.enabled else 0.0, node.rated)
+                    live[ERROR_CODE] = d.error_code
+                    live[ERROR_REGISTER] = d.error_register
+                    live[MODE] = node.mode
+                for slot, var in pdo.store:
+                    live[slot] = var.decode_raw(node.get_data(var.index, var.subindex))
+                data = pdo.pack(live)
+                if event and data == pdo.last and not (
+                        pdo.event_steps and since >= pdo.event_steps):
+                    continue
                 pdo.last = data
                 pdo.last_step = step
                 if corrupt:
                     dev.stats["corrupted"] += 1
                     if not odd:
                         data = data[:-1]
-                msg = can.Message(arbitration_id=pdo.cob_id, data=data, is_extended_id=False)
                 if sensor and f.delay[w]:
                     dev.stats["delayed"] += 1
-                    msg, pdo.held = pdo.held, msg
-                    if msg is not None:
-                        dev.emit(msg, w)
+                    held = pdo.held
+                    pdo.held = can.Message(arbitration_id=pdo.cob_id, data=data,
+                                           is_extended_id=False)
+                    if held is not None:
+                        dev.emit(held, w)
                     continue
                 if pdo.held is not None:
                     dev.emit(pdo.held, w)
                     pdo.held = None
-                dev.emit(msg, w)
+                if silent:
+                    dev.stats["dropped"] += 1
+                elif reuse:                # its own frame object, refilled
+                    msg = pdo.message
+                    msg.data = data
+                    msg.dlc = len(data)
+                    out.append(msg)
+                else:
+                    out.append(can.Message(arbitration_id=pdo.cob_id, data=data,
+                                           is_extended_id=False))

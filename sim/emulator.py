@@ -305,6 +305,7 @@ class Emulator:
         self._wall0 = time.time()
         self._recorder = (BusRecorder(can_log, clock=self.log_clock)
                           if can_log is not None else None)
+        self.slaves.reuse_messages = self._recorder is None   # the CAN log queues messages
         self._torque = np.zeros(N_CABLES)
         self._enabled = np.zeros(N_CABLES, dtype=bool)
         self._started = False

@@ -74,8 +74,8 @@ class Pdo:
     the node's live values), `offsets` and the command's positions (an RPDO)."""
 
     __slots__ = ("cob_id", "command", "entries", "event_steps", "held", "i_controlword",
-                 "i_torque", "inhibit_steps", "last", "last_step", "offsets", "packer", "size",
-                 "store", "syncs", "transmission", "valid", "values")
+                 "i_torque", "inhibit_steps", "last", "last_step", "message", "offsets", "packer",
+                 "size", "store", "syncs", "transmission", "valid", "values")
 
     def __init__(self) -> None:
         self.cob_id = 0
@@ -88,6 +88,7 @@ class Pdo:
         self.last = b""
         self.last_step = -(1 << 60)
         self.held: Any = None            # a delayed TPDO (can.Message) waiting for its SYNC
+        self.message: Any = None         # the TPDO's frame (can.Message), refilled per SYNC
         self.packer = struct.Struct("<")
         self.size = 0
         self.values: Any = None          # live values list -> the packer's arguments
