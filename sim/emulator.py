@@ -61,7 +61,7 @@ from cdrpr.drivers.remote_wire import (
     message_of_payload,
 )
 from cdrpr.sim.bridge import tune_remote_bus
-from cdrpr.sim.canopen_slave import SYNC_ID, SlaveNetwork
+from cdrpr.sim.canopen_slave import SlaveNetwork
 from cdrpr.sim.config import EmulatorConfig, steps_per_cycle
 from cdrpr.sim.devices import Devices, DeviceTiming
 from cdrpr.sim.emulator_clock import POLL_S, EmulatorClock, LockstepClock, WallClock
@@ -144,6 +144,7 @@ class Emulator:
         self._wall0 = time.time()
         self._recorder = (BusRecorder(can_log, clock=self.log_clock)
                           if can_log is not None else None)
+        self.slaves.reuse_messages = self._recorder is None   # the CAN log queues messages
         self._torque = np.zeros(robot.n_cables)
         self._enabled = np.zeros(robot.n_cables, dtype=bool)
         self._started = False
@@ -370,16 +371,6 @@ class Emulator:
         self._flush_canopen()
         return True
 
-    def _canopen_sync(self, sampled: bool) -> None:
-        """The TPDOs answering a SYNC; readings sampled now unless the frame map's SYNC
-        answer just did."""
-        net = self.slaves
-        if not sampled:
-            net.counts = self.plant.encoder_counts()
-            net.tensions = self.plant.measured_tensions()
-        net.on_sync(self.plant.steps)
-        self._flush_canopen()
-
     def _received(self, msg: can.Message) -> None:
         self.stats.frames_received += 1
         if self._recorder is not None:
@@ -445,11 +436,12 @@ class Emulator:
         if self._cycle < 0:
             self._cycle = raw
         else:
-            self._cycle += ((raw - self._last_sync - 1) & 0xFF) + 1
+            self._cycle += (raw - self._last_sync - 1) % self.slaves.sync_modulus + 1
         self._last_sync = raw
 
     def _answer(self, raw: int) -> None:
-        """Sample and send the 16 sensor frames answering SYNC ``raw``; record the truth."""
+        """Sample and send the sensor frames (frame map) and TPDOs (`sim.canopen_slave`)
+        answering SYNC ``raw`` in one flush; record the truth."""
         plant = self.plant
         dev = self.devices
         k = plant.steps // self.steps_per_cycle
@@ -458,9 +450,11 @@ class Emulator:
         self.slaves.heartbeats(plant.steps)
         dev.periodic(plant.steps, plant.motor_torques)
         net = self.slaves
-        net.counts = plant.encoder_counts()
-        net.tensions = plant.measured_tensions()
+        net.counts, net.tensions = dev.sensor_readings(plant.encoder_counts(),
+                                                       plant.measured_tensions())
         dev.answer_sync(raw, net.counts, net.tensions)
+        if net.sync_active:
+            net.on_sync(plant.steps, raw)
         self.flush()
         self._count_sync(raw)
         self.stats.syncs += 1
@@ -549,7 +543,5 @@ class Emulator:
                 else:
                     self._start(t_busy)
                 self._answer(sync.cycle)
-            if not handled and fid == SYNC_ID and self.slaves.sync_active:
-                self._canopen_sync(sampled=sync is not None)
             clock.frame_done(self._started and (handled or sync is not None))
             self.stats.busy_ns += time.perf_counter_ns() - t_busy
