@@ -19,6 +19,7 @@ from cdrpr.tools import (
     cmd_experiment,
     cmd_fk,
     cmd_ik,
+    cmd_listen,
     cmd_run,
     cmd_soak,
     cmd_trajectory,
@@ -28,7 +29,7 @@ from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import NEGATIVE_NUMBER
 
 COMMANDS = (cmd_run, cmd_ik, cmd_fk, cmd_bench, cmd_trajectory, cmd_can_map, cmd_emulate,
-            cmd_experiment, cmd_calibrate, cmd_soak, cmd_commission)
+            cmd_experiment, cmd_calibrate, cmd_soak, cmd_commission, cmd_listen)
 
 
 class _Parser(argparse.ArgumentParser):
