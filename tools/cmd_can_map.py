@@ -1,8 +1,10 @@
-"""`cdrpr can-map [--rate HZ] [--bitrate BPS] [--config FILE]`: the CAN frame map and the
-bus-load budget as JSON; exit status 2 when the load is over the limit. Under ``canopen``: the
-budget of the configured CANopen PDO set (`drivers.budget.canopen_budget`), with a warning
-when it is over the limit (the cyclic path still runs on the frame map, which decides the
-exit status)."""
+"""`cdrpr can-map [--rate HZ] [--bitrate BPS] [--config FILE] [--write-dbc FILE]`: the CAN
+frame map and the bus-load budget as JSON; exit status 2 when the load is over the limit.
+Under ``canopen``: the budget of the configured CANopen PDO set
+(`drivers.budget.canopen_budget`), with a warning when it is over the limit (the cyclic path
+still runs on the frame map, which decides the exit status). ``--write-dbc FILE`` writes a
+DBC of the configured CANopen network for `cantools monitor` (`drivers.pdo_dbc`) and names
+it under ``canopen_dbc``."""
 
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from cdrpr.drivers.budget import (
 )
 from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.frames import FrameMap, FrameMapError
+from cdrpr.drivers.pdo_dbc import write_dbc
 from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
@@ -36,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dbc", help="frame map (default: can.dbc, else the shipped cdrpr.dbc)")
     p.add_argument("--config", help="config YAML (default: the shipped prototype)")
     p.add_argument("--no-frames", action="store_true", help="the budget only")
+    p.add_argument("--write-dbc", metavar="FILE",
+                   help="write a DBC of the configured CANopen PDOs, SYNC, NMT, EMCY and "
+                        "heartbeats (for cantools monitor)")
     p.set_defaults(handler=run)
 
 
@@ -56,11 +62,19 @@ def run(args: argparse.Namespace) -> int:
     except (FrameMapError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     budget = compute_budget(fm, rate, timing, limit)
-    pdo_budget = canopen_budget(canopen_config_of(cfg.raw, cfg.path.parent), rate, timing, limit)
+    co = canopen_config_of(cfg.raw, cfg.path.parent)
+    pdo_budget = canopen_budget(co, rate, timing, limit)
     out: dict[str, object] = budget.to_dict()
     out["notes"] = _notes(budget)
     out["dbc"] = str(fm.path)
     out["canopen"] = pdo_budget.to_dict()
+    if args.write_dbc:
+        try:
+            db = write_dbc(co, args.write_dbc)
+        except OSError as exc:
+            raise UsageError(f"--write-dbc: cannot write {args.write_dbc}: "
+                             f"{exc.strerror or exc}") from None
+        out["canopen_dbc"] = {"path": str(args.write_dbc), "messages": len(db.messages)}
     if not args.no_frames:
         out["frames"] = fm.to_dict()["frames"]
     print(jsonout.dumps(out))
