@@ -52,6 +52,7 @@ SOCKETCAN_LAYOUT = frozenset({"socketcan", "virtual", "remote"})
 CLASSES = {0x001: "tx_timeout", 0x002: "lost_arbitration", 0x004: "controller",
            0x008: "protocol", 0x010: "transceiver", 0x020: "no_ack", 0x040: "bus_off",
            0x080: "bus_error", 0x100: "restarted", 0x200: "counters"}
+_CLASS_ITEMS = tuple(CLASSES.items())
 ERR_CRTL, ERR_BUSOFF, ERR_RESTARTED, ERR_CNT = 0x004, 0x040, 0x100, 0x200
 # data[1]: controller status
 CONTROLLER = {0x01: "rx_overflow", 0x02: "tx_overflow", 0x04: "rx_warning",
@@ -179,7 +180,7 @@ class BusHealth:
         self.tx_errors: int | None = None
         self.rx_errors: int | None = None
         self.bus_off_count = 0
-        self.last_error: ErrorFrame | None = None
+        self._last_raw: tuple[int, bytes] | None = None
         self.findings: deque[HealthFinding] = deque(maxlen=keep_findings)
         self._reported = BusErrorState.ERROR_ACTIVE
         self._worst = BusErrorState.ERROR_ACTIVE      # the worst state entered since a check
@@ -191,19 +192,28 @@ class BusHealth:
         return self._bus is not None
 
     def on_error_frame(self, msg: can.Message) -> None:
-        """One error frame from the receive path (anything else is not looked at)."""
+        """One error frame from the receive path (anything else is not looked at); decoded
+        in full only when a finding or the report names it (`last_error`)."""
         self.error_frames += 1
         if not self.decodes:
             return
-        frame = decode_error_frame(msg.arbitration_id, msg.data)
-        self.last_error = frame
+        classes, data = msg.arbitration_id, msg.data
+        self._last_raw = (classes, bytes(data))
         counts = self.class_counts
-        for name in frame.classes:
-            counts[name] += 1
-        if frame.tx_errors is not None:
-            self.tx_errors, self.rx_errors = frame.tx_errors, frame.rx_errors
-        if frame.state is not None:
-            self._enter(frame.state)
+        for bit, name in _CLASS_ITEMS:
+            if classes & bit:
+                counts[name] += 1
+        if classes & ERR_CNT and len(data) >= 8:
+            self.tx_errors, self.rx_errors = data[6], data[7]
+        state = reported_state(classes, data)
+        if state is not None:
+            self._enter(state)
+
+    @property
+    def last_error(self) -> ErrorFrame | None:
+        """The last error frame, decoded (None: none decoded yet)."""
+        raw = self._last_raw
+        return None if raw is None else decode_error_frame(*raw)
 
     def _enter(self, state: BusErrorState) -> None:
         if state == BusErrorState.BUS_OFF and self.state != BusErrorState.BUS_OFF:
@@ -233,8 +243,9 @@ class BusHealth:
         detail = f"CAN bus {_WHAT[shown]}"
         if self.tx_errors is not None:
             detail += f"; TEC {self.tx_errors}, REC {self.rx_errors}"
-        if self.last_error is not None:
-            detail += f"; last error frame: {self.last_error.describe()}"
+        last = self.last_error
+        if last is not None:
+            detail += f"; last error frame: {last.describe()}"
         finding = HealthFinding(k, _KIND[shown], detail, shown == BusErrorState.BUS_OFF)
         self.findings.append(finding)
         return finding
@@ -246,5 +257,5 @@ class BusHealth:
                 "classes": {k: v for k, v in self.class_counts.items() if v},
                 "tx_errors": self.tx_errors, "rx_errors": self.rx_errors,
                 "bus_off_count": self.bus_off_count,
-                "last_error": None if self.last_error is None else self.last_error.to_dict(),
+                "last_error": None if (last := self.last_error) is None else last.to_dict(),
                 "findings": [f.to_dict() for f in self.findings]}
