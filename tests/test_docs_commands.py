@@ -459,5 +459,6 @@ def test_quoted_commands_run(q: Quoted, workdir: Path, capsys, monkeypatch,
 def test_the_whole_file_stays_short() -> None:
     """A guard on what this file runs: a new long command needs a line in `SHORTER`.
     36: the rig guide's commissioning against `cdrpr emulate --serve` (~2 s on an idle core)
-    came with the CANopen work; the bench-loop and sway duplicates are one run each."""
-    assert len(_unique_runs()) <= 36
+    came with the CANopen work; the bench-loop and sway duplicates are one run each. 37: the
+    rig guide's `cdrpr listen` against `cdrpr emulate --serve` (its default 2 s)."""
+    assert len(_unique_runs()) <= 37
