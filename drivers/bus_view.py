@@ -220,6 +220,7 @@ class BusView:
             "unknown_nodes": unknown_nodes,
             "unknown_ids": unknown_ids,
             "extended_frames": self.extended,
+            "remote_frames": self.remote,
             "pdos": pdos,
             "missing_pdos": [f"0x{cid:03X}" for cid in sorted(self.configured_pdos)
                              if cid not in self.flows],
