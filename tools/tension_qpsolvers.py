@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import qpsolvers
 import scipy.sparse as sp
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.tension import METHODS, N_DOF, TensionDistributor
 from cdrpr.tools.bench_tension import QPSOLVERS_LABELS as QPSOLVERS_METHODS
 
