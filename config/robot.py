@@ -227,6 +227,11 @@ def _platform(robot: Mapping[str, Any], m: int) -> tuple[np.ndarray, tuple[int, 
         if isinstance(listed, (list, tuple)) and len(listed) != m:
             raise ConfigError(f"robot.cable_corners: must have {m} entries (one per cable of "
                               f"robot.base_anchors), got {len(listed)}")
+        if isinstance(listed, (list, tuple)):
+            for i, c in enumerate(listed):
+                if isinstance(c, int) and not isinstance(c, bool) and c > k:
+                    raise ConfigError(f"robot.platform_points: lists {k} corners, but "
+                                      f"robot.cable_corners[{i}] names corner {c}")
         corners = s.int_list(robot, "cable_corners", "robot", m, min=1, max=k)
         for j in range(1, k + 1):
             if corners.count(j) == 0:
