@@ -6,7 +6,7 @@ wanted tensions, the gate the commanded ones, the record copies them."""
 from __future__ import annotations
 
 import numpy as np
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.trajectory import Trajectory
 from cdrpr.drivers import cia402
 

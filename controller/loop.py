@@ -24,7 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.context import LoopContext
 from cdrpr.controller.control_law import ControlLaw, TensionLaw
 from cdrpr.controller.dynamics import TaskSpaceDynamics

@@ -19,7 +19,7 @@ import math
 from typing import Any
 
 import numpy as np
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.context import LoopContext
 from cdrpr.controller.fault_monitor import Finding, NodeWatch, drives_not_enabled
 from cdrpr.controller.loop_config import SafetyConfig

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from cdrpr.controller.config import parse_robot_config
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config.robot import parse_robot_config
+from cdrpr.config.schema import ConfigError
 from cdrpr.tools.config_loader import load_config
 
 
@@ -35,7 +35,7 @@ def test_full_loader_works_from_the_shipped_file() -> None:
         (lambda d: d["robot"].__setitem__("mass", "heavy"), "robot.mass: must be a number"),
         (lambda d: d["robot"].__setitem__("mass", -1.0), "robot.mass: must be >"),
         (lambda d: d["robot"].__setitem__("mass", math.nan), "robot.mass: must be finite"),
-        (lambda d: d["robot"]["base_anchors"].pop(), "robot.base_anchors: must have 8"),
+        (lambda d: d["robot"]["base_anchors"].pop(), "robot.cable_corners: must have 7 entries"),
         (lambda d: d["robot"]["base_anchors"][2].__setitem__(1, math.inf),
          "robot.base_anchors[2][1]: must be finite"),
         (lambda d: d["robot"].__setitem__("base_anchors",
@@ -45,8 +45,8 @@ def test_full_loader_works_from_the_shipped_file() -> None:
                                           [[0.1 * k, 0.0, 0.0] for k in range(4)]),
          "degenerate platform"),
         (lambda d: d["robot"].__setitem__("colour", "red"), "robot.colour: unknown key"),
-        (lambda d: d["robot"].__setitem__("cable_corners", [1, 1, 1, 2, 3, 3, 4, 4]),
-         "corner 1 must carry exactly 2"),
+        (lambda d: d["robot"].__setitem__("cable_corners", [1, 1, 1, 1, 3, 3, 4, 4]),
+         "corner 2 of robot.platform_points carries no cable"),
         (lambda d: d["robot"].__setitem__("inertia", [[1, 0, 0], [0, -1, 0], [0, 0, 1]]),
          "positive definite"),
         (lambda d: d["cables"].__setitem__("tension_max", 1.0), "must exceed"),
