@@ -10,7 +10,6 @@ from __future__ import annotations
 import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -176,11 +175,6 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
         length_at_zero=_frozen(zero),
         cable_stiffness=_frozen(stiffness),
     )
-
-
-def load_robot_config(path: str | Path) -> RobotConfig:
-    """Load the robot sections of a YAML config file."""
-    return parse_robot_config(s.load_yaml(path))
 
 
 def _check_anchors(anchors: np.ndarray) -> None:

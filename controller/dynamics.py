@@ -149,24 +149,6 @@ class TaskSpaceDynamics:
         mm, c_term, g_term = self.terms(pose, pose_rate)
         return mm.dot(pose_acc) + c_term - g_term
 
-    def coriolis_matrix(self, pose: np.ndarray, pose_rate: np.ndarray) -> np.ndarray:
-        """C(X, Ẋ) (6, 6) itself, for analysis (the hot path uses C·Ẋ from `terms`)."""
-        rx, ry, rz = (float(v) for v in pose[3:6])
-        r = kin.rotation(rx, ry, rz)
-        t = kin.euler_rate_into(ry, rz, np.empty((3, 3)))
-        tdot = kin.euler_rate_dot_into(ry, rz, float(pose_rate[4]), float(pose_rate[5]),
-                                       np.empty((3, 3)))
-        omega = t @ pose_rate[3:6]
-        ib = r @ self.inertia_p @ r.T
-        m = self.mass
-        cxm = kin.skew_into(r @ self.com_p, np.empty((3, 3)))
-        wx = kin.skew_into(omega, np.empty((3, 3)))
-        rot_block = ib - m * (cxm @ cxm)
-        out = np.zeros((6, 6))
-        out[:3, 3:] = (-m * cxm) @ tdot - m * (wx @ cxm) @ t
-        out[3:, 3:] = rot_block @ tdot + (wx @ ib - m * (cxm @ wx @ cxm)) @ t
-        return out
-
     def static_wrench(self, pose: np.ndarray) -> np.ndarray:
         """−G: the wrench that holds the platform still at ``pose``."""
         return self.required_wrench(pose, np.zeros(6), np.zeros(6))

@@ -163,17 +163,6 @@ class Tetrahedron:
                 g[k] += ak * f
         return res, h, g, pts
 
-    def jacobian(self, lams: list[float], lengths: list[float]) -> np.ndarray:
-        """The dense Jacobian of the corner-distance residuals (rows: ``pairs``), for analysis."""
-        pts, tan = self.apexes(lams, lengths)
-        out = np.zeros((len(self.pairs), self.n_corners))
-        for row, (j, k) in enumerate(self.pairs):
-            d = np.subtract(pts[j], pts[k])
-            dist = float(np.linalg.norm(d))
-            out[row, j] = float(d @ tan[j]) / dist
-            out[row, k] = -float(d @ tan[k]) / dist
-        return out
-
     def fit(self, apexes: list[tuple[float, float, float]] | np.ndarray) -> list[float]:
         """Kabsch: the rigid motion taking the corners p_j to ``apexes`` (instead of eqs. 10–11)
         as a pose, angles by eq. (13)."""

@@ -49,24 +49,9 @@ class RobotModel:
         return kin.structure_into(state.moment_arms, state.units,
                                   np.empty((6, state.units.shape[0])))
 
-    def twist_jacobian(self, state: CableState) -> np.ndarray:
-        """J_t (8×6) with L̇ = J_t · [ẋ; ω]: J_t = −A (the transpose of Aᵀ, negated)."""
-        return -self.structure_matrix(state).T
-
     def pose_jacobian(self, pose: np.ndarray, state: CableState | None = None) -> np.ndarray:
         """J_X (8×6) with L̇ = J_X · Ẋ for the Euler-angle pose rates: J_t · diag(I, T)."""
         if state is None:
             state = self.cable_state(pose)
         return kin.pose_jacobian_into(self.structure_matrix(state), float(pose[4]),
                                       float(pose[5]), np.empty((self.n_cables, 6)))
-
-    def gravity_wrench(self, pose: np.ndarray) -> np.ndarray:
-        """The wrench the cables must supply to hold the platform still: −m g, and the
-        moment of the weight about O_P when the centre of mass is offset."""
-        cfg = self.config
-        r = kin.rotation(float(pose[3]), float(pose[4]), float(pose[5]))
-        weight = cfg.mass * np.asarray(cfg.gravity)
-        w = np.empty(6)
-        w[:3] = -weight
-        w[3:] = -np.cross(r @ cfg.center_of_mass, weight)
-        return w

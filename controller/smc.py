@@ -214,10 +214,6 @@ class SlidingModeController:
         """Hold (True) or release (False) the disturbance estimate."""
         self._frozen = bool(frozen)
 
-    @property
-    def integrator_frozen(self) -> bool:
-        return self._frozen
-
     def note_saturation(self, shortfall: np.ndarray | None) -> None:
         """The wrench the last `update` asked for and the bounded tensions did not deliver,
         r = w − Aᵀu (6,), or None when it was met: the next update integrates D̂ only on the

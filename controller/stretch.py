@@ -74,14 +74,3 @@ class CableStretch:
         self.max_deviation_n = float(max_deviation_n)
         self.tensions = np.zeros(self.n)   # T̂ of the last call (N)
         self.lengths = np.zeros(self.n)    # L̂_geo of the last call (m)
-
-    def geometric(self, drum_lengths: np.ndarray, measured: np.ndarray, fresh: np.ndarray,
-                  commanded: np.ndarray) -> np.ndarray:
-        """L̂_geo (n,) from this cycle's drum lengths, tension readings, their freshness (bool)
-        and the commanded tensions. Off (every k = 0): ``drum_lengths`` itself. The returned
-        array is reused by the next call."""
-        if not self.enabled:
-            return drum_lengths
-        _geometric_into(drum_lengths, measured, fresh, commanded, self.compliance,
-                        self.max_deviation_n, self.tensions, self.lengths)
-        return self.lengths

@@ -259,11 +259,6 @@ class TensionDistributor:
         if self.previous is not None:
             self.previous = np.where(self.active, self.previous, 0.0)
 
-    def set_warm_start(self, enabled: bool) -> None:
-        """OSQP warm start on (default) or off (for benchmarks)."""
-        if self._osqp is not None:
-            self._osqp.update_settings(warm_starting=bool(enabled))
-
     def reset(self, tensions: np.ndarray | None = None) -> None:
         """Forget the last command (rate limit and 'previous' reference restart from it)."""
         self.previous = None if tensions is None else np.array(tensions, dtype=float)

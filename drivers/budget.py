@@ -97,10 +97,6 @@ class BusTiming:
         ratio = self.bitrate / (self.data_bitrate or self.bitrate)
         return nominal + data * ratio
 
-    def frame_time_s(self, n: int) -> float:
-        return self.frame_bits(n) / self.bitrate
-
-
 @dataclass(frozen=True)
 class Budget:
     rate_hz: float

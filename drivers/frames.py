@@ -231,9 +231,6 @@ class FrameMap:
         """The cantools message of ``frame_id`` (for slow paths: dumps, tests, tools)."""
         return self.db.get_message_by_frame_id(frame_id)
 
-    def per_cycle_frames(self) -> tuple[FrameInfo, ...]:
-        return tuple(f for f in self.frames if f.timing is Timing.PER_CYCLE)
-
     def to_dict(self) -> dict[str, object]:
         """The map as plain data (for ``cdrpr can-map``)."""
         return {

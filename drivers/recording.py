@@ -127,7 +127,3 @@ class BusRecorder(can.Listener):
                  tb: TracebackType | None) -> None:
         self.stop()
 
-
-def read_log(path: str | Path) -> list[can.Message]:
-    """All frames of a recording (python-can's `can.LogReader`)."""
-    return list(can.LogReader(str(path)))

@@ -39,10 +39,6 @@ class CycleAnswer:
         return all(c is not None for c in self.counts) and all(
             t is not None for t in self.tensions)
 
-    def of_kind(self, kind: type) -> list[Decoded]:
-        return [d for d in self.other if isinstance(d, kind)]
-
-
 class BusClient:
     """Plays the controller's side of the frame map on ``bus``.
 

@@ -249,13 +249,6 @@ class FaultState:
     tension_bias: tuple[bool, ...]
     bus_silence: bool
 
-    @property
-    def any_active(self) -> bool:
-        return self.bus_silence or any(any(f) for f in (
-            self.drop, self.delay, self.corrupt, self.stuck_encoder, self.encoder_jump,
-            self.tension_dead, self.tension_bias))
-
-
 _NONE = (False,) * N_DEVICES
 NO_FAULTS = FaultState(_NONE, _NONE, _NONE, _NONE, _NONE, _NONE, _NONE, False)
 

@@ -424,11 +424,6 @@ class Plant:
         """Physics steps taken since the start."""
         return self._steps
 
-    @property
-    def payload_mass(self) -> float:
-        """The extra mass carried now (kg)."""
-        return self._payload_mass
-
     def paid_out_lengths(self) -> np.ndarray:
         return np.array(self._y[_LW:_LW + N_CABLES])
 
@@ -443,9 +438,6 @@ class Plant:
     def motor_torques(self) -> np.ndarray:
         """Actual motor torques after the torque loop (N·m, (8,))."""
         return self._drives[kernel.TAU].copy()
-
-    def true_tensions(self) -> np.ndarray:
-        return np.array(self._tensions)
 
     def truth(self) -> Truth:
         """A snapshot of the true state."""

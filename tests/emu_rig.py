@@ -11,7 +11,7 @@ from typing import Any
 import can
 import numpy as np
 from cdrpr.drivers import cia402
-from cdrpr.sim.bus_client import BusClient
+from cdrpr.sim.bus_client import BusClient, CycleAnswer
 from cdrpr.sim.emulator import Emulator
 from cdrpr.tools.config_loader import Config, load_config
 
@@ -59,3 +59,8 @@ def enable_and_hold(emu: Emulator, client: BusClient, cycles: int) -> list[Any]:
 def expected_counts(emu: Emulator, paid_out: np.ndarray) -> np.ndarray:
     r = emu.robot
     return np.rint((paid_out - r.length_at_zero) / r.metres_per_count).astype(np.int64)
+
+
+def of_kind(answer: CycleAnswer, kind: type) -> list[Any]:
+    """The frames of one kind among a cycle's other (not sensor) frames."""
+    return [d for d in answer.other if isinstance(d, kind)]

@@ -19,7 +19,7 @@ from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.config import BusSettings, parse_can_config
 from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.receiver import CycleReceiver
-from cdrpr.drivers.recording import BusRecorder, RecordingError, read_log
+from cdrpr.drivers.recording import BusRecorder, RecordingError
 
 
 @pytest.fixture(autouse=True)
@@ -187,7 +187,7 @@ def test_recording_round_trip(tmp_path: Path, codec: Codec, ext: str) -> None:
             rec.rx(m)
         rec.tx(sent[1])
     assert rec.frames == 5
-    back = read_log(path)
+    back = list(can.LogReader(str(path)))
     expect = [sent[0], *received, sent[1]]
     assert [(m.arbitration_id, bytes(m.data), m.is_extended_id) for m in back] == [
         (m.arbitration_id, bytes(m.data), False) for m in expect]
@@ -213,7 +213,7 @@ def test_recorder_as_a_notifier_listener(tmp_path: Path, codec: Codec) -> None:
         rec.stop()
         a.shutdown()
         b.shutdown()
-    back = read_log(path)
+    back = list(can.LogReader(str(path)))
     assert len(back) == 20  # 10 sent + 10 received through the listener
     assert sum(not m.is_rx for m in back) == 10
 

@@ -65,7 +65,7 @@ def test_map_ids_follow_the_canopen_layout(fm: FrameMap) -> None:
 
 
 def test_map_timing_and_lengths(fm: FrameMap) -> None:
-    per_cycle = fm.per_cycle_frames()
+    per_cycle = [f for f in fm.frames if f.timing is Timing.PER_CYCLE]
     assert len(per_cycle) == 25
     assert {f.kind for f in per_cycle} == {FrameKind.SYNC, FrameKind.ENCODER,
                                            FrameKind.TENSION, FrameKind.DRIVE_CMD}

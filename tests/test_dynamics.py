@@ -7,10 +7,12 @@ import dataclasses
 
 import numpy as np
 import pytest
+from cdrpr.controller import kinematics as kin
 from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.model import RobotModel
+from statics import gravity_wrench
 
 
 def _path(t: float) -> np.ndarray:
@@ -65,20 +67,40 @@ def test_required_wrench_matches_newton_euler(robot: RobotConfig, offset: tuple,
     np.testing.assert_allclose(w, ref, atol=2e-4 * np.abs(ref).max())
 
 
+def _coriolis_matrix(dyn: TaskSpaceDynamics, pose: np.ndarray, pose_rate: np.ndarray
+                     ) -> np.ndarray:
+    """C(X, Ẋ) (6, 6) itself, written out here as an independent check of `terms`' C·Ẋ."""
+    rx, ry, rz = (float(v) for v in pose[3:6])
+    r = kin.rotation(rx, ry, rz)
+    t = kin.euler_rate_into(ry, rz, np.empty((3, 3)))
+    tdot = kin.euler_rate_dot_into(ry, rz, float(pose_rate[4]), float(pose_rate[5]),
+                                   np.empty((3, 3)))
+    omega = t @ pose_rate[3:6]
+    ib = r @ dyn.inertia_p @ r.T
+    m = dyn.mass
+    cxm = kin.skew_into(r @ dyn.com_p, np.empty((3, 3)))
+    wx = kin.skew_into(omega, np.empty((3, 3)))
+    rot_block = ib - m * (cxm @ cxm)
+    out = np.zeros((6, 6))
+    out[:3, 3:] = (-m * cxm) @ tdot - m * (wx @ cxm) @ t
+    out[3:, 3:] = rot_block @ tdot + (wx @ ib - m * (cxm @ wx @ cxm)) @ t
+    return out
+
+
 @pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (0.02, -0.03, 0.05)])
 def test_coriolis_matrix_consistent_with_c_term(robot: RobotConfig, offset: tuple) -> None:
     cfg = dataclasses.replace(robot, center_of_mass=np.array(offset))
     dyn = TaskSpaceDynamics(cfg)
     x, xd, _ = _derivatives(1.2)
     _, c_term, _ = dyn.terms(x, xd)
-    np.testing.assert_allclose(dyn.coriolis_matrix(x, xd) @ xd, c_term, atol=1e-12)
+    np.testing.assert_allclose(_coriolis_matrix(dyn, x, xd) @ xd, c_term, atol=1e-12)
 
 
 def test_static_wrench_is_model_gravity_wrench(robot: RobotConfig) -> None:
     cfg = dataclasses.replace(robot, center_of_mass=np.array([0.01, 0.0, -0.04]))
     pose = np.array([0.05, -0.02, -1.1, 0.1, -0.2, 0.3])
     np.testing.assert_allclose(TaskSpaceDynamics(cfg).static_wrench(pose),
-                               RobotModel(cfg).gravity_wrench(pose), atol=1e-12)
+                               gravity_wrench(RobotModel(cfg), pose), atol=1e-12)
 
 
 def test_paper_form_without_offset(robot: RobotConfig) -> None:

@@ -13,7 +13,7 @@ from cdrpr.drivers.cia402 import DriveState, NmtState
 from cdrpr.drivers.codec import DriveStatusFrame, EmcyFrame, HeartbeatFrame
 from cdrpr.sim.devices import Drive
 from cdrpr.sim.emulator import Emulator
-from emu_rig import config, enable_and_hold, expected_counts, rig
+from emu_rig import config, enable_and_hold, expected_counts, of_kind, rig
 
 S = DriveState
 
@@ -120,8 +120,8 @@ def test_boot_and_sync_answer() -> None:
         assert np.allclose(ans.tensions, truth.tensions, atol=1.5)
         assert all(s == cia402.STATUS_OK for s in ans.status)
         # SYNC 0 also brings the periodic heartbeats (OPERATIONAL) and statuses
-        assert {d.nmt_state for d in ans.of_kind(HeartbeatFrame)} == {NmtState.OPERATIONAL}
-        assert len(ans.of_kind(HeartbeatFrame)) == 24
+        assert {d.nmt_state for d in of_kind(ans, HeartbeatFrame)} == {NmtState.OPERATIONAL}
+        assert len(of_kind(ans, HeartbeatFrame)) == 24
         # nothing moves without a SYNC: physics time is 0 until the second one
         assert emu.time == 0.0
         client.sync()
@@ -134,7 +134,7 @@ def test_commands_ignored_unless_enabled() -> None:
         client.cycle([torque] * 8, cia402.SHUTDOWN)
         client.cycle([torque] * 8, cia402.SWITCH_ON)      # RTSO -> SO: not enabled
         ans = client.sync()
-        st = {d.index: d.state for d in ans.of_kind(DriveStatusFrame)}
+        st = {d.index: d.state for d in of_kind(ans, DriveStatusFrame)}
         assert st == dict.fromkeys(range(8), S.SWITCHED_ON)
         client.command([torque] * 8, cia402.SWITCH_ON)
         client.sync()
@@ -154,8 +154,8 @@ def test_command_timeout_faults_and_reset_recovers() -> None:
         emcy, status = [], []
         for _ in range(timeout + 2):
             ans = client.sync()
-            emcy += ans.of_kind(EmcyFrame)
-            status += ans.of_kind(DriveStatusFrame)
+            emcy += of_kind(ans, EmcyFrame)
+            status += of_kind(ans, DriveStatusFrame)
         assert sorted(e.node_id for e in emcy) == list(range(1, 9))
         assert {e.error_code for e in emcy} == {cia402.ERROR_COMMAND_TIMEOUT}
         assert {e.register for e in emcy} == {0x11}
@@ -167,7 +167,7 @@ def test_command_timeout_faults_and_reset_recovers() -> None:
         assert emu.truth_at(3 + timeout).drive_states == (S.FAULT,) * 8
         client.command([0.0] * 8, cia402.FAULT_RESET)
         ans = client.sync()
-        cleared = ans.of_kind(EmcyFrame)
+        cleared = of_kind(ans, EmcyFrame)
         assert len(cleared) == 8 and {e.error_code for e in cleared} == {0}
         assert emu.devices.states() == (S.SWITCH_ON_DISABLED,) * 8
 
@@ -267,7 +267,7 @@ def test_wall_clock_runs_in_real_time_and_times_out_commands() -> None:
 def test_drive_status_reports_the_sync_it_answers() -> None:
     with rig() as (emu, client):
         answers = enable_and_hold(emu, client, 41)
-    periodic = [d for d in answers[40].of_kind(DriveStatusFrame)]
+    periodic = [d for d in of_kind(answers[40], DriveStatusFrame)]
     assert len(periodic) == 8 and {d.cycle for d in periodic} == {40}
     assert {d.state for d in periodic} == {S.OPERATION_ENABLED}
     assert all(abs(d.torque_nm - t) < 2e-3 for d, t in zip(

@@ -18,7 +18,7 @@ from cdrpr.drivers.codec import (
 from cdrpr.sim.bus_client import CycleAnswer
 from cdrpr.sim.emulator import Emulator
 from cdrpr.sim.faults import TENSION_BIAS_FACTOR, parse_fault
-from emu_rig import config, enable_and_hold, expected_counts, rig
+from emu_rig import config, enable_and_hold, expected_counts, of_kind, rig
 
 AT = 10   # the fault's cycle
 
@@ -46,7 +46,7 @@ def test_drop_silences_one_winch() -> None:
         assert a.counts[2] is None and a.tensions[2] is None
         assert all(a.counts[i] is not None for i in range(8) if i != 2)
     # the next periodic heartbeats (cycle 40) miss winch 3's three nodes only
-    hb = {d.node_id for d in answers[40].of_kind(HeartbeatFrame)}
+    hb = {d.node_id for d in of_kind(answers[40], HeartbeatFrame)}
     assert hb == (set(range(1, 9)) | set(range(0x11, 0x19)) | set(range(0x21, 0x29))) - {
         3, 0x13, 0x23}
     assert emu.devices.stats["dropped"] > 0
@@ -115,14 +115,14 @@ def test_tension_bias_multiplies_the_reading() -> None:
 def test_drive_fault_sends_emcy_and_cuts_the_torque() -> None:
     emu, answers = _hold("drive-fault:1@0.05")
     a = answers[AT]
-    emcy = a.of_kind(EmcyFrame)
+    emcy = of_kind(a, EmcyFrame)
     assert [(e.node_id, e.error_code) for e in emcy] == [(1, cia402.ERROR_HARDWARE)]
-    st = [d for d in a.of_kind(DriveStatusFrame) if d.index == 0]
+    st = [d for d in of_kind(a, DriveStatusFrame) if d.index == 0]
     assert st and st[-1].state == DriveState.FAULT and st[-1].error_code == cia402.ERROR_HARDWARE
     assert emu.truth_at(AT).drive_states[0] == DriveState.FAULT
     assert emu.truth_at(AT + 1).truth.motor_torques[0] == 0.0
     assert emu.truth_at(AT + 1).truth.motor_torques[1] > 0.5
-    assert all(not a.of_kind(EmcyFrame) for a in answers[:AT])
+    assert all(not of_kind(a, EmcyFrame) for a in answers[:AT])
 
 
 def test_cable_break_zeroes_that_tension_for_ever() -> None:

@@ -11,6 +11,7 @@ from cdrpr.sim.faults import (
     FaultSchedule,
     FaultSpec,
     FaultSpecError,
+    FaultState,
     parse_fault,
     parse_faults,
 )
@@ -101,18 +102,24 @@ def test_yaml_errors_name_the_key(items: object, needle: str) -> None:
     assert needle in str(info.value)
 
 
+def _any_active(st: FaultState) -> bool:
+    return st.bus_silence or any(any(f) for f in (
+        st.drop, st.delay, st.corrupt, st.stuck_encoder, st.encoder_jump, st.tension_dead,
+        st.tension_bias))
+
+
 def test_schedule_by_cycle() -> None:
     sched = FaultSchedule([parse_fault("drop:2@0.01+0.01"), parse_fault("cable-break:5@0.02"),
                            parse_fault("bus-silence@0.03"), parse_fault("drive-fault:1@0.02")],
                           rate_hz=200.0)
     # 0.01 s = cycle 2 .. 4 (exclusive); break and drive fault at cycle 4; silence from 6
-    assert not sched.state(0).any_active
+    assert not _any_active(sched.state(0))
     assert not sched.state(1).drop[1]
     s2 = sched.state(2)
     assert s2.drop == (False, True) + (False,) * 6
     assert sched.state(3) is s2  # cached while nothing changes
     assert not sched.state(4).drop[1]
-    assert not sched.state(5).any_active
+    assert not _any_active(sched.state(5))
     assert sched.state(6).bus_silence and sched.state(10_000).bus_silence
     assert sched.due_events(3) == ()
     assert [f.kind for f in sched.due_events(7)] == ["cable-break", "drive-fault"]

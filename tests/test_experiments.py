@@ -21,10 +21,11 @@ from cdrpr.tools.experiments.common import (
     Case,
     parallel_map,
     run_case,
+    run_plans,
     step_metrics,
     write_json,
 )
-from cdrpr.tools.experiments.six_directions import run_six_directions
+from cdrpr.tools.experiments.six_directions import plan_six_directions
 from cdrpr.tools.experiments.sweeps import sweep_cases, sweep_doc
 from cdrpr.tools.experiments.table3 import convergence_doc, table3_doc
 
@@ -79,7 +80,7 @@ def test_fig10_higher_q3_rises_faster(sweeps: dict[str, dict]) -> None:
 
 
 def test_six_directions_tensions_stay_within_limits(tmp_path: Path) -> None:
-    doc = run_six_directions(tmp_path, jobs=2, duration_s=3.0)
+    doc = run_plans([plan_six_directions(tmp_path, duration_s=3.0)], jobs=2)[0]
     assert [r["trajectory"] for r in doc["runs"]] == ["sway", "surge", "heave", "pitch",
                                                      "roll", "yaw"]
     for run in doc["runs"]:

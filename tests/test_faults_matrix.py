@@ -20,7 +20,6 @@ from cdrpr.tools.faultlab import (
     MATRIX,
     Extras,
     command_violations,
-    detection_cycles,
     run_fault,
 )
 
@@ -63,7 +62,7 @@ def test_fault_matrix_row(fault, where, outcome, kind, within) -> None:  # type:
     cycles = round((first.t - at) / run.loop.period)
     assert 0 <= cycles <= within, f"detected {cycles} cycles after the fault: {first}"
     if outcome == "safe_stop":
-        assert sup.fault is first and detection_cycles(run, at) == cycles
+        assert sup.fault is first
 
 
 def test_hard_faults_detected_within_three_cycles_but_one_documented_row() -> None:

@@ -63,13 +63,25 @@ def test_eq_10_centroid_is_biased_by_r_times_mean_p(model) -> None:
     assert pose[2] == pytest.approx(-1.19 + 0.098, abs=1e-12)      # 98 mm of heave
 
 
+def _jacobian(tet: Tetrahedron, lams: list[float], lengths: list[float]) -> np.ndarray:
+    """The dense Jacobian of the corner-distance residuals (rows: ``pairs``)."""
+    pts, tan = tet.apexes(lams, lengths)
+    out = np.zeros((len(tet.pairs), tet.n_corners))
+    for row, (j, k) in enumerate(tet.pairs):
+        d = np.subtract(pts[j], pts[k])
+        dist = float(np.linalg.norm(d))
+        out[row, j] = float(d @ tan[j]) / dist
+        out[row, k] = -float(d @ tan[k]) / dist
+    return out
+
+
 def test_four_edges_leave_the_system_singular_for_single_axis_motions(model, fk) -> None:
     four, six = tetrahedron(model, fk, EDGES), tetrahedron(model, fk)
     for pose in ([0, 0, -1.19, 0, 0, 0], [0.1, 0, -1.19, 0, 0, 0], [0, 0, -1.0, 0.2, 0, 0]):
         lengths = model.lengths(np.array(pose)).tolist()
         lams = four.lambdas(pose)
-        sv4 = np.linalg.svd(four.jacobian(lams, lengths), compute_uv=False)
-        sv6 = np.linalg.svd(six.jacobian(lams, lengths), compute_uv=False)
+        sv4 = np.linalg.svd(_jacobian(four, lams, lengths), compute_uv=False)
+        sv6 = np.linalg.svd(_jacobian(six, lams, lengths), compute_uv=False)
         assert sv4[-1] < 1e-9 and sv6[-1] > 0.5
 
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import numpy as np
+from cdrpr.controller.dynamics import TaskSpaceDynamics
 
 RNG = np.random.default_rng(7)
 
@@ -37,9 +38,9 @@ def test_structure_matrix_is_the_virtual_work_dual(model) -> None:
         state = model.cable_state(x)
         at = model.structure_matrix(state)
         u, twist = RNG.uniform(5, 50, 8), RNG.normal(size=6)
-        assert np.isclose(-(u @ (model.twist_jacobian(state) @ twist)), (at @ u) @ twist)
+        assert np.isclose(-(u @ (-at.T @ twist)), (at @ u) @ twist)   # J_t = −A
 
 
 def test_gravity_wrench_balances_weight(model, robot) -> None:
-    w = model.gravity_wrench(robot.home_pose)
+    w = TaskSpaceDynamics(robot).static_wrench(robot.home_pose)
     np.testing.assert_allclose(w, [0, 0, robot.mass * 9.81, 0, 0, 0])

@@ -17,6 +17,7 @@ from cdrpr.sim.config import EmulatorConfig, parse_emulator_config, steps_per_cy
 from cdrpr.sim.disturbance import WaveDisturbance
 from cdrpr.sim.plant import Plant, matrix_from_quaternion
 from cdrpr.tools.bench_plant import reference_derivative
+from statics import gravity_wrench
 
 ON = np.ones(8, dtype=bool)
 OFF = np.zeros(8, dtype=bool)
@@ -248,7 +249,7 @@ def test_compiled_derivative_matches_an_independent_numpy_one(robot, emu) -> Non
         got = p._derivative(y, t, tau)
         np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
         if z == -1.19:
-            assert 0 < np.count_nonzero(p.true_tensions()) < 7
+            assert 0 < np.count_nonzero(p._tensions) < 7
 
 
 def test_kernels_are_compiled_at_construction_only(robot, emu) -> None:
@@ -280,7 +281,7 @@ def test_starts_in_static_equilibrium_at_the_papers_pose(robot, emu, model) -> N
     assert np.all(t.tensions >= robot.tension_min - 1e-9)
     assert np.all(t.tensions <= robot.tension_max + 1e-9)
     at = RobotModel.structure_matrix(model.cable_state(t.pose))
-    np.testing.assert_allclose(at @ t.tensions, model.gravity_wrench(t.pose), atol=1e-6)
+    np.testing.assert_allclose(at @ t.tensions, gravity_wrench(model, t.pose), atol=1e-6)
     np.testing.assert_allclose(t.motor_torques, robot.drum_radius * t.tensions, rtol=1e-12)
     np.testing.assert_allclose(t.cable_lengths, model.lengths(t.pose))
     # pre-stretched: paid-out = geometric − T/k
@@ -300,7 +301,7 @@ def test_static_torques_hold_the_home_pose_for_10_s_with_friction(robot, emu, mo
     null = np.linalg.svd(at)[2][6:].T
     tensions = p.static_tensions(robot.home_pose) + 15.0 * null[:, 0]
     assert np.all(tensions > robot.tension_min)
-    np.testing.assert_allclose(at @ tensions, model.gravity_wrench(robot.home_pose), atol=1e-9)
+    np.testing.assert_allclose(at @ tensions, gravity_wrench(model, robot.home_pose), atol=1e-9)
     p.set_drive_inputs(robot.drum_radius * tensions, ON)
     worst = 0.0
     for _ in range(20):

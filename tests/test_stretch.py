@@ -8,11 +8,22 @@ import pytest
 from cdrpr.controller.config import parse_robot_config
 from cdrpr.controller.fk import ForwardKinematics
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.stretch import CableStretch
+from cdrpr.controller.stretch import CableStretch, _geometric_into
 from cdrpr.sim.config import parse_emulator_config
 from cdrpr.sim.plant import Plant
 
 K = 2.0e5
+
+
+def _geometric(cs: CableStretch, drum: np.ndarray, meas: np.ndarray, fresh: np.ndarray,
+               cmd: np.ndarray) -> np.ndarray:
+    """L̂_geo as the estimate stage (controller/estimate.py) computes it: the kernel on the
+    stretch's arrays, the drum lengths themselves when it is off."""
+    if not cs.enabled:
+        return drum
+    _geometric_into(drum, meas, fresh, cmd, cs.compliance, cs.max_deviation_n, cs.tensions,
+                    cs.lengths)
+    return cs.lengths
 
 
 def test_drum_length_plus_tension_over_stiffness() -> None:
@@ -20,10 +31,10 @@ def test_drum_length_plus_tension_over_stiffness() -> None:
     drum = np.linspace(1.40, 1.47, 8)
     meas = np.linspace(20.0, 34.0, 8)
     cmd = meas + 1.0
-    out = cs.geometric(drum, meas, np.ones(8, dtype=bool), cmd)
+    out = _geometric(cs, drum, meas, np.ones(8, dtype=bool), cmd)
     np.testing.assert_allclose(out, drum + meas / K, rtol=0, atol=1e-15)
     assert out is cs.lengths      # preallocated, reused
-    assert cs.geometric(drum, meas, np.ones(8, dtype=bool), cmd) is out
+    assert _geometric(cs, drum, meas, np.ones(8, dtype=bool), cmd) is out
 
 
 def test_a_stale_reading_falls_back_to_the_command() -> None:
@@ -31,7 +42,7 @@ def test_a_stale_reading_falls_back_to_the_command() -> None:
     drum, meas, cmd = np.full(8, 1.4), np.full(8, 25.0), np.full(8, 30.0)
     fresh = np.ones(8, dtype=bool)
     fresh[[2, 5]] = False
-    out = cs.geometric(drum, meas, fresh, cmd).copy()
+    out = _geometric(cs, drum, meas, fresh, cmd).copy()
     np.testing.assert_allclose(out[fresh], 1.4 + 25.0 / K)
     np.testing.assert_allclose(out[~fresh], 1.4 + 30.0 / K)
 
@@ -44,7 +55,7 @@ def test_a_failed_sensor_moves_a_length_by_at_most_the_bound() -> None:
     meas[1] = 0.0      # a dead cell
     meas[2] = -3.0     # an offset below zero
     cmd[2] = 1.0
-    out = cs.geometric(drum, meas, np.ones(8, dtype=bool), cmd)
+    out = _geometric(cs, drum, meas, np.ones(8, dtype=bool), cmd)
     assert out[0] == pytest.approx(1.4 + 50.0 / K)
     assert out[1] == pytest.approx(1.4 + 10.0 / K)
     assert out[2] == pytest.approx(1.4)     # no negative tension, no negative stretch
@@ -56,10 +67,10 @@ def test_zero_stiffness_is_off_per_cable_and_in_all() -> None:
     fresh = np.ones(8, dtype=bool)
     off = CableStretch(np.zeros(8))
     assert not off.enabled
-    assert off.geometric(drum, t, fresh, t) is drum
+    assert _geometric(off, drum, t, fresh, t) is drum
     k = np.full(8, K)
     k[4] = 0.0
-    out = CableStretch(k).geometric(drum, t, fresh, t)
+    out = _geometric(CableStretch(k), drum, t, fresh, t)
     assert out[4] == 1.4
     np.testing.assert_allclose(np.delete(out, 4), 1.4 + 25.0 / K)
 
@@ -84,7 +95,7 @@ def test_fk_on_compensated_lengths_finds_the_true_pose_of_the_elastic_plant(
     fk = ForwardKinematics(RobotModel(robot))
     raw = fk.solve(drum, None).pose
     cs = CableStretch(np.full(8, emu.cable.stiffness))
-    comp = fk.solve(cs.geometric(drum, truth.tensions, np.ones(8, dtype=bool),
+    comp = fk.solve(_geometric(cs, drum, truth.tensions, np.ones(8, dtype=bool),
                                  truth.tensions), None).pose
     raw_err = np.abs(raw - truth.pose).max()
     assert raw_err > 1e-5

@@ -16,6 +16,7 @@ from cdrpr.tools.tension_qpsolvers import QPSOLVERS_METHODS, QpsolversDistributo
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
+from statics import gravity_wrench
 
 HOME = np.array([0.0, 0.0, -1.19, 0.0, 0.0, 0.0])
 # The per-cycle methods a loop may use (qpsolvers' are slow: tools/, benchmark only, one test).
@@ -58,7 +59,7 @@ def test_property_equality_bounds_and_flag(robot: RobotConfig, model: RobotModel
                                            pose: np.ndarray, excursion: np.ndarray,
                                            scale: float) -> None:
     at = _structure(model, pose)
-    w = model.gravity_wrench(pose) + scale * excursion * np.array([160, 160, 160, 25, 25, 25])
+    w = gravity_wrench(model, pose) + scale * excursion * np.array([160, 160, 160, 25, 25, 25])
     feasible = is_wrench_feasible(at, w, robot.tension_min, robot.tension_max)
     lo, hi = robot.tension_min, robot.tension_max
     exact = _exact_optimum(at, w, np.array(lo), np.array(hi), 0.5 * (lo + hi))
@@ -94,7 +95,7 @@ def test_infeasible_gets_minimum_error_tensions(robot: RobotConfig, model: Robot
         pose = np.array([*rng.uniform(-0.2, 0.2, 2), rng.uniform(-1.3, -0.8),
                          *rng.uniform(-0.3, 0.3, 3)])
         at = _structure(model, pose)
-        w = model.gravity_wrench(pose) + rng.normal(0, 1, 6) * [300, 300, 300, 40, 40, 40]
+        w = gravity_wrench(model, pose) + rng.normal(0, 1, 6) * [300, 300, 300, 40, 40, 40]
         if is_wrench_feasible(at, w, robot.tension_min, robot.tension_max):
             continue
         best = lsq_linear(at, w, bounds=(robot.tension_min, robot.tension_max),
@@ -144,7 +145,7 @@ def test_broken_cable_excluded(robot: RobotConfig, model: RobotModel, method: st
     assert np.all(d.tensions >= lo) and np.all(d.tensions <= hi)
     # Holding still with one cable lost is infeasible on this rig (the remaining seven
     # cannot balance the weight within [5, 120] N): flagged, minimum error, cable 3 at 0.
-    w = model.gravity_wrench(pose)
+    w = gravity_wrench(model, pose)
     assert not is_wrench_feasible(at, w, lo, hi)
     d = dist.solve(at, w)
     best = lsq_linear(at[:, active], w, bounds=(lo[active], hi[active]), method="bvls")
@@ -173,8 +174,8 @@ def test_warm_start_fewer_iterations_than_cold(robot: RobotConfig, model: RobotM
         cases.append((_structure(model, pose), dyn.required_wrench(pose, rate, acc)))
     totals = {}
     for warm in (True, False):
-        dist = TensionDistributor(robot, method="osqp")
-        dist.set_warm_start(warm)
+        dist = TensionDistributor(robot, method="osqp")   # OSQP set up warm-started
+        dist._osqp.update_settings(warm_starting=warm)
         results = [dist.solve(at, w) for at, w in cases]
         assert all(r.feasible for r in results)
         totals[warm] = sum(r.iterations for r in results)
@@ -183,7 +184,7 @@ def test_warm_start_fewer_iterations_than_cold(robot: RobotConfig, model: RobotM
 
 def test_rate_limit(robot: RobotConfig, model: RobotModel) -> None:
     at = _structure(model, HOME)
-    w = model.gravity_wrench(HOME)
+    w = gravity_wrench(model, HOME)
     dist = TensionDistributor(robot, method="auto", rate_limit_n=2.0)
     start = np.full(8, 30.0)
     dist.reset(start)
@@ -205,7 +206,7 @@ def test_rate_limit(robot: RobotConfig, model: RobotModel) -> None:
 def test_previous_reference_is_stationary(robot: RobotConfig, model: RobotModel) -> None:
     pose = np.array([0.05, 0.02, -1.1, 0.05, 0.0, -0.1])
     at = _structure(model, pose)
-    w = model.gravity_wrench(pose)
+    w = gravity_wrench(model, pose)
     dist = TensionDistributor(robot, method="auto", reference="previous")
     first = dist.solve(at, w).tensions
     second = dist.solve(at, w).tensions
@@ -216,7 +217,7 @@ def test_previous_reference_is_stationary(robot: RobotConfig, model: RobotModel)
 
 def test_is_wrench_feasible(robot: RobotConfig, model: RobotModel) -> None:
     at = _structure(model, HOME)
-    assert is_wrench_feasible(at, model.gravity_wrench(HOME), robot.tension_min,
+    assert is_wrench_feasible(at, gravity_wrench(model, HOME), robot.tension_min,
                               robot.tension_max)
     assert not is_wrench_feasible(at, np.array([0, 0, -50.0, 0, 0, 0]), robot.tension_min,
                                   robot.tension_max)   # cables cannot push down

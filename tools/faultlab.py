@@ -22,7 +22,7 @@ import numpy as np
 from cdrpr.controller.loop import ControlLoop
 from cdrpr.drivers import cia402
 from cdrpr.drivers.codec import Codec, DecodeError, DriveCommandFrame
-from cdrpr.drivers.frames import FrameKind, FrameMap
+from cdrpr.drivers.frames import FrameMap
 from cdrpr.sim.barrier import LockstepBarrierBus
 from cdrpr.sim.faults import FaultSpec
 from cdrpr.tools.config_loader import Config
@@ -321,17 +321,3 @@ def command_violations(run: FaultRun, u_min: np.ndarray, u_max: np.ndarray,
         bad.append(f"{run.undecodable_commands} drive commands did not decode")
     return bad
 
-
-def detection_cycles(run: FaultRun, fault_time_s: float) -> int | None:
-    """Cycles from the fault (emulator time = loop time: the loop sends SYNC k at
-    t = k · period and the emulator counts time from SYNC 0) to the first fault event."""
-    fault = run.loop.supervisor.fault
-    if fault is None:
-        return None
-    return round((fault.t - fault_time_s) / run.loop.period)
-
-
-def frame_kind_counts(loop: ControlLoop) -> dict[str, int]:
-    """Accepted frames per kind (the receiver's counters), for reports."""
-    stats = loop.receiver.stats
-    return {k.name.lower(): int(stats.received[k]) for k in FrameKind}

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import can
 import numpy as np
@@ -112,6 +111,3 @@ def _with_rate(cfg: Config, rate: float):  # type: ignore[no-untyped-def]
 
     return dataclasses.replace(cfg.loop, rate_hz=rate)
 
-
-def default_report_path(name: str) -> Path:
-    return Path.cwd() / name

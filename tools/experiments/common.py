@@ -294,10 +294,6 @@ def _worker_signals() -> None:
         signal.signal(s, lambda signum, frame: interrupt.note(signum))
 
 
-def default_jobs() -> int:
-    return os.cpu_count() or 1
-
-
 @dataclass
 class Plan:
     """An experiment's closed-loop runs and what it makes of their results (figures, JSON):
@@ -425,17 +421,6 @@ def _crossing(t: np.ndarray, frac: np.ndarray, level: float) -> float:
 
 def _num(v: float) -> float | None:
     return None if not math.isfinite(v) else float(v)
-
-
-def tension_extremes(results: Iterable[CaseResult]) -> dict[str, float]:
-    """The extreme commanded tensions over every run once drives are on."""
-    lo, hi = math.inf, -math.inf
-    for r in results:
-        on = r.state >= State.RAMP
-        if np.any(on):
-            lo = min(lo, float(r.tensions_cmd[on].min()))
-            hi = max(hi, float(r.tensions_cmd[on].max()))
-    return {"min_n": lo, "max_n": hi}
 
 
 # -- output ---------------------------------------------------------------------------

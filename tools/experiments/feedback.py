@@ -27,7 +27,6 @@ from cdrpr.tools.experiments.common import (
     Plan,
     aborted_labels,
     out_dir,
-    run_plans,
     write_json,
 )
 from cdrpr.tools.experiments.six_directions import DIRECTIONS
@@ -133,14 +132,6 @@ def plan_feedback_comparison(out: Path, *, config_path: str | None = None,
         return doc
 
     return Plan("feedback-comparison", cases, finish, d / "feedback-comparison.json")
-
-
-def run_feedback_comparison(out: Path, *, jobs: int, config_path: str | None = None,
-                            trajectories: tuple[str, ...] = DIRECTIONS,
-                            duration_s: float = COMPARISON_DURATION_S) -> dict[str, Any]:
-    plan = plan_feedback_comparison(out, config_path=config_path, trajectories=trajectories,
-                                    duration_s=duration_s)
-    return run_plans([plan], jobs=jobs)[0]
 
 
 def _joint_gains() -> dict[str, Any]:

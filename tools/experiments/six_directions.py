@@ -18,7 +18,6 @@ from cdrpr.tools.experiments.common import (
     Plan,
     aborted_labels,
     out_dir,
-    run_plans,
     write_json,
 )
 
@@ -80,8 +79,3 @@ def plan_six_directions(out: Path, *, config_path: str | None = None, rrd: bool 
 
     return Plan("six-directions", cases, finish, d / "six-directions.json")
 
-
-def run_six_directions(out: Path, *, jobs: int, config_path: str | None = None,
-                       rrd: bool = False, duration_s: float | None = None) -> dict[str, Any]:
-    plan = plan_six_directions(out, config_path=config_path, rrd=rrd, duration_s=duration_s)
-    return run_plans([plan], jobs=jobs)[0]

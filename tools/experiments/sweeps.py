@@ -25,7 +25,6 @@ from cdrpr.tools.experiments.common import (
     Plan,
     aborted_labels,
     out_dir,
-    run_plans,
     step_metrics,
     write_json,
 )
@@ -117,11 +116,3 @@ def plan_sweep(parameter: str, out: Path, *, values: list[float] | None = None,
 
     return Plan(name, cases, finish, d / f"{name}.json")
 
-
-def run_sweep(parameter: str, out: Path, *, jobs: int, values: list[float] | None = None,
-              config_path: str | None = None, rrd: bool = False,
-              after_step_s: float | None = None) -> dict[str, Any]:
-    """Run one sweep, write ``<out>/<parameter>-sweep/{<parameter>-sweep.json, .png}``."""
-    plan = plan_sweep(parameter, out, values=values, config_path=config_path, rrd=rrd,
-                      after_step_s=after_step_s)
-    return run_plans([plan], jobs=jobs)[0]
