@@ -80,7 +80,7 @@ def test_cable_break_at_rest_stops_safely_with_complete_recordings(tmp_path) -> 
     assert len(last_cw) == 8 and not any(cia402.is_enable_operation(c)
                                          for c in last_cw.values())
 
-    from cdrpr.controller.telemetry import _viewer_executable
+    from cdrpr.tools.telemetry_sinks import _viewer_executable
 
     exe = _viewer_executable()
     if exe is None:

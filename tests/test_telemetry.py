@@ -20,13 +20,8 @@ import pytest
 import rerun as rr
 from cdrpr.controller import telemetry_scene as sc
 from cdrpr.controller.kinematics import rotation
-from cdrpr.controller.telemetry import (
-    Telemetry,
-    TelemetryError,
-    TelemetrySinks,
-    _viewer_executable,
-    parse_serve_address,
-)
+from cdrpr.controller.telemetry import Telemetry, TelemetryError
+from cdrpr.tools.telemetry_sinks import TelemetrySinks, _viewer_executable, parse_serve_address
 from rerun.chunk import RrdReader
 
 RATE = 200.0

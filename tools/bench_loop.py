@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         import tempfile
         from pathlib import Path
 
-        from cdrpr.controller.telemetry import TelemetrySinks
+        from cdrpr.tools.telemetry_sinks import TelemetrySinks
 
         sinks = TelemetrySinks(save=Path(tempfile.mkdtemp()) / "bench-loop.rrd")
     choice = ControllerChoice(trajectory=args.trajectory)

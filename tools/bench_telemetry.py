@@ -119,7 +119,8 @@ _SETTLE = 30  # cycles skipped at the start of each phase (the previous phase's 
 
 def run(args: argparse.Namespace) -> int:
     import rerun as rr
-    from cdrpr.controller.telemetry import Telemetry, TelemetrySinks
+    from cdrpr.controller.telemetry import Telemetry
+    from cdrpr.tools.telemetry_sinks import TelemetrySinks
 
     robot = load_config(args.config).robot
     if args.switch_interval is not None:

@@ -194,7 +194,7 @@ def _precheck_trajectory(cfg: Config, trajectory: str) -> None:
 
 
 def _sinks(args: argparse.Namespace) -> Any:
-    from cdrpr.controller.telemetry import TelemetrySinks
+    from cdrpr.tools.telemetry_sinks import TelemetrySinks
 
     if args.no_rerun:
         if args.rerun_save or args.rerun_spawn or args.rerun_connect or args.rerun_serve:

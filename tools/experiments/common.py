@@ -195,7 +195,7 @@ def run_case(case: Case) -> CaseResult:
                               disturbance_estimate=case.disturbance_estimate)
     sinks = None
     if case.rrd is not None:
-        from cdrpr.controller.telemetry import TelemetrySinks
+        from cdrpr.tools.telemetry_sinks import TelemetrySinks
         sinks = TelemetrySinks(save=Path(case.rrd))
     t0 = time.perf_counter()
     with interrupt.reports_aborted_runs():   # Ctrl-C: this run's aborted result, flagged
