@@ -113,6 +113,20 @@ def smoothstep5(s: float) -> tuple[float, float, float]:
             60.0 * s * (1.0 - s) * (1.0 - 2.0 * s))
 
 
+def smoothstep_into(tau: float, duration: float, start: np.ndarray, delta: np.ndarray,
+                    pos: np.ndarray, vel: np.ndarray, acc: np.ndarray) -> None:
+    """The move start → start + delta over ``duration`` s by `smoothstep5`, at ``tau`` s into
+    it (0 < tau < duration): X, Ẋ, Ẍ into the caller's (6,) arrays."""
+    h, dh, ddh = smoothstep5(tau / duration)
+    dh /= duration
+    ddh /= duration * duration
+    for k in range(6):
+        dk = delta[k]
+        pos[k] = start[k] + dk * h
+        vel[k] = dk * dh
+        acc[k] = dk * ddh
+
+
 def smoothstep5_many(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`smoothstep5` on an array."""
     s = np.clip(s, 0.0, 1.0)
@@ -201,15 +215,7 @@ class Trajectory(ABC):
                 vel.fill(0.0)
                 acc.fill(0.0)
                 return
-            h, dh, ddh = smoothstep5(t / tb)
-            dh /= tb
-            ddh /= tb * tb
-            a, d = self._a, self._d
-            for k in range(6):
-                dk = d[k]
-                pos[k] = a[k] + dk * h
-                vel[k] = dk * dh
-                acc[k] = dk * ddh
+            smoothstep_into(t, tb, self._a, self._d, pos, vel, acc)
             return
         self._motion_into(t - tb, pos, vel, acc)
 
@@ -324,15 +330,7 @@ class StepTrajectory(Trajectory):
             vel.fill(0.0)
             acc.fill(0.0)
             return
-        h, dh, ddh = smoothstep5(tau / ts)
-        dh /= ts
-        ddh /= ts * ts
-        lo, d = self._lo, self._dh
-        for k in range(6):
-            dk = d[k]
-            pos[k] = lo[k] + dk * h
-            vel[k] = dk * dh
-            acc[k] = dk * ddh
+        smoothstep_into(tau, ts, self._lo, self._dh, pos, vel, acc)
 
     def _motion_many(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         tau = tau - self.pre_s

@@ -22,8 +22,9 @@ A problem names the node and the object that differs.
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -104,25 +105,27 @@ class _Node:
         obj = self.remote.sdo[index]
         return obj if isinstance(obj, SdoVariable) else obj[sub]
 
-    def read(self, index: int, sub: int = 0) -> int:
+    @staticmethod
+    @contextlib.contextmanager
+    def _sdo(index: int, sub: int, request: str, doing: str) -> Iterator[None]:
+        """An SDO transfer's failures as `NodeProblem`: ``request`` refused (an abort), no
+        answer ``doing`` the object, an object the EDS does not have."""
         try:
-            return int(self._obj(index, sub).raw)
+            yield
         except SdoAbortedError as exc:
-            raise NodeProblem(f"0x{index:04X}:{sub} read refused: {exc}") from None
+            raise NodeProblem(f"0x{index:04X}:{sub} {request} refused: {exc}") from None
         except SdoCommunicationError:
-            raise NodeProblem(f"no SDO answer reading 0x{index:04X}:{sub}") from None
+            raise NodeProblem(f"no SDO answer {doing} 0x{index:04X}:{sub}") from None
         except KeyError:
             raise NodeProblem(f"0x{index:04X}:{sub} is not in the node's EDS") from None
 
+    def read(self, index: int, sub: int = 0) -> int:
+        with self._sdo(index, sub, "read", "reading"):
+            return int(self._obj(index, sub).raw)
+
     def write(self, index: int, sub: int, value: int, *, check: bool = True) -> None:
-        try:
+        with self._sdo(index, sub, f"= 0x{value:X}", "writing"):
             self._obj(index, sub).raw = value
-        except SdoAbortedError as exc:
-            raise NodeProblem(f"0x{index:04X}:{sub} = 0x{value:X} refused: {exc}") from None
-        except SdoCommunicationError:
-            raise NodeProblem(f"no SDO answer writing 0x{index:04X}:{sub}") from None
-        except KeyError:
-            raise NodeProblem(f"0x{index:04X}:{sub} is not in the node's EDS") from None
         if check:
             got = self.read(index, sub)
             if got != value:

@@ -46,7 +46,8 @@ if TYPE_CHECKING:  # the emulator pulls in the plant (scipy): imported when the 
 
 
 
-def _fault(text: str) -> FaultSpec:
+def fault_argument(text: str) -> FaultSpec:
+    """The argparse type of ``--fault`` (here and in ``cdrpr run``)."""
     try:
         return parse_fault(text)
     except FaultSpecError as exc:
@@ -62,7 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "default: wall clock (real time)")
     p.add_argument("--rate", type=RATE_HZ,
                    help="control (SYNC) rate in Hz (default: loop.rate_hz of the config)")
-    p.add_argument("--fault", type=_fault, action="append", default=[], metavar="KIND[:N]@T",
+    p.add_argument("--fault", type=fault_argument, action="append", default=[],
+                   metavar="KIND[:N]@T",
                    help="inject a fault (repeatable): KIND[:N]@T[+D], N = device 1..8, T and "
                         "D seconds; kinds: drop, delay, corrupt, stuck-encoder, encoder-jump, "
                         "tension-dead, tension-bias, drive-fault, cable-break, bus-silence; "

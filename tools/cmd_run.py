@@ -32,9 +32,9 @@ from cdrpr.controller.trajectory import NAMES, make_trajectory
 from cdrpr.drivers.budget import compute_budget
 from cdrpr.drivers.bus import BusError, open_bus
 from cdrpr.drivers.frames import FrameMap, FrameMapError
-from cdrpr.sim.faults import FaultSpecError, parse_fault
 from cdrpr.tools import interrupt, jsonout
 from cdrpr.tools.can_args import add_bus_arguments, bus_settings
+from cdrpr.tools.cmd_emulate import fault_argument
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import RATE_HZ, SECONDS, SEED
@@ -58,13 +58,6 @@ SUMMARY_FIELDS = ("trajectory", "cycles", "exit", "tracking", "tracking_estimate
                   "monitoring", "warnings")
 
 
-
-
-def _fault(text: str) -> Any:
-    try:
-        return parse_fault(text)
-    except FaultSpecError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -91,7 +84,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "the paper's gains for the trajectory)")
     p.add_argument("--no-disturbance-estimate", action="store_true",
                    help="switch the online disturbance estimate off (the paper's controller)")
-    p.add_argument("--fault", type=_fault, action="append", default=[], metavar="KIND[:N]@T",
+    p.add_argument("--fault", type=fault_argument, action="append", default=[],
+                   metavar="KIND[:N]@T",
                    help="with --emulate: inject a fault (repeatable); see cdrpr emulate --help")
     p.add_argument("--report", metavar="FILE.json", help="write the run report")
     p.add_argument("--config", help="config YAML (default: the shipped prototype)")
