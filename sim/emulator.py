@@ -39,7 +39,6 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -47,11 +46,9 @@ from typing import Any
 import can
 import numpy as np
 from cdrpr.controller.config import N_CABLES, RobotConfig
-from cdrpr.drivers.batch import batch_sender, is_batching
 from cdrpr.drivers.canopen_config import CanopenConfig, canopen_config_of
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.frames import FrameMap
-from cdrpr.drivers.recording import BusRecorder
 from cdrpr.drivers.remote_wire import (
     BINARY_MSG,
     DATA_AT,
@@ -60,11 +57,11 @@ from cdrpr.drivers.remote_wire import (
     IS_RTR,
     message_of_payload,
 )
-from cdrpr.sim.bridge import tune_remote_bus
 from cdrpr.sim.canopen_slave import SYNC_ID, SlaveNetwork
 from cdrpr.sim.config import EmulatorConfig, steps_per_cycle
 from cdrpr.sim.devices import Devices, DeviceTiming
 from cdrpr.sim.emulator_clock import POLL_S, EmulatorClock, LockstepClock, WallClock
+from cdrpr.sim.emulator_io import BusIO, EmulatorStats
 from cdrpr.sim.faults import FaultSchedule, FaultSpec
 from cdrpr.sim.lateness import WakeLateness
 from cdrpr.sim.plant import Plant
@@ -83,23 +80,6 @@ from cdrpr.sim.truth_log import read_truth_log as read_truth_log  # the process 
 DEFAULT_RATE_HZ = 200.0
 _COST_RING = 1 << 16             # per-period physics costs kept for statistics
 
-@dataclass
-class EmulatorStats:
-    """Counters of a run (read them any time; they are updated by the emulator thread)."""
-
-    syncs: int = 0
-    physics_steps: int = 0
-    busy_ns: int = 0             # wall time spent working (not waiting for frames)
-    cpu_ns: int = 0              # CPU time of the emulator's thread since the first SYNC
-    physics_ns: int = 0          # of which in the plant's RK4 steps
-    started_ns: int = 0          # perf_counter_ns of the first SYNC (wall clock)
-    max_lag_ns: int = 0          # wall clock: the largest lateness of a physics deadline
-    late_steps: int = 0          # wall clock: steps that ran more than one period late
-    frames_sent: int = 0
-    frames_received: int = 0
-    send_errors: int = 0
-
-
 class Emulator:
     """The emulated prototype on a python-can bus (see the module docstring)."""
 
@@ -113,9 +93,6 @@ class Emulator:
         self.robot = robot
         self.config = config
         self.bus = bus
-        # one socket write per flush on a bridge client (drivers/batch.py); None: per frame
-        self._batch = batch_sender(bus) if is_batching(bus) else None
-        tune_remote_bus(bus)   # a bridge client: no Nagle delays on bursts of frames
         self.rate_hz = float(rate_hz)
         self.lockstep = lockstep
         self.clock: EmulatorClock = LockstepClock(self) if lockstep else WallClock(self)
@@ -142,8 +119,8 @@ class Emulator:
         self._row = np.empty(TRUTH_WIDTH)
         self._truth_log = TruthLogWriter(truth_log) if truth_log is not None else None
         self._wall0 = time.time()
-        self._recorder = (BusRecorder(can_log, clock=self.log_clock)
-                          if can_log is not None else None)
+        self.io = BusIO(bus, self.stats, can_log=can_log, log_clock=self.log_clock,
+                        stamp_received=lockstep)
         self._torque = np.zeros(N_CABLES)
         self._enabled = np.zeros(N_CABLES, dtype=bool)
         self._started = False
@@ -259,8 +236,7 @@ class Emulator:
         self._closed = True
         if self._truth_log is not None:
             self._truth_log.close()
-        if self._recorder is not None:
-            self._recorder.stop()
+        self.io.close()
 
     def __enter__(self) -> Emulator:
         return self.start()
@@ -319,48 +295,11 @@ class Emulator:
 
     def flush(self) -> None:
         """Send the devices' queued frames (one batch on a bridge client)."""
-        out = self.devices.outbox
-        if not out:
-            return
-        bus = self.bus
-        rec = self._recorder
-        if self._batch is not None:
-            try:
-                self._batch(out)
-            except can.CanError:
-                self.stats.send_errors += len(out)
-            else:
-                if rec is not None:
-                    for msg in out:
-                        rec.tx(msg)
-                self.stats.frames_sent += len(out)
-            out.clear()
-            return
-        for msg in out:
-            try:
-                bus.send(msg)
-            except can.CanError:
-                self.stats.send_errors += 1
-                continue
-            if rec is not None:
-                rec.tx(msg)
-        self.stats.frames_sent += len(out)
-        out.clear()
+        self.io.send(self.devices.outbox)
 
     def _flush_canopen(self) -> None:
         """The CANopen side's answers, at once."""
-        out = self.slaves.outbox
-        rec = self._recorder
-        for msg in out:
-            try:
-                self.bus.send(msg)
-            except can.CanError:
-                self.stats.send_errors += 1
-                continue
-            if rec is not None:
-                rec.tx(msg)
-            self.stats.frames_sent += 1
-        out.clear()
+        self.io.send(self.slaves.outbox, batch=False)
 
     def _canopen_frame(self, msg: can.Message) -> bool:
         """NMT, SDO and enabled RPDOs to the CANopen side (True: handled there)."""
@@ -379,13 +318,6 @@ class Emulator:
             net.tensions = self.plant.measured_tensions()
         net.on_sync(self.plant.steps)
         self._flush_canopen()
-
-    def _received(self, msg: can.Message) -> None:
-        self.stats.frames_received += 1
-        if self._recorder is not None:
-            if self.lockstep:
-                msg.timestamp = self.log_clock()
-            self._recorder.rx(msg)
 
     def _idle_heartbeats(self, next_ns: int) -> int:
         """Before the first SYNC: heartbeats on the wall clock (the controller waits for
@@ -506,7 +438,7 @@ class Emulator:
         next_hb = time.perf_counter_ns()
         # a relay bus hands over its frames' bytes (no can.Message per command frame); the
         # CAN log records messages, so with one every frame is a message
-        recv_frame = getattr(bus, "recv_frame", None) if self._recorder is None else None
+        recv_frame = getattr(bus, "recv_frame", None) if self.io.recorder is None else None
         while not self._should_stop():
             if not self._started:
                 next_hb = self._idle_heartbeats(next_hb)
@@ -528,7 +460,7 @@ class Emulator:
                        if fid in self.slaves.rx_ids else None)
             t_busy = time.perf_counter_ns()
             if msg is not None:
-                self._received(msg)
+                self.io.received(msg)
             else:
                 self.stats.frames_received += 1
             if self._started:
