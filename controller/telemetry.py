@@ -29,7 +29,7 @@ from typing import Protocol
 
 import numpy as np
 import rerun as rr
-from cdrpr.controller.config import RobotConfig
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.telemetry_blueprint import build_blueprint
 from cdrpr.controller.telemetry_rerun import (
     COMPUTE,

@@ -18,8 +18,8 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 import rerun as rr
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import telemetry_scene as sc
-from cdrpr.controller.config import RobotConfig
 
 # Ring buffer columns (float64): one control cycle per row.
 T_COL, CYCLE_COL = 0, 1

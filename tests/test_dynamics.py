@@ -7,8 +7,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import kinematics as kin
-from cdrpr.controller.config import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.model import RobotModel
