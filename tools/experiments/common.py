@@ -195,7 +195,7 @@ def run_case(case: Case) -> CaseResult:
                               disturbance_estimate=case.disturbance_estimate)
     sinks = None
     if case.rrd is not None:
-        from cdrpr.controller.telemetry import TelemetrySinks
+        from cdrpr.tools.telemetry_sinks import TelemetrySinks
         sinks = TelemetrySinks(save=Path(case.rrd))
     t0 = time.perf_counter()
     with interrupt.reports_aborted_runs():   # Ctrl-C: this run's aborted result, flagged
@@ -292,10 +292,6 @@ def _worker_signals() -> None:
     traceback; inside a run the loop stops in a controlled way (session.stop_on_signals)."""
     for s in interrupt.SIGNALS:
         signal.signal(s, lambda signum, frame: interrupt.note(signum))
-
-
-def default_jobs() -> int:
-    return os.cpu_count() or 1
 
 
 @dataclass
@@ -425,17 +421,6 @@ def _crossing(t: np.ndarray, frac: np.ndarray, level: float) -> float:
 
 def _num(v: float) -> float | None:
     return None if not math.isfinite(v) else float(v)
-
-
-def tension_extremes(results: Iterable[CaseResult]) -> dict[str, float]:
-    """The extreme commanded tensions over every run once drives are on."""
-    lo, hi = math.inf, -math.inf
-    for r in results:
-        on = r.state >= State.RAMP
-        if np.any(on):
-            lo = min(lo, float(r.tensions_cmd[on].min()))
-            hi = max(hi, float(r.tensions_cmd[on].max()))
-    return {"min_n": lo, "max_n": hi}
 
 
 # -- output ---------------------------------------------------------------------------
