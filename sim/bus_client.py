@@ -1,6 +1,10 @@
 """A minimal controller stand-in on the bus, for tests and benchmarks of the emulator: it sends
 SYNC k, collects the answers (8 encoder + 8 tension frames of cycle k, anything else on the
 side), and sends the 8 drive commands of the cycle. No control law, no safety logic.
+
+`BusClient` speaks the frame map (`config/cdrpr.dbc`); `PdoClient` the CANopen PDOs of a
+commissioned network (`drivers.commission`): a SYNC with its counter, the sensors' TPDOs of
+its window, the drives' RPDOs (controlword, target torque ‰ of 0x6076).
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import can
+from cdrpr.drivers.canopen_config import CanopenConfig
 from cdrpr.drivers.codec import (
     Codec,
     Decoded,
@@ -135,6 +140,66 @@ class BusClient:
 
     def cycle(self, torques: Sequence[float], control: int | Sequence[int]) -> CycleAnswer:
         """One full cycle: SYNC, its answer, then the commands."""
+        ans = self.sync()
+        self.command(torques, control)
+        return ans
+
+
+class PdoClient:
+    """Plays the controller's side of the shipped PDO set on ``bus`` (module docstring):
+    `start` puts every node in OPERATIONAL; `sync` sends SYNC with counter 1..overflow and
+    collects the window's encoder (0x6004 counts, preset 0) and tension (0x9130:1 scaled by
+    the EDS's 0x6132:1) TPDOs until all are in, or ``timeout``; `command` sends each drive's
+    RPDO (controlword, torque in ‰ of the EDS's rated torque 0x6076)."""
+
+    def __init__(self, bus: can.BusABC, cfg: CanopenConfig, *, timeout: float = 2.0) -> None:
+        self.bus = bus
+        self.timeout = timeout
+        self.k = 0
+        self._overflow = max(1, cfg.sync_counter_overflow)
+        enc, ten, drv = (cfg.roles[r] for r in ("encoder", "tension", "drive"))
+        self._enc = {0x180 + n: i for i, n in enumerate(enc.nodes)}
+        self._ten = {0x180 + n: i for i, n in enumerate(ten.nodes)}
+        self._rpdo = [0x200 + n for n in drv.nodes]
+        self._ten_scale = 10.0 ** -ten.object_dictionary(ten.nodes[0])[0x6132][1].default
+        self._rated = drv.object_dictionary(drv.nodes[0])[0x6076].default
+
+    def start(self) -> None:
+        """NMT start, every node."""
+        self.bus.send(can.Message(arbitration_id=0x000, data=bytes((0x01, 0)),
+                                  is_extended_id=False))
+
+    def sync(self) -> CycleAnswer:
+        k = self.k
+        self.k += 1
+        ans = CycleAnswer(k)
+        count = k % self._overflow + 1 if self._overflow > 1 else None
+        self.bus.send(can.Message(arbitration_id=0x080, is_extended_id=False,
+                                  data=b"" if count is None else bytes((count,))))
+        deadline = time.monotonic() + self.timeout
+        while not ans.complete:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            msg = self.bus.recv(left)
+            if msg is None:
+                break
+            fid = msg.arbitration_id
+            if fid in self._enc and len(msg.data) == 4:
+                ans.counts[self._enc[fid]] = int.from_bytes(msg.data, "little")
+            elif fid in self._ten and len(msg.data) == 4:
+                raw = int.from_bytes(msg.data, "little", signed=True)
+                ans.tensions[self._ten[fid]] = raw * self._ten_scale
+        return ans
+
+    def command(self, torques: Sequence[float], control: int) -> None:
+        cw = control.to_bytes(2, "little")
+        for fid, t in zip(self._rpdo, torques, strict=True):
+            permille = max(-32768, min(32767, round(float(t) * 1e6 / self._rated)))
+            self.bus.send(can.Message(arbitration_id=fid, is_extended_id=False,
+                                      data=cw + permille.to_bytes(2, "little", signed=True)))
+
+    def cycle(self, torques: Sequence[float], control: int) -> CycleAnswer:
         ans = self.sync()
         self.command(torques, control)
         return ans

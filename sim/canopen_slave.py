@@ -486,14 +486,26 @@ class SlaveNetwork:
         if fid == NMT_ID:
             self._nmt(bytes(msg.data), step)
             return
-        hit = self._rpdo.get(fid)
-        if hit is not None:
-            if not hit[0].receive_rpdo(hit[1], msg.data, step):
-                self.devices.stats["bad_frames"] += 1
+        if self.receive_rpdo(fid, msg.data, step):
             return
         node = self.nodes.get(fid - 0x600)
         if node is not None and len(msg.data) == 8:
             node.sdo.on_request(fid, bytes(msg.data), 0.0)
+
+    def is_rpdo(self, fid: int) -> bool:
+        """``fid`` is an active RPDO's COB-ID (a node listens to it now)."""
+        return fid in self._rpdo
+
+    def receive_rpdo(self, fid: int, data: bytes | bytearray, step: int) -> bool:
+        """An RPDO's data by its COB-ID (False: no active RPDO has it); a frame shorter
+        than the mapping is counted bad and ignored (CiA 301)."""
+        hit = self._rpdo.get(fid)
+        if hit is None:
+            return False
+        self.step = step
+        if not hit[0].receive_rpdo(hit[1], data, step):
+            self.devices.stats["bad_frames"] += 1
+        return True
 
     def on_sync(self, step: int, cycle: int) -> None:
         """SYNC ``cycle`` (its counter, or the frame map's cycle byte): every operational

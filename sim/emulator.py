@@ -726,6 +726,7 @@ class Emulator:
                     self.stats.busy_ns += time.perf_counter_ns() - now
                     now = time.perf_counter_ns()
                 timeout = max(0.0, min(deadline, now + poll_ns) - now) * 1e-9
+            rpdo = False
             if recv_frame is None:
                 msg = bus.recv(timeout)
                 if msg is None:
@@ -736,9 +737,11 @@ class Emulator:
                 if payload is None:
                     continue
                 _, fid, _, flags = BINARY_MSG.unpack_from(payload, 1)
-                # the CANopen side takes messages; a device frame is decoded from the bytes
+                # NMT and SDO become messages; an RPDO and a device frame are decoded from
+                # the bytes
+                rpdo = self.slaves.is_rpdo(fid) and not flags & (IS_EXT | IS_RTR | IS_ERR)
                 msg = (message_of_payload(payload, is_rx=True, channel=bus.channel_info)
-                       if fid in self.slaves.rx_ids else None)
+                       if fid in self.slaves.rx_ids and not rpdo else None)
             t_busy = time.perf_counter_ns()
             if msg is not None:
                 self._received(msg)
@@ -746,7 +749,11 @@ class Emulator:
                 self.stats.frames_received += 1
             if self._started:     # the frame acts from the step at which it arrived
                 self._catch_up(t_busy, t0, dt_ns, deadline)
-            handled = msg is not None and self._canopen_frame(msg)
+            if rpdo:
+                self.slaves.receive_rpdo(fid, payload[DATA_AT:], plant.steps)
+                handled = True
+            else:
+                handled = msg is not None and self._canopen_frame(msg)
             if handled:
                 sync = None
             elif msg is not None:

@@ -13,6 +13,10 @@ Three measurements in one process (the shipped prototype unless ``--config``):
   headroom = 1 / CPU share (how many times faster than real time the emulator's own work
   could go on one core); max lag = the latest a physics deadline was served; SYNC → 16th
   frame latency as the client sees it.
+- ``lockstep_canopen`` / ``wall_canopen``: the same two on the CANopen PDOs — the emulated
+  network commissioned first (`drivers.commission`, the shipped PDO set), every node
+  started, a `PdoClient` sending SYNC with its counter and the drives' RPDOs and waiting for
+  the 16 sensor TPDOs: the PDO path's cost beside the frame map's, in the same run.
 
 With ``--bridge`` also two processes: ``cdrpr emulate`` as its own process and the client
 here, connected by ``emulate --serve`` (one TCP hop), the relay bridge, or python-can-remote's
@@ -34,9 +38,11 @@ import uuid
 import can
 import numpy as np
 from cdrpr.drivers import cia402
+from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.codec import Codec
+from cdrpr.drivers.commission import commission
 from cdrpr.drivers.frames import FrameMap
-from cdrpr.sim.bus_client import BusClient
+from cdrpr.sim.bus_client import BusClient, PdoClient
 from cdrpr.sim.emulator import Emulator
 from cdrpr.sim.plant import Plant
 from cdrpr.tools import jsonout
@@ -83,28 +89,46 @@ def _plant_alone(cfg: object, rate: float, periods: int) -> dict[str, float]:
     return out
 
 
-def _pair(cfg: object, lockstep: bool, rate: float) -> tuple[Emulator, BusClient, list[can.BusABC]]:
+def _pair(cfg: object, lockstep: bool, rate: float) -> tuple[Emulator, list[can.BusABC]]:
     channel = f"bench-{uuid.uuid4().hex}"
     buses = [can.Bus(interface="virtual", channel=channel) for _ in range(2)]
     emu = Emulator.from_config(cfg, buses[0], rate_hz=rate, lockstep=lockstep)
-    client = BusClient(buses[1], emu.codec, timeout=1.0)
-    return emu, client, buses
+    return emu, buses
 
 
-def _enable(emu: Emulator, client: BusClient) -> np.ndarray:
+def _client(cfg: object, emu: Emulator, bus: can.BusABC, canopen: bool
+            ) -> tuple[BusClient | PdoClient, np.ndarray]:
+    """A started emulator's client with the drives shut down (ready to enable), and the
+    holding torques. ``canopen``: the network commissioned first (`drivers.commission`),
+    every node started, the client on the PDOs; else the frame map's."""
     torques = emu.plant.static_torques()
-    for i in range(8):
-        client.bus.send(emu.codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
-    return torques
+    if not canopen:
+        client: BusClient | PdoClient = BusClient(bus, emu.codec, timeout=1.0)
+        client.wait_for_heartbeat(5.0)
+        client.drain()
+        for i in range(8):
+            bus.send(emu.codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
+        return client, torques
+    co = canopen_config_of(cfg.raw, cfg.path.parent)  # type: ignore[attr-defined]
+    report = commission(bus, co)
+    if not report.ok:
+        bad = [n.problem for n in report.nodes if not n.ok]
+        raise RuntimeError(f"commissioning the emulated network failed: {bad[0]}")
+    client = PdoClient(bus, co, timeout=1.0)
+    client.start()
+    time.sleep(0.05)
+    while bus.recv(0.0) is not None:
+        pass
+    client.command([0.0] * len(torques), cia402.SHUTDOWN)
+    return client, torques
 
 
-def _lockstep(cfg: object, rate: float, cycles: int) -> dict[str, object]:
-    emu, client, buses = _pair(cfg, True, rate)
+def _lockstep(cfg: object, rate: float, cycles: int, canopen: bool = False
+              ) -> dict[str, object]:
+    emu, buses = _pair(cfg, True, rate)
     try:
         with emu:
-            client.wait_for_heartbeat(5.0)
-            client.drain()
-            torques = _enable(emu, client)
+            client, torques = _client(cfg, emu, buses[1], canopen)
             client.cycle(torques, cia402.ENABLE_OPERATION)
             t0 = time.perf_counter()
             complete = sum(client.cycle(torques, cia402.ENABLE_OPERATION).complete
@@ -121,13 +145,12 @@ def _lockstep(cfg: object, rate: float, cycles: int) -> dict[str, object]:
             b.shutdown()
 
 
-def _wall(cfg: object, rate: float, seconds: float) -> dict[str, object]:
-    emu, client, buses = _pair(cfg, False, rate)
+def _wall(cfg: object, rate: float, seconds: float, canopen: bool = False
+          ) -> dict[str, object]:
+    emu, buses = _pair(cfg, False, rate)
     try:
         with emu:
-            client.wait_for_heartbeat(5.0)
-            client.drain()
-            torques = _enable(emu, client)
+            client, torques = _client(cfg, emu, buses[1], canopen)
             cycles = int(seconds * rate)
             complete, latencies = _paced(client, torques, rate, cycles)
             end_ns = time.perf_counter_ns()
@@ -149,7 +172,7 @@ def _wall(cfg: object, rate: float, seconds: float) -> dict[str, object]:
             b.shutdown()
 
 
-def _paced(client: BusClient, torques: np.ndarray, rate: float, cycles: int
+def _paced(client: BusClient | PdoClient, torques: np.ndarray, rate: float, cycles: int
            ) -> tuple[int, np.ndarray]:
     """SYNC on absolute deadlines; returns (complete cycles, SYNC → last frame ns)."""
     period_ns = round(1e9 / rate)
@@ -243,7 +266,9 @@ def run(args: argparse.Namespace) -> int:
            "steps_per_period": n,
            "plant": _plant_alone(cfg, rate, args.plant_periods),
            "lockstep": _lockstep(cfg, rate, args.lockstep_cycles),
-           "wall": _wall(cfg, rate, args.wall_seconds)}
+           "wall": _wall(cfg, rate, args.wall_seconds),
+           "lockstep_canopen": _lockstep(cfg, rate, args.lockstep_cycles, canopen=True),
+           "wall_canopen": _wall(cfg, rate, args.wall_seconds, canopen=True)}
     if args.bridge:
         for server in TRANSPORTS:
             out[f"bridge_{server}_lockstep"] = _two_processes(
@@ -251,31 +276,36 @@ def run(args: argparse.Namespace) -> int:
             out[f"bridge_{server}_wall"] = _two_processes(
                 cfg, rate, False, int(args.wall_seconds * rate), server)
     base = out["plant"]["median_us"]
-    for key in ("lockstep", "wall"):
+    for key in ("lockstep", "wall", "lockstep_canopen", "wall_canopen"):
         ppp = out[key]["physics_per_period"]  # type: ignore[index]
         ppp["ratio_to_plant"] = ppp["median_us"] / base
     if args.json:
         print(jsonout.dumps(out))
         return 0
-    p, lk, w = out["plant"], out["lockstep"], out["wall"]
+    p = out["plant"]
     print(f"emulator at {cfg.emulator.physics_rate_hz:g} Hz physics, {rate:g} Hz SYNC "
           f"({n} steps per period)")
     print(f"{'physics per period':<22} {'median µs':>10} {'p99 µs':>9} {'×plant':>7}")
     print(f"{'plant alone':<22} {p['median_us']:10.1f} {p['p99_us']:9.1f} {1.0:7.2f}   "
           f"(plant alone could run {p['rtf']:.2f}× real time)")
-    for name, r in (("lockstep emulator", lk), ("wall-clock emulator", w)):
-        q = r["physics_per_period"]  # type: ignore[index]
+    for name, key in (("lockstep emulator", "lockstep"), ("wall-clock emulator", "wall"),
+                      ("lockstep, PDOs", "lockstep_canopen"),
+                      ("wall-clock, PDOs", "wall_canopen")):
+        q = out[key]["physics_per_period"]  # type: ignore[index]
         print(f"{name:<22} {q['median_us']:10.1f} {q['p99_us']:9.1f} "
               f"{q['ratio_to_plant']:7.2f}")
-    print(f"lockstep: {lk['cycles_per_s']:.0f} cycles/s = {lk['speed_vs_real_time']:.2f}× "
-          f"real time ({lk['complete']}/{lk['cycles']} complete cycles; emulator CPU "
-          f"{lk['emulator_cpu_per_cycle_us']:.0f} µs per cycle)")
-    lat = w["sync_to_16th_frame"]  # type: ignore[index]
-    print(f"wall clock: real-time factor {w['real_time_factor']:.4f}; emulator CPU "
-          f"{100 * w['cpu_fraction']:.1f} % of the wall time -> headroom "
-          f"{w['headroom_x']:.2f}×; max lag {w['max_lag_us']:.0f} µs, late steps "
-          f"{w['late_steps']}; SYNC → 16th frame median {lat['median_us']:.0f} µs, "
-          f"p99 {lat['p99_us']:.0f} µs; {w['complete']}/{w['cycles']} complete cycles")
+    for how, suffix in (("frame map", ""), ("CANopen PDOs", "_canopen")):
+        lk, w = out["lockstep" + suffix], out["wall" + suffix]
+        print(f"{how}, lockstep: {lk['cycles_per_s']:.0f} cycles/s = "
+              f"{lk['speed_vs_real_time']:.2f}× real time ({lk['complete']}/{lk['cycles']} "
+              f"complete cycles; emulator CPU {lk['emulator_cpu_per_cycle_us']:.0f} µs per "
+              "cycle)")
+        lat = w["sync_to_16th_frame"]  # type: ignore[index]
+        print(f"{how}, wall clock: real-time factor {w['real_time_factor']:.4f}; emulator "
+              f"CPU {100 * w['cpu_fraction']:.1f} % of the wall time -> headroom "
+              f"{w['headroom_x']:.2f}×; max lag {w['max_lag_us']:.0f} µs, late steps "
+              f"{w['late_steps']}; SYNC → 16th frame median {lat['median_us']:.0f} µs, "
+              f"p99 {lat['p99_us']:.0f} µs; {w['complete']}/{w['cycles']} complete cycles")
     if args.bridge:
         for server in TRANSPORTS:
             bl, bw = out[f"bridge_{server}_lockstep"], out[f"bridge_{server}_wall"]
