@@ -16,17 +16,25 @@ cell's process value from the plant's latest readings. What the library lacks is
   stored and checked as CiA 301 asks (a mapping is written with the PDO invalid, bit 31 of its
   COB-ID, and sub-index 0 at 0; every entry a mappable object; at most 64 bits). In
   OPERATIONAL a valid TPDO of transmission type n (1..240) goes out on every n-th SYNC with
-  its mapped objects' current values; types 254/255 when their content changed (looked at
-  each SYNC), no sooner than the inhibit time, and at least every event timer. A valid RPDO
-  is unpacked into its mapped objects (a controlword in it drives the CiA 402 machine).
+  its mapped objects' values of that SYNC; types 254/255 when their content changed (looked
+  at each SYNC), no sooner than the inhibit time, and at least every event timer. A valid
+  RPDO is unpacked into its mapped objects (a controlword or target torque in it drives the
+  CiA 402 machine at once). Each PDO is compiled into one `struct` layout when its
+  parameters change (`sim.slave_pdos`); a SYNC's TPDOs go into the devices' outbox with
+  the frame map's answer, one flush.
+- SYNC: with a counter (one byte, 1..0x1019) or without (empty: the next cycle, answered
+  by the TPDOs alone); the emulator un-wraps the counter at the nodes' 0x1019 overflow.
 - EMCY on a drive fault is the drive's own (`sim.devices`).
 
-Faults: ``node-absent`` (the node sends nothing and answers nothing, from power-on) and
-``wrong-identity`` (0x1018:2 one above the configured product code). While the cyclic path
-is on the frame map (`config/cdrpr.dbc`) its frames keep flowing whatever the NMT state; the
-shipped EDS files start every PDO invalid, so the two meet only when a master enables a PDO
-and starts the node (the DBC's ENCODER_k, TENSION_k and DRIVE_CMD_k use the pre-defined TPDO1
-/ RPDO1 COB-IDs of their nodes).
+Faults: the frame faults act on the TPDOs as on the frame map's frames (`on_sync`);
+``node-absent`` (the node sends nothing and answers nothing, from power-on) and
+``wrong-identity`` (0x1018:2 one above the configured product code). Until the frame map's
+run path is retired the two coexist on one bus: a node whose TPDO1 is valid speaks
+CANopen (its TPDOs when OPERATIONAL, no frame-map frame on the same COB-ID in any state);
+every other node's frame-map frames flow as before. The shipped EDS files start every PDO
+invalid, so a frame-map run is untouched (the DBC's ENCODER_k, TENSION_k and DRIVE_CMD_k use
+the pre-defined TPDO1 / RPDO1 COB-IDs of their nodes; a drive with a valid TPDO1 sends no
+DRIVE_STATUS_k either).
 """
 
 from __future__ import annotations

@@ -20,8 +20,13 @@ to send (many python-can buses on one virtual channel slow the virtual bus down)
   and with error code 0 when the fault is reset (CiA 301).
 
 Faults of `sim.faults` act here, on the frames (drop, delay, corrupt, bus-silence) and on the
-readings (stuck-encoder, encoder-jump, tension-dead, tension-bias); drive-fault and cable-break
+readings (stuck-encoder, encoder-jump, tension-dead, tension-bias: `sensor_readings`, once per
+SYNC, for the frame map's frames and the CANopen objects alike); drive-fault and cable-break
 are events (`Devices.apply_event`).
+
+A device whose node speaks CANopen PDOs (its TPDO1 valid: `pdo_encoder`, `pdo_tension`,
+`pdo_drive`, set by `sim.canopen_slave`) sends no frame-map frame; its TPDOs carry its
+readings and state instead.
 
 Time is the plant's physics step counter, never the wall clock: the same inputs give the same
 frames, in the same order.

@@ -35,10 +35,10 @@ N_DEVICES = 8
 
 FAULT_EFFECTS: dict[str, str] = {
     "drop": "winch N's devices (encoder, tension sensor, drive) send nothing",
-    "delay": "winch N's encoder and tension frames of cycle k arrive after SYNC k+1 "
-             "(one period late, past the controller's deadline)",
-    "corrupt": "winch N's encoder and tension frames are bad: wrong length on even cycles, "
-               "an out-of-range raw value on odd cycles",
+    "delay": "winch N's encoder and tension frames (or TPDOs) of cycle k arrive after "
+             "SYNC k+1 (one period late, past the controller's deadline)",
+    "corrupt": "winch N's encoder and tension frames (or TPDOs) are bad: one byte short on "
+               "even cycles, an out-of-range raw value on odd cycles",
     "stuck-encoder": "encoder N repeats the counts it had when the fault started",
     "encoder-jump": "encoder N reads 1 cm (ENCODER_JUMP_M) longer than the cable is",
     "tension-dead": "tension sensor N reads 0 N",

@@ -185,3 +185,19 @@ def test_drive_fault_sends_emcy_and_the_statusword_fault_bit() -> None:
     assert status and status[0][0] <= 6            # within the 10 ms inhibit time
     assert status[-1][1] & 0x4F == 0x08            # fault
     assert [d for w in windows[4:] for d in _of(w, 0x192)]   # the sensors keep sending
+
+
+def test_sync_counter_wraps_at_0x1019_and_an_empty_sync_is_the_next_cycle() -> None:
+    with master() as (emu, net, _):
+        for node_id in (ENC, TEN):
+            node(net, node_id).sdo[0x1019].raw = 240    # what commissioning writes
+        for count, cycle in ((239, 239), (240, 240), (1, 241), (2, 242)):
+            net.sync.transmit(count)
+            assert emu.wait_for_cycle(cycle, 2.0)
+            assert emu.cycle == cycle
+        steps = emu.plant.steps
+        node(net, ENC).sdo[0x1019].raw = 0
+        node(net, TEN).sdo[0x1019].raw = 0
+        net.sync.transmit()                           # no counter: one cycle more
+        assert emu.wait_for_cycle(243, 2.0)
+        assert emu.plant.steps == steps + emu.steps_per_cycle
