@@ -7,12 +7,21 @@ without the fault (lockstep, one seed: the same readings)."""
 from __future__ import annotations
 
 import itertools
+import time
 from typing import Any
 
 import can
 import canopen
 import pytest
+from cdrpr.drivers import cia402
+from cdrpr.drivers.canopen_config import canopen_config_of
+from cdrpr.drivers.commission import commission
+from cdrpr.sim.bridge import tune_remote_bus
+from cdrpr.sim.bus_client import PdoClient
+from cdrpr.sim.emulator import Emulator
 from cdrpr.sim.faults import parse_fault
+from cdrpr.sim.relay import RelayBus
+from emu_rig import config
 from test_canopen_slaves import master, node, wait_until
 
 ENC, TEN, DRV = 0x12, 0x22, 0x02           # winch 2's nodes
@@ -201,3 +210,41 @@ def test_sync_counter_wraps_at_0x1019_and_an_empty_sync_is_the_next_cycle() -> N
         net.sync.transmit()                           # no counter: one cycle more
         assert emu.wait_for_cycle(243, 2.0)
         assert emu.plant.steps == steps + emu.steps_per_cycle
+
+
+@pytest.mark.xdist_group("wall_clock")
+def test_wall_clock_emulator_serves_the_commissioned_pdos_over_the_relay() -> None:
+    """The emulator as its own bus server at the wall clock (as ``emulate --serve``):
+    commissioned, started, driven by RPDOs (taken from the relay's bytes) and answering
+    every SYNC with the 16 sensor TPDOs."""
+    cfg = config()
+    co = canopen_config_of(cfg.raw, cfg.path.parent)
+    server = RelayBus()
+    emu = Emulator.from_config(cfg, server, lockstep=False)
+    try:
+        with emu:
+            bus = can.Bus(interface="remote", channel=server.url)
+            try:
+                tune_remote_bus(bus)
+                assert commission(bus, co).ok
+                client = PdoClient(bus, co, timeout=0.5)
+                client.start()
+                torques = emu.plant.static_torques()
+                client.command([0.0] * len(torques), cia402.SHUTDOWN)
+                answers = []
+                for _ in range(60):
+                    answers.append(client.cycle(torques, cia402.ENABLE_OPERATION))
+                    time.sleep(0.003)
+                enabled = [d.state for d in emu.devices.drives]
+                held = [d.torque for d in emu.devices.drives]
+            finally:
+                bus.shutdown()
+    finally:
+        server.shutdown()
+    assert sum(a.complete for a in answers) >= 50
+    assert enabled == [cia402.DriveState.OPERATION_ENABLED] * len(torques)
+    rated = 4.0                                        # N·m, 0x6076 of the shipped EDS
+    assert held == pytest.approx([round(t / rated * 1000) * rated / 1000 for t in torques])
+    assert emu.devices.stats["drive_cmd"] == 0         # every command came as an RPDO
+    last = answers[-1]
+    assert all(t is not None and 0.0 < t < 200.0 for t in last.tensions)
