@@ -288,7 +288,6 @@ class EmulatedNode(canopen.LocalNode):
             entries.append((m >> 16, (m >> 8) & 0xFF, (m & 0xFF) // 8))
         pdo.entries = tuple(entries)
         pdo.syncs = 0
-        pdo.held = None
         first_slot = N_LIVE + _STORE_SLOTS * ((comm & 0xFF) if comm >= 0x1800 else 0)
         pdo.compile([self._find_object(i, s) for i, s, _ in entries], first_slot)
         pdo.message = can.Message(arbitration_id=pdo.cob_id, data=bytes(pdo.size),
@@ -349,6 +348,8 @@ class SlaveNetwork:
         self.rx_ids: set[int] = set()
         self._rpdo: dict[int, tuple[EmulatedNode, Pdo]] = {}
         self._sync_nodes: list[EmulatedNode] = []
+        #: delayed sensor TPDOs (winch, frame): out at the next SYNC, before its answer
+        self._held: list[tuple[int, can.Message]] = []
         #: the SYNC counter's cycle (0x1019 overflow when the nodes have one, else the frame
         #: map's cycle byte, 256)
         self.sync_modulus = 256
@@ -372,12 +373,12 @@ class SlaveNetwork:
     # -- sending -------------------------------------------------------------------------
     def send(self, node: EmulatedNode, can_id: int, data: bytes) -> None:
         """An answer of ``node``, sent at once unless a fault silences its winch."""
-        self._queue(self.outbox, node, can.Message(arbitration_id=can_id, data=data,
-                                                   is_extended_id=False))
+        self._queue(self.outbox, node.winch, can.Message(arbitration_id=can_id, data=data,
+                                                         is_extended_id=False))
 
-    def _queue(self, out: list[can.Message], node: EmulatedNode, msg: can.Message) -> None:
+    def _queue(self, out: list[can.Message], winch: int, msg: can.Message) -> None:
         dev = self.devices
-        if dev.silenced(node.winch):
+        if dev.silenced(winch):
             dev.stats["dropped"] += 1
             return
         out.append(msg)
@@ -453,7 +454,7 @@ class SlaveNetwork:
                         self.devices.control(node.winch, 0.0, cia402.DISABLE_VOLTAGE, step)
                 else:
                     node.power_on_communication()
-                self._queue(self.outbox, node, self._bootup(node))
+                self._queue(self.outbox, node.winch, self._bootup(node))
         self.refresh()
 
     # -- frames in -----------------------------------------------------------------------
@@ -515,16 +516,25 @@ class SlaveNetwork:
             self.devices.stats["bad_frames"] += 1
         return True
 
+    def _release(self, out: list[can.Message]) -> None:
+        """The delayed TPDOs of the last SYNC (fault delay) into ``out``."""
+        for w, msg in self._held:
+            self._queue(out, w, msg)
+        self._held.clear()
+
     def on_sync(self, step: int, cycle: int) -> None:
         """SYNC ``cycle`` (its counter, or the frame map's cycle byte): every operational
         node's due TPDOs into the devices' outbox, packed from this SYNC's readings
         (`counts`, `tensions`: the faults already applied) and the drives' state, after the
         frame faults: drop and bus-silence send nothing; delay holds a sensor's TPDO to the
-        next SYNC; corrupt sends a sensor's TPDO one byte short (even cycles) or with an
-        out-of-range value (odd cycles). A drive's values are looked at only when one of
+        next SYNC (out before that SYNC's answer: in the master's next window); corrupt
+        sends a sensor's TPDO one byte short (even cycles) or with an out-of-range value
+        (odd cycles). A drive's values are looked at only when one of
         its TPDOs may go out (past its inhibit time)."""
         self.step = step
         dev = self.devices
+        if self._held:                     # delayed at the last SYNC: now, first
+            self._release(dev.outbox)
         f = dev.faults
         counts = self.counts.tolist()
         tensions = self.tensions.tolist()
@@ -586,15 +596,9 @@ class SlaveNetwork:
                         data = data[:-1]
                 if sensor and f.delay[w]:
                     dev.stats["delayed"] += 1
-                    held = pdo.held
-                    pdo.held = can.Message(arbitration_id=pdo.cob_id, data=data,
-                                           is_extended_id=False)
-                    if held is not None:
-                        dev.emit(held, w)
+                    self._held.append((w, can.Message(arbitration_id=pdo.cob_id, data=data,
+                                                      is_extended_id=False)))
                     continue
-                if pdo.held is not None:
-                    dev.emit(pdo.held, w)
-                    pdo.held = None
                 if silent:
                     dev.stats["dropped"] += 1
                 elif reuse:                # its own frame object, refilled

@@ -73,7 +73,7 @@ class Pdo:
     and its compiled form: `packer` (the frame's layout) with `values` (a TPDO's slots of
     the node's live values), `offsets` and the command's positions (an RPDO)."""
 
-    __slots__ = ("cob_id", "command", "entries", "event_steps", "held", "i_controlword",
+    __slots__ = ("cob_id", "command", "entries", "event_steps", "i_controlword",
                  "i_torque", "inhibit_steps", "last", "last_step", "message", "offsets", "packer",
                  "size", "store", "syncs", "transmission", "valid", "values")
 
@@ -87,7 +87,6 @@ class Pdo:
         self.syncs = 0
         self.last = b""
         self.last_step = -(1 << 60)
-        self.held: Any = None            # a delayed TPDO (can.Message) waiting for its SYNC
         self.message: Any = None         # the TPDO's frame (can.Message), refilled per SYNC
         self.packer = struct.Struct("<")
         self.size = 0

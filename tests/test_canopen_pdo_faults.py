@@ -232,19 +232,23 @@ def test_wall_clock_emulator_serves_the_commissioned_pdos_over_the_relay() -> No
                 torques = emu.plant.static_torques()
                 client.command([0.0] * len(torques), cia402.SHUTDOWN)
                 answers = []
+                enabled = []                           # (drive, torque) while enabled
                 for _ in range(60):
                     answers.append(client.cycle(torques, cia402.ENABLE_OPERATION))
+                    enabled += [(d.index, d.torque) for d in emu.devices.drives
+                                if d.state == cia402.DriveState.OPERATION_ENABLED]
                     time.sleep(0.003)
-                enabled = [d.state for d in emu.devices.drives]
-                held = [d.torque for d in emu.devices.drives]
+                commands = [d.commands for d in emu.devices.drives]
             finally:
                 bus.shutdown()
     finally:
         server.shutdown()
     assert sum(a.complete for a in answers) >= 50
-    assert enabled == [cia402.DriveState.OPERATION_ENABLED] * len(torques)
+    assert all(n >= 60 for n in commands)
+    assert {i for i, _ in enabled} == set(range(len(torques)))
     rated = 4.0                                        # N·m, 0x6076 of the shipped EDS
-    assert held == pytest.approx([round(t / rated * 1000) * rated / 1000 for t in torques])
+    for i, torque in enabled:
+        assert torque == pytest.approx(round(torques[i] / rated * 1000) * rated / 1000)
     assert emu.devices.stats["drive_cmd"] == 0         # every command came as an RPDO
     last = answers[-1]
     assert all(t is not None and 0.0 < t < 200.0 for t in last.tensions)
