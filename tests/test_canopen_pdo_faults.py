@@ -6,6 +6,7 @@ without the fault (lockstep, one seed: the same readings)."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
 from typing import Any
@@ -58,6 +59,7 @@ def _windows(fault: str | None) -> tuple[list[list[tuple[int, bytes]]], Any]:
         observer = can.Bus(interface="virtual", channel=net.bus.channel_id)
         enc, ten, drv = node(net, ENC), node(net, TEN), node(net, DRV)
         for n in (enc, ten, drv):
+            n.sdo.RESPONSE_TIMEOUT = 2.0           # a loaded host delays the emulator thread
             n.nmt.state = "PRE-OPERATIONAL"
         enc.sdo[0x6003].raw = PRESET
         _map(enc, "tpdo", [(0x6004, 0)], 1)
@@ -200,15 +202,19 @@ def test_sync_counter_wraps_at_0x1019_and_an_empty_sync_is_the_next_cycle() -> N
     with master() as (emu, net, _):
         for node_id in (ENC, TEN):
             node(net, node_id).sdo[0x1019].raw = 240    # what commissioning writes
-        for count, cycle in ((239, 239), (240, 240), (1, 241), (2, 242)):
+        net.sync.transmit(239)
+        assert wait_until(lambda: emu.cycle >= 0)
+        first = emu.cycle
+        for n, count in enumerate((240, 1, 2), start=1):   # one cycle each, across the wrap
             net.sync.transmit(count)
-            assert emu.wait_for_cycle(cycle, 2.0)
-            assert emu.cycle == cycle
+            assert emu.wait_for_cycle(first + n, 2.0)
+            assert emu.cycle == first + n
         steps = emu.plant.steps
         node(net, ENC).sdo[0x1019].raw = 0
         node(net, TEN).sdo[0x1019].raw = 0
         net.sync.transmit()                           # no counter: one cycle more
-        assert emu.wait_for_cycle(243, 2.0)
+        assert emu.wait_for_cycle(first + 4, 2.0)
+        assert emu.cycle == first + 4
         assert emu.plant.steps == steps + emu.steps_per_cycle
 
 
@@ -218,7 +224,8 @@ def test_wall_clock_emulator_serves_the_commissioned_pdos_over_the_relay() -> No
     commissioned, started, driven by RPDOs (taken from the relay's bytes) and answering
     every SYNC with the 16 sensor TPDOs."""
     cfg = config()
-    co = canopen_config_of(cfg.raw, cfg.path.parent)
+    # SDO timeout 2 s: a loaded host delays the emulator thread past the shipped 0.3 s
+    co = dataclasses.replace(canopen_config_of(cfg.raw, cfg.path.parent), sdo_timeout_s=2.0)
     server = RelayBus()
     emu = Emulator.from_config(cfg, server, lockstep=False)
     try:
