@@ -50,21 +50,13 @@ import numpy as np
 from canopen.objectdictionary import ObjectDictionary, ODVariable
 from canopen.sdo import SdoAbortedError
 from cdrpr.drivers import cia402
-from cdrpr.drivers.canopen_config import TT_EVENT, CanopenConfig, DeviceRole
+from cdrpr.drivers.canopen_config import CanopenConfig, DeviceRole
 from cdrpr.drivers.cia402 import NmtState
 from cdrpr.sim.devices import Devices
 from cdrpr.sim.slave_pdos import (
-    ERROR_CODE,
-    ERROR_REGISTER,
-    MODE,
     N_LIVE,
-    OUT_OF_RANGE_COUNTS,
-    OUT_OF_RANGE_PROCESS_VALUE,
-    POSITION,
-    PROCESS_VALUE,
-    STATUSWORD,
-    TORQUE_ACTUAL,
     Pdo,
+    answer_sync,
     position_value,
     process_value,
     torque_permille,
@@ -81,7 +73,6 @@ ABORT_DEVICE_STATE = 0x08000022    # not in the present device state
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_LENGTH = 0x06040042
 ABORT_VALUE_RANGE = 0x06090030
-_STATUSWORDS = {int(s): cia402.statusword(s) for s in cia402.DriveState}
 _STORE_SLOTS = 8                   # a TPDO's slots for mapped objects that are not live
 _NODEID_RE = re.compile(r"\+?\$NODEID\+?", re.IGNORECASE)
 
@@ -523,89 +514,13 @@ class SlaveNetwork:
         self._held.clear()
 
     def on_sync(self, step: int, cycle: int) -> None:
-        """SYNC ``cycle`` (its counter, or the frame map's cycle byte): every operational
-        node's due TPDOs into the devices' outbox, packed from this SYNC's readings
-        (`counts`, `tensions`: the faults already applied) and the drives' state, after the
-        frame faults: drop and bus-silence send nothing; delay holds a sensor's TPDO to the
-        next SYNC (out before that SYNC's answer: in the master's next window); corrupt
-        sends a sensor's TPDO one byte short (even cycles) or with an out-of-range value
-        (odd cycles). A drive's values are looked at only when one of
-        its TPDOs may go out (past its inhibit time)."""
+        """SYNC ``cycle`` (its counter, or the frame map's cycle byte): the TPDOs delayed at
+        the last SYNC, then every operational node's due TPDOs (`sim.slave_pdos.answer_sync`)
+        into the devices' outbox, from this SYNC's readings (`counts`, `tensions`: the
+        faults already applied)."""
         self.step = step
         dev = self.devices
         if self._held:                     # delayed at the last SYNC: now, first
             self._release(dev.outbox)
-        f = dev.faults
-        counts = self.counts.tolist()
-        tensions = self.tensions.tolist()
-        odd = cycle & 1
-        torques: list[float] | None = None
-        drives = dev.drives
-        out = dev.outbox
-        reuse = self.reuse_messages
-        silence = f.bus_silence
-        drop = f.drop
-        for node in self._sync_nodes:
-            w = node.winch
-            live = node.live
-            role = node.role
-            sensor = role != "drive"
-            corrupt = sensor and f.corrupt[w]
-            silent = silence or drop[w]
-            if role == "encoder":
-                live[POSITION] = position_value(
-                    OUT_OF_RANGE_COUNTS if corrupt and odd else counts[w], node.preset)
-            elif role == "tension":
-                live[PROCESS_VALUE] = (OUT_OF_RANGE_PROCESS_VALUE if corrupt and odd
-                                       else process_value(tensions[w], node.scale))
-            looked = sensor
-            for pdo in node.active_tpdos:
-                tt = pdo.transmission
-                event = tt in TT_EVENT
-                if event:
-                    since = step - pdo.last_step
-                    if since < pdo.inhibit_steps:
-                        continue
-                else:
-                    pdo.syncs += 1
-                    if pdo.syncs < tt:
-                        continue
-                    pdo.syncs = 0
-                if not looked:             # a drive: its values of this SYNC
-                    looked = True
-                    d = drives[w]
-                    if torques is None:
-                        torques = self.torques().tolist()
-                    live[STATUSWORD] = _STATUSWORDS[d.state]
-                    live[TORQUE_ACTUAL] = torque_permille(
-                        torques[w] if d.enabled else 0.0, node.rated)
-                    live[ERROR_CODE] = d.error_code
-                    live[ERROR_REGISTER] = d.error_register
-                    live[MODE] = node.mode
-                for slot, var in pdo.store:
-                    live[slot] = var.decode_raw(node.get_data(var.index, var.subindex))
-                data = pdo.pack(live)
-                if event and data == pdo.last and not (
-                        pdo.event_steps and since >= pdo.event_steps):
-                    continue
-                pdo.last = data
-                pdo.last_step = step
-                if corrupt:
-                    dev.stats["corrupted"] += 1
-                    if not odd:
-                        data = data[:-1]
-                if sensor and f.delay[w]:
-                    dev.stats["delayed"] += 1
-                    self._held.append((w, can.Message(arbitration_id=pdo.cob_id, data=data,
-                                                      is_extended_id=False)))
-                    continue
-                if silent:
-                    dev.stats["dropped"] += 1
-                elif reuse:                # its own frame object, refilled
-                    msg = pdo.message
-                    msg.data = data
-                    msg.dlc = len(data)
-                    out.append(msg)
-                else:
-                    out.append(can.Message(arbitration_id=pdo.cob_id, data=data,
-                                           is_extended_id=False))
+        answer_sync(self._sync_nodes, dev, self.counts.tolist(), self.tensions.tolist(),
+                    self.torques, step, cycle, self._held, self.reuse_messages)

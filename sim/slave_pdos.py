@@ -22,10 +22,18 @@ A mapped object that is none of these is read from the node's store at each SYNC
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable, Sequence
 from operator import itemgetter
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import can
+import numpy as np
 from canopen.objectdictionary import ODVariable
+from cdrpr.drivers import cia402
+from cdrpr.drivers.canopen_config import TT_EVENT
+
+if TYPE_CHECKING:
+    from cdrpr.sim.devices import Devices
 
 # the live objects' slots in a node's value list
 POSITION, PROCESS_VALUE, STATUSWORD, TORQUE_ACTUAL, ERROR_CODE, ERROR_REGISTER, MODE = range(7)
@@ -40,6 +48,7 @@ _I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
 POSITION_MODULUS = 1 << 32
 OUT_OF_RANGE_COUNTS = _I32_MIN     # corrupt: counts −2³¹ (±214 km at 0.1 mm/count)
 OUT_OF_RANGE_PROCESS_VALUE = _I32_MIN   # corrupt: −2³¹ (a negative tension of meganewtons)
+_STATUSWORDS = {int(s): cia402.statusword(s) for s in cia402.DriveState}
 
 
 def position_value(counts: int, preset: int) -> int:
@@ -143,3 +152,87 @@ class Pdo:
     def pack(self, live: list[Any]) -> bytes:
         """The TPDO's data from the node's live values."""
         return self.packer.pack(*self.values(live))
+
+
+def answer_sync(nodes: Sequence[Any], dev: Devices, counts: list[int], tensions: list[float],
+                motor_torques: Callable[[], np.ndarray], step: int, cycle: int,
+                held: list[tuple[int, can.Message]], reuse: bool) -> None:
+    """SYNC ``cycle``: the due TPDOs of ``nodes`` (operational, `sim.canopen_slave`
+    nodes) into ``dev.outbox``, packed from this SYNC's ``counts`` and ``tensions`` per
+    winch (the reading faults applied) and the drives' state, after the frame faults: drop
+    and bus-silence send nothing; delay appends a sensor's TPDO to ``held`` (sent at the
+    next SYNC, in the master's next window); corrupt sends a sensor's TPDO one byte short
+    (even cycles) or with an out-of-range value (odd cycles). A drive's values are looked
+    at only when one of its TPDOs may go out (past its inhibit time). ``reuse``: each TPDO
+    refills its own frame object (the bus keeps no sent message)."""
+    f = dev.faults
+    odd = cycle & 1
+    torques: list[float] | None = None
+    drives = dev.drives
+    out = dev.outbox
+    silence = f.bus_silence
+    drop = f.drop
+    for node in nodes:
+        w = node.winch
+        live = node.live
+        role = node.role
+        sensor = role != "drive"
+        corrupt = sensor and f.corrupt[w]
+        silent = silence or drop[w]
+        if role == "encoder":
+            live[POSITION] = position_value(
+                OUT_OF_RANGE_COUNTS if corrupt and odd else counts[w], node.preset)
+        elif role == "tension":
+            live[PROCESS_VALUE] = (OUT_OF_RANGE_PROCESS_VALUE if corrupt and odd
+                                   else process_value(tensions[w], node.scale))
+        looked = sensor
+        for pdo in node.active_tpdos:
+            tt = pdo.transmission
+            event = tt in TT_EVENT
+            if event:
+                since = step - pdo.last_step
+                if since < pdo.inhibit_steps:
+                    continue
+            else:
+                pdo.syncs += 1
+                if pdo.syncs < tt:
+                    continue
+                pdo.syncs = 0
+            if not looked:             # a drive: its values of this SYNC
+                looked = True
+                d = drives[w]
+                if torques is None:
+                    torques = motor_torques().tolist()
+                live[STATUSWORD] = _STATUSWORDS[d.state]
+                live[TORQUE_ACTUAL] = torque_permille(
+                    torques[w] if d.enabled else 0.0, node.rated)
+                live[ERROR_CODE] = d.error_code
+                live[ERROR_REGISTER] = d.error_register
+                live[MODE] = node.mode
+            for slot, var in pdo.store:
+                live[slot] = var.decode_raw(node.get_data(var.index, var.subindex))
+            data = pdo.pack(live)
+            if event and data == pdo.last and not (
+                    pdo.event_steps and since >= pdo.event_steps):
+                continue
+            pdo.last = data
+            pdo.last_step = step
+            if corrupt:
+                dev.stats["corrupted"] += 1
+                if not odd:
+                    data = data[:-1]
+            if sensor and f.delay[w]:
+                dev.stats["delayed"] += 1
+                held.append((w, can.Message(arbitration_id=pdo.cob_id, data=data,
+                                            is_extended_id=False)))
+                continue
+            if silent:
+                dev.stats["dropped"] += 1
+            elif reuse:                # its own frame object, refilled
+                msg = pdo.message
+                msg.data = data
+                msg.dlc = len(data)
+                out.append(msg)
+            else:
+                out.append(can.Message(arbitration_id=pdo.cob_id, data=data,
+                                       is_extended_id=False))
