@@ -16,17 +16,25 @@ cell's process value from the plant's latest readings. What the library lacks is
   stored and checked as CiA 301 asks (a mapping is written with the PDO invalid, bit 31 of its
   COB-ID, and sub-index 0 at 0; every entry a mappable object; at most 64 bits). In
   OPERATIONAL a valid TPDO of transmission type n (1..240) goes out on every n-th SYNC with
-  its mapped objects' current values; types 254/255 when their content changed (looked at
-  each SYNC), no sooner than the inhibit time, and at least every event timer. A valid RPDO
-  is unpacked into its mapped objects (a controlword in it drives the CiA 402 machine).
+  its mapped objects' values of that SYNC; types 254/255 when their content changed (looked
+  at each SYNC), no sooner than the inhibit time, and at least every event timer. A valid
+  RPDO is unpacked into its mapped objects (a controlword or target torque in it drives the
+  CiA 402 machine at once). Each PDO is compiled into one `struct` layout when its
+  parameters change (`sim.slave_pdos`); a SYNC's TPDOs go into the devices' outbox with
+  the frame map's answer, one flush.
+- SYNC: with a counter (one byte, 1..0x1019) or without (empty: the next cycle, answered
+  by the TPDOs alone); the emulator un-wraps the counter at the nodes' 0x1019 overflow.
 - EMCY on a drive fault is the drive's own (`sim.devices`).
 
-Faults: ``node-absent`` (the node sends nothing and answers nothing, from power-on) and
-``wrong-identity`` (0x1018:2 one above the configured product code). While the cyclic path
-is on the frame map (`config/cdrpr.dbc`) its frames keep flowing whatever the NMT state; the
-shipped EDS files start every PDO invalid, so the two meet only when a master enables a PDO
-and starts the node (the DBC's ENCODER_k, TENSION_k and DRIVE_CMD_k use the pre-defined TPDO1
-/ RPDO1 COB-IDs of their nodes).
+Faults: the frame faults act on the TPDOs as on the frame map's frames (`on_sync`);
+``node-absent`` (the node sends nothing and answers nothing, from power-on) and
+``wrong-identity`` (0x1018:2 one above the configured product code). Until the frame map's
+run path is retired the two coexist on one bus: a node whose TPDO1 is valid speaks
+CANopen (its TPDOs when OPERATIONAL, no frame-map frame on the same COB-ID in any state);
+every other node's frame-map frames flow as before. The shipped EDS files start every PDO
+invalid, so a frame-map run is untouched (the DBC's ENCODER_k, TENSION_k and DRIVE_CMD_k use
+the pre-defined TPDO1 / RPDO1 COB-IDs of their nodes; a drive with a valid TPDO1 sends no
+DRIVE_STATUS_k either).
 """
 
 from __future__ import annotations
@@ -42,21 +50,13 @@ import numpy as np
 from canopen.objectdictionary import ObjectDictionary, ODVariable
 from canopen.sdo import SdoAbortedError
 from cdrpr.drivers import cia402
-from cdrpr.drivers.canopen_config import TT_EVENT, CanopenConfig, DeviceRole
+from cdrpr.drivers.canopen_config import CanopenConfig, DeviceRole
 from cdrpr.drivers.cia402 import NmtState
 from cdrpr.sim.devices import Devices
 from cdrpr.sim.slave_pdos import (
-    ERROR_CODE,
-    ERROR_REGISTER,
-    MODE,
     N_LIVE,
-    OUT_OF_RANGE_COUNTS,
-    OUT_OF_RANGE_PROCESS_VALUE,
-    POSITION,
-    PROCESS_VALUE,
-    STATUSWORD,
-    TORQUE_ACTUAL,
     Pdo,
+    answer_sync,
     position_value,
     process_value,
     torque_permille,
@@ -73,7 +73,6 @@ ABORT_DEVICE_STATE = 0x08000022    # not in the present device state
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_LENGTH = 0x06040042
 ABORT_VALUE_RANGE = 0x06090030
-_STATUSWORDS = {int(s): cia402.statusword(s) for s in cia402.DriveState}
 _STORE_SLOTS = 8                   # a TPDO's slots for mapped objects that are not live
 _NODEID_RE = re.compile(r"\+?\$NODEID\+?", re.IGNORECASE)
 
@@ -280,7 +279,6 @@ class EmulatedNode(canopen.LocalNode):
             entries.append((m >> 16, (m >> 8) & 0xFF, (m & 0xFF) // 8))
         pdo.entries = tuple(entries)
         pdo.syncs = 0
-        pdo.held = None
         first_slot = N_LIVE + _STORE_SLOTS * ((comm & 0xFF) if comm >= 0x1800 else 0)
         pdo.compile([self._find_object(i, s) for i, s, _ in entries], first_slot)
         pdo.message = can.Message(arbitration_id=pdo.cob_id, data=bytes(pdo.size),
@@ -341,6 +339,8 @@ class SlaveNetwork:
         self.rx_ids: set[int] = set()
         self._rpdo: dict[int, tuple[EmulatedNode, Pdo]] = {}
         self._sync_nodes: list[EmulatedNode] = []
+        #: delayed sensor TPDOs (winch, frame): out at the next SYNC, before its answer
+        self._held: list[tuple[int, can.Message]] = []
         #: the SYNC counter's cycle (0x1019 overflow when the nodes have one, else the frame
         #: map's cycle byte, 256)
         self.sync_modulus = 256
@@ -364,12 +364,12 @@ class SlaveNetwork:
     # -- sending -------------------------------------------------------------------------
     def send(self, node: EmulatedNode, can_id: int, data: bytes) -> None:
         """An answer of ``node``, sent at once unless a fault silences its winch."""
-        self._queue(self.outbox, node, can.Message(arbitration_id=can_id, data=data,
-                                                   is_extended_id=False))
+        self._queue(self.outbox, node.winch, can.Message(arbitration_id=can_id, data=data,
+                                                         is_extended_id=False))
 
-    def _queue(self, out: list[can.Message], node: EmulatedNode, msg: can.Message) -> None:
+    def _queue(self, out: list[can.Message], winch: int, msg: can.Message) -> None:
         dev = self.devices
-        if dev.silenced(node.winch):
+        if dev.silenced(winch):
             dev.stats["dropped"] += 1
             return
         out.append(msg)
@@ -445,7 +445,7 @@ class SlaveNetwork:
                         self.devices.control(node.winch, 0.0, cia402.DISABLE_VOLTAGE, step)
                 else:
                     node.power_on_communication()
-                self._queue(self.outbox, node, self._bootup(node))
+                self._queue(self.outbox, node.winch, self._bootup(node))
         self.refresh()
 
     # -- frames in -----------------------------------------------------------------------
@@ -486,102 +486,41 @@ class SlaveNetwork:
         if fid == NMT_ID:
             self._nmt(bytes(msg.data), step)
             return
-        hit = self._rpdo.get(fid)
-        if hit is not None:
-            if not hit[0].receive_rpdo(hit[1], msg.data, step):
-                self.devices.stats["bad_frames"] += 1
+        if self.receive_rpdo(fid, msg.data, step):
             return
         node = self.nodes.get(fid - 0x600)
         if node is not None and len(msg.data) == 8:
             node.sdo.on_request(fid, bytes(msg.data), 0.0)
 
+    def is_rpdo(self, fid: int) -> bool:
+        """``fid`` is an active RPDO's COB-ID (a node listens to it now)."""
+        return fid in self._rpdo
+
+    def receive_rpdo(self, fid: int, data: bytes | bytearray, step: int) -> bool:
+        """An RPDO's data by its COB-ID (False: no active RPDO has it); a frame shorter
+        than the mapping is counted bad and ignored (CiA 301)."""
+        hit = self._rpdo.get(fid)
+        if hit is None:
+            return False
+        self.step = step
+        if not hit[0].receive_rpdo(hit[1], data, step):
+            self.devices.stats["bad_frames"] += 1
+        return True
+
+    def _release(self, out: list[can.Message]) -> None:
+        """The delayed TPDOs of the last SYNC (fault delay) into ``out``."""
+        for w, msg in self._held:
+            self._queue(out, w, msg)
+        self._held.clear()
+
     def on_sync(self, step: int, cycle: int) -> None:
-        """SYNC ``cycle`` (its counter, or the frame map's cycle byte): every operational
-        node's due TPDOs into the devices' outbox, packed from this SYNC's readings
-        (`counts`, `tensions`: the faults already applied) and the drives' state, after the
-        frame faults: drop and bus-silence send nothing; delay holds a sensor's TPDO to the
-        next SYNC; corrupt sends a sensor's TPDO one byte short (even cycles) or with an
-        out-of-range value (odd cycles). A drive's values are looked at only when one of
-        its TPDOs may go out (past its inhibit time)."""
+        """SYNC ``cycle`` (its counter, or the frame map's cycle byte): the TPDOs delayed at
+        the last SYNC, then every operational node's due TPDOs (`sim.slave_pdos.answer_sync`)
+        into the devices' outbox, from this SYNC's readings (`counts`, `tensions`: the
+        faults already applied)."""
         self.step = step
         dev = self.devices
-        f = dev.faults
-        counts = self.counts.tolist()
-        tensions = self.tensions.tolist()
-        odd = cycle & 1
-        torques: list[float] | None = None
-        drives = dev.drives
-        out = dev.outbox
-        reuse = self.reuse_messages
-        silence = f.bus_silence
-        drop = f.drop
-        for node in self._sync_nodes:
-            w = node.winch
-            live = node.live
-            role = node.role
-            sensor = role != "drive"
-            corrupt = sensor and f.corrupt[w]
-            silent = silence or drop[w]
-            if role == "encoder":
-                live[POSITION] = position_value(
-                    OUT_OF_RANGE_COUNTS if corrupt and odd else counts[w], node.preset)
-            elif role == "tension":
-                live[PROCESS_VALUE] = (OUT_OF_RANGE_PROCESS_VALUE if corrupt and odd
-                                       else process_value(tensions[w], node.scale))
-            looked = sensor
-            for pdo in node.active_tpdos:
-                tt = pdo.transmission
-                event = tt in TT_EVENT
-                if event:
-                    since = step - pdo.last_step
-                    if since < pdo.inhibit_steps:
-                        continue
-                else:
-                    pdo.syncs += 1
-                    if pdo.syncs < tt:
-                        continue
-                    pdo.syncs = 0
-                if not looked:             # a drive: its values of this SYNC
-                    looked = True
-                    d = drives[w]
-                    if torques is None:
-                        torques = self.torques().tolist()
-                    live[STATUSWORD] = _STATUSWORDS[d.state]
-                    live[TORQUE_ACTUAL] = torque_permille(
-                        torques[w] if d.enabled else 0.0, node.rated)
-                    live[ERROR_CODE] = d.error_code
-                    live[ERROR_REGISTER] = d.error_register
-                    live[MODE] = node.mode
-                for slot, var in pdo.store:
-                    live[slot] = var.decode_raw(node.get_data(var.index, var.subindex))
-                data = pdo.pack(live)
-                if event and data == pdo.last and not (
-                        pdo.event_steps and since >= pdo.event_steps):
-                    continue
-                pdo.last = data
-                pdo.last_step = step
-                if corrupt:
-                    dev.stats["corrupted"] += 1
-                    if not odd:
-                        data = data[:-1]
-                if sensor and f.delay[w]:
-                    dev.stats["delayed"] += 1
-                    held = pdo.held
-                    pdo.held = can.Message(arbitration_id=pdo.cob_id, data=data,
-                                           is_extended_id=False)
-                    if held is not None:
-                        dev.emit(held, w)
-                    continue
-                if pdo.held is not None:
-                    dev.emit(pdo.held, w)
-                    pdo.held = None
-                if silent:
-                    dev.stats["dropped"] += 1
-                elif reuse:                # its own frame object, refilled
-                    msg = pdo.message
-                    msg.data = data
-                    msg.dlc = len(data)
-                    out.append(msg)
-                else:
-                    out.append(can.Message(arbitration_id=pdo.cob_id, data=data,
-                                           is_extended_id=False))
+        if self._held:                     # delayed at the last SYNC: now, first
+            self._release(dev.outbox)
+        answer_sync(self._sync_nodes, dev, self.counts.tolist(), self.tensions.tolist(),
+                    self.torques, step, cycle, self._held, self.reuse_messages)

@@ -439,6 +439,7 @@ class Emulator:
                 timeout = max(0.0, min(POLL_S, (next_hb - time.perf_counter_ns()) * 1e-9))
             else:
                 timeout = clock.wait_s()
+            rpdo = False
             if recv_frame is None:
                 msg = bus.recv(timeout)
                 if msg is None:
@@ -449,9 +450,11 @@ class Emulator:
                 if payload is None:
                     continue
                 _, fid, _, flags = BINARY_MSG.unpack_from(payload, 1)
-                # the CANopen side takes messages; a device frame is decoded from the bytes
+                # NMT and SDO become messages; an RPDO and a device frame are decoded from
+                # the bytes
+                rpdo = self.slaves.is_rpdo(fid) and not flags & (IS_EXT | IS_RTR | IS_ERR)
                 msg = (message_of_payload(payload, is_rx=True, channel=bus.channel_info)
-                       if fid in self.slaves.rx_ids else None)
+                       if fid in self.slaves.rx_ids and not rpdo else None)
             t_busy = time.perf_counter_ns()
             if msg is not None:
                 self.io.received(msg)
@@ -460,7 +463,11 @@ class Emulator:
             if self._started:
                 clock.frame_arrived(t_busy)
             # commands arrive here: the CANopen side's (NMT, SDO, RPDOs), the frame map's
-            handled = msg is not None and self._canopen_frame(msg)
+            if rpdo:
+                self.slaves.receive_rpdo(fid, payload[DATA_AT:], plant.steps)
+                handled = True
+            else:
+                handled = msg is not None and self._canopen_frame(msg)
             if handled:
                 sync = None
             elif msg is not None:

@@ -6,13 +6,23 @@ without the fault (lockstep, one seed: the same readings)."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
+import time
 from typing import Any
 
 import can
 import canopen
 import pytest
+from cdrpr.drivers import cia402
+from cdrpr.drivers.canopen_config import canopen_config_of
+from cdrpr.drivers.commission import commission
+from cdrpr.sim.bridge import tune_remote_bus
+from cdrpr.sim.bus_client import PdoClient
+from cdrpr.sim.emulator import Emulator
 from cdrpr.sim.faults import parse_fault
+from cdrpr.sim.relay import RelayBus
+from emu_rig import config
 from test_canopen_slaves import master, node, wait_until
 
 ENC, TEN, DRV = 0x12, 0x22, 0x02           # winch 2's nodes
@@ -49,6 +59,7 @@ def _windows(fault: str | None) -> tuple[list[list[tuple[int, bytes]]], Any]:
         observer = can.Bus(interface="virtual", channel=net.bus.channel_id)
         enc, ten, drv = node(net, ENC), node(net, TEN), node(net, DRV)
         for n in (enc, ten, drv):
+            n.sdo.RESPONSE_TIMEOUT = 2.0           # a loaded host delays the emulator thread
             n.nmt.state = "PRE-OPERATIONAL"
         enc.sdo[0x6003].raw = PRESET
         _map(enc, "tpdo", [(0x6004, 0)], 1)
@@ -185,3 +196,66 @@ def test_drive_fault_sends_emcy_and_the_statusword_fault_bit() -> None:
     assert status and status[0][0] <= 6            # within the 10 ms inhibit time
     assert status[-1][1] & 0x4F == 0x08            # fault
     assert [d for w in windows[4:] for d in _of(w, 0x192)]   # the sensors keep sending
+
+
+def test_sync_counter_wraps_at_0x1019_and_an_empty_sync_is_the_next_cycle() -> None:
+    with master() as (emu, net, _):
+        for node_id in (ENC, TEN):
+            node(net, node_id).sdo[0x1019].raw = 240    # what commissioning writes
+        net.sync.transmit(239)
+        assert wait_until(lambda: emu.cycle >= 0)
+        first = emu.cycle
+        for n, count in enumerate((240, 1, 2), start=1):   # one cycle each, across the wrap
+            net.sync.transmit(count)
+            assert emu.wait_for_cycle(first + n, 2.0)
+            assert emu.cycle == first + n
+        steps = emu.plant.steps
+        node(net, ENC).sdo[0x1019].raw = 0
+        node(net, TEN).sdo[0x1019].raw = 0
+        net.sync.transmit()                           # no counter: one cycle more
+        assert emu.wait_for_cycle(first + 4, 2.0)
+        assert emu.cycle == first + 4
+        assert emu.plant.steps == steps + emu.steps_per_cycle
+
+
+@pytest.mark.xdist_group("wall_clock")
+def test_wall_clock_emulator_serves_the_commissioned_pdos_over_the_relay() -> None:
+    """The emulator as its own bus server at the wall clock (as ``emulate --serve``):
+    commissioned, started, driven by RPDOs (taken from the relay's bytes) and answering
+    every SYNC with the 16 sensor TPDOs."""
+    cfg = config()
+    # SDO timeout 2 s: a loaded host delays the emulator thread past the shipped 0.3 s
+    co = dataclasses.replace(canopen_config_of(cfg.raw, cfg.path.parent), sdo_timeout_s=2.0)
+    server = RelayBus()
+    emu = Emulator.from_config(cfg, server, lockstep=False)
+    try:
+        with emu:
+            bus = can.Bus(interface="remote", channel=server.url)
+            try:
+                tune_remote_bus(bus)
+                assert commission(bus, co).ok
+                client = PdoClient(bus, co, timeout=0.5)
+                client.start()
+                torques = emu.plant.static_torques()
+                client.command([0.0] * len(torques), cia402.SHUTDOWN)
+                answers = []
+                enabled = []                           # (drive, torque) while enabled
+                for _ in range(60):
+                    answers.append(client.cycle(torques, cia402.ENABLE_OPERATION))
+                    enabled += [(d.index, d.torque) for d in emu.devices.drives
+                                if d.state == cia402.DriveState.OPERATION_ENABLED]
+                    time.sleep(0.003)
+                commands = [d.commands for d in emu.devices.drives]
+            finally:
+                bus.shutdown()
+    finally:
+        server.shutdown()
+    assert sum(a.complete for a in answers) >= 50
+    assert all(n >= 60 for n in commands)
+    assert {i for i, _ in enabled} == set(range(len(torques)))
+    rated = 4.0                                        # N·m, 0x6076 of the shipped EDS
+    for i, torque in enabled:
+        assert torque == pytest.approx(round(torques[i] / rated * 1000) * rated / 1000)
+    assert emu.devices.stats["drive_cmd"] == 0         # every command came as an RPDO
+    last = answers[-1]
+    assert all(t is not None and 0.0 < t < 200.0 for t in last.tensions)
