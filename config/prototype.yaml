@@ -264,6 +264,7 @@ canopen:
   boot_timeout_s: 2.0            # commissioning: every node's boot-up after NMT reset
   sdo_timeout_s: 0.3             # one SDO answer
   emulator_autostart: true       # emulated nodes go OPERATIONAL by themselves after boot-up
+  controller_node_id: 0x7F       # the controller's heartbeat 0x77F, the nodes' 0x1016 consumer
   devices:
     drive:
       eds: drive_cia402.eds
@@ -292,5 +293,6 @@ canopen:
       vendor_id: 0x00000CD7
       product_code: 0x00000404
       nodes: [0x21, 0x22, 0x23, 0x24, 0x25, 0x26, 0x27, 0x28]
+      range: [-50.0, 500.0]      # N: a process value outside is rejected (not a reading)
       pdos:
         tpdo1: {map: ["0x9130:1"], transmission: 1}        # AI process value I32, every SYNC

@@ -33,9 +33,9 @@ N_WINCHES = 8
 TT_EVENT = (254, 255)              # event-driven transmission types
 _KEYS = frozenset({"sync_period_us", "sync_counter_overflow", "heartbeat_producer_ms",
                    "heartbeat_consumer_ms", "boot_timeout_s", "sdo_timeout_s",
-                   "emulator_autostart", "devices"})
+                   "emulator_autostart", "controller_node_id", "devices"})
 _ROLE_KEYS = frozenset({"eds", "device_type", "vendor_id", "product_code", "nodes", "pdos",
-                        "mode"})
+                        "mode", "range"})
 _PDO_KEYS = frozenset({"map", "transmission", "inhibit_ms", "event_ms"})
 _PDO_RE = re.compile(r"^(?P<dir>rpdo|tpdo)(?P<n>[1-4])$")
 _ENTRY_RE = re.compile(r"^\s*(0x[0-9A-Fa-f]{1,4}|\d+)\s*(?::\s*(0x[0-9A-Fa-f]{1,2}|\d+))?\s*$")
@@ -103,6 +103,7 @@ class DeviceRole:
     nodes: tuple[int, ...]
     pdos: tuple[PdoConfig, ...]
     mode: int | None               # 0x6060 written at commissioning (drives)
+    range: tuple[float, float] | None = None   # a reading outside is rejected (physical units)
 
     def object_dictionary(self, node_id: int) -> ObjectDictionary:
         """The role's EDS read for ``node_id`` ($NODEID resolved)."""
@@ -119,6 +120,7 @@ class CanopenConfig:
     boot_timeout_s: float
     sdo_timeout_s: float
     emulator_autostart: bool
+    controller_node_id: int = 0x7F     # the master's heartbeat 0x700 + id, the nodes' 0x1016
 
     def nodes(self) -> tuple[tuple[int, DeviceRole], ...]:
         """Every configured node with its role, by node id."""
@@ -239,7 +241,14 @@ def _role(role: str, sec: Any, where: str, base_dir: Path | None) -> DeviceRole:
         if 0x6060 not in od:
             raise ConfigError(f"{s.join(where, 'mode')}: the {role} EDS has no 0x6060 "
                               "(modes of operation)")
-    return DeviceRole(role, eds, dtype, vendor, product, nodes, pdos, mode)
+    span = None
+    if sec.get("range") is not None:
+        lo_hi = s.array(sec, "range", where, (2,))
+        if not lo_hi[0] < lo_hi[1]:
+            raise ConfigError(f"{s.join(where, 'range')}: must be [low, high] with low < high, "
+                              f"got {list(lo_hi)}")
+        span = (float(lo_hi[0]), float(lo_hi[1]))
+    return DeviceRole(role, eds, dtype, vendor, product, nodes, pdos, mode, span)
 
 
 def canopen_config_of(doc: Mapping[str, Any], base_dir: Path | None = None) -> CanopenConfig:
@@ -280,6 +289,10 @@ def parse_canopen_config(doc: Mapping[str, Any], base_dir: Path | None = None
     if consumer <= producer:
         raise ConfigError(f"{SECTION}.heartbeat_consumer_ms: must exceed "
                           f"heartbeat_producer_ms ({producer}), got {consumer}")
+    controller = s.integer(sec, "controller_node_id", SECTION, default=0x7F, min=1, max=127)
+    if controller in seen:
+        raise ConfigError(f"{SECTION}.controller_node_id: 0x{controller:02X} is also a "
+                          f"{seen[controller]}")
     return CanopenConfig(
         roles=roles,
         sync_period_us=s.integer(sec, "sync_period_us", SECTION, min=1, max=0xFFFFFFFF),
@@ -290,4 +303,5 @@ def parse_canopen_config(doc: Mapping[str, Any], base_dir: Path | None = None
                                 min_exclusive=True),
         sdo_timeout_s=s.number(sec, "sdo_timeout_s", SECTION, default=0.3, min=0.0,
                                min_exclusive=True),
-        emulator_autostart=s.boolean(sec, "emulator_autostart", SECTION, default=True))
+        emulator_autostart=s.boolean(sec, "emulator_autostart", SECTION, default=True),
+        controller_node_id=controller)

@@ -93,6 +93,35 @@ def statusword(state: int) -> int:
     return _STATUSWORD[DriveState(state)] | SW_REMOTE
 
 
+# Decoding a statusword: CiA 402's (mask, value) patterns, the first that matches names the
+# state (design notes, "CiA 402 statusword masks"); a word matching none is no state.
+_STATE_PATTERNS = (
+    (0x4F, 0x00, DriveState.NOT_READY_TO_SWITCH_ON),
+    (0x4F, 0x40, DriveState.SWITCH_ON_DISABLED),
+    (0x6F, 0x21, DriveState.READY_TO_SWITCH_ON),
+    (0x6F, 0x23, DriveState.SWITCHED_ON),
+    (0x6F, 0x27, DriveState.OPERATION_ENABLED),
+    (0x6F, 0x07, DriveState.QUICK_STOP_ACTIVE),
+    (0x4F, 0x0F, DriveState.FAULT_REACTION_ACTIVE),
+    (0x4F, 0x08, DriveState.FAULT),
+)
+NO_STATE = -1
+
+
+def state_of_statusword(word: int) -> int:
+    """The `DriveState` value a CiA 402 statusword (0x6041) reports, `NO_STATE` if its bits
+    0-3, 5, 6 match no state's pattern."""
+    for mask, value, state in _STATE_PATTERNS:
+        if word & mask == value:
+            return int(state)
+    return NO_STATE
+
+
+#: `state_of_statusword` for every value of the low 7 bits (the bits the masks look at):
+#: the decoder's table, ``STATE_OF_LOW_BITS[word & 0x7F]``.
+STATE_OF_LOW_BITS = tuple(state_of_statusword(b) for b in range(0x80))
+
+
 # CiA 301 / 402 error codes the value tables name (EMCY.ErrorCode, DRIVE_STATUS.ErrorCode).
 ERROR_NONE = 0x0000
 ERROR_GENERIC = 0x1000
