@@ -9,7 +9,8 @@ The master's steps, in order (CiA 301 boot-up of a network, CiA 402 for the driv
    mapping changes);
 3. per node over SDO: device type 0x1000 and identity 0x1018:1 / 0x1018:2 against the config
    (a node that differs is left untouched: it is not the device the config describes);
-   heartbeat producer 0x1017, SYNC 0x1005 / 0x1006 / 0x1019; every configured PDO written
+   heartbeat producer 0x1017, consumer 0x1016:1 (the controller's heartbeat), SYNC 0x1005 /
+   0x1006 / 0x1019; every configured PDO written
    as CiA 301 asks (COB-ID invalid, mapping count 0, entries, count, transmission type,
    inhibit time, event timer, COB-ID valid) and every other PDO of the EDS disabled; drives:
    0x6502 bit of the mode, 0x6060 and its echo 0x6061, interpolation period 0x60C2 = the SYNC
@@ -89,7 +90,7 @@ def interpolation_period(period_us: int) -> tuple[int, int]:
     raise ValueError(f"SYNC period {period_us} µs has no exact 0x60C2 form")
 
 
-class _Node:
+class SdoNode:
     """SDO access to one node with the commissioning's error wording."""
 
     def __init__(self, net: canopen.Network, node_id: int, od: ObjectDictionary,
@@ -130,7 +131,7 @@ class _Node:
                                   f"0x{value:X}")
 
 
-def _write_pdo(node: _Node, pdo: PdoConfig) -> None:
+def _write_pdo(node: SdoNode, pdo: PdoConfig) -> None:
     comm, mapping = pdo.comm_index, pdo.map_index
     cob = pdo.cob_id(node.id)
     node.write(comm, 1, COB_ID_INVALID | cob, check=False)
@@ -149,7 +150,7 @@ def _write_pdo(node: _Node, pdo: PdoConfig) -> None:
                           f"0x{cob:08X}")
 
 
-def _disable_other_pdos(node: _Node, od: ObjectDictionary, role: DeviceRole) -> None:
+def _disable_other_pdos(node: SdoNode, od: ObjectDictionary, role: DeviceRole) -> None:
     used = {p.comm_index for p in role.pdos}
     for comm in (*range(0x1400, 0x1404), *range(0x1800, 0x1804)):
         if comm in od and comm not in used:
@@ -158,7 +159,7 @@ def _disable_other_pdos(node: _Node, od: ObjectDictionary, role: DeviceRole) -> 
                 node.write(comm, 1, cob | COB_ID_INVALID, check=False)
 
 
-def _configure(node: _Node, od: ObjectDictionary, role: DeviceRole, cfg: CanopenConfig,
+def _configure(node: SdoNode, od: ObjectDictionary, role: DeviceRole, cfg: CanopenConfig,
                rep: NodeReport) -> None:
     rep.device_type = node.read(0x1000)
     rep.vendor_id = node.read(0x1018, 1)
@@ -173,6 +174,8 @@ def _configure(node: _Node, od: ObjectDictionary, role: DeviceRole, cfg: Canopen
         raise NodeProblem(f"identity 0x1018:2 product code is 0x{rep.product_code:08X}, "
                           f"configured 0x{role.product_code:08X}")
     node.write(0x1017, 0, cfg.heartbeat_producer_ms)
+    if 0x1016 in od:    # the node watches the controller's heartbeat (CanopenHardware's)
+        node.write(0x1016, 1, (cfg.controller_node_id << 16) | cfg.heartbeat_consumer_ms)
     node.write(0x1005, 0, 0x80)
     node.write(0x1006, 0, cfg.sync_period_us)
     if 0x1019 in od:
@@ -233,7 +236,7 @@ def commission(bus: can.BusABC, cfg: CanopenConfig, *,
             if progress is not None:
                 progress(f"node 0x{n:02X} ({role.role})")
             try:
-                _configure(_Node(net, n, ods[role.role], cfg.sdo_timeout_s), ods[role.role],
+                _configure(SdoNode(net, n, ods[role.role], cfg.sdo_timeout_s), ods[role.role],
                            role, cfg, rep)
             except NodeProblem as exc:
                 rep.problem = str(exc)

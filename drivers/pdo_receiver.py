@@ -151,6 +151,14 @@ class PdoReceiver:
         self.complete_ns = 0
         self._build_table()
 
+    def use(self, codec: PdoCodec) -> None:
+        """Decode with ``codec`` from now on (the same layout, the units the nodes reported
+        at configure); the arrays the loop holds stay the same objects."""
+        if codec.layout != self.codec.layout:
+            raise ValueError("use: a codec of another layout")
+        self.codec = codec
+        self._build_table()
+
     # -- the window --------------------------------------------------------------------------
     def start_cycle(self, cycle: int) -> None:
         """Begin cycle ``cycle`` (strictly increasing); the window stays closed until the

@@ -1,0 +1,198 @@
+"""`Hardware` (drivers/hardware.py) over a CANopen network: the rig's devices, or the emulated
+prototype's, which is the same network emulated — the two differ by configuration only.
+
+Lifecycle, as ros2_control's SystemInterface:
+
+- ``configure()``: commissioning (drivers/commission.py: NMT reset communication, boot-up,
+  identity, PDO mapping and transmission types written in PRE-OPERATIONAL and read back, SYNC
+  period, heartbeats, CST mode) unless the bus is already commissioned (``commissioned``);
+  then, either way, the units the cyclic codecs need are read over SDO: rated torque 0x6076
+  of every drive, preset 0x6003 of every encoder, decimals 0x6132:n and unit 0x6131:n of
+  every load cell. A node that is absent or not as configured raises `HardwareError` naming
+  the node and the object;
+- ``activate()``: NMT start all nodes and the controller's first heartbeat;
+- ``read(k, deadline_ns)``: the queued frames (late ones, drivers/pdo_receiver.py), SYNC k
+  (with the controller's heartbeat when due: one write), the receive window until
+  ``deadline_ns``;
+- ``write(k, torques_nm, controlwords)``: every drive's RPDO in one write; a torque outside
+  a drive's window is refused (`EncodeError`);
+- ``deactivate(k)``: every drive torque 0 with "disable operation".
+
+The controller's heartbeat (0x700 + ``controller_node_id``, NMT state operational) goes out
+on the cycle clock every ``heartbeat_producer_ms`` — what the nodes' 0x1016 consumer, written
+at commissioning, expects within ``heartbeat_consumer_ms``; no extra thread.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import can
+import canopen
+import numpy as np
+from canopen.objectdictionary import ODVariable
+from cdrpr.drivers import cia402
+from cdrpr.drivers.batch import raw_batch_sender
+from cdrpr.drivers.canopen_config import CanopenConfig, DeviceRole
+from cdrpr.drivers.commission import NodeProblem, SdoNode, commission
+from cdrpr.drivers.hardware import HardwareError
+from cdrpr.drivers.pdo_codec import DeviceScales, PdoCodec, window_from_tensions
+from cdrpr.drivers.pdo_layout import (
+    AI_DECIMALS,
+    AI_UNIT,
+    ENCODER_PRESET,
+    RATED_TORQUE,
+    PdoLayout,
+    build_layout,
+)
+from cdrpr.drivers.pdo_receiver import HEARTBEAT_BASE, NMT_ID, SYNC_ID, PdoReceiver
+from cdrpr.drivers.remote_reader import frame_source
+
+NMT_START_ALL = bytes((0x01, 0x00))
+HEARTBEAT_OPERATIONAL = bytes((int(cia402.NmtState.OPERATIONAL),))
+
+
+def _message(frame_id: int, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False)
+
+
+def _default(role: DeviceRole, index: int, sub: int) -> int:
+    """An object's EDS default (the scale until the node itself is asked)."""
+    od = role.object_dictionary(role.nodes[0])
+    obj = od[index]
+    var = obj if isinstance(obj, ODVariable) else obj[sub]
+    return int(var.default if var.default is not None else 0)
+
+
+class CanopenHardware:
+    """The configured CANopen network on ``bus`` (module docstring). ``bus`` may be replaced
+    (wrapped) until `activate`, which binds the sender and the reader to it."""
+
+    def __init__(self, bus: Any, cfg: CanopenConfig, *, period_s: float,
+                 drum_radius: float, tension_min: Sequence[float],
+                 tension_max: Sequence[float], metres_per_count: Sequence[float],
+                 length_at_zero: Sequence[float], commissioned: bool = False,
+                 progress: Callable[[str], None] | None = None) -> None:
+        self.bus = bus
+        self.cfg = cfg
+        self.commissioned = commissioned
+        self.progress = progress
+        self.layout: PdoLayout = build_layout(cfg)
+        m = self.layout.n
+        if len(tension_min) != m:
+            raise HardwareError(f"canopen.devices: {m} winches configured, the robot has "
+                                f"{len(tension_min)} cables")
+        self._model = dict(metres_per_count=list(metres_per_count),
+                           length_at_zero=list(length_at_zero))
+        self._torque_lo, self._torque_hi = window_from_tensions(tension_min, tension_max,
+                                                                drum_radius)
+        self.codec = self._codec(self._eds_scales())
+        self.snapshot = PdoReceiver(self.codec)
+        ctrl = self.layout.controller_node_id
+        self.node_names = {n: name for n, name in self.layout.node_names.items() if n != ctrl}
+        self._heartbeat_id = HEARTBEAT_BASE + ctrl
+        self._heartbeat_cycles = max(1, round(cfg.heartbeat_producer_ms * 1e-3 / period_s))
+        self.consumer_cycles = max(1, round(cfg.heartbeat_consumer_ms * 1e-3 / period_s))
+        self._next_heartbeat = 0
+        self._datas: list[bytes] = []
+        self._sync_ids = (SYNC_ID,)
+        self._sync_hb_ids = (SYNC_ID, self._heartbeat_id)
+        self.activate_bindings()
+
+    # -- set-up ------------------------------------------------------------------------------
+    def _codec(self, scales: DeviceScales) -> PdoCodec:
+        try:
+            return PdoCodec(self.layout, scales, torque_min_nm=self._torque_lo,
+                            torque_max_nm=self._torque_hi,
+                            tension_range=self.cfg.roles["tension"].range, **self._model)
+        except ValueError as exc:
+            raise HardwareError(str(exc)) from None
+
+    def _eds_scales(self) -> DeviceScales:
+        r, ch = self.cfg.roles, self.layout.tension_channel
+        m = self.layout.n
+        return DeviceScales((_default(r["drive"], RATED_TORQUE, 0),) * m,
+                            (_default(r["encoder"], ENCODER_PRESET, 0),) * m,
+                            (_default(r["tension"], AI_DECIMALS, ch),) * m,
+                            (_default(r["tension"], AI_UNIT, ch),) * m)
+
+    def _read_scales(self) -> DeviceScales:
+        """Rated torque, preset, decimals and unit of every node, over SDO."""
+        net = canopen.Network(self.bus)
+        net.connect()
+        ch = self.layout.tension_channel
+        try:
+            def column(role: DeviceRole, index: int, sub: int) -> tuple[int, ...]:
+                od = role.object_dictionary(role.nodes[0])
+                out = []
+                for n in role.nodes:
+                    try:
+                        out.append(SdoNode(net, n, od, self.cfg.sdo_timeout_s).read(index, sub))
+                    except NodeProblem as exc:
+                        raise HardwareError(f"node 0x{n:02X} ({self.layout.node_names[n]}): "
+                                            f"{exc}") from None
+                return tuple(out)
+
+            r = self.cfg.roles
+            return DeviceScales(column(r["drive"], RATED_TORQUE, 0),
+                                column(r["encoder"], ENCODER_PRESET, 0),
+                                column(r["tension"], AI_DECIMALS, ch),
+                                column(r["tension"], AI_UNIT, ch))
+        finally:
+            net.notifier.stop(net.NOTIFIER_SHUTDOWN_TIMEOUT)
+
+    def configure(self) -> None:
+        if not self.commissioned:
+            report = commission(self.bus, self.cfg, progress=self.progress)
+            bad = [n for n in report.nodes if not n.ok]
+            if bad:
+                first = "; ".join(f"node 0x{n.node_id:02X} ({self.layout.node_names[n.node_id]})"
+                                  f": {n.problem}" for n in bad[:3])
+                more = f" and {len(bad) - 3} more" if len(bad) > 3 else ""
+                raise HardwareError(f"commissioning failed: {first}{more}")
+        self.codec = self._codec(self._read_scales())
+        self.snapshot.use(self.codec)
+
+    def activate_bindings(self) -> None:
+        """The sender and the reader on ``bus`` as it is now."""
+        self._send_raw = raw_batch_sender(self.bus, _message)
+        self._source = frame_source(self.bus)
+        self._commands = self.codec.command_encoders()
+        self._cmd_ids = self.codec.command_ids
+
+    def activate(self) -> None:
+        self.activate_bindings()
+        self._send_raw((NMT_ID, self._heartbeat_id), (NMT_START_ALL, HEARTBEAT_OPERATIONAL))
+        self._next_heartbeat = self._heartbeat_cycles
+
+    # -- the cycle ---------------------------------------------------------------------------
+    def read(self, k: int, deadline_ns: int) -> int:
+        rec = self.snapshot
+        rec.start_cycle(k)
+        spent = rec.drain(self._source)
+        sync = self.codec.sync_data(k)
+        if k >= self._next_heartbeat:
+            self._next_heartbeat = k + self._heartbeat_cycles
+            self._send_raw(self._sync_hb_ids, (sync, HEARTBEAT_OPERATIONAL))
+        else:
+            self._send_raw(self._sync_ids, (sync,))
+        rec.open_window()
+        return spent + rec.receive(self._source, deadline_ns)
+
+    def write(self, k: int, torques_nm: np.ndarray, controlwords: np.ndarray) -> None:
+        datas = self._datas
+        datas.clear()
+        for encode, torque, cw in zip(self._commands, torques_nm.tolist(),
+                                      controlwords.tolist(), strict=True):
+            datas.append(encode(torque, cw))
+        self._send_raw(self._cmd_ids, datas)
+
+    def deactivate(self, k: int) -> None:
+        off = cia402.DISABLE_OPERATION
+        self._send_raw(self._cmd_ids, [encode(0.0, off) for encode in self._commands])
+
+    def overdue_nodes(self) -> list[int]:
+        """Nodes silent for more than ``heartbeat_consumer_ms`` (CiA 301's heartbeat event,
+        found by the master on the cycle clock)."""
+        return self.snapshot.heartbeat_overdue(self.consumer_cycles)

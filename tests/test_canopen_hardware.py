@@ -1,0 +1,110 @@
+"""`CanopenHardware` (drivers/canopen_hardware.py) against the emulated network on a
+python-can virtual bus: commissioning, start, SYNC windows, the CiA 402 enable sequence by
+controlword, the torque window, deactivate; an absent node named at configure."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+import uuid
+from collections.abc import Iterator
+
+import can
+import numpy as np
+import pytest
+from cdrpr.drivers import cia402
+from cdrpr.drivers.canopen_config import canopen_config_of
+from cdrpr.drivers.canopen_hardware import CanopenHardware
+from cdrpr.drivers.hardware import HardwareError
+from cdrpr.drivers.pdo_codec import EncodeError
+from cdrpr.sim.emulator import Emulator
+from cdrpr.sim.faults import parse_fault
+from emu_rig import config
+
+S = cia402.DriveState
+
+
+@contextlib.contextmanager
+def network(*faults: str) -> Iterator[tuple[Emulator, can.BusABC]]:
+    cfg = config()
+    channel = f"hw-{uuid.uuid4().hex}"
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    ctrl_bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        emu = Emulator.from_config(cfg, emu_bus, lockstep=True,
+                                   faults=tuple(parse_fault(f) for f in faults))
+        with emu:
+            yield emu, ctrl_bus
+    finally:
+        emu_bus.shutdown()
+        ctrl_bus.shutdown()
+
+
+def _hardware(bus: can.BusABC, **kw: object) -> CanopenHardware:
+    r = config().robot
+    return CanopenHardware(bus, canopen_config_of(config().raw, config().path.parent),
+                           period_s=0.005, drum_radius=r.drum_radius,
+                           tension_min=r.tension_min, tension_max=r.tension_max,
+                           metres_per_count=r.metres_per_count,
+                           length_at_zero=r.length_at_zero, **kw)  # type: ignore[arg-type]
+
+
+def _read(hw: CanopenHardware, k: int) -> None:
+    hw.read(k, time.perf_counter_ns() + 200_000_000)
+
+
+def test_lifecycle_against_the_emulated_network() -> None:
+    with network() as (emu, bus):
+        hw = _hardware(bus)
+        hw.configure()
+        assert emu.slaves.nmt_state(0x14) == 127                     # commissioned: pre-op
+        assert hw.codec.scales.rated_torque_mnm == (4000,) * 8       # read over SDO
+        hw.activate()
+        r = config().robot
+        snap = hw.snapshot
+        n = len(r.tension_min)
+        torques = np.asarray(emu.plant.static_torques(), dtype=float)
+        cw = np.full(n, cia402.SHUTDOWN, dtype=np.int64)
+        k = 0
+        for k in range(60):
+            _read(hw, k)
+            assert snap.complete(), (k, snap.missing(), snap.stats.to_dict())
+            states = snap.drive_states.tolist()
+            cw[:] = [cia402.command_towards_enabled(s) for s in states]
+            enabled = all(s == S.OPERATION_ENABLED for s in states)
+            hw.write(k, np.where(cw == cia402.ENABLE_OPERATION, torques, 0.0), cw)
+            if enabled and k > 10:
+                break
+        assert all(s == S.OPERATION_ENABLED for s in snap.drive_states.tolist()), k
+        assert emu.slaves.nmt_state(0x21) == 5                       # started by activate
+        lengths = np.asarray(r.length_at_zero) + np.asarray(r.metres_per_count) * \
+            emu.slaves.counts
+        assert snap.lengths == pytest.approx(lengths, abs=1e-9)
+        assert snap.tensions == pytest.approx(emu.slaves.tensions, abs=0.006)
+        assert np.all(np.isfinite(snap.drive_torque_actual))
+        e = snap.stats.to_dict()["errors"]
+        assert e["late"] == e["duplicate"] == 0, snap.stats.to_dict()
+        seen = snap.heartbeat_seen[snap.heartbeat_nodes.index(0x01)]
+        assert seen > 0 and hw.overdue_nodes() == []
+        with pytest.raises(EncodeError, match=r"drive 1: torque 1000\.0 N·m outside its window"):
+            hw.write(k, np.full(n, 1000.0), cw)
+        hw.deactivate(k + 1)
+        for j in range(k + 2, k + 8):
+            _read(hw, j)
+        assert all(s == S.SWITCHED_ON for s in snap.drive_states.tolist())
+
+        # the same network again, already commissioned: only the units are read
+        again = _hardware(bus, commissioned=True)
+        again.configure()
+        again.activate()
+        _read(again, 0)
+        assert again.snapshot.encoders_complete()
+
+
+def test_configure_names_an_absent_node() -> None:
+    with network("node-absent:5@0") as (_, bus):
+        hw = _hardware(bus)
+        hw.cfg = type(hw.cfg)(**{**hw.cfg.__dict__, "boot_timeout_s": 0.5})
+        with pytest.raises(HardwareError, match=r"commissioning failed: node 0x05 \(drive 5\):"
+                           " no boot-up"):
+            hw.configure()
