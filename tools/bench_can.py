@@ -1,5 +1,7 @@
 """can-codec: µs per frame of the struct codecs against cantools (the baseline), encode and
-decode per frame type, and one receiver cycle (SYNC answers of 8 encoders + 8 sensors)."""
+decode per frame type, and one receiver cycle (SYNC answers of 8 encoders + 8 sensors); the
+CANopen PDO path (drivers/pdo_codec.py, pdo_receiver.py) against the frame map's in the same
+run: one receive window of 16 sensor PDOs, 8 drive commands encoded."""
 
 from __future__ import annotations
 
@@ -7,10 +9,15 @@ import argparse
 import time
 from collections.abc import Callable
 
+import can
 import numpy as np
 from cdrpr.drivers import cia402
+from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.frames import FrameMap
+from cdrpr.drivers.pdo_codec import DeviceScales, PdoCodec, window_from_tensions
+from cdrpr.drivers.pdo_layout import build_layout
+from cdrpr.drivers.pdo_receiver import PdoReceiver
 from cdrpr.drivers.receiver import CycleReceiver
 from cdrpr.tools import jsonout
 from cdrpr.tools.numbers import COUNT
@@ -81,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     cyc = _time(cycle, max(200, args.calls // 16), batch=5)
     assert rx.complete()
     out = {"frames": rows, "receiver_cycle_16_frames": cyc,
-           "receiver_us_per_frame": cyc["p50_us"] / 16}
+           "receiver_us_per_frame": cyc["p50_us"] / 16,
+           "pdo": _pdo_path(codec, cycle, max(200, args.calls // 16))}
     if args.json:
         print(jsonout.dumps(out))
         return 0
@@ -94,4 +102,47 @@ def run(args: argparse.Namespace) -> int:
               f"{r['decode_speedup']:>5.1f}")
     print(f"receiver: one cycle of 16 sensor frames {cyc['p50_us']:.1f} µs median, "
           f"{cyc['p99_us']:.1f} µs p99 ({cyc['p50_us'] / 16:.2f} µs per frame)")
+    for name, r in out["pdo"].items():   # type: ignore[union-attr]
+        print(f"{name}: PDO {r['pdo']['p50_us']:.1f} µs median / {r['pdo']['p99_us']:.1f} p99, "
+              f"frame map {r['frame_map']['p50_us']:.1f} / {r['frame_map']['p99_us']:.1f}")
     return 0
+
+
+def _pdo_path(codec: Codec, frame_map_cycle: Callable[[], None], calls: int
+              ) -> dict[str, dict[str, dict[str, float]]]:
+    """One window of 16 sensor PDOs and 8 commands, PDO path and frame map, the same run."""
+    layout = build_layout(canopen_config_of({}))
+    m = layout.n
+    lo, hi = window_from_tensions([5.0] * m, [120.0] * m, 0.03)
+    pdo = PdoCodec(layout, DeviceScales((4000,) * m, (0,) * m, (2,) * m, (0x00210000,) * m),
+                   metres_per_count=[1e-4] * m, length_at_zero=[0.0] * m, torque_min_nm=lo,
+                   torque_max_nm=hi, tension_range=(-50.0, 500.0))
+    rx = PdoReceiver(pdo)
+    msgs = [can.Message(arbitration_id=f.cob_id, data=(1000 + f.winch).to_bytes(4, "little"),
+                        is_extended_id=False) for f in layout.encoders + layout.tensions]
+    state = {"k": 0}
+
+    def window() -> None:
+        state["k"] += 1
+        rx.start_cycle(state["k"])
+        rx.open_window()
+        for msg in msgs:
+            rx.feed(msg)
+
+    encoders = pdo.command_encoders()
+    on = cia402.ENABLE_OPERATION
+
+    def commands_pdo() -> None:
+        for i, encode in enumerate(encoders):
+            encode(1.0 + 0.1 * i, on)
+
+    def commands_frame_map() -> None:
+        for i in range(8):
+            codec.drive_command_data(i, 1.0 + 0.1 * i, on, 5)
+
+    pairs = {"receive_16_frames": (window, frame_map_cycle),
+             "encode_8_commands": (commands_pdo, commands_frame_map)}
+    out = {name: {"pdo": _time(a, calls, batch=5), "frame_map": _time(b, calls, batch=5)}
+           for name, (a, b) in pairs.items()}
+    assert rx.complete()
+    return out
