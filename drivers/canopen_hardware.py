@@ -118,17 +118,28 @@ class CanopenHardware:
                             (_default(r["tension"], AI_UNIT, ch),) * m)
 
     def _read_scales(self) -> DeviceScales:
-        """Rated torque, preset, decimals and unit of every node, over SDO."""
+        """Rated torque, preset, decimals and unit of every node, over SDO; with
+        ``commissioned``, also every configured PDO's COB-ID (valid, the configured id): a
+        node nobody commissioned is named instead of sending nothing."""
         net = canopen.Network(self.bus)
         net.connect()
         ch = self.layout.tension_channel
         try:
+            nodes: dict[int, SdoNode] = {}
+
+            def node(role: DeviceRole, n: int) -> SdoNode:
+                if n not in nodes:
+                    nodes[n] = SdoNode(net, n, role.object_dictionary(n), self.cfg.sdo_timeout_s)
+                return nodes[n]
+
             def column(role: DeviceRole, index: int, sub: int) -> tuple[int, ...]:
-                od = role.object_dictionary(role.nodes[0])
                 out = []
                 for n in role.nodes:
                     try:
-                        out.append(SdoNode(net, n, od, self.cfg.sdo_timeout_s).read(index, sub))
+                        out.append(node(role, n).read(index, sub))
+                        if self.commissioned and index in (RATED_TORQUE, ENCODER_PRESET,
+                                                           AI_DECIMALS):
+                            self._check_pdos(node(role, n), role)
                     except NodeProblem as exc:
                         raise HardwareError(f"node 0x{n:02X} ({self.layout.node_names[n]}): "
                                             f"{exc}") from None
@@ -141,6 +152,16 @@ class CanopenHardware:
                                 column(r["tension"], AI_UNIT, ch))
         finally:
             net.notifier.stop(net.NOTIFIER_SHUTDOWN_TIMEOUT)
+
+    @staticmethod
+    def _check_pdos(node: SdoNode, role: DeviceRole) -> None:
+        for pdo in role.pdos:
+            cob = node.read(pdo.comm_index, 1)
+            if cob & 0x80000000 or cob & 0x7FF != pdo.cob_id(node.id):
+                raise NodeProblem(f"0x{pdo.comm_index:04X}:1 (COB-ID of {pdo.name}) is "
+                                  f"0x{cob:08X}, configured 0x{pdo.cob_id(node.id):03X} valid: "
+                                  "not commissioned (run cdrpr commission, or drop "
+                                  "--commissioned)")
 
     def configure(self) -> None:
         if not self.commissioned:

@@ -108,3 +108,11 @@ def test_configure_names_an_absent_node() -> None:
         with pytest.raises(HardwareError, match=r"commissioning failed: node 0x05 \(drive 5\):"
                            " no boot-up"):
             hw.configure()
+
+
+def test_commissioned_names_a_node_nobody_commissioned() -> None:
+    with network() as (_, bus):
+        hw = _hardware(bus, commissioned=True)
+        with pytest.raises(HardwareError, match=r"node 0x01 \(drive 1\): 0x1400:1 \(COB-ID of "
+                           r"rpdo1\) is 0x80000201, configured 0x201 valid: not commissioned"):
+            hw.configure()
