@@ -196,7 +196,8 @@ def canopen_budget(cfg: CanopenConfig, rate_hz: float = DEFAULT_RATE_HZ,
 
     Per cycle: the SYNC (1 byte with a counter, else empty) and every PDO with transmission
     type n in 1..240 on 1/n of the cycles (an RPDO the master sends, a TPDO the node answers).
-    Periodic: every node's heartbeat (1 byte) at 1 / 0x1017, and every event-driven TPDO
+    Periodic: every node's heartbeat and the controller's (1 byte) at 1 / 0x1017 (the
+    controller produces at the nodes' period, drivers/canopen_hardware.py), every event-driven TPDO
     (254/255) at its worst case, once per inhibit time (the event timer is slower or equal
     by construction: a changing value is sent at most once per inhibit time). EMCY apart.
     """
@@ -226,9 +227,10 @@ def canopen_budget(cfg: CanopenConfig, rate_hz: float = DEFAULT_RATE_HZ,
                 frames += n / pdo.transmission
                 cycle_bits += n * bits / pdo.transmission
     hb_rate = 1000.0 / cfg.heartbeat_producer_ms
-    periodic_fps += n_nodes * hb_rate
-    periodic_bps += n_nodes * hb_rate * t.frame_bits(1)
-    peak_extra += n_nodes * t.frame_bits(1)
+    producers = n_nodes + 1                      # and the controller's heartbeat
+    periodic_fps += producers * hb_rate
+    periodic_bps += producers * hb_rate * t.frame_bits(1)
+    peak_extra += producers * t.frame_bits(1)
     bits_per_cycle = cycle_bits + periodic_bps / rate_hz
     load = bits_per_cycle * rate_hz / t.bitrate
     max_rate = max(0.0, (load_limit * t.bitrate - periodic_bps) / cycle_bits)

@@ -46,10 +46,11 @@ def test_budget_arithmetic_of_docs_can_md() -> None:
     b = canopen_budget(cfg, 200.0)
     # SYNC with counter 65 bits + 24 PDOs of 4 bytes at 95 bits
     assert b.cycle_frame_bits == 65 + 24 * 95 == 2345
-    # heartbeats 24 x 65 bits x 5 Hz + drive status 8 x 95 bits x 100 Hz (inhibit 10 ms)
-    assert b.periodic_bits_per_s == 24 * 65 * 5 + 8 * 95 * 100 == 83_800
-    assert b.bus_load == pytest.approx((200 * 2345 + 83_800) / 1e6) == 0.5528
-    assert b.ok and b.max_rate_hz == pytest.approx((600_000 - 83_800) / 2345)
+    # heartbeats (24 nodes and the controller) 25 x 65 bits x 5 Hz + drive status 8 x 95 bits
+    # x 100 Hz (inhibit 10 ms)
+    assert b.periodic_bits_per_s == 25 * 65 * 5 + 8 * 95 * 100 == 84_125
+    assert b.bus_load == pytest.approx((200 * 2345 + 84_125) / 1e6) == 0.553125
+    assert b.ok and b.max_rate_hz == pytest.approx((600_000 - 84_125) / 2345)
     # drive status every cycle instead: over the limit (the design notes' 61.9 % row, with
     # a 1-byte SYNC and the heartbeats on top)
     doc = _with("canopen.devices.drive.pdos.tpdo1",
@@ -89,7 +90,7 @@ def test_can_map_reports_the_pdo_set(capsys: pytest.CaptureFixture[str]) -> None
 
     assert main(["can-map", "--no-frames"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["canopen"]["bus_load"] == pytest.approx(0.5528)
+    assert doc["canopen"]["bus_load"] == pytest.approx(0.553125)
     assert doc["canopen"]["ok"] is True
     # at 230 Hz the frame map still fits (it decides the exit status), the PDO set does not
     assert main(["can-map", "--no-frames", "--rate", "230"]) == 0
