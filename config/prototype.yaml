@@ -285,6 +285,7 @@ canopen:
       vendor_id: 0x00000CD7
       product_code: 0x00000406
       nodes: [0x11, 0x12, 0x13, 0x14, 0x15, 0x16, 0x17, 0x18]
+      range: [0.0, 20.0]         # m of cable: a position outside is rejected (not a reading)
       pdos:
         tpdo1: {map: [0x6004], transmission: 1}            # position value U32, every SYNC
     tension:

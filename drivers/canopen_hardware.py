@@ -105,7 +105,8 @@ class CanopenHardware:
         try:
             return PdoCodec(self.layout, scales, torque_min_nm=self._torque_lo,
                             torque_max_nm=self._torque_hi,
-                            tension_range=self.cfg.roles["tension"].range, **self._model)
+                            tension_range=self.cfg.roles["tension"].range,
+                            length_range=self.cfg.roles["encoder"].range, **self._model)
         except ValueError as exc:
             raise HardwareError(str(exc)) from None
 

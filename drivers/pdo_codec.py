@@ -8,7 +8,8 @@ and its constants, called with the data the transport gives.
 
 - encoder position 0x6004: counts = (raw − preset) wrapped to the object's width (a U32
   passes 2³² → 0 as one count), L = length_at_zero + metres_per_count · counts (the configured
-  length model, `encoder:` of the robot);
+  length model, `encoder:` of the robot); a length outside the role's ``range`` (m) is out of
+  range, not a reading;
 - tension 0x9130:n: T = raw · 10^(prefix − decimals) N (0x6131:n must be newtons, 0x21, with
   an SI prefix); a value outside the role's ``range`` is out of range, not a reading;
 - drive status: 0x6041 → `cia402.DriveState` by CiA 402's masks (a word matching no state is
@@ -103,7 +104,8 @@ class PdoCodec:
     def __init__(self, layout: PdoLayout, scales: DeviceScales, *,
                  metres_per_count: Sequence[float], length_at_zero: Sequence[float],
                  torque_min_nm: Sequence[float], torque_max_nm: Sequence[float],
-                 tension_range: tuple[float, float] | None) -> None:
+                 tension_range: tuple[float, float] | None,
+                 length_range: tuple[float, float] | None = None) -> None:
         m = layout.n
         for name, v in (("metres_per_count", metres_per_count),
                         ("length_at_zero", length_at_zero), ("torque_min_nm", torque_min_nm),
@@ -116,6 +118,7 @@ class PdoCodec:
         self.layout = layout
         self.scales = scales
         self.tension_range = tension_range
+        self.length_range = length_range
         self._mpc = [float(v) for v in metres_per_count]
         self._l0 = [float(v) for v in length_at_zero]
         self._tension_scale = [
@@ -146,12 +149,17 @@ class PdoCodec:
         mask, half = (1 << bits) - 1, 1 << (bits - 1)
         i = f.winch
         preset, l0, mpc = self.scales.encoder_preset[i], self._l0[i], self._mpc[i]
+        lo, hi = self.length_range if self.length_range is not None else (-math.inf, math.inf)
 
         def decode(data: bytes) -> float:
             if len(data) != size:
                 raise _wrong_length(f, data)
-            counts = ((unpack(data)[pos] - preset + half) & mask) - half
-            return l0 + mpc * counts
+            length = l0 + mpc * (((unpack(data)[pos] - preset + half) & mask) - half)
+            if not lo <= length <= hi:
+                raise DecodeError(PdoError.OUT_OF_RANGE, f.cob_id,
+                                  f"encoder {i + 1}: {length:g} m outside the range "
+                                  f"[{lo:g}, {hi:g}] m")
+            return length
 
         return decode
 

@@ -90,6 +90,7 @@ def test_controller_node_id_and_range_keys() -> None:
     with pytest.raises(ConfigError, match=r"tension.range: must be \[low, high\]"):
         parse_canopen_config(doc, config_path(DEFAULT_CONFIG).parent)
     assert CFG.controller_node_id == 0x7F and CFG.roles["tension"].range == (-50.0, 500.0)
+    assert CFG.roles["encoder"].range == (0.0, 20.0)
 
 
 def test_encoder_length_model_with_preset_and_wrap() -> None:
@@ -101,6 +102,13 @@ def test_encoder_length_model_with_preset_and_wrap() -> None:
     # below the preset the U32 wraps: still counts before zero, not 4e9 counts
     low = _codec(scales=DeviceScales((4000,) * M, (0,) * M, (2,) * M, (0x00210000,) * M))
     assert low.encoders[0](struct.pack("<I", 0xFFFFFFFF)) == pytest.approx(0.5 - 1e-4)
+    # a length outside the configured range is no reading
+    ranged = _codec(length_range=(0.0, 20.0))
+    assert ranged.encoders[1](struct.pack("<I", 1000 + 10_000)) == pytest.approx(1.5)
+    for raw in (0x80000000, 1000 + 200_000, (1000 - 6000) & 0xFFFFFFFF):   # -214 km, 20.5, -0.1 m
+        with pytest.raises(DecodeError) as exc:
+            ranged.encoders[1](struct.pack("<I", raw))
+        assert exc.value.kind is PdoError.OUT_OF_RANGE and "encoder 2" in str(exc.value)
 
 
 def test_tension_decimals_unit_and_range() -> None:
