@@ -5,6 +5,7 @@ controlword, the torque window, deactivate; an absent node named at configure.""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import time
 import uuid
 from collections.abc import Iterator
@@ -42,7 +43,11 @@ def network(*faults: str) -> Iterator[tuple[Emulator, can.BusABC]]:
 
 def _hardware(bus: can.BusABC, **kw: object) -> CanopenHardware:
     r = config().robot
-    return CanopenHardware(bus, canopen_config_of(config().raw, config().path.parent),
+    # SDO answers of the in-process emulator wait for its thread: on a loaded host more than
+    # the shipped 0.3 s now and then (that is the machine, not the protocol)
+    net = dataclasses.replace(canopen_config_of(config().raw, config().path.parent),
+                              sdo_timeout_s=2.0)
+    return CanopenHardware(bus, net,
                            period_s=0.005, drum_radius=r.drum_radius,
                            tension_min=r.tension_min, tension_max=r.tension_max,
                            metres_per_count=r.metres_per_count,
@@ -104,7 +109,7 @@ def test_lifecycle_against_the_emulated_network() -> None:
 def test_configure_names_an_absent_node() -> None:
     with network("node-absent:5@0") as (_, bus):
         hw = _hardware(bus)
-        hw.cfg = type(hw.cfg)(**{**hw.cfg.__dict__, "boot_timeout_s": 0.5})
+        hw.cfg = dataclasses.replace(hw.cfg, boot_timeout_s=0.5)
         with pytest.raises(HardwareError, match=r"commissioning failed: node 0x05 \(drive 5\):"
                            " no boot-up"):
             hw.configure()
