@@ -41,7 +41,7 @@ class LockstepBarrierBus:
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.arbitration_id == self._sync_id and not msg.is_extended_id:
             if self._first is None:
-                self._first = msg.data[0] if len(msg.data) else 0
+                self._first = self._emu.first_cycle(msg.data[0]) if len(msg.data) else 0
             self._sent += 1
         self._bus.send(msg, timeout)
 

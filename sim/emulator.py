@@ -594,9 +594,14 @@ class Emulator:
             else:
                 self.devices.apply_event(ev)
 
+    def first_cycle(self, raw: int) -> int:
+        """The un-wrapped cycle of a first SYNC carrying ``raw``: a CANopen SYNC counter
+        (0x1019) runs 1..overflow from cycle 0, the frame map's cycle byte is the cycle."""
+        return raw - 1 if self.slaves.sync_modulus != 256 else raw
+
     def _count_sync(self, raw: int) -> None:
         if self._cycle < 0:
-            self._cycle = raw
+            self._cycle = self.first_cycle(raw)
         else:
             self._cycle += (raw - self._last_sync - 1) % self.slaves.sync_modulus + 1
         self._last_sync = raw
