@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 
 from cdrpr.controller.schema import ConfigError
+from cdrpr.drivers.hardware import HardwareError
 from cdrpr.drivers.recording import RecordingError
 from cdrpr.tools import (
     cmd_bench,
@@ -67,6 +68,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, ConfigError) as exc:
         print(f"cdrpr: error: {exc}", file=sys.stderr)
         return 2
+    except HardwareError as exc:    # a node absent or not as configured: nothing was enabled
+        print(f"cdrpr: error: {exc}", file=sys.stderr)
+        return 1
     except RecordingError as exc:   # the run happened; its --can-log file did not
         print(f"cdrpr: error: --can-log: {exc}", file=sys.stderr)
         return 1

@@ -3,17 +3,21 @@
     cdrpr run --emulate [--trajectory NAME|FILE.csv] [--duration S] [--rate HZ] [--lockstep]
               [--report FILE.json] [--rerun-save F.rrd | --rerun-spawn | --rerun-connect URL |
               --rerun-serve [ADDR]] [--fault KIND[:N]@T] [--config FILE] [--can-log FILE]
-    cdrpr run --interface I --channel C --arm [...]
+    cdrpr run --interface I --channel C --arm [--commissioned] [...]
 
 With ``--emulate`` and ``--lockstep`` the emulator runs in-process on python-can's virtual bus
 and the physics advances one period per SYNC (deterministic). With ``--emulate`` alone (wall
 clock) the emulator runs as its own process, the bus server on 127.0.0.1 (`cdrpr emulate
 --serve`: no bridge process between them), so the controller's timing is real. Without
 ``--emulate`` the bus is the rig's, and the drives are enabled only with ``--arm``.
+Either way the run is on the configured CANopen network (drivers/canopen_hardware.py): it
+commissions the nodes first (the emulated ones too) unless ``--commissioned`` says a rig's bus
+already is, then starts them.
 
 Exit status: 0 for a completed run; 1 for a safe stop or an aborted run, with a one-line
 reason on stderr; 130 (SIGINT, Ctrl-C) or 143 (SIGTERM) for a run stopped by a signal, its
-report complete and its exit "aborted"; 2 for bad input.
+report complete and its exit "aborted"; 1 when a node is absent or not as configured at
+commissioning (named, with the object); 2 for bad input.
 """
 
 from __future__ import annotations
@@ -29,9 +33,9 @@ from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.feasibility import check_trajectory
 from cdrpr.controller.supervisor import Outcome
 from cdrpr.controller.trajectory import NAMES, make_trajectory
-from cdrpr.drivers.budget import compute_budget
+from cdrpr.drivers.budget import canopen_budget
 from cdrpr.drivers.bus import BusError, open_bus
-from cdrpr.drivers.frames import FrameMap, FrameMapError
+from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.sim.faults import FaultSpecError, parse_fault
 from cdrpr.tools import interrupt, jsonout
 from cdrpr.tools.can_args import add_bus_arguments, bus_settings
@@ -76,6 +80,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(deterministic); default: wall clock, emulator in its own process")
     p.add_argument("--arm", action="store_true",
                    help="allow enabling the drives on a real bus (not needed with --emulate)")
+    p.add_argument("--commissioned", action="store_true",
+                   help="the bus is already commissioned (cdrpr commission): only read the "
+                        "nodes' units and check their PDOs, then start them")
     p.add_argument("--trajectory", default=None, metavar="NAME|FILE.csv",
                    help=f"reference: {', '.join(NAMES)} or a CSV t,x,y,z,rx,ry,rz "
                         f"(default: {DEFAULT_TRAJECTORY})")
@@ -115,11 +122,10 @@ def run(args: argparse.Namespace) -> int:
     trajectory = args.trajectory or DEFAULT_TRAJECTORY
     preset = args.preset or _config_preset(cfg)
     rate = args.rate or cfg.loop.rate_hz
-    frame_map = _frame_map(cfg)
+    network = canopen_config_of(cfg.raw, cfg.path.parent)
     settings = bus_settings(cfg.can, args)
     timing = _timing(settings)
-    check_rate(rate, lambda r: compute_budget(frame_map, r, timing=timing,
-                                              load_limit=settings.load_limit),
+    check_rate(rate, lambda r: canopen_budget(network, r, timing, settings.load_limit),
                cfg.emulator.physics_rate_hz if args.emulate else None)
     duration = _duration(args, cfg, trajectory)
     _precheck_trajectory(cfg, trajectory)
@@ -130,11 +136,11 @@ def run(args: argparse.Namespace) -> int:
     with interrupt.reports_aborted_runs():   # Ctrl-C: the aborted run's report, exit 130
         if args.emulate and args.lockstep:
             result = run_lockstep(cfg, choice, duration, faults=args.fault, seed=args.seed,
-                                  sinks=sinks, can_log=args.can_log, frame_map=frame_map)
+                                  sinks=sinks, can_log=args.can_log)
         elif args.emulate:
-            result = _run_wall_emulated(cfg, args, choice, duration, frame_map, sinks)
+            result = _run_wall_emulated(cfg, args, choice, duration, sinks)
         else:
-            result = _run_rig(cfg, args, choice, duration, frame_map, settings, sinks)
+            result = _run_rig(cfg, args, choice, duration, settings, sinks)
     return _finish(args, cfg, result, trajectory, duration, rate)
 
 
@@ -153,15 +159,11 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--emulate chooses the bus itself: drop --interface / --channel")
     if args.emulate and args.arm:
         raise UsageError("--arm is for a real bus; the emulator needs no arming")
+    if args.emulate and args.commissioned:
+        raise UsageError("--commissioned is for a real bus; the emulated network is "
+                         "commissioned by the run")
     if args.rerun_save and not str(args.rerun_save).endswith(".rrd"):
         raise UsageError(f"--rerun-save: the file must end in .rrd, got {args.rerun_save!r}")
-
-
-def _frame_map(cfg: Config) -> FrameMap:
-    try:
-        return FrameMap.load(cfg.can.dbc)
-    except FrameMapError as exc:
-        raise UsageError(str(exc)) from None
 
 
 def _timing(settings: Any) -> Any:
@@ -208,14 +210,14 @@ def _sinks(args: argparse.Namespace) -> Any:
 
 
 def _run_wall_emulated(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,
-                       duration: float, frame_map: FrameMap, sinks: Any) -> RunResult:
+                       duration: float, sinks: Any) -> RunResult:
     return run_wall_emulated(cfg, choice, duration, config_path=args.config,
                              faults=args.fault, seed=args.seed, sinks=sinks,
-                             can_log=args.can_log, frame_map=frame_map)
+                             can_log=args.can_log)
 
 
 def _run_rig(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,
-             duration: float, frame_map: FrameMap, settings: Any, sinks: Any) -> RunResult:
+             duration: float, settings: Any, sinks: Any) -> RunResult:
     if not args.arm:
         raise UsageError("a real bus: the drives are enabled only with --arm (or use "
                          "--emulate to run against the emulated prototype)")
@@ -227,7 +229,7 @@ def _run_rig(cfg: Config, args: argparse.Namespace, choice: ControllerChoice,
     try:
         with telemetry(cfg, sinks, choice.rate_hz or cfg.loop.rate_hz) as tel:
             loop = build_loop(cfg, bus, choice=choice, lockstep=False, duration_s=duration,
-                              telemetry=tel, frame_map=frame_map)
+                              telemetry=tel, commissioned=args.commissioned)
             with stop_on_signals(loop):
                 loop.run()
     finally:

@@ -21,10 +21,8 @@ from cdrpr.controller.tension import TensionDistributor
 from cdrpr.controller.timing import LockstepClock, WallClock
 from cdrpr.controller.trajectory import Trajectory, make_trajectory
 from cdrpr.controller.velocity import VelocityEstimator
-from cdrpr.drivers.codec import Codec
-from cdrpr.drivers.frame_hardware import FrameHardware
-from cdrpr.drivers.frames import FrameMap
-from cdrpr.drivers.receiver import CycleReceiver
+from cdrpr.drivers.canopen_config import canopen_config_of
+from cdrpr.drivers.canopen_hardware import CanopenHardware
 from cdrpr.drivers.recording import BusRecorder
 from cdrpr.tools.config_loader import Config
 
@@ -74,22 +72,31 @@ def trajectory_factory(cfg: Config, name: str) -> Callable[[np.ndarray], Traject
     return build
 
 
+def canopen_hardware(cfg: Config, bus: can.BusABC, period_s: float, *,
+                     commissioned: bool = False) -> CanopenHardware:
+    """The configured CANopen network on ``bus`` (drivers/canopen_hardware.py): the rig's
+    and the emulated prototype's alike; ``commissioned``: the bus needs no commissioning."""
+    r = cfg.robot
+    return CanopenHardware(bus, canopen_config_of(cfg.raw, cfg.path.parent),
+                           period_s=period_s, drum_radius=r.drum_radius,
+                           tension_min=r.tension_min, tension_max=r.tension_max,
+                           metres_per_count=r.metres_per_count,
+                           length_at_zero=r.length_at_zero, commissioned=commissioned)
+
+
 def build_loop(cfg: Config, bus: can.BusABC, *, choice: ControllerChoice, lockstep: bool,
                duration_s: float, telemetry: TelemetrySink | None = None,
                truth: Callable[[int], np.ndarray | None] | None = None,
-               frame_map: FrameMap | None = None) -> ControlLoop:
-    """Every part of the controller for one run on ``bus``; the compiled kernels are made
-    ready first (one line on stderr when they had to be compiled)."""
+               commissioned: bool = False) -> ControlLoop:
+    """Every part of the controller for one run on ``bus`` (the CANopen network, commissioned
+    when the run starts unless ``commissioned``); the compiled kernels are made ready first
+    (one line on stderr when they had to be compiled)."""
     robot = cfg.robot
     warm_up(robot)
     ctrl = control_config(cfg)
     rate = choice.rate_hz or cfg.loop.rate_hz
     period = 1.0 / rate
     loop_cfg = cfg.loop if rate == cfg.loop.rate_hz else _with_rate(cfg, rate)
-    fm = frame_map if frame_map is not None else FrameMap.load(cfg.can.dbc)
-    codec = Codec(fm, robot.tension_min, robot.tension_max, robot.drum_radius,
-                  fd=bool(cfg.can.fd))
-    receiver = CycleReceiver(codec, robot.metres_per_count, robot.length_at_zero)
     model = RobotModel(robot)
     gains = ctrl.gains_for(choice.preset, choice.trajectory)
     estimate = (ctrl.disturbance_estimate if choice.disturbance_estimate is None
@@ -101,7 +108,8 @@ def build_loop(cfg: Config, bus: can.BusABC, *, choice: ControllerChoice, lockst
     clock = (LockstepClock(period, loop_cfg.lockstep_timeout_s) if lockstep
              else WallClock(period))
     return ControlLoop(
-        robot, hardware=FrameHardware(bus, codec, receiver), clock=clock, loop_cfg=loop_cfg,
+        robot, hardware=canopen_hardware(cfg, bus, period, commissioned=commissioned),
+        clock=clock, loop_cfg=loop_cfg,
         safety_cfg=cfg.safety, smc=smc, distributor=distributor,
         fk=ForwardKinematics(model), velocity=VelocityEstimator(model, period),
         trajectory_factory=trajectory_factory(cfg, choice.trajectory),

@@ -163,8 +163,7 @@ def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
 
                 loop = build_loop(cfg, bus, choice=choice, lockstep=True,
                                   duration_s=duration_s, telemetry=tel,
-                                  truth=truth if (tel is not None and live_truth) else None,
-                                  frame_map=fm)
+                                  truth=truth if (tel is not None and live_truth) else None)
                 # exact lockstep receive: a frame missing when the emulator answered SYNC k
                 # is missing from cycle k (no per-cycle timeout; sim/barrier.py)
                 hw = loop.hardware
@@ -335,13 +334,11 @@ def _last_event(out: str, name: str) -> dict[str, Any] | None:
 def run_wall_emulated(cfg: Config, choice: ControllerChoice, duration_s: float, *,
                       config_path: str | Path | None = None, faults: Sequence[Any] = (),
                       seed: int | None = None, sinks: Any = None, can_log: str | None = None,
-                      frame_map: FrameMap | None = None,
                       transport: str = DEFAULT_TRANSPORT) -> RunResult:
     """The controller on the wall clock against the emulator in its own process over the
     loopback bridge (``transport``: see `TRANSPORTS`): real timing, real transport."""
     from cdrpr.sim.emulator import read_truth_log
 
-    fm = frame_map if frame_map is not None else FrameMap.load(cfg.can.dbc)
     rate = choice.rate_hz or cfg.loop.rate_hz
     with emulator_process(cfg, rate_hz=rate, config_path=config_path, faults=faults,
                           seed=seed, transport=transport) as emu:
@@ -350,7 +347,7 @@ def run_wall_emulated(cfg: Config, choice: ControllerChoice, duration_s: float, 
         try:
             with telemetry(cfg, sinks, rate) as tel:
                 loop = build_loop(cfg, bus, choice=choice, lockstep=False,
-                                  duration_s=duration_s, telemetry=tel, frame_map=fm)
+                                  duration_s=duration_s, telemetry=tel)
                 # the CPU share of each process over the controller phase (the loop's run)
                 cpu = CpuMeter({"controller": None, "emulator": emu.proc.pid,
                                 "bridge": emu.bridge.pid if emu.bridge.pid is not None
