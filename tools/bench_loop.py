@@ -3,9 +3,10 @@
 Two phases on the same bridge and emulator set-up, in one run:
 
 1. baseline, I/O only: every cycle is the loop's own hardware boundary and nothing else —
-   `FrameHardware.read` (SYNC, the cycle's sensor frames received and decoded) and
-   `FrameHardware.write` (every drive's command, torque 0 and shutdown, in one write) — with no
-   estimation or control: the floor that the transport and the codecs set;
+   `CanopenHardware.read` (SYNC, the cycle's sensor PDOs received and decoded) and
+   `CanopenHardware.write` (every drive's RPDO, torque 0 and shutdown, in one write), after
+   its configure (commissioning) and activate — with no estimation or control: the floor
+   that the transport and the codecs set;
 2. the controller service itself (`cdrpr run --emulate`, the real loop): the full cycle, with
    its per-stage breakdown (decode, FK, supervisor, SMC, distribution, encode, telemetry).
 
@@ -26,14 +27,10 @@ import numpy as np
 from cdrpr.controller.realtime import set_fifo, set_normal
 from cdrpr.controller.timing import CycleTimer, WallClock
 from cdrpr.drivers import cia402
-from cdrpr.drivers.codec import Codec
-from cdrpr.drivers.frame_hardware import FrameHardware
-from cdrpr.drivers.frames import FrameMap
-from cdrpr.drivers.receiver import CycleReceiver
 from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.numbers import SECONDS
-from cdrpr.tools.service import ControllerChoice
+from cdrpr.tools.service import ControllerChoice, canopen_hardware
 from cdrpr.tools.session import (
     DEFAULT_TRANSPORT,
     TRANSPORTS,
@@ -63,10 +60,7 @@ def io_baseline(cfg: Config, duration_s: float,
                 transport: str = DEFAULT_TRANSPORT) -> dict[str, object]:
     """The hardware's read and write per cycle, nothing else (phase 1)."""
     rate = cfg.loop.rate_hz
-    fm = FrameMap.load(cfg.can.dbc)
     r = cfg.robot
-    codec = Codec(fm, r.tension_min, r.tension_max, r.drum_radius)
-    receiver = CycleReceiver(codec, r.metres_per_count, r.length_at_zero)
     clock = WallClock(1.0 / rate)
     timer = CycleTimer()
     incomplete = 0
@@ -75,7 +69,8 @@ def io_baseline(cfg: Config, duration_s: float,
     controlwords = np.full(m, cia402.SHUTDOWN, dtype=np.int64)
     with emulator_process(cfg, rate_hz=rate, transport=transport) as emu:
         bus = emu.connect()
-        hardware = FrameHardware(bus, codec, receiver)   # the loop's own (tools/service.py)
+        hardware = canopen_hardware(cfg, bus, 1.0 / rate)   # the loop's own (tools/service.py)
+        receiver = hardware.snapshot
         hardware.configure()
         hardware.activate()
         warning = set_fifo(cfg.loop.realtime_priority)

@@ -13,6 +13,7 @@ of received frames, seeded), `LockstepBarrierBus` (exact lockstep receive, `sim.
 from __future__ import annotations
 
 import random
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,8 +22,10 @@ import can
 import numpy as np
 from cdrpr.controller.loop import ControlLoop
 from cdrpr.drivers import cia402
-from cdrpr.drivers.codec import Codec, DecodeError, DriveCommandFrame
-from cdrpr.drivers.frames import FrameKind, FrameMap
+from cdrpr.drivers.frames import FrameMap
+from cdrpr.drivers.pdo_codec import PdoCodec
+from cdrpr.drivers.pdo_layout import CONTROLWORD, TARGET_TORQUE, PdoLayout
+from cdrpr.drivers.pdo_receiver import EMCY_BASE, HEARTBEAT_BASE, NMT_ID, SYNC_ID
 from cdrpr.sim.barrier import LockstepBarrierBus
 from cdrpr.sim.faults import FaultSpec
 from cdrpr.tools.config_loader import Config
@@ -99,13 +102,23 @@ class LossyBus:
         return getattr(self._bus, name)
 
 
-def junk_frames(frame_map: FrameMap, n_unknown: int, n_wrong_length: int,
+def known_ids(layout: PdoLayout) -> set[int]:
+    """Every id the controller's receiver takes: the configured PDOs, every node's EMCY and
+    heartbeat, SYNC and NMT (counted as another master's)."""
+    pdos = (*layout.encoders, *layout.tensions, *layout.statuses, *layout.commands,
+            *layout.others)
+    return ({f.cob_id for f in pdos} | {SYNC_ID, NMT_ID}
+            | {base + n for n in layout.heartbeat_nodes for base in (EMCY_BASE, HEARTBEAT_BASE)})
+
+
+def junk_frames(layout: PdoLayout, n_unknown: int, n_wrong_length: int,
                 rng: random.Random) -> list[can.Message]:
-    """``n_unknown`` frames on ids outside the map and ``n_wrong_length`` sensor frames of a
-    wrong length (encoder / tension ids, 0..7 bytes but never the right one)."""
-    known = set(frame_map.by_id)
+    """``n_unknown`` frames on ids the receiver does not know and ``n_wrong_length`` sensor
+    PDOs of a wrong length (encoder / tension COB-IDs, 0..8 bytes but never the mapped one)."""
+    known = known_ids(layout)
     free = [i for i in range(0x800) if i not in known]
-    sensors = list(frame_map.encoder_ids) + list(frame_map.tension_ids)
+    sizes = {f.cob_id: f.length for f in (*layout.encoders, *layout.tensions)}
+    sensors = list(sizes)
     out = []
     for _ in range(n_unknown):
         fid = rng.choice(free)
@@ -113,7 +126,7 @@ def junk_frames(frame_map: FrameMap, n_unknown: int, n_wrong_length: int,
                                data=bytes(rng.randrange(256) for _ in range(rng.randrange(9)))))
     for _ in range(n_wrong_length):
         fid = rng.choice(sensors)
-        size = frame_map.by_id[fid].length
+        size = sizes[fid]
         n = rng.choice([k for k in range(9) if k != size])
         out.append(can.Message(arbitration_id=fid, is_extended_id=False,
                                data=bytes(rng.randrange(256) for _ in range(n))))
@@ -124,10 +137,10 @@ class JunkInjector:
     """Before each cycle's frames, hands the receiver a burst of junk (`junk_frames`) from
     cycle ``start`` on: as if another node flooded the bus."""
 
-    def __init__(self, bus: Any, frame_map: FrameMap, *, unknown: int, wrong_length: int,
+    def __init__(self, bus: Any, layout: PdoLayout, *, unknown: int, wrong_length: int,
                  start: int = 0, seed: int = 0) -> None:
         self._bus = bus
-        self._fm = frame_map
+        self._layout = layout
         self._unknown, self._wrong = unknown, wrong_length
         self._start = start
         self._rng = random.Random(seed)
@@ -137,9 +150,10 @@ class JunkInjector:
         self.injected_wrong_length = 0
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if msg.arbitration_id == self._fm.sync_id:
+        if msg.arbitration_id == SYNC_ID:
             if self._syncs >= self._start:
-                self._pending = junk_frames(self._fm, self._unknown, self._wrong, self._rng)
+                self._pending = junk_frames(self._layout, self._unknown, self._wrong,
+                                            self._rng)
                 self.injected_unknown += self._unknown
                 self.injected_wrong_length += self._wrong
             self._syncs += 1
@@ -171,7 +185,7 @@ class Restarter:
         self._spare_bus: can.BusABC | None = None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if msg.arbitration_id == self._fm.sync_id:
+        if msg.arbitration_id == SYNC_ID:
             if self._syncs == self._at and self.spare is None:
                 self._restart()
             self._syncs += 1
@@ -204,25 +218,27 @@ class Restarter:
 
 
 class CommandTap:
-    """Keeps every drive command the controller sends, decoded: (cycle index, cable, torque
-    N·m, controlword)."""
+    """Keeps every drive command (RPDO) the controller sends, read back from the wire as a
+    drive reads it: (cable, torque N·m = 0x6071 ‰ · 0x6076, controlword 0x6040)."""
 
-    def __init__(self, bus: Any, codec: Codec) -> None:
+    def __init__(self, bus: Any, codec: PdoCodec) -> None:
         self._bus = bus
-        self._codec = codec
-        self._ids = set(codec.frame_map.drive_cmd_ids)
+        rated = codec.scales.rated_torque_mnm
+        self._drives = {f.cob_id: (f.winch, struct.Struct(f.fmt), f.position(CONTROLWORD),
+                                   f.position(TARGET_TORQUE), rated[f.winch] * 1e-6)
+                        for f in codec.layout.commands}
         self.commands: list[tuple[int, float, int]] = []
         self.undecodable = 0
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if msg.arbitration_id in self._ids:
-            try:
-                d = self._codec.decode(msg)
-            except DecodeError:
+        drive = self._drives.get(msg.arbitration_id)
+        if drive is not None:
+            i, st, at_cw, at_torque, nm_per_mille = drive
+            if len(msg.data) != st.size:
                 self.undecodable += 1
             else:
-                assert isinstance(d, DriveCommandFrame)
-                self.commands.append((d.index, d.torque_nm, d.control))
+                values = st.unpack(bytes(msg.data))
+                self.commands.append((i, values[at_torque] * nm_per_mille, values[at_cw]))
         self._bus.send(msg, timeout)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
@@ -271,16 +287,16 @@ def run_fault(cfg: Config, trajectory: str, duration_s: float,
         rate = 1.0 / loop.period
         hw = loop.hardware
         barrier = (hw.bus if isinstance(hw.bus, LockstepBarrierBus)
-                   else LockstepBarrierBus(hw.bus, emu, fm.sync_id))
+                   else LockstepBarrierBus(hw.bus, emu, SYNC_ID))
         bus: Any = barrier
         if extras.loss > 0.0:
             bus = state.setdefault("loss", LossyBus(
                 bus, extras.loss, extras.loss_seed, round(extras.loss_start_s * rate),
-                fm.sync_id))
+                SYNC_ID))
         if extras.junk_unknown or extras.junk_wrong_length:
             bus = state.setdefault("junk", JunkInjector(
-                bus, fm, unknown=extras.junk_unknown, wrong_length=extras.junk_wrong_length,
-                start=round(extras.junk_start_s * rate)))
+                bus, hw.layout, unknown=extras.junk_unknown,
+                wrong_length=extras.junk_wrong_length, start=round(extras.junk_start_s * rate)))
         if extras.restart_at_s is not None:
             bus = state.setdefault("restart", Restarter(bus, cfg, emu, barrier, fm,
                                                         round(extras.restart_at_s * rate)))
@@ -305,7 +321,7 @@ def command_violations(run: FaultRun, u_min: np.ndarray, u_max: np.ndarray,
     zero torque with a controlword that does not enable operation (a drive being disabled) —
     and every recorded commanded tension outside [u_min, u_max]. Empty when all is well."""
     bad = []
-    tol = 0.011 * drum_radius + 1e-9     # the frame's torque resolution (0.01 N at the cable)
+    tol = 1e-6 * drum_radius + 1e-12     # the codec's 1 µN float tolerance (it rounds inwards)
     for n, (i, torque, cw) in enumerate(run.commands):
         if torque == 0.0 and not cia402.is_enable_operation(cw):
             continue
@@ -334,5 +350,4 @@ def detection_cycles(run: FaultRun, fault_time_s: float) -> int | None:
 
 def frame_kind_counts(loop: ControlLoop) -> dict[str, int]:
     """Accepted frames per kind (the receiver's counters), for reports."""
-    stats = loop.hardware.snapshot.stats
-    return {k.name.lower(): int(stats.received[k]) for k in FrameKind}
+    return dict(loop.hardware.snapshot.stats.to_dict()["received"])
