@@ -42,8 +42,11 @@ MID = ("sway", 2.0, 1.8)
 MATRIX: list[tuple[str, tuple[str, float, float], str, str | None, int | None]] = [
     ("drop:2", REST, "safe_stop", "sensor_stale", 3),
     ("drop:4", MID, "safe_stop", "sensor_stale", 3),
-    ("delay:3", REST, "safe_stop", "sensor_stale", 3),
-    ("delay:6", MID, "safe_stop", "sensor_stale", 3),
+    # a sensor PDO held to the next SYNC answers that SYNC with the reading before: without a
+    # counter in the PDO nothing tells it from an on-time answer (docs/faults.md, docs/can.md):
+    # one period of latency on that cable, ridden through
+    ("delay:3", REST, "completed", None, None),
+    ("delay:6", MID, "completed", None, None),
     ("corrupt:1", REST, "safe_stop", "sensor_stale", 3),
     ("corrupt:7", MID, "safe_stop", "sensor_stale", 3),
     ("stuck-encoder:2", REST, "completed", None, None),   # at rest a held reading is right
@@ -54,8 +57,9 @@ MATRIX: list[tuple[str, tuple[str, float, float], str, str | None, int | None]] 
     ("tension-dead:4", MID, "completed", "tension_sensor", 25),
     ("tension-bias:5", REST, "completed", "tension_sensor", 12),
     ("tension-bias:4", MID, "completed", "tension_sensor", 40),
-    ("drive-fault:2", REST, "safe_stop", "drive_fault", 3),
-    ("drive-fault:5", MID, "safe_stop", "drive_fault", 3),
+    # the drive's EMCY goes out at the fault, its statusword with the next status TPDO
+    ("drive-fault:2", REST, "safe_stop", "emcy", 3),
+    ("drive-fault:5", MID, "safe_stop", "emcy", 3),
     ("cable-break:3", REST, "safe_stop", "cable_break", 3),
     ("cable-break:1", MID, "safe_stop", "cable_break", 3),
     # cable 4 is slack (the loop's tension swings) at the instant it breaks: its winch has no
