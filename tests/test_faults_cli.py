@@ -95,7 +95,9 @@ def test_drive_fault_mid_trajectory_stops_safely_and_says_why(tmp_path) -> None:
                "--fault", "drive-fault:5@3", "--duration", "5")
     assert p.returncode == 1, p.stderr
     reason = _reason(p.stderr)
-    assert reason.startswith("cdrpr: safe_stop: drive_fault: drive 5 in fault"), reason
+    # the drive's EMCY is on the bus in the cycle of the fault, before its status TPDO
+    assert reason.startswith("cdrpr: safe_stop: emcy: EMCY from node 0x05: error code 0x5000"), \
+        reason
     summary = json.loads(p.stdout)
     assert summary["exit"] == "safe_stop"
     assert (tmp_path / "cdrpr-run.rrd").stat().st_size > 0

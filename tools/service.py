@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -43,6 +44,9 @@ class RecordedBus:
         if msg is not None:
             self.recorder.rx(msg)
         return msg
+
+    def __getattr__(self, name: str) -> Any:   # channel_info, state, ...: the bus's own
+        return getattr(self._bus, name)
 
 
 @dataclass(frozen=True)
