@@ -90,13 +90,19 @@ def test_can_map_refuses_a_rate_the_bus_cannot_carry(capsys: pytest.CaptureFixtu
     code, doc, err = run_cli(capsys, "--rate", "400", "--no-frames")
     assert code == 2
     assert doc["bus_load"] == pytest.approx((400 * 2505 + 17_325) / 1e6)
-    assert "loop rate 400 Hz" in err and "101.9%" in err and "limit 60%" in err
+    # the PDO set the run uses decides: (400 × 2345 + 84 125) / 10⁶ (docs/can.md)
+    assert doc["canopen"]["bus_load"] == pytest.approx((400 * 2345 + 84_125) / 1e6)
+    assert "the CANopen PDO set: loop rate 400 Hz" in err and "102.2%" in err
+    assert "limit 60%" in err
     # a faster bus carries it
     code, doc, _ = run_cli(capsys, "--rate", "400", "--fd", "--data-bitrate", "5000000",
                            "--no-frames")
     assert code == 0 and doc["fd"] is True
-    code, doc, _ = run_cli(capsys, "--rate", "100", "--bitrate", "500000", "--no-frames")
-    assert code == 0 and doc["bus_load"] == pytest.approx((100 * 2505 + 17_325) / 5e5)
+    code, doc, _ = run_cli(capsys, "--rate", "80", "--bitrate", "500000", "--no-frames")
+    assert code == 0 and doc["bus_load"] == pytest.approx((80 * 2505 + 17_325) / 5e5)
+    assert doc["canopen"]["bus_load"] == pytest.approx((80 * 2345 + 84_125) / 5e5)
+    code, _, _ = run_cli(capsys, "--rate", "100", "--bitrate", "500000", "--no-frames")
+    assert code == 2   # the PDO set needs 63.7 % of a 500 kbit/s bus at 100 Hz
 
 
 def test_can_map_reads_the_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

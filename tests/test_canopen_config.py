@@ -92,8 +92,8 @@ def test_can_map_reports_the_pdo_set(capsys: pytest.CaptureFixture[str]) -> None
     doc = json.loads(capsys.readouterr().out)
     assert doc["canopen"]["bus_load"] == pytest.approx(0.553125)
     assert doc["canopen"]["ok"] is True
-    # at 230 Hz the frame map still fits (it decides the exit status), the PDO set does not
-    assert main(["can-map", "--no-frames", "--rate", "230"]) == 0
+    # at 230 Hz the frame map still fits, the PDO set the run uses does not: it decides
+    assert main(["can-map", "--no-frames", "--rate", "230"]) == 2
     captured = capsys.readouterr()
     assert json.loads(captured.out)["canopen"]["ok"] is False
-    assert "warning: the CANopen PDO set: loop rate 230 Hz" in captured.err
+    assert "error: the CANopen PDO set: loop rate 230 Hz" in captured.err

@@ -64,10 +64,10 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_frames:
         out["frames"] = fm.to_dict()["frames"]
     print(jsonout.dumps(out))
-    if not pdo_budget.ok:
-        print(f"cdrpr: warning: the CANopen PDO set: {pdo_budget.message()}", file=sys.stderr)
     if not budget.ok:
-        print(f"cdrpr: error: {budget.message()}", file=sys.stderr)
+        print(f"cdrpr: warning: the frame map: {budget.message()}", file=sys.stderr)
+    if not pdo_budget.ok:   # the run's cyclic path: what decides
+        print(f"cdrpr: error: the CANopen PDO set: {pdo_budget.message()}", file=sys.stderr)
         return 2
     return 0
 
