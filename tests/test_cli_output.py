@@ -10,9 +10,9 @@ import json
 import re
 
 import can
-import cantools
 import pytest
-from cdrpr.config import config_path
+from cdrpr.drivers.canopen_config import canopen_config_of
+from cdrpr.drivers.pdo_layout import build_layout
 from cdrpr.tools import cli, cmd_soak, jsonout
 from cdrpr.tools.cmd_run import SUMMARY_FIELDS
 from cdrpr.tools.soak import RSS_GROWTH_LIMIT, verdict
@@ -49,11 +49,13 @@ def test_lockstep_blf_recording_reads_back_in_order_and_decodes(capsys, tmp_path
     stamps = [m.timestamp for m in frames]
     assert len(frames) > 1000 and stamps == sorted(stamps)
     assert {m.is_rx for m in frames} == {True, False}
-    db = cantools.database.load_file(str(config_path("cdrpr.dbc")))
-    known = {m.frame_id for m in db.messages}
-    decoded = [db.decode_message(m.arbitration_id, m.data) for m in frames
-               if m.arbitration_id in known and m.dlc]
-    assert len(decoded) > 500
+    # the sensor PDOs decode with the run's own codecs (the configured layout, EDS units)
+    layout = build_layout(canopen_config_of({}))
+    sizes = {f.cob_id: f.length for f in (*layout.encoders, *layout.tensions)}
+    pdos = [m for m in frames if m.is_rx and sizes.get(m.arbitration_id) == len(m.data)]
+    assert len(pdos) > 500
+    syncs = [m.data[0] for m in frames if m.arbitration_id == 0x080 and not m.is_rx]
+    assert syncs[:3] == [1, 2, 3]        # the SYNC counter 1..240 (0x1019)
 
 
 # -- item 4: a run says what happened ---------------------------------------------------------

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -15,8 +16,8 @@ import can
 import numpy as np
 import pytest
 from cdrpr.drivers import cia402
-from cdrpr.drivers.codec import Codec, DriveCommandFrame
-from cdrpr.drivers.frames import FrameMap
+from cdrpr.drivers.canopen_config import canopen_config_of
+from cdrpr.drivers.pdo_layout import build_layout
 from cdrpr.tools.config_loader import load_config
 
 CFG = load_config(None)
@@ -59,23 +60,25 @@ def test_cable_break_at_rest_stops_safely_with_complete_recordings(tmp_path) -> 
 
     # the CAN log: every cycle's SYNC, readable to the end, every drive command in bounds,
     # the run ends with every drive disabled
-    fm = FrameMap.load(CFG.can.dbc)
+    layout = build_layout(canopen_config_of({}))
+    rpdo = {f.cob_id: f for f in layout.commands}
     r = CFG.robot
-    codec = Codec(fm, r.tension_min, r.tension_max, r.drum_radius)
+    per_mille_nm = 4000e-6         # 0x6076 of the emulated drives: 4000 mN·m
     syncs = 0
     last_cw: dict[int, int] = {}
-    lo = np.array(r.tension_min) * r.drum_radius - 1e-3
-    hi = np.array(r.tension_max) * r.drum_radius + 1e-3
+    lo = np.array(r.tension_min) * r.drum_radius - 1e-6
+    hi = np.array(r.tension_max) * r.drum_radius + 1e-6
     with can.LogReader(str(tmp_path / "run.log")) as reader:
         for msg in reader:
-            if msg.arbitration_id == fm.sync_id:
+            if msg.arbitration_id == 0x080:
                 syncs += 1
-            elif msg.arbitration_id in fm.drive_cmd_ids:
-                d = codec.decode(msg)
-                assert isinstance(d, DriveCommandFrame)
-                if cia402.is_enable_operation(d.control) or d.torque_nm != 0.0:
-                    assert lo[d.index] <= d.torque_nm <= hi[d.index], d
-                last_cw[d.index] = d.control
+            elif msg.arbitration_id in rpdo:
+                f = rpdo[msg.arbitration_id]
+                cw, raw = struct.unpack(f.fmt, bytes(msg.data))   # 0x6040, 0x6071 ‰
+                torque = raw * per_mille_nm
+                if cia402.is_enable_operation(cw) or torque != 0.0:
+                    assert lo[f.winch] <= torque <= hi[f.winch], (f.winch, torque, cw)
+                last_cw[f.winch] = cw
     assert syncs == report["cycles"]
     assert len(last_cw) == 8 and not any(cia402.is_enable_operation(c)
                                          for c in last_cw.values())
