@@ -240,10 +240,13 @@ def commission(bus: can.BusABC, cfg: CanopenConfig, *,
                            role, cfg, rep)
             except NodeProblem as exc:
                 rep.problem = str(exc)
-        # every node that is fine so far must now heartbeat within the consumer time
-        wait_until = time.monotonic() + hb.consumer_s
-        while time.monotonic() < wait_until:
-            time.sleep(0.02)
+        # every node that is fine so far must now heartbeat within the consumer time (done
+        # as soon as each has sent one since its configuration ended)
+        configured = time.monotonic()
+        wait_until = configured + hb.consumer_s
+        fine = [n for n, _ in nodes if reports[n].ok]
+        while time.monotonic() < wait_until and not hb.heard_since(configured, fine):
+            time.sleep(0.01)
         late = set(hb.missing())
         for n, _ in nodes:
             rep = reports[n]

@@ -68,6 +68,11 @@ class HeartbeatConsumer(can.Listener):
             return [n for n in self._nodes
                     if t - self._last.get(n, self._since) > self.consumer_s]
 
+    def heard_since(self, t: float, nodes: Iterable[int]) -> bool:
+        """Every one of ``nodes`` sent a heartbeat after time ``t`` (the clock's)."""
+        with self._lock:
+            return all(self._last.get(n, -1.0) > t for n in nodes)
+
     def state(self, node: int) -> int | None:
         """The NMT state of the last heartbeat (None: never heard)."""
         with self._lock:

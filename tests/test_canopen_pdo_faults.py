@@ -200,7 +200,8 @@ def test_sync_counter_wraps_at_0x1019_and_an_empty_sync_is_the_next_cycle() -> N
     with master() as (emu, net, _):
         for node_id in (ENC, TEN):
             node(net, node_id).sdo[0x1019].raw = 240    # what commissioning writes
-        for count, cycle in ((239, 239), (240, 240), (1, 241), (2, 242)):
+        # counter c of the first SYNC is cycle c - 1 (SYNC k of a master carries k mod 240 + 1)
+        for count, cycle in ((239, 238), (240, 239), (1, 240), (2, 241)):
             net.sync.transmit(count)
             assert emu.wait_for_cycle(cycle, 2.0)
             assert emu.cycle == cycle
@@ -208,7 +209,7 @@ def test_sync_counter_wraps_at_0x1019_and_an_empty_sync_is_the_next_cycle() -> N
         node(net, ENC).sdo[0x1019].raw = 0
         node(net, TEN).sdo[0x1019].raw = 0
         net.sync.transmit()                           # no counter: one cycle more
-        assert emu.wait_for_cycle(243, 2.0)
+        assert emu.wait_for_cycle(242, 2.0)
         assert emu.plant.steps == steps + emu.steps_per_cycle
 
 
