@@ -27,14 +27,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from cdrpr.controller import schema as s
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config import schema as s
+from cdrpr.config.schema import ConfigError
 
 SECTION = "control"
 GAIN_FIELDS = ("c_e", "k", "q", "delta", "d_lower", "d_upper", "estimator_gain",
                "approach_acc", "approach_speed")
-DISTRIBUTION_METHODS = ("auto", "osqp", "daqp-direct", "qpsolvers-osqp", "daqp", "quadprog",
-                        "closed-form")
+DISTRIBUTION_METHODS = ("auto", "osqp", "daqp-direct", "closed-form")
 FALLBACKS = ("osqp", "daqp-direct")
 REFERENCES = ("mid", "previous")
 
