@@ -22,7 +22,7 @@ import struct
 from dataclasses import dataclass
 
 from canopen.objectdictionary import ObjectDictionary, ODVariable
-from cdrpr.controller.schema import ConfigError
+from cdrpr.config.schema import ConfigError
 from cdrpr.drivers.canopen_config import CanopenConfig, DeviceRole, PdoConfig
 
 ENCODER_POSITION = 0x6004

@@ -10,7 +10,7 @@ import struct
 import numpy as np
 import pytest
 from cdrpr.config import DEFAULT_CONFIG, config_path
-from cdrpr.controller.schema import ConfigError, load_yaml
+from cdrpr.config.schema import ConfigError, load_yaml
 from cdrpr.drivers import cia402
 from cdrpr.drivers.canopen_config import canopen_config_of, parse_canopen_config
 from cdrpr.drivers.pdo_codec import (
