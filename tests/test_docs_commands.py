@@ -83,7 +83,8 @@ SHORTER: list[tuple[str, str]] = [
     (r"^cdrpr bench tension$", "cdrpr bench tension --duration 1 --random 20"),
     (r"^cdrpr bench emulator( --bridge)?$",
      r"cdrpr bench emulator\1 --wall-seconds 1 --lockstep-cycles 100 --plant-periods 100"),
-    (r"^cdrpr bench loop( --duration (20|60))?$", "cdrpr bench loop --duration 2 --baseline 1"),
+    (r"^cdrpr bench loop( --duration (20|60))?( --json)?$",
+     "cdrpr bench loop --duration 2 --baseline 1"),
     (r"^cdrpr run --emulate --lockstep --trajectory sway$",     # the 8 s that control.md quotes
      "cdrpr run --emulate --lockstep --trajectory sway --duration 8"),
     (r"^cdrpr bench telemetry$",
