@@ -205,8 +205,8 @@ def test_sync_counter_wraps_at_0x1019_and_an_empty_sync_is_the_next_cycle() -> N
         # counter c of the first SYNC is cycle c - 1 (SYNC k of a master carries k mod 240 + 1)
         for count, cycle in ((239, 238), (240, 239), (1, 240), (2, 241)):
             net.sync.transmit(count)
-            assert emu.wait_for_cycle(first + n, 2.0)
-            assert emu.cycle == first + n
+            assert emu.wait_for_cycle(cycle, 2.0)
+            assert emu.cycle == cycle
         steps = emu.plant.steps
         node(net, ENC).sdo[0x1019].raw = 0
         node(net, TEN).sdo[0x1019].raw = 0

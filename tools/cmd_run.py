@@ -36,7 +36,6 @@ from cdrpr.controller.trajectory import NAMES, make_trajectory
 from cdrpr.drivers.budget import canopen_budget
 from cdrpr.drivers.bus import BusError, open_bus
 from cdrpr.drivers.canopen_config import canopen_config_of
-from cdrpr.sim.faults import FaultSpecError, parse_fault
 from cdrpr.tools import interrupt, jsonout
 from cdrpr.tools.can_args import add_bus_arguments, bus_settings
 from cdrpr.tools.cmd_emulate import fault_argument
