@@ -48,6 +48,7 @@ from itertools import combinations
 from math import sqrt
 
 import numpy as np
+from cdrpr.config.schema import ConfigError
 from cdrpr.controller.fk_direct import DirectLM, LMOutcome
 from cdrpr.controller.kinematics import angles_from_rotation, rotation
 from cdrpr.controller.model import RobotModel
@@ -71,6 +72,12 @@ class Tetrahedron:
                  max_iterations: int,
                  pairs: tuple[tuple[int, int], ...] | None = None) -> None:
         cfg = model.config
+        if not cfg.pairs_at_corners:
+            raise ConfigError(
+                "fk method 'ta': the tetrahedron approach trilaterates each platform point from "
+                "the two cables it carries, and this robot's "
+                f"{cfg.n_cables} cables attach at {len(cfg.platform_points)} distinct platform "
+                "points, not two to each: use 'direct'")
         anchors = np.asarray(model.anchors, dtype=float)
         points = np.asarray(cfg.platform_points, dtype=float)
         self.n_corners = points.shape[0]

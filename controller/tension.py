@@ -154,8 +154,18 @@ class Distribution:
     bound_violation: float = 0.0   # N, how far the solver's raw output left [lo, hi] (clipped)
 
 
+def redundancy_note(n_cables: int) -> str | None:
+    """What a user must know about a robot without redundancy (m = 6), else None."""
+    if n_cables > N_DOF:
+        return None
+    return (f"{n_cables} cables for {N_DOF} DOF: no redundancy, the tension distribution is "
+            "fully determined (Aᵀ square: u = A⁻ᵀ w); no tension can be steered towards the "
+            "reference, a wrench outside the limits is met only approximately")
+
+
 class TensionDistributor:
-    """Per-cycle tension distribution for one robot (see the module docstring)."""
+    """Per-cycle tension distribution for one robot (see the module docstring). With m = 6
+    (`redundancy_note`) the unconstrained optimum is the unique solution of Aᵀu = w."""
 
     def __init__(self, robot: RobotConfig, method: str = "auto", reference: str = "mid",
                  rate_limit_n: float | None = None, *, wrench_weight: float = 1.0e4,

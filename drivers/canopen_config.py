@@ -2,11 +2,12 @@
 
 Per device role (``drive``, ``encoder``, ``tension``): the EDS file (a vendor's replaces the
 shipped one), the expected device type (0x1000) and identity (0x1018:1 vendor id, 0x1018:2
-product code), the eight node ids (winch i = position i in the list) and the PDO set the
-master writes at commissioning (which objects in which PDO, transmission type, inhibit time,
-event timer); the drive's mode of operation (0x6060). Network-wide: SYNC period (0x1006),
-SYNC counter overflow (0x1019), heartbeat producer time of every node (0x1017) and the
-consumer time after which the master calls a node's heartbeat missing.
+product code), the node ids, one per cable (winch i = position i in the list; m entries, m
+the robot's cable count) and the PDO set the master writes at commissioning (which objects
+in which PDO, transmission type, inhibit time, event timer); the drive's mode of operation
+(0x6060). Network-wide: SYNC period (0x1006), SYNC counter overflow (0x1019), heartbeat
+producer time of every node (0x1017) and the consumer time after which the master calls a
+node's heartbeat missing.
 
 Every PDO entry is checked against the role's EDS when the file is read: the object exists,
 may be mapped, an RPDO's object is writable, at most 64 bits per PDO. docs/can.md shows the
@@ -25,11 +26,11 @@ import canopen
 from canopen.objectdictionary import ObjectDictionary, ODVariable
 from cdrpr.config import DEFAULT_CONFIG, config_path
 from cdrpr.config import schema as s
+from cdrpr.config.robot import cable_count
 from cdrpr.config.schema import ConfigError
 
 SECTION = "canopen"
 ROLES = ("drive", "encoder", "tension")
-N_WINCHES = 8
 TT_EVENT = (254, 255)              # event-driven transmission types
 _KEYS = frozenset({"sync_period_us", "sync_counter_overflow", "heartbeat_producer_ms",
                    "heartbeat_consumer_ms", "boot_timeout_s", "sdo_timeout_s",
@@ -213,12 +214,18 @@ def _eds_path(value: str, where: str, base_dir: Path | None) -> Path:
     return p
 
 
-def _role(role: str, sec: Any, where: str, base_dir: Path | None) -> DeviceRole:
+def _role(role: str, sec: Any, where: str, base_dir: Path | None, n_winches: int | None
+          ) -> DeviceRole:
     if not isinstance(sec, Mapping):
         raise ConfigError(f"{where}: must be a mapping")
     s.reject_unknown(sec, _ROLE_KEYS, where)
     eds = _eds_path(s.string(sec, "eds", where), s.join(where, "eds"), base_dir)
-    nodes = s.int_list(sec, "nodes", where, N_WINCHES, min=1, max=127)
+    listed = sec.get("nodes")
+    if isinstance(listed, list) and n_winches is not None and len(listed) != n_winches:
+        raise ConfigError(f"{where}.nodes: must have {n_winches} entries (one per cable of "
+                          f"robot.base_anchors), got {len(listed)}")
+    nodes = s.int_list(sec, "nodes", where, len(listed) if isinstance(listed, list) else 0,
+                       min=1, max=127)
     try:
         od = canopen.import_od(str(eds), nodes[0])
     except Exception as exc:  # the library raises many kinds on a malformed file
@@ -261,10 +268,13 @@ def parse_canopen_config(doc: Mapping[str, Any], base_dir: Path | None = None
     devs = s.section(sec, "devices", SECTION)
     s.reject_unknown(devs, frozenset(ROLES), s.join(SECTION, "devices"))
     roles: dict[str, DeviceRole] = {}
+    # m from the robot; without a robot section the roles' lists must agree with each other
+    n_winches = cable_count(doc["robot"]) if isinstance(doc.get("robot"), Mapping) else None
     for role in ROLES:
         if role not in devs:
             raise ConfigError(f"{SECTION}.devices.{role}: missing (roles: {', '.join(ROLES)})")
-        roles[role] = _role(role, devs[role], f"{SECTION}.devices.{role}", base_dir)
+        roles[role] = _role(role, devs[role], f"{SECTION}.devices.{role}", base_dir, n_winches)
+        n_winches = len(roles[role].nodes)
     seen: dict[int, str] = {}
     for r in roles.values():
         for n in r.nodes:

@@ -289,7 +289,10 @@ class Plant:
             yp[j] += d
             jac[:, j] = (self._derivative(yp, 0.0, tau) - f0) / d
         z = np.linalg.eigvals(jac) * self.physics_dt
-        amp = np.abs(1.0 + z + z * z / 2.0 + z ** 3 / 6.0 + z ** 4 / 24.0)
+        # RK4's growth per step against the mode's own (a slow physical drift of the open-loop
+        # platform under constant torques, e^{Re z} > 1, is the plant's, not the integrator's)
+        amp = (np.abs(1.0 + z + z * z / 2.0 + z ** 3 / 6.0 + z ** 4 / 24.0)
+               / np.maximum(1.0, np.exp(z.real)))
         worst = int(np.argmax(amp))
         if amp[worst] > _RK4_LIMIT:
             raise ConfigError(

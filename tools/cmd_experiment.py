@@ -75,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
                          f"{', '.join(EXPERIMENTS)}, all)")
     if args.config is not None and not Path(args.config).is_file():
         raise UsageError(f"--config: no such file {args.config!r}")
+    if args.config is not None:
+        _require_paper_layout(args.name, args.config)
     names = EXPERIMENTS if args.name == "all" else (args.name,)
     t_all = time.perf_counter()
     for name in (n for n in names if n in STATIC):
@@ -103,6 +105,20 @@ def run(args: argparse.Namespace) -> int:
               "experiments with runs not run have no figure)", file=sys.stderr)
         return interrupt.exit_status(signum)
     return 0
+
+
+def _require_paper_layout(name: str, config: str) -> None:
+    """The paper's experiments are the paper's robot's: 8 cables paired on 4 corners."""
+    from cdrpr.controller.fk_paper import PAPER_CORNERS
+    from cdrpr.tools.config_loader import load_config
+
+    robot = load_config(config).robot
+    if robot.cable_corners != PAPER_CORNERS:
+        raise UsageError(
+            f"experiment {name}: the paper's experiments are defined for the paper's robot "
+            f"({len(PAPER_CORNERS)} cables paired on 4 corners, robot.cable_corners "
+            f"[1, 1, 2, 2, 3, 3, 4, 4]); {config} has {robot.n_cables} cables on "
+            f"{len(robot.platform_points)} platform points")
 
 
 def _done(name: str, doc: dict[str, Any], seconds: float | None) -> None:

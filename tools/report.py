@@ -20,6 +20,7 @@ import numpy as np
 from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.loop import RunRecord
 from cdrpr.controller.supervisor import State
+from cdrpr.controller.tension import redundancy_note
 
 
 def _angle_error(a: np.ndarray, b: np.ndarray) -> float:
@@ -134,6 +135,9 @@ def build_report(*, record: RunRecord, truth: np.ndarray | None, trajectory: str
         report["tracking"] = None
     report["tracking_estimate"] = tracking_errors(desired, record.estimate[rows])
     warnings = event_warnings(events, (extra or {}).get("reason"))
+    no_redundancy = redundancy_note(len(tension_min))
+    if no_redundancy is not None:
+        warnings.append(no_redundancy)
     if rows.size == 0:
         note = tracking_not_judged(record, settling_s)
         report["tracking_estimate"]["note"] = note
