@@ -57,11 +57,16 @@ workspace:
 winch:
   drum_radius: 0.06           # 4000 N x 0.06 m = 240 N m at the drum shaft
   friction_feedforward: true
-  rotor_inertia: 0.4
+  rotor_inertia: 0.01
   viscous_friction: 0.5
-  coulomb_friction: 3.0
+  coulomb_friction: 1.0
   friction_velocity_band: 0.05
   cable_stiffness: 5.0e+5     # EA ~ 4 MN over ~7.5 m
+  # a tension reading may pull the stretch compensation up to 300 N from the command (a failed
+  # cell moves a length by at most 300 / 5e5 = 0.6 mm): the drums' inertia and friction make
+  # readings tens of newtons off the command at this scale, the paper's 20 N would make FK follow
+  # the command instead of the cable (controller/stretch.py)
+  stretch_max_deviation: 300.0
 
 encoder:
   metres_per_count: 2.0e-5    # 20 um of cable per count
@@ -73,9 +78,13 @@ emulator:
     stiffness: 5.0e+5
     damping: 900.0            # ~6 % of critical on the cable-winch modes
   winch:
-    rotor_inertia: 0.4        # reflected cable-side mass J / r^2 ~ 111 kg
+    # direct-drive torque motors: reflected cable-side mass J / r^2 ~ 2.8 kg. A geared winch
+    # of 0.02 kg m^2 and more (5.6 kg) puts the cable-drum resonance (~300 rad/s) where the
+    # 200 Hz loop with the default gains turns it into an instability: slower gains or a
+    # faster loop are needed there.
+    rotor_inertia: 0.01
     viscous_friction: 0.5
-    coulomb_friction: 3.0
+    coulomb_friction: 1.0     # 17 N of cable tension
     friction_velocity_band: 0.05
     torque_limit: 300.0       # a 300 N m drive at the drum shaft
   drive:
@@ -91,6 +100,11 @@ emulator:
     height: 0.0               # the frame's origin is on the floor
     stiffness: 2.0e+5
     damping: 3000.0
+
+control:
+  # a slower reaching law than the default's q = 20 (1/s): the platform's y-rx sway mode is
+  # the least damped one of this geometry
+  gains: {q: 10.0}
 
 safety:
   # kN tensions: the commanded tension may move 100 N a cycle (20 kN/s at 200 Hz)

@@ -22,6 +22,9 @@ from cdrpr.config.schema import ConfigError
 
 MIN_CABLES = 6    # a 6-DOF platform needs at least six cables; six: no redundancy
 MAX_CABLES = 16
+# winch.stretch_max_deviation's default (N): how far a tension reading may pull the stretch
+# compensation away from the command (controller/stretch.py)
+STRETCH_MAX_DEVIATION_N = 20.0
 
 ROBOT_SECTIONS = frozenset({"robot", "cables", "workspace", "winch", "encoder"})
 
@@ -73,6 +76,7 @@ class RobotConfig:
     # (m,) N/m, the controller's cable stiffness for the stretch compensation
     # (controller/stretch.py); 0: that cable's drum length is taken as its geometric length
     cable_stiffness: np.ndarray
+    stretch_max_deviation_n: float = STRETCH_MAX_DEVIATION_N   # N, controller/stretch.py's B
 
     @property
     def n_cables(self) -> int:
@@ -144,7 +148,7 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
     winch = s.section(doc, "winch")
     s.reject_unknown(winch, {"drum_radius", "friction_feedforward", "rotor_inertia",
                              "viscous_friction", "coulomb_friction", "friction_velocity_band",
-                             "cable_stiffness"},
+                             "cable_stiffness", "stretch_max_deviation"},
                      "winch")
     radius = s.number(winch, "drum_radius", "winch", min=0.0, min_exclusive=True)
     friction = WinchFriction(
@@ -158,6 +162,8 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
 
     # 0 (or absent): no stretch compensation for that cable
     stiffness = s.per_cable(winch, "cable_stiffness", "winch", m, default=0.0, min=0.0)
+    max_deviation = s.number(winch, "stretch_max_deviation", "winch",
+                             default=STRETCH_MAX_DEVIATION_N, min=0.0)
 
     enc = s.section(doc, "encoder")
     s.reject_unknown(enc, {"metres_per_count", "length_at_zero"}, "encoder")
@@ -187,6 +193,7 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
         metres_per_count=_frozen(scale),
         length_at_zero=_frozen(zero),
         cable_stiffness=_frozen(stiffness),
+        stretch_max_deviation_n=max_deviation,
     )
 
 

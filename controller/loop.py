@@ -187,7 +187,8 @@ class ControlLoop:
                                          if n != fm.controller_node_id])
         # fault detectors beside the watchdogs (controller/fault_monitor.py, docs/faults.md)
         self.cables = CableMonitor(self.model)
-        self.stretch = CableStretch(robot.cable_stiffness)   # FK on L_drum + T/k
+        self.stretch = CableStretch(robot.cable_stiffness,   # FK on L_drum + T/k
+                                    max_deviation_n=robot.stretch_max_deviation_n)
         st, cm = self.stretch, self.cables
         # `_estimate_step`'s fixed arguments (controller/estimate.py)
         self._est_stretch = (st.compliance, st.max_deviation_n, st.enabled, st.tensions,

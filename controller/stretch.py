@@ -13,7 +13,10 @@ torque-controlled, the command is what the cable carries to within friction and 
 inertia). B (``max_deviation_n``) bounds how far a reading may pull the estimate away from the
 command: a failed sensor (a dead cell reading 0, a gain fault reading 10×) then moves a length by
 at most B/k, 0.1 mm at the defaults, the size of the uncompensated error; an intact sensor stays
-within a few newtons of the command (winch friction, the drums' inertia, the wave load).
+within a few newtons of the command (winch friction, the drums' inertia, the wave load). B is
+``winch.stretch_max_deviation`` (default 20 N, the paper's prototype): a robot with kN tensions
+sets it above its winches' friction and inertia forces (config/crane_8.yaml: 300 N), else the
+estimate follows the command instead of the cable and the loop goes unstable.
 
 Why it matters (docs/control.md, "Stability without winch friction"): without it the commanded
 tension feeds straight into the measured pose, L_w = L_geo − u/k; the loop then sees the 1.1 kg
@@ -30,9 +33,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from cdrpr.config.robot import STRETCH_MAX_DEVIATION_N
 from numba import njit
-
-MAX_DEVIATION_N = 20.0
 
 
 @njit(cache=True)
@@ -57,7 +59,8 @@ def _geometric_into(drum_lengths: np.ndarray, measured: np.ndarray, fresh: np.nd
 class CableStretch:
     """Drum lengths + tensions → geometric lengths (module docstring). One per loop."""
 
-    def __init__(self, stiffness: np.ndarray, *, max_deviation_n: float = MAX_DEVIATION_N
+    def __init__(self, stiffness: np.ndarray, *,
+                 max_deviation_n: float = STRETCH_MAX_DEVIATION_N
                  ) -> None:
         k = np.array(stiffness, dtype=float)
         if k.ndim != 1 or k.size == 0:

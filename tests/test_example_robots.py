@@ -19,8 +19,12 @@ from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.fk import ForwardKinematics
 from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.model import RobotModel
+from cdrpr.controller.smc import SlidingModeController
+from cdrpr.controller.stretch import CableStretch
 from cdrpr.controller.tension import TensionDistributor, redundancy_note
 from cdrpr.controller.trajectory import check_trajectory, make_trajectory
+from cdrpr.controller.velocity import VelocityEstimator
+from cdrpr.controller.winch import WinchTorques
 from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.sim.plant import Plant
 from cdrpr.tools.config_loader import load_config
@@ -201,3 +205,56 @@ def test_cli_exit_2_with_one_line_naming_the_key(tmp_path: Path) -> None:
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "robot.platform_points: must have 8 entries" in lines[0]
     assert "got 7" in lines[0]
+
+
+def test_controller_tracks_the_tour_on_the_emulated_plant(example) -> None:
+    """The controller's numerics on the emulated physics, without the bus (the frame layer
+    for m ≠ 8 is the CANopen PDO path's): encoder counts and load-cell readings of the plant →
+    stretch compensation → warm FK → rate → SMC → distribution → winch torques → the plant,
+    once a period. True-pose RMS within the issue's 5 mm and 0.2°, tensions within limits."""
+    cfg, m, tour = example
+    robot = cfg.robot
+    dt = cfg.loop.period_s
+    model = RobotModel(robot)
+    plant = Plant(robot, cfg.emulator)
+    steps = cfg.emulator.steps_per_cycle(cfg.loop.rate_hz)
+    fk, vel = ForwardKinematics(model), VelocityEstimator(model, dt)
+    smc = SlidingModeController(robot, cfg.control.gains_for(cfg.control.preset, tour), dt,
+                                disturbance_estimate=cfg.control.disturbance_estimate)
+    dist = TensionDistributor(robot, **cfg.control.distribution.distributor_kwargs())
+    stretch = CableStretch(robot.cable_stiffness, max_deviation_n=robot.stretch_max_deviation_n)
+    winch = WinchTorques(robot, dt)
+    home = np.array(robot.home_pose, dtype=float)
+    traj = make_trajectory(config_path(f"trajectories/{tour}"), home, robot)
+    smc.reset(home)
+    vel.reset(home)
+    on, fresh, torques = np.ones(m, dtype=bool), np.ones(m, dtype=bool), np.zeros(m)
+    u = plant.static_tensions(home)
+    xd, vd, ad = np.empty(6), np.empty(6), np.empty(6)
+    pose = home.copy()
+    pos_err, ang_err, commanded = [], [], []
+    for k in range(round(traj.duration / dt)):
+        drum = robot.length_at_zero + plant.encoder_counts() * robot.metres_per_count
+        lengths = stretch.geometric(drum, plant.measured_tensions(), fresh, u)
+        found = fk.solve(lengths, pose)
+        assert found.converged
+        pose = found.pose.copy()
+        rate = vel.update(pose, lengths)
+        traj.sample_into(k * dt, xd, vd, ad)
+        at = RobotModel.structure_matrix(model.cable_state(pose))
+        u = dist.solve(at, smc.update(xd, vd, ad, pose, rate)).tensions.copy()
+        commanded.append(u)
+        winch.update_reference(at, xd, vd)
+        plant.set_drive_inputs(winch.torques(u, torques), on)
+        plant.step(steps)
+        if (k + 1) * dt >= 1.0:   # the first second is not judged (as the run report)
+            true = plant.truth().pose
+            traj.sample_into((k + 1) * dt, xd, vd, ad)
+            pos_err.append(np.linalg.norm(true[:3] - xd[:3]))
+            r = rotation(*true[3:]) @ rotation(*xd[3:]).T
+            ang_err.append(np.arccos(min(1.0, 0.5 * (np.trace(r) - 1.0))))
+    assert np.sqrt(np.mean(np.square(pos_err))) <= 5e-3
+    assert np.degrees(np.sqrt(np.mean(np.square(ang_err)))) <= 0.2
+    commanded = np.array(commanded)
+    assert np.all(commanded >= robot.tension_min - 1e-9)
+    assert np.all(commanded <= robot.tension_max + 1e-9)
