@@ -143,7 +143,7 @@ def array(doc: Mapping[str, Any], key: str, path: str, shape: tuple[int, ...], *
           ) -> np.ndarray:
     """A float array of exactly ``shape``; nested lists in YAML, every entry finite.
 
-    A scalar is accepted for a 1-D shape and broadcast (``tension_min: 5`` for 8 cables).
+    A scalar is accepted for a 1-D shape and broadcast (``tension_min: 5`` for every cable).
     """
     where = join(path, key)
     value = doc.get(key, _MISSING)

@@ -6,7 +6,7 @@ A cable whose measured tension collapses while it is commanded (reading below
 ``collapse_n`` and below ``collapse_fraction`` of the commanded tension) is a *suspect*. A
 suspect is confirmed broken when its length reading no longer fits the pose of the other
 seven: the pose is solved from the seven (Levenberg–Marquardt on eq. 3's residuals, the
-same solver as the 8-cable FK) and the suspect's measured length compared with eq. (2)'s
+same solver as the all-cable FK) and the suspect's measured length compared with eq. (2)'s
 length at that pose; a broken cable's winch, pulling on nothing, reels in at once: its
 length reads *shorter* than the pose says by more than ``break_length_m`` within a cycle or
 two, with the reading collapsed for `BREAK_CYCLES` cycles in a row. A cable that merely went
@@ -21,7 +21,7 @@ is commanded at least ``sensor_min_n`` for ``sensor_cycles`` cycles has a dead t
 sensor, not a broken cable (a cable commanded near u_min may be truly slack: friction eats
 ~3 N), reported
 (an event, no stop — nothing in the control law needs the sensor) and the cable is no longer
-watched by tension (a later break of it is caught by the 8-cable FK residual instead).
+watched by tension (a later break of it is caught by the all-cable FK residual instead).
 A reading far above the command (its 5-cycle average over ``implausible_factor`` × the
 command's + ``implausible_n``) for ``sensor_cycles`` cycles is reported the same way.
 

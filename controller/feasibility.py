@@ -43,7 +43,7 @@ class WrenchModel(Protocol):
 
 
 def structure_matrices(robot: RobotConfig, poses: np.ndarray) -> np.ndarray:
-    """Aᵀ (N, 6, 8) at each pose (N, 6): column i is [e_i; (R p_j) × e_i] (the batched
+    """Aᵀ (N, 6, m) at each pose (N, 6): column i is [e_i; (R p_j) × e_i] (the batched
     kinematics kernel)."""
     anchors = np.array(robot.base_anchors, dtype=float)
     poses = np.array(poses, dtype=float)

@@ -24,7 +24,7 @@ Never a silently wrong pose: NaN/inf/non-positive lengths, inconsistent lengths,
 on the mirror branch, or non-convergence give ``converged=False``, a NaN pose and the reason.
 
 Residual (``FKResult.residual_m``): the RMS of the eight length residuals at the returned
-pose, √(Σ r_i²/8), r_i = |B_i − x − R p_j| − L_i (m). Lengths are "inconsistent" when it exceeds
+pose, √(Σ r_i²/m), r_i = |B_i − x − R p_j| − L_i (m). Lengths are "inconsistent" when it exceeds
 ``residual_limit_m``, by default 0.5 mm. With two redundant cables, independent noise of σ per
 cable leaves an RMS residual of about σ/2 (√(χ²₂/8)·σ): the encoders' 0.1 mm quantisation
 (σ = 0.029 mm) gives ~0.015 mm, and noise up to σ = 0.3 mm per cable crosses the limit with a
@@ -105,7 +105,7 @@ class FKResult:
     pose: np.ndarray          # (6,) [x, y, z, rx, ry, rz] (m, rad)
     converged: bool
     iterations: int           # LM steps in total (all stages, all starts)
-    residual_m: float         # RMS of the 8 length residuals at the pose (m); best try if failed
+    residual_m: float         # RMS of the m length residuals at the pose (m); best try if failed
     failure: str | None       # None when converged; else why
 
 

@@ -2,7 +2,7 @@
 r_i(X) = |B_i − x − R p_j| − L_i (eq. 2), in the six pose coordinates X = [x, y, z, rx, ry, rz].
 
 This is the "six-dimensional" iteration the paper (section 2.2) avoids because it needs a 6×6
-linear solve per step. At 8×6 neither the solve nor the Jacobian is the cost once compiled:
+linear solve per step. At m×6 (m ≤ 16) neither the solve nor the Jacobian is the cost once compiled:
 the whole iteration is one numba kernel (`_lm_run`) on the kinematics kernels
 (controller/kinematics.py), with the 6×6 normal equations solved by a Cholesky factorisation,
 and a warm start from the previous solution reuses that solution's Jacobian and factor for its

@@ -15,20 +15,21 @@ from cdrpr.controller import kinematics as kin
 class CableState:
     """Cable geometry at one pose."""
 
-    lengths: np.ndarray      # (8,) L_i (m)
-    units: np.ndarray        # (8, 3) e_i: unit vector from the platform attachment to B_i
-    moment_arms: np.ndarray  # (8, 3) R p_j(i): attachment point relative to O_P, frame B
+    lengths: np.ndarray      # (m,) L_i (m)
+    units: np.ndarray        # (m, 3) e_i: unit vector from the platform attachment to B_i
+    moment_arms: np.ndarray  # (m, 3) R p_j(i): attachment point relative to O_P, frame B
     rotation: np.ndarray     # (3, 3) R
 
 
 class RobotModel:
-    """Kinematics of an 8-cable robot. Pure functions of the pose; geometry precomputed."""
+    """Kinematics of an m-cable robot (m = `n_cables`, 6..16). Pure functions of the pose;
+    geometry precomputed."""
 
     def __init__(self, config: RobotConfig) -> None:
         self.config = config
         # writable float64 copies: the kernels' one specialisation (config arrays are read-only)
-        self.anchors = np.array(config.base_anchors, dtype=float)        # (8, 3)
-        self.cable_points = np.array(config.cable_points, dtype=float)   # (8, 3) p_j(i), frame P
+        self.anchors = np.array(config.base_anchors, dtype=float)        # (m, 3)
+        self.cable_points = np.array(config.cable_points, dtype=float)   # (m, 3) p_j(i), frame P
         self.n_cables = self.anchors.shape[0]
 
     def cable_state(self, pose: np.ndarray) -> CableState:
@@ -45,16 +46,16 @@ class RobotModel:
 
     @staticmethod
     def structure_matrix(state: CableState) -> np.ndarray:
-        """Aᵀ (6×8): column i is [e_i; (R p_j) × e_i], so the wrench is w = Aᵀ u."""
+        """Aᵀ (6×m): column i is [e_i; (R p_j) × e_i], so the wrench is w = Aᵀ u."""
         return kin.structure_into(state.moment_arms, state.units,
                                   np.empty((6, state.units.shape[0])))
 
     def twist_jacobian(self, state: CableState) -> np.ndarray:
-        """J_t (8×6) with L̇ = J_t · [ẋ; ω]: J_t = −A (the transpose of Aᵀ, negated)."""
+        """J_t (m×6) with L̇ = J_t · [ẋ; ω]: J_t = −A (the transpose of Aᵀ, negated)."""
         return -self.structure_matrix(state).T
 
     def pose_jacobian(self, pose: np.ndarray, state: CableState | None = None) -> np.ndarray:
-        """J_X (8×6) with L̇ = J_X · Ẋ for the Euler-angle pose rates: J_t · diag(I, T)."""
+        """J_X (m×6) with L̇ = J_X · Ẋ for the Euler-angle pose rates: J_t · diag(I, T)."""
         if state is None:
             state = self.cable_state(pose)
         return kin.pose_jacobian_into(self.structure_matrix(state), float(pose[4]),

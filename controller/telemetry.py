@@ -52,16 +52,15 @@ _DES = slice(2, 8)
 _EST = slice(8, 14)
 _TRU = slice(14, 20)
 _HAS_TRUTH = 20
-_UCMD = slice(21, 29)
-_UMEAS = slice(29, 37)
-_LEN = slice(37, 45)
-_SLIDE = slice(45, 51)
-_COMPUTE, _JITTER, _STATE = 51, 52, 53
-N_COLUMNS = 54
+_SLIDE = slice(21, 27)
+_COMPUTE, _JITTER, _STATE = 27, 28, 29
+_PER_CABLE = 30   # then commanded tensions, measured tensions, lengths: m columns each
 
-_FIELDS = (("desired", _DES, 6), ("estimate", _EST, 6), ("truth", _TRU, 6),
-           ("tensions_cmd", _UCMD, 8), ("tensions_meas", _UMEAS, 8), ("lengths", _LEN, 8),
-           ("sliding", _SLIDE, 6))
+
+def _cable_columns(m: int) -> tuple[slice, slice, slice, int]:
+    """The per-cable blocks of a row (commanded, measured tensions, lengths) and the row width."""
+    return (slice(_PER_CABLE, _PER_CABLE + m), slice(_PER_CABLE + m, _PER_CABLE + 2 * m),
+            slice(_PER_CABLE + 2 * m, _PER_CABLE + 3 * m), _PER_CABLE + 3 * m)
 
 
 class TelemetryError(ValueError):
@@ -196,9 +195,13 @@ class Telemetry:
         self.batches = 0
 
         self._cap = buffer_cycles
-        self._buf = np.zeros((buffer_cycles, N_COLUMNS))
-        self._views = [(row, row[_DES], row[_EST], row[_TRU], row[_UCMD], row[_UMEAS],
-                        row[_LEN], row[_SLIDE]) for row in self._buf]
+        m = robot.n_cables
+        self._ucmd, self._umeas, self._len, width = _cable_columns(m)
+        self._fields = (("desired", 6), ("estimate", 6), ("truth", 6), ("tensions_cmd", m),
+                        ("tensions_meas", m), ("lengths", m), ("sliding", 6))
+        self._buf = np.zeros((buffer_cycles, width))
+        self._views = [(row, row[_DES], row[_EST], row[_TRU], row[self._ucmd], row[self._umeas],
+                        row[self._len], row[_SLIDE]) for row in self._buf]
         self._head = 0       # rows written (producer)
         self._tail = 0       # rows taken (consumer)
         self._cycle = 0      # log_cycle calls, dropped included
@@ -211,6 +214,7 @@ class Telemetry:
         self._t_min = np.array(robot.tension_min, dtype=float)
         self._t_max = np.array(robot.tension_max, dtype=float)
         self._box = sc.platform_box(robot, box_height)
+        self._radii = sc.scene_radii(robot)
 
         self._rec: rr.RecordingStream | None = None
         sink_list = self._make_sinks(sinks)
@@ -326,10 +330,9 @@ class Telemetry:
             raise
         self._head = head + 1
 
-    @staticmethod
-    def _raise_bad_input(t: object, *args: object) -> None:
-        arrays = dict(zip((name for name, _, _ in _FIELDS), args[:7], strict=True))
-        for name, _, n in _FIELDS:
+    def _raise_bad_input(self, t: object, *args: object) -> None:
+        arrays = dict(zip((name for name, _ in self._fields), args[:7], strict=True))
+        for name, n in self._fields:
             value = arrays[name]
             if name == "truth" and value is None:
                 continue
@@ -479,12 +482,13 @@ class Telemetry:
             if part.start == 3:
                 e_est, e_tru = sc.wrap_angle(e_est), sc.wrap_angle(e_tru)
             self._with_truth(path, idx, np.hstack([e_est, e_tru]) * scale, has_truth, 3)
-        tension = np.empty((n, 16 + self._limits.size))
-        tension[:, :8] = b[:, _UCMD]
-        tension[:, 8:16] = b[:, _UMEAS]
-        tension[:, 16:] = self._limits
+        m = self._ucmd.stop - self._ucmd.start
+        tension = np.empty((n, 2 * m + self._limits.size))
+        tension[:, :m] = b[:, self._ucmd]
+        tension[:, m:2 * m] = b[:, self._umeas]
+        tension[:, 2 * m:] = self._limits
         self._scalars(sc.TENSION, idx, tension)
-        self._scalars(sc.CABLE_LENGTH, idx, b[:, _LEN])
+        self._scalars(sc.CABLE_LENGTH, idx, b[:, self._len])
         self._scalars(sc.SLIDING, idx, b[:, _SLIDE])
         self._scalars(sc.TIMING, idx, b[:, _COMPUTE:_JITTER + 1])
         self._scalars(sc.STATE_CODE, idx, b[:, _STATE])
@@ -529,7 +533,7 @@ class Telemetry:
                 self._truth_box_sent = True
             self._queue_transform("truth", rows[truth_rows], _TRU)
         seg = sc.cable_segments(self._anchors, self._cable_points, rows[:, _EST])
-        meas, cmd = rows[:, _UMEAS], rows[:, _UCMD]
+        meas, cmd = rows[:, self._umeas], rows[:, self._ucmd]
         colors = sc.tension_colors(np.where(np.isfinite(meas), meas, cmd), self._t_min,
                                    self._t_max)
         m = seg.shape[1]
@@ -547,7 +551,7 @@ class Telemetry:
                 else rr.components.FillMode.Solid)
         self._rec.log(sc.BOX[source], rr.Boxes3D(
             half_sizes=[self._box.half_size], centers=[self._box.center],
-            colors=[sc.BOX_COLORS[source]], fill_mode=fill, radii=0.002,
+            colors=[sc.BOX_COLORS[source]], fill_mode=fill, radii=self._radii.box,
             labels=[source] if source != "estimate" else None), static=True)
 
     def _send_static(self) -> None:
@@ -564,11 +568,11 @@ class Telemetry:
                           [f"max {i + 1}" for i in range(hi.size)]
         rec.log(sc.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log(sc.ANCHORS, rr.Points3D(
-            self._anchors, radii=0.012, colors=[sc.ANCHOR_COLOR],
+            self._anchors, radii=self._radii.anchor, colors=[sc.ANCHOR_COLOR],
             labels=[f"B{i + 1}" for i in range(len(self._anchors))]), static=True)
         self._log_box("estimate")
         self._log_box("desired")
-        rec.log(sc.CABLES, rr.LineStrips3D.from_fields(radii=[0.003]), static=True)
+        rec.log(sc.CABLES, rr.LineStrips3D.from_fields(radii=[self._radii.cable]), static=True)
         for axis in sc.AXES:
             rec.log(sc.pose_series(axis), rr.SeriesLines(
                 names=list(sc.POSE_SOURCES),

@@ -33,7 +33,7 @@ def pose_series(axis: str) -> str:
 # Instances [estimate − desired (x, y, z), truth − desired (x, y, z)]: mm and degrees.
 ERROR_POSITION = "error/position"
 ERROR_ANGLE = "error/angle"
-# Instances [commanded 1..8, measured 1..8, limits (min, max, or per cable)] (N).
+# Instances [commanded 1..m, measured 1..m, limits (min, max, or per cable)] (N).
 TENSION = "tension"
 CABLE_LENGTH = "cable/length"
 SLIDING = "smc/sliding"
@@ -96,7 +96,7 @@ def quaternions_xyzw(angles: np.ndarray) -> np.ndarray:
 
 def cable_segments(anchors: np.ndarray, cable_points: np.ndarray,
                    poses: np.ndarray) -> np.ndarray:
-    """Cable end points (n, 8, 2, 3): [B_i, x + R p_j(i)] in frame B for each pose row (eq. 2's
+    """Cable end points (n, m, 2, 3): [B_i, x + R p_j(i)] in frame B for each pose row (eq. 2's
     points, the batched kinematics kernel)."""
     poses = np.array(poses, dtype=float)
     points = np.array(cable_points, dtype=float)
@@ -136,6 +136,28 @@ def platform_box(robot: RobotConfig, height: float | None = None) -> BoxGeometry
         half[2] = 0.5 * (z_hi - z_lo)
         center[2] = 0.5 * (z_hi + z_lo)
     return BoxGeometry(half_size=half, center=center)
+
+
+@dataclass(frozen=True)
+class SceneRadii:
+    """Line and point radii of the 3D scene (m)."""
+
+    box: float
+    anchor: float
+    cable: float
+
+
+# the radii drawn for the prototype's 1.776 m frame; another robot's scale with its frame span
+_PROTOTYPE_SPAN_M = 1.776
+_PROTOTYPE_RADII = (0.002, 0.012, 0.003)
+
+
+def scene_radii(robot: RobotConfig) -> SceneRadii:
+    """Radii in proportion to the frame's span (the anchors' largest extent along an axis), so
+    a 12 m crane is drawn as legibly as the 1.8 m prototype."""
+    span = float(np.max(np.ptp(np.asarray(robot.base_anchors), axis=0)))
+    scale = span / _PROTOTYPE_SPAN_M
+    return SceneRadii(*(scale * r for r in _PROTOTYPE_RADII))
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:

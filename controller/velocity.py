@@ -3,7 +3,7 @@ for the sliding surface, from the FK poses of consecutive cycles, filtered.
 
 Choice: differentiate consecutive FK poses (default, ``source="pose"``), not the length rates
 through the Jacobian. The FK pose is the least-squares fit of the eight lengths, so to first
-order X̂_k − X̂_{k−1} = J⁺(L_k − L_{k−1}) — the Jacobian route's very estimate — without a 6×8
+order X̂_k − X̂_{k−1} = J⁺(L_k − L_{k−1}) — the Jacobian route's very estimate — without a 6×m
 least-squares solve per cycle (the pose Jacobian and its least-squares solve cost ~0.2 ms per
 cycle on the 2-core development machine, for no new information), and it yields exactly
 the rates of the coordinates the controller differences against its reference.

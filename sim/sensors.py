@@ -28,7 +28,7 @@ class AbsoluteEncoders:
         self._rng = rng
 
     def read(self, paid_out: np.ndarray) -> np.ndarray:
-        """Integer counts (int64, shape (8,)) of the paid-out lengths (m)."""
+        """Integer counts (int64, shape (m,)) of the paid-out lengths (m)."""
         counts = np.rint((paid_out - self._zero) * self._inv_scale).astype(np.int64)
         if self._noise:
             counts += self._rng.integers(-self._noise, self._noise + 1, size=counts.shape)

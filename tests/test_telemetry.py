@@ -18,8 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rerun as rr
+from cdrpr.config import config_path
 from cdrpr.controller import telemetry_scene as sc
 from cdrpr.controller.kinematics import rotation
+from cdrpr.controller.model import RobotModel
 from cdrpr.controller.telemetry import (
     Telemetry,
     TelemetryError,
@@ -27,6 +29,7 @@ from cdrpr.controller.telemetry import (
     _viewer_executable,
     parse_serve_address,
 )
+from cdrpr.tools.config_loader import load_config
 from rerun.chunk import RrdReader
 
 RATE = 200.0
@@ -72,10 +75,11 @@ def _log_run(tel: Telemetry, model, robot, n: int, *, truth: bool = True) -> dic
     poses = _motion(robot, n)
     est = poses + 1e-4
     tru = poses - 2e-4
-    u = np.empty((n, 8))
+    m = model.n_cables
+    u = np.empty((n, m))
     for i in range(n):
         state = 1 if i < 100 else 2
-        u[i] = 30.0 + 20.0 * np.sin(i / 30 + np.arange(8))
+        u[i] = 30.0 + 20.0 * np.sin(i / 30 + np.arange(m))
         tel.log_cycle(i / RATE, poses[i], est[i], tru[i] if truth else None, u[i], u[i] + 0.5,
                       model.lengths(est[i]), np.full(6, 0.001 * i), 150.0 + i, 3.0, state)
         if i in (20, 250):
@@ -162,6 +166,29 @@ def test_recording_holds_the_scene_and_every_series(tmp_path, robot, model) -> N
     np.testing.assert_allclose(first[:, 0], robot.base_anchors, atol=1e-6)
     np.testing.assert_allclose(first[:, 1], robot.base_anchors - state.lengths[:, None]
                                * state.units, atol=1e-6)
+
+
+def test_any_cable_count_is_recorded_with_the_scene_at_its_scale(tmp_path) -> None:
+    """A 12-cable robot on a 3 m frame: 12 cables per scene row, 2 × 12 tension series plus
+    the limits, the radii scaled by the frame's span against the prototype's 1.776 m."""
+    robot = load_config(config_path("twelve_cable.yaml")).robot
+    model = RobotModel(robot)
+    rrd = tmp_path / "twelve.rrd"
+    tel = Telemetry(robot, TelemetrySinks(save=rrd), rate_hz=RATE, scene_hz=40.0)
+    logged = _log_run(tel, model, robot, 60)
+    tel.close()
+    assert tel.dropped == 0 and tel.rows_sent == 60
+    tension = np.array(_column(rrd, f"/{sc.TENSION}", "Scalars:scalars"))
+    assert tension.shape == (60, 2 * 12 + 2)
+    np.testing.assert_allclose(tension[:, :12], logged["tensions"])
+    np.testing.assert_allclose(tension[:, 12:24], logged["tensions"] + 0.5)
+    lengths = np.array(_column(rrd, f"/{sc.CABLE_LENGTH}", "Scalars:scalars"))
+    np.testing.assert_allclose(lengths[0], model.lengths(logged["estimate"][0]), rtol=1e-12)
+    strips = _column(rrd, "/world/cables", "LineStrips3D:strips")
+    assert strips and all(len(row) == 12 for row in strips)
+    radii = sc.scene_radii(robot)
+    assert radii.anchor == pytest.approx(0.012 * 3.0 / 1.776)
+    assert sc.scene_radii(load_config(None).robot) == sc.SceneRadii(0.002, 0.012, 0.003)
 
 
 def test_log_cycle_never_blocks_when_the_sender_stalls(tmp_path, robot, model,

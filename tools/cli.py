@@ -50,7 +50,7 @@ def _version() -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cdrpr", description=(
-        "cdrpr: the controller service of an 8-cable parallel robot, its emulated prototype, "
+        "cdrpr: the controller service of a cable-driven parallel robot, its emulated prototype, "
         "benchmarks and experiments (start with: cdrpr run --emulate)."))
     parser.add_argument("--version", action="version", version=f"cdrpr {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)

@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pose", nargs=6, required=True, metavar=("X", "Y", "Z", "RX", "RY", "RZ"),
                    help="the measured pose: metres and radians")
     p.add_argument("--counts", nargs="+", required=True, metavar="C",
-                   help="the eight encoders' raw counts at that pose (cables 1..8)")
+                   help="the encoders' raw counts at that pose (cables 1..m)")
     p.add_argument("--json", action="store_true", help="print JSON instead of YAML")
     p.add_argument("--config", help="robot YAML (default: the shipped prototype)")
     p.set_defaults(handler=run)

@@ -1,11 +1,11 @@
-"""`cdrpr fk --lengths L1..L8 | --batch FILE`: the pose from cable lengths (FK), as JSON.
+"""`cdrpr fk --lengths L1..Lm | --batch FILE`: the pose from cable lengths (FK), as JSON.
 
 One result is {"pose": [x, y, z, rx, ry, rz], "converged": bool, "iterations": int,
-"residual_m": float} (metres, radians; residual_m the RMS of the eight length residuals). A
-failed solve has "pose": null, "converged": false and a "failure" reason, and the command
-exits 1. ``--batch`` reads a JSON array of 8-number arrays (a file, or - for stdin) and
-prints an array of results in order, each solve warm-started from the previous one (a
-trajectory) unless ``--cold``. Bad input exits 2 with one line.
+"residual_m": float} (metres, radians; residual_m the RMS of the m length residuals, m the
+robot's cable count). A failed solve has "pose": null, "converged": false and a "failure"
+reason, and the command exits 1. ``--batch`` reads a JSON array of m-number arrays (a file, or
+- for stdin) and prints an array of results in order, each solve warm-started from the previous
+one (a trajectory) unless ``--cold``. Bad input exits 2 with one line.
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fk", help="pose from cable lengths (JSON)",
                        description=helptext.paragraph(__doc__, 1))
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--lengths", nargs="+", metavar="L", help="the 8 cable lengths (m)")
+    src.add_argument("--lengths", nargs="+", metavar="L", help="the robot's m cable lengths (m)")
     src.add_argument("--batch", metavar="FILE",
-                     help="JSON array of 8-number arrays; - reads stdin")
+                     help="JSON array of m-number arrays; - reads stdin")
     p.add_argument("--cold", action="store_true",
                    help="with --batch: solve each from scratch, not from the previous pose")
     p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,

@@ -1,5 +1,5 @@
 """`cdrpr ik --pose X Y Z RX RY RZ`: cable lengths at a pose (eq. 2), as JSON
-``{"lengths": [L1, ..., L8]}`` (metres; the name is the CLI contract)."""
+``{"lengths": [L1, ..., Lm]}`` (metres, one per cable; the name is the CLI contract)."""
 
 from __future__ import annotations
 

@@ -63,7 +63,7 @@ def table3_doc(cfg: Config) -> dict[str, Any]:
         row: dict[str, Any] = {"row": name, "lengths_m": list(lengths)}
         for method in ("direct", "ta"):
             res = ForwardKinematics(model, method).solve(ell)
-            back = model.lengths(res.pose) if res.converged else np.full(8, np.nan)
+            back = model.lengths(res.pose) if res.converged else np.full(ell.size, np.nan)
             diff = (back - ell) * 1e3
             row[method] = {
                 "converged": res.converged, "iterations": res.iterations,
