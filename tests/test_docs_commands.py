@@ -69,7 +69,13 @@ RIG = re.compile(r"\bv?can0\b|--arm\b|^sudo |^ip |^candump |^ssh ")
 DISPLAY = re.compile(r"^(\.venv/bin/)?rerun( [^ ]+\.rrd$| rerun\+http|$)")
 TERMINAL_UI = re.compile(r"^cantools monitor ")
 PLACEHOLDER = re.compile(r"…|\.\.\.|\[|\||(?<![-\w])[A-Z][A-Z0-9_]*(?:\.[a-z]+)?\b")
-MARKS = {"rig": "needs the rig", "display": "needs a display", "terminal": "terminal UI"}
+#: the example robots' runs: the run's frame layer (config/cdrpr.dbc: 8 devices per role,
+#: ±300 N, ±30 N·m) carries them once it speaks CANopen PDOs built from their `canopen:`
+#: sections (issue 12); until then checked as synopses, their physics and the controller's
+#: numerics by tests/test_example_robots.py
+PDO_PENDING = re.compile(r"^cdrpr run .*--config config/(six_cable|twelve_cable|crane_8)\.yaml")
+MARKS = {"rig": "needs the rig", "display": "needs a display", "terminal": "terminal UI",
+         "pdo": "needs the CANopen PDO path"}
 
 #: (pattern, replacement) applied to a command before it runs: see the module docstring
 SHORTER: list[tuple[str, str]] = [
@@ -198,6 +204,8 @@ def _kind(q: Quoted) -> str:
         return "terminal"
     if DISPLAY.search(t) and t not in ("rerun", ".venv/bin/rerun"):
         return "display"
+    if PDO_PENDING.search(t):
+        return "pdo"
     words = _substitute(t, dict.fromkeys(FILES, "x")).split()
     if PLACEHOLDER.search(" ".join(words)) or _reference(words):
         return "synopsis"
@@ -250,8 +258,8 @@ def _subparser(words: list[str]):
     return parser, path
 
 
-@pytest.mark.parametrize("q", [q for q in ALL if _kind(q) in ("rig", "display", "terminal")],
-                         ids=str)
+@pytest.mark.parametrize("q", [q for q in ALL
+                               if _kind(q) in ("rig", "display", "terminal", "pdo")], ids=str)
 def test_what_needs_hardware_says_so(q: Quoted) -> None:
     kind = _kind(q)
     assert MARKS[kind] in q.context, f"{q}: mark it in the doc ({MARKS[kind]!r})"
