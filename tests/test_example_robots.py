@@ -258,3 +258,15 @@ def test_controller_tracks_the_tour_on_the_emulated_plant(example) -> None:
     commanded = np.array(commanded)
     assert np.all(commanded >= robot.tension_min - 1e-9)
     assert np.all(commanded <= robot.tension_max + 1e-9)
+
+
+def test_the_run_refuses_a_cable_count_its_frame_map_cannot_carry(capsys) -> None:
+    """Until the run speaks CANopen PDOs, its frame map has 8 winches per role: m = 6 is
+    refused in one line, exit 2, before anything starts."""
+    from cdrpr.tools import cli
+
+    code = cli.main(["run", "--emulate", "--lockstep", "--no-rerun",
+                     "--config", str(config_path("six_cable.yaml"))])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert "robot.base_anchors: 6 cables" in err[0] and "8 winches per role" in err[0]

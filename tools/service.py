@@ -9,6 +9,7 @@ from pathlib import Path
 
 import can
 import numpy as np
+from cdrpr.config.schema import ConfigError
 from cdrpr.controller.control_config import ControlConfig, parse_control_config
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.feasibility import check_trajectory
@@ -22,7 +23,7 @@ from cdrpr.controller.timing import LockstepClock, WallClock
 from cdrpr.controller.trajectory import Trajectory, make_trajectory
 from cdrpr.controller.velocity import VelocityEstimator
 from cdrpr.drivers.codec import Codec
-from cdrpr.drivers.frames import FrameMap
+from cdrpr.drivers.frames import N_DEVICES, FrameMap
 from cdrpr.drivers.receiver import CycleReceiver
 from cdrpr.drivers.recording import BusRecorder
 from cdrpr.tools.config_loader import Config
@@ -71,6 +72,18 @@ def trajectory_factory(cfg: Config, name: str) -> Callable[[np.ndarray], Traject
         return traj
 
     return build
+
+
+def check_frame_layer(cfg: Config) -> None:
+    """The run's frame layer of today (the DBC frame map) carries `N_DEVICES` winches per role:
+    refuse another cable count with the reason, before anything starts."""
+    m = cfg.robot.n_cables
+    if m != N_DEVICES:
+        dbc = cfg.can.dbc or "the shipped cdrpr.dbc"
+        raise ConfigError(f"robot.base_anchors: {m} cables, and the run's frame map ({dbc}) "
+                          f"carries {N_DEVICES} winches per role: a robot with another cable "
+                          "count runs once the run speaks CANopen PDOs built from its canopen: "
+                          "section (cdrpr ik, fk, trajectory and can-map take it today)")
 
 
 def build_loop(cfg: Config, bus: can.BusABC, *, choice: ControllerChoice, lockstep: bool,
