@@ -234,6 +234,12 @@ def _platform(robot: Mapping[str, Any], m: int) -> tuple[np.ndarray, tuple[int, 
         if isinstance(listed, (list, tuple)) and len(listed) != m:
             raise ConfigError(f"robot.cable_corners: must have {m} entries (one per cable of "
                               f"robot.base_anchors), got {len(listed)}")
+        named = {c for c in listed if isinstance(c, int) and not isinstance(c, bool)} \
+            if isinstance(listed, (list, tuple)) else set()
+        # corners 1..j all named, j > k: the corner list is whole, the points are short
+        if named and max(named) > k and named == set(range(1, max(named) + 1)) and n_points:
+            raise ConfigError(f"robot.platform_points: must have {max(named)} entries (the "
+                              f"corners robot.cable_corners names), got {n_points}")
         corners = s.int_list(robot, "cable_corners", "robot", m, min=1, max=k)
         for j in range(1, k + 1):
             if corners.count(j) == 0:
