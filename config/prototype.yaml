@@ -15,7 +15,8 @@ robot:
     - [-0.053, -0.888, 0.0]
     - [0.053, -0.888, 0.0]
     - [0.888, -0.053, 0.0]
-  # Table 2: platform attachment corners p_1..p_4 in frame P (m).
+  # Table 2: platform attachment corners p_1..p_4 in frame P (m): the paper's form, corners
+  # plus cable_corners; another robot may list one point per cable (docs/conventions.md).
   platform_points:
     - [0.090, 0.240, 0.098]
     - [-0.090, 0.240, 0.098]
@@ -73,7 +74,7 @@ winch:
   viscous_friction: 5.0e-3
   coulomb_friction: 0.1
   friction_velocity_band: 0.05
-  # Axial stiffness of each cable (N/m, one value or 8) for the stretch compensation
+  # Axial stiffness of each cable (N/m, one value or one per cable) for the stretch compensation
   # (controller/stretch.py): FK and the cable monitor use L_drum + T/k, T the measured tension
   # (the command where the sensor's frame is stale). 0 or absent: off. Identify on the rig
   # (tension against drum length with the platform held); the value here is the emulator's
@@ -142,7 +143,7 @@ emulator:
     # encoder.metres_per_count.
     noise_counts: 0
   tension_sensor:
-    # Load cells: white noise (N, standard deviation), constant offset (N, scalar or 8 values),
+    # Load cells: white noise (N, standard deviation), constant offset (N, one value or one per cable),
     # first-order low-pass cut-off (Hz; 0: none), range [0, full_scale] N.
     noise_std: 0.2
     offset: 0.0
