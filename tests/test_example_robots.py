@@ -270,3 +270,17 @@ def test_the_run_refuses_a_cable_count_its_frame_map_cannot_carry(capsys) -> Non
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
     assert "robot.base_anchors: 6 cables" in err[0] and "8 winches per role" in err[0]
+
+
+def test_the_run_report_says_when_there_is_no_redundancy() -> None:
+    from cdrpr.controller.loop import RunRecord
+    from cdrpr.tools.report import build_report
+
+    def warnings(m: int) -> list[str]:
+        return build_report(record=RunRecord.allocate(0, m), truth=None, trajectory="hold",
+                            duration_s=0.0, rate_hz=200.0, settling_s=1.0,
+                            tension_min=np.full(m, 5.0), tension_max=np.full(m, 300.0),
+                            timing={}, events=[], exit="completed")["warnings"]
+
+    assert any("no redundancy" in w for w in warnings(6))
+    assert not any("no redundancy" in w for w in warnings(8))
