@@ -107,7 +107,9 @@ class ControlLoop:
         self.record = RunRecord.allocate(n, ctx.n_cables)
         self.supervisor = sup = Supervisor(c.safety_cfg, self.period, on_enter=self._entered)
         self.estimator = Estimator(ctx, model, c.fk, c.velocity,
-                                   CableStretch(c.robot.cable_stiffness), CableMonitor(model))
+                                   CableStretch(c.robot.cable_stiffness,
+                                                max_deviation_n=c.robot.stretch_max_deviation_n),
+                                   CableMonitor(model))
         self.monitor = SafetyMonitor(ctx, sup, snap, hardware.node_names, self.timer,
                                      c.safety_cfg, c.robot,
                                      lambda active: self.law.set_active(active))
