@@ -35,6 +35,7 @@ BASE: dict[tuple[str, ...], list[str]] = {
     ("calibrate",): ["--pose", *POSE, "--counts", *["1000"] * 8],
     ("soak",): [],
     ("commission",): [],
+    ("listen",): [],
     **{("bench", t): [] for t in ("can-codec", "telemetry", "trajectory", "plant", "fk",
                                   "emulator", "tension", "loop", "faults", "host")},
 }
