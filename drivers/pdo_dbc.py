@@ -124,7 +124,8 @@ def pdo_database(cfg: CanopenConfig) -> Database:
                                    maximum=cfg.sync_counter_overflow,
                                    comment=f"1..{cfg.sync_counter_overflow} (0x1019)"))
     messages.append(Message(0x080, "SYNC", 1 if sync_signals else 0, sync_signals,
-                            senders=[CONTROLLER], cycle_time=round(cfg.sync_period_us / 1000) or None,
+                            senders=[CONTROLLER],
+                            cycle_time=round(cfg.sync_period_us / 1000) or None,
                             comment=f"every {cfg.sync_period_us} us (0x1006)"))
     for n, role in cfg.nodes():
         name = f"{NODE_PREFIX.get(role.role, role.role.upper())}_{role.nodes.index(n) + 1}"
