@@ -211,3 +211,21 @@ def test_listen_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert "--seconds" in capsys.readouterr().err
     assert main(["listen", "--interface", "remote", "--channel", "ws://127.0.0.1:9/"]) == 2
     assert "python-can-remote" in capsys.readouterr().err
+
+
+def test_silent_options_are_the_interfaces_own() -> None:
+    """Each listen-only keyword is one its python-can back-end reads (no adapter needed)."""
+    import importlib
+    import inspect
+
+    from can.interfaces import BACKENDS
+    from can.interfaces.kvaser import canlib
+
+    for name, kwargs in SILENT.items():
+        module, cls = BACKENDS[name]
+        bus_class = getattr(importlib.import_module(module), cls)
+        params = inspect.signature(bus_class.__init__).parameters
+        source = inspect.getsource(bus_class)
+        for key in kwargs:
+            assert key in params or f'"{key}"' in source, (name, key)
+    assert SILENT["kvaser"]["driver_mode"] is canlib.DRIVER_MODE_SILENT
