@@ -21,6 +21,7 @@ from cdrpr.drivers.canopen_config import TT_EVENT, CanopenConfig, PdoConfig
 NMT_STATES = {0: "boot-up", 4: "stopped", 5: "operational", 127: "pre-operational"}
 _PDO_BASES = {0x180: "tpdo1", 0x200: "rpdo1", 0x280: "tpdo2", 0x300: "rpdo2",
               0x380: "tpdo3", 0x400: "rpdo3", 0x480: "tpdo4", 0x500: "rpdo4"}
+_PDOS = frozenset(_PDO_BASES.values())
 
 
 def cob_service(can_id: int) -> tuple[str, int | None]:
@@ -157,11 +158,11 @@ class BusView:
                    jitter_ms_max=_r(float(dev.max()), 3))
         if self.sync_counters:
             c = np.asarray(self.sync_counters)
-            step = np.diff(c)
             over = self.cfg.sync_counter_overflow
-            # the counter runs 1..overflow: after `overflow` comes 1
-            ok = (step == 1) | ((c[:-1] == over) & (c[1:] == 1)) if over else step == 1
-            out["counter_gaps"] = int((~ok).sum())
+            # CiA 301: the counter runs 1..overflow, after `overflow` comes 1; a counter the
+            # config does not know (0x1019 = 0) is taken as wrapping at 256
+            nxt = np.where(c[:-1] >= over, 1, c[:-1] + 1) if over else (c[:-1] + 1) & 0xFF
+            out["counter_gaps"] = int((c[1:] != nxt).sum())
         return out
 
     def _pdo(self, cid: int, flow: _Flow, sync_hz: float | None) -> dict[str, Any]:
@@ -207,7 +208,7 @@ class BusView:
         nodes = [self._node(n, r.role, seconds) for n, r in configured]
         sync = self._sync()
         pdos = [self._pdo(cid, f, sync["rate_hz"]) for cid, f in sorted(self.flows.items())
-                if cob_service(cid)[0][1:4] == "pdo"]
+                if cob_service(cid)[0] in _PDOS]
         unknown_nodes = sorted(n for n in self.node_frames if n not in self.roles)
         unknown_ids = [{"id": f"0x{cid:03X}", "frames": f.count}
                        for cid, f in sorted(self.flows.items())

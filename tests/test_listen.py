@@ -229,3 +229,20 @@ def test_silent_options_are_the_interfaces_own() -> None:
         for key in kwargs:
             assert key in params or f'"{key}"' in source, (name, key)
     assert SILENT["kvaser"]["driver_mode"] is canlib.DRIVER_MODE_SILENT
+
+
+def test_sync_counter_wraps_at_its_overflow() -> None:
+    import dataclasses
+
+    cfg = config()
+    co = canopen_config_of(cfg.raw, cfg.path.parent)
+
+    def gaps(overflow: int, counters: list[int]) -> int:
+        view = BusView(dataclasses.replace(co, sync_counter_overflow=overflow),
+                       BusHealth(None, "virtual"))
+        for k, c in enumerate(counters):
+            view.feed(_frame(0x080, bytes([c]), 10.0 + 0.005 * k), 0.0)
+        return view.report(1.0)["sync"]["counter_gaps"]
+
+    assert gaps(240, [239, 240, 1, 2]) == 0 and gaps(240, [239, 240, 0, 1]) == 1
+    assert gaps(0, [254, 255, 0, 1]) == 0 and gaps(0, [254, 0, 1, 3]) == 2
