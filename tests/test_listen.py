@@ -246,3 +246,29 @@ def test_sync_counter_wraps_at_its_overflow() -> None:
 
     assert gaps(240, [239, 240, 1, 2]) == 0 and gaps(240, [239, 240, 0, 1]) == 1
     assert gaps(0, [254, 255, 0, 1]) == 0 and gaps(0, [254, 0, 1, 3]) == 2
+
+
+def test_any_frame_is_taken_without_an_exception() -> None:
+    """Seeded random frames of every kind (ids in and outside CANopen's set, extended,
+    remote, error frames, FD lengths): the view counts each and reports."""
+    import random
+
+    rng = random.Random(12)
+    cfg = config()
+    view = BusView(canopen_config_of(cfg.raw, cfg.path.parent), BusHealth(None, "virtual"))
+    n = 20_000
+    for k in range(n):
+        kind = rng.random()
+        ext = kind < 0.05
+        err = 0.05 <= kind < 0.15
+        length = rng.choice((0, 1, 2, 3, 4, 6, 8, 12, 64))
+        view.feed(can.Message(arbitration_id=rng.randrange(1 << (29 if ext else 11)),
+                              is_extended_id=ext, is_error_frame=err,
+                              is_remote_frame=0.15 <= kind < 0.2,
+                              is_fd=length > 8, data=rng.randbytes(length),
+                              timestamp=k * 1e-4), 0.0)
+    doc = view.report(2.0)
+    assert view.frames + view.health.error_frames == n
+    assert doc["extended_frames"] > 0 and doc["remote_frames"] > 0
+    assert doc["bus"]["error_frames"] == view.health.error_frames > 0
+    assert json.dumps(doc)                      # a plain JSON document
