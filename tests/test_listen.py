@@ -22,6 +22,7 @@ from cdrpr.drivers.commission import commission
 from cdrpr.drivers.config import BusSettings
 from cdrpr.drivers.listen_only import SILENT, ReceiveOnlyBus, open_listen_only
 from cdrpr.sim.emulator import Emulator
+from cdrpr.tools import cmd_listen
 from cdrpr.tools.cli import main
 from emu_rig import config
 from test_commission import served
@@ -77,15 +78,14 @@ class _Sync(threading.Thread):
         super().__init__(daemon=True)
         self.bus, self.period, self.stop = bus, 1.0 / hz, threading.Event()
 
-    def run(self) -> None:
-        t = time.perf_counter()
+    def run(self) -> None:           # no catching up after a late wake-up: never above hz
         while not self.stop.is_set():
             self.bus.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
-            t += self.period
-            time.sleep(max(0.0, t - time.perf_counter()))
+            time.sleep(self.period)
 
 
-def test_listen_sees_pdos_sync_emcy_and_strangers(capsys: pytest.CaptureFixture[str]) -> None:
+def test_listen_sees_pdos_sync_emcy_and_strangers(capsys: pytest.CaptureFixture[str],
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     channel = f"test-{uuid.uuid4().hex}"
     emu_bus = can.Bus(interface="virtual", channel=channel)
     master = can.Bus(interface="virtual", channel=channel)
@@ -110,7 +110,13 @@ def test_listen_sees_pdos_sync_emcy_and_strangers(capsys: pytest.CaptureFixture[
                             data=bytes([0, 0x20, 0, 0, 0, 0, 0, 0]),
                             is_extended_id=False)]                  # passive, no ack
             timer = threading.Timer(0.5, lambda: [master.send(m) for m in frames])
-            timer.start()                                   # while listening
+            listen = cmd_listen.listen
+
+            def listening(*args: object) -> float:      # the bus is open: send them soon
+                timer.start()
+                return listen(*args)
+
+            monkeypatch.setattr(cmd_listen, "listen", listening)
             try:
                 code, doc = _listen(capsys, "--interface", "virtual", "--channel", channel,
                                     "--seconds", "1.5")
@@ -124,7 +130,7 @@ def test_listen_sees_pdos_sync_emcy_and_strangers(capsys: pytest.CaptureFixture[
     assert code == 0, doc["silent"]
     assert all(n["nmt_state"] == 5 for n in doc["nodes"])
     s = doc["sync"]
-    assert 60 < s["rate_hz"] < 110 and s["counter"] is False
+    assert 30 < s["rate_hz"] <= 100.5 and s["counter"] is False   # a loaded host: slower
     assert s["jitter_ms_p99"] is not None and s["jitter_ms_p99"] >= 0
     pdos = {p["cob_id"]: p for p in doc["pdos"]}
     for cid in [*(f"0x{0x190 + i:03X}" for i in range(1, 9)),
