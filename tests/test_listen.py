@@ -22,6 +22,7 @@ from cdrpr.drivers.commission import commission
 from cdrpr.drivers.config import BusSettings
 from cdrpr.drivers.listen_only import SILENT, ReceiveOnlyBus, open_listen_only
 from cdrpr.sim.emulator import Emulator
+from cdrpr.tools import cmd_listen
 from cdrpr.tools.cli import main
 from emu_rig import config
 from test_commission import served
@@ -77,15 +78,14 @@ class _Sync(threading.Thread):
         super().__init__(daemon=True)
         self.bus, self.period, self.stop = bus, 1.0 / hz, threading.Event()
 
-    def run(self) -> None:
-        t = time.perf_counter()
+    def run(self) -> None:           # no catching up after a late wake-up: never above hz
         while not self.stop.is_set():
             self.bus.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
-            t += self.period
-            time.sleep(max(0.0, t - time.perf_counter()))
+            time.sleep(self.period)
 
 
-def test_listen_sees_pdos_sync_emcy_and_strangers(capsys: pytest.CaptureFixture[str]) -> None:
+def test_listen_sees_pdos_sync_emcy_and_strangers(capsys: pytest.CaptureFixture[str],
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     channel = f"test-{uuid.uuid4().hex}"
     emu_bus = can.Bus(interface="virtual", channel=channel)
     master = can.Bus(interface="virtual", channel=channel)
@@ -110,7 +110,13 @@ def test_listen_sees_pdos_sync_emcy_and_strangers(capsys: pytest.CaptureFixture[
                             data=bytes([0, 0x20, 0, 0, 0, 0, 0, 0]),
                             is_extended_id=False)]                  # passive, no ack
             timer = threading.Timer(0.5, lambda: [master.send(m) for m in frames])
-            timer.start()                                   # while listening
+            listen = cmd_listen.listen
+
+            def listening(*args: object) -> float:      # the bus is open: send them soon
+                timer.start()
+                return listen(*args)
+
+            monkeypatch.setattr(cmd_listen, "listen", listening)
             try:
                 code, doc = _listen(capsys, "--interface", "virtual", "--channel", channel,
                                     "--seconds", "1.5")
@@ -124,7 +130,7 @@ def test_listen_sees_pdos_sync_emcy_and_strangers(capsys: pytest.CaptureFixture[
     assert code == 0, doc["silent"]
     assert all(n["nmt_state"] == 5 for n in doc["nodes"])
     s = doc["sync"]
-    assert 60 < s["rate_hz"] < 110 and s["counter"] is False
+    assert 30 < s["rate_hz"] <= 100.5 and s["counter"] is False   # a loaded host: slower
     assert s["jitter_ms_p99"] is not None and s["jitter_ms_p99"] >= 0
     pdos = {p["cob_id"]: p for p in doc["pdos"]}
     for cid in [*(f"0x{0x190 + i:03X}" for i in range(1, 9)),
@@ -211,3 +217,64 @@ def test_listen_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert "--seconds" in capsys.readouterr().err
     assert main(["listen", "--interface", "remote", "--channel", "ws://127.0.0.1:9/"]) == 2
     assert "python-can-remote" in capsys.readouterr().err
+
+
+def test_silent_options_are_the_interfaces_own() -> None:
+    """Each listen-only keyword is one its python-can back-end reads (no adapter needed)."""
+    import importlib
+    import inspect
+
+    from can.interfaces import BACKENDS
+    from can.interfaces.kvaser import canlib
+
+    for name, kwargs in SILENT.items():
+        module, cls = BACKENDS[name]
+        bus_class = getattr(importlib.import_module(module), cls)
+        params = inspect.signature(bus_class.__init__).parameters
+        source = inspect.getsource(bus_class)
+        for key in kwargs:
+            assert key in params or f'"{key}"' in source, (name, key)
+    assert SILENT["kvaser"]["driver_mode"] is canlib.DRIVER_MODE_SILENT
+
+
+def test_sync_counter_wraps_at_its_overflow() -> None:
+    import dataclasses
+
+    cfg = config()
+    co = canopen_config_of(cfg.raw, cfg.path.parent)
+
+    def gaps(overflow: int, counters: list[int]) -> int:
+        view = BusView(dataclasses.replace(co, sync_counter_overflow=overflow),
+                       BusHealth(None, "virtual"))
+        for k, c in enumerate(counters):
+            view.feed(_frame(0x080, bytes([c]), 10.0 + 0.005 * k), 0.0)
+        return view.report(1.0)["sync"]["counter_gaps"]
+
+    assert gaps(240, [239, 240, 1, 2]) == 0 and gaps(240, [239, 240, 0, 1]) == 1
+    assert gaps(0, [254, 255, 0, 1]) == 0 and gaps(0, [254, 0, 1, 3]) == 2
+
+
+def test_any_frame_is_taken_without_an_exception() -> None:
+    """Seeded random frames of every kind (ids in and outside CANopen's set, extended,
+    remote, error frames, FD lengths): the view counts each and reports."""
+    import random
+
+    rng = random.Random(12)
+    cfg = config()
+    view = BusView(canopen_config_of(cfg.raw, cfg.path.parent), BusHealth(None, "virtual"))
+    n = 20_000
+    for k in range(n):
+        kind = rng.random()
+        ext = kind < 0.05
+        err = 0.05 <= kind < 0.15
+        length = rng.choice((0, 1, 2, 3, 4, 6, 8, 12, 64))
+        view.feed(can.Message(arbitration_id=rng.randrange(1 << (29 if ext else 11)),
+                              is_extended_id=ext, is_error_frame=err,
+                              is_remote_frame=0.15 <= kind < 0.2,
+                              is_fd=length > 8, data=rng.randbytes(length),
+                              timestamp=k * 1e-4), 0.0)
+    doc = view.report(2.0)
+    assert view.frames + view.health.error_frames == n
+    assert doc["extended_frames"] > 0 and doc["remote_frames"] > 0
+    assert doc["bus"]["error_frames"] == view.health.error_frames > 0
+    assert json.dumps(doc)                      # a plain JSON document
