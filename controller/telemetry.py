@@ -36,18 +36,14 @@ from cdrpr.controller.telemetry_rerun import (
     CYCLE_COL,
     DES,
     EST,
-    FIELDS,
     HAS_TRUTH,
     JITTER,
-    LEN,
-    N_COLUMNS,
     SLIDE,
     STATE,
     T_COL,
     TRU,
-    UCMD,
-    UMEAS,
     RerunEncoding,
+    row_layout,
 )
 
 log = logging.getLogger("cdrpr.telemetry")
@@ -104,9 +100,10 @@ class Telemetry:
         self.batches = 0
 
         self._cap = buffer_cycles
-        self._buf = np.zeros((buffer_cycles, N_COLUMNS))
-        self._views = [(row, row[DES], row[EST], row[TRU], row[UCMD], row[UMEAS],
-                        row[LEN], row[SLIDE]) for row in self._buf]
+        lay = self._layout = row_layout(robot.n_cables)
+        self._buf = np.zeros((buffer_cycles, lay.width))
+        self._views = [(row, row[DES], row[EST], row[TRU], row[lay.ucmd], row[lay.umeas],
+                        row[lay.length], row[SLIDE]) for row in self._buf]
         self._head = 0       # rows written (producer)
         self._tail = 0       # rows taken (consumer)
         self._cycle = 0      # log_cycle calls, dropped included
@@ -174,10 +171,10 @@ class Telemetry:
             raise
         self._head = head + 1
 
-    @staticmethod
-    def _raise_bad_input(t: object, *args: object) -> None:
-        arrays = dict(zip((name for name, _, _ in FIELDS), args[:7], strict=True))
-        for name, _, n in FIELDS:
+    def _raise_bad_input(self, t: object, *args: object) -> None:
+        fields = self._layout.fields
+        arrays = dict(zip((name for name, _, _ in fields), args[:7], strict=True))
+        for name, _, n in fields:
             value = arrays[name]
             if name == "truth" and value is None:
                 continue

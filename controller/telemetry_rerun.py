@@ -15,28 +15,46 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 
 import numpy as np
 import rerun as rr
 from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import telemetry_scene as sc
 
-# Ring buffer columns (float64): one control cycle per row.
+# Ring buffer columns (float64): one control cycle per row; the per-cable blocks come last
+# (`RowLayout`), m columns each.
 T_COL, CYCLE_COL = 0, 1
 DES = slice(2, 8)
 EST = slice(8, 14)
 TRU = slice(14, 20)
 HAS_TRUTH = 20
-UCMD = slice(21, 29)
-UMEAS = slice(29, 37)
-LEN = slice(37, 45)
-SLIDE = slice(45, 51)
-COMPUTE, JITTER, STATE = 51, 52, 53
-N_COLUMNS = 54
+SLIDE = slice(21, 27)
+COMPUTE, JITTER, STATE = 27, 28, 29
+PER_CABLE = 30
 
-FIELDS = (("desired", DES, 6), ("estimate", EST, 6), ("truth", TRU, 6),
-          ("tensions_cmd", UCMD, 8), ("tensions_meas", UMEAS, 8), ("lengths", LEN, 8),
-          ("sliding", SLIDE, 6))
+
+@dataclass(frozen=True)
+class RowLayout:
+    """The per-cable columns of a row for m cables (commanded, measured tensions, lengths)."""
+
+    m: int
+    ucmd: slice
+    umeas: slice
+    length: slice
+    width: int
+    fields: tuple[tuple[str, slice, int], ...]
+
+
+def row_layout(m: int) -> RowLayout:
+    ucmd = slice(PER_CABLE, PER_CABLE + m)
+    umeas = slice(PER_CABLE + m, PER_CABLE + 2 * m)
+    length = slice(PER_CABLE + 2 * m, PER_CABLE + 3 * m)
+    fields = (("desired", DES, 6), ("estimate", EST, 6), ("truth", TRU, 6),
+              ("tensions_cmd", ucmd, m), ("tensions_meas", umeas, m), ("lengths", length, m),
+              ("sliding", SLIDE, 6))
+    return RowLayout(m, ucmd, umeas, length, PER_CABLE + 3 * m, fields)
+
 
 Job = tuple[str, list[rr.TimeColumn], Callable[[], Iterable[rr.ComponentColumn]]]
 
@@ -55,6 +73,7 @@ class RerunEncoding:
         self.robot = robot
         self.rec = rec
         self.scene_every = scene_every
+        self.layout = row_layout(robot.n_cables)
         self.jobs: collections.deque[Job] = collections.deque()   # `queue_*` → the sender
         self._last_state: float | None = None
         self._truth_box_sent = False
@@ -125,12 +144,14 @@ class RerunEncoding:
             if part.start == 3:
                 e_est, e_tru = sc.wrap_angle(e_est), sc.wrap_angle(e_tru)
             self._with_truth(path, idx, np.hstack([e_est, e_tru]) * scale, has_truth, 3)
-        tension = np.empty((n, 16 + self._limits.size))
-        tension[:, :8] = b[:, UCMD]
-        tension[:, 8:16] = b[:, UMEAS]
-        tension[:, 16:] = self._limits
+        lay = self.layout
+        m = lay.m
+        tension = np.empty((n, 2 * m + self._limits.size))
+        tension[:, :m] = b[:, lay.ucmd]
+        tension[:, m:2 * m] = b[:, lay.umeas]
+        tension[:, 2 * m:] = self._limits
         self._scalars(sc.TENSION, idx, tension)
-        self._scalars(sc.CABLE_LENGTH, idx, b[:, LEN])
+        self._scalars(sc.CABLE_LENGTH, idx, b[:, lay.length])
         self._scalars(sc.SLIDING, idx, b[:, SLIDE])
         self._scalars(sc.TIMING, idx, b[:, COMPUTE:JITTER + 1])
         self._scalars(sc.STATE_CODE, idx, b[:, STATE])
@@ -172,7 +193,7 @@ class RerunEncoding:
                 self._truth_box_sent = True
             self._queue_transform("truth", rows[truth_rows], TRU)
         seg = sc.cable_segments(self._anchors, self._cable_points, rows[:, EST])
-        meas, cmd = rows[:, UMEAS], rows[:, UCMD]
+        meas, cmd = rows[:, self.layout.umeas], rows[:, self.layout.ucmd]
         colors = sc.tension_colors(np.where(np.isfinite(meas), meas, cmd), self._t_min,
                                    self._t_max)
         m = seg.shape[1]

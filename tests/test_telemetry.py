@@ -21,7 +21,9 @@ import rerun as rr
 from cdrpr.config import config_path
 from cdrpr.controller import telemetry_scene as sc
 from cdrpr.controller.kinematics import rotation
+from cdrpr.controller.model import RobotModel
 from cdrpr.controller.telemetry import Telemetry, TelemetryError
+from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.telemetry_sinks import TelemetrySinks, _viewer_executable, parse_serve_address
 from rerun.chunk import RrdReader
 
