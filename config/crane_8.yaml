@@ -117,7 +117,7 @@ canopen:
   heartbeat_consumer_ms: 500
   devices:
     drive:
-      eds: drive_cia402.eds
+      eds: drive_cia402_crane.eds   # the crane's drives: 100 N·m rated (0x6076)
       device_type: 0x00020192
       vendor_id: 0x00000CD7
       product_code: 0x00000402

@@ -69,17 +69,17 @@ RIG = re.compile(r"\bv?can0\b|--arm\b|^sudo |^ip |^candump |^ssh ")
 DISPLAY = re.compile(r"^(\.venv/bin/)?rerun( [^ ]+\.rrd$| rerun\+http|$)")
 TERMINAL_UI = re.compile(r"^cantools monitor ")
 PLACEHOLDER = re.compile(r"…|\.\.\.|\[|\||(?<![-\w])[A-Z][A-Z0-9_]*(?:\.[a-z]+)?\b")
-#: the example robots' runs: the run's frame layer (config/cdrpr.dbc: 8 devices per role,
-#: ±300 N, ±30 N·m) carries them once it speaks CANopen PDOs built from their `canopen:`
-#: sections (issue 12); until then checked as synopses, their physics and the controller's
-#: numerics by tests/test_example_robots.py
-PDO_PENDING = re.compile(r"^cdrpr run .*--config config/(six_cable|twelve_cable|crane_8)\.yaml")
+#: the example robots with m ≠ 8: the emulated devices (sim/devices.py) carry 8 winches, so
+#: their emulated runs are checked as synopses, their physics and the controller's numerics by
+#: tests/test_example_robots.py
+PDO_PENDING = re.compile(r"^cdrpr run .*--config config/(six_cable|twelve_cable)\.yaml")
 MARKS = {"rig": "needs the rig", "display": "needs a display", "terminal": "terminal UI",
-         "pdo": "needs the CANopen PDO path"}
+         "pdo": "needs emulated devices for m ≠ 8"}
 
 #: (pattern, replacement) applied to a command before it runs: see the module docstring
 SHORTER: list[tuple[str, str]] = [
     (r"^cdrpr run --emulate$", "cdrpr run --emulate --duration 2"),
+    (r"^(cdrpr run --emulate --config config/crane_8\.yaml --lockstep .*)$", r"\1 --duration 2"),
     (r"^cdrpr run --emulate --lockstep$", "cdrpr run --emulate --lockstep --duration 2"),
     (r"^cdrpr run --emulate --trajectory wave --duration 20$",
      "cdrpr run --emulate --trajectory wave --duration 2"),
@@ -469,5 +469,6 @@ def test_the_whole_file_stays_short() -> None:
     """A guard on what this file runs: a new long command needs a line in `SHORTER`.
     36: the rig guide's commissioning against `cdrpr emulate --serve` (~2 s on an idle core)
     came with the CANopen work; the bench-loop and sway duplicates are one run each. 37: the
-    rig guide's `cdrpr listen` against `cdrpr emulate --serve` (its default 2 s)."""
-    assert len(_unique_runs()) <= 37
+    rig guide's `cdrpr listen` against `cdrpr emulate --serve` (its default 2 s). 38: the crane's
+    lockstep run on the emulated CANopen network (README, 2 s of its tour, ~5 s)."""
+    assert len(_unique_runs()) <= 38

@@ -20,7 +20,7 @@ from cdrpr.controller.fk import ForwardKinematics
 from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.smc import SlidingModeController
-from cdrpr.controller.stretch import CableStretch
+from cdrpr.controller.stretch import CableStretch, _geometric_into
 from cdrpr.controller.tension import TensionDistributor, redundancy_note
 from cdrpr.controller.trajectory import check_trajectory, make_trajectory
 from cdrpr.controller.velocity import VelocityEstimator
@@ -28,6 +28,7 @@ from cdrpr.controller.winch import WinchTorques
 from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.sim.plant import Plant
 from cdrpr.tools.config_loader import load_config
+from statics import gravity_wrench
 
 # (file, cable count, its tour)
 ROBOTS = [("six_cable.yaml", 6, "six-cable-tour.csv"),
@@ -117,7 +118,7 @@ def test_six_cables_have_no_redundancy_and_still_distribute() -> None:
     assert redundancy_note(8) is None
     model = RobotModel(robot)
     at = RobotModel.structure_matrix(model.cable_state(robot.home_pose))
-    w = model.gravity_wrench(robot.home_pose)
+    w = gravity_wrench(model, np.asarray(robot.home_pose, dtype=float))
     out = TensionDistributor(robot).solve(at, w)
     assert out.feasible
     np.testing.assert_allclose(out.tensions, np.linalg.solve(at, w), rtol=1e-9)
@@ -228,14 +229,16 @@ def test_controller_tracks_the_tour_on_the_emulated_plant(example) -> None:
     traj = make_trajectory(config_path(f"trajectories/{tour}"), home, robot)
     smc.reset(home)
     vel.reset(home)
-    on, fresh, torques = np.ones(m, dtype=bool), np.ones(m, dtype=bool), np.zeros(m)
+    on, fresh = np.ones(m, dtype=bool), np.ones(m, dtype=bool)
+    tensions, lengths = np.empty(m), np.empty(m)
     u = plant.static_tensions(home)
     xd, vd, ad = np.empty(6), np.empty(6), np.empty(6)
     pose = home.copy()
     pos_err, ang_err, commanded = [], [], []
     for k in range(round(traj.duration / dt)):
         drum = robot.length_at_zero + plant.encoder_counts() * robot.metres_per_count
-        lengths = stretch.geometric(drum, plant.measured_tensions(), fresh, u)
+        _geometric_into(drum, plant.measured_tensions(), fresh, u, stretch.compliance,
+                        stretch.max_deviation_n, tensions, lengths)
         found = fk.solve(lengths, pose)
         assert found.converged
         pose = found.pose.copy()
@@ -245,7 +248,7 @@ def test_controller_tracks_the_tour_on_the_emulated_plant(example) -> None:
         u = dist.solve(at, smc.update(xd, vd, ad, pose, rate)).tensions.copy()
         commanded.append(u)
         winch.update_reference(at, xd, vd)
-        plant.set_drive_inputs(winch.torques(u, torques), on)
+        plant.set_drive_inputs(u * robot.drum_radius + winch.feedforward, on)
         plant.step(steps)
         if (k + 1) * dt >= 1.0:   # the first second is not judged (as the run report)
             true = plant.truth().pose
@@ -260,16 +263,16 @@ def test_controller_tracks_the_tour_on_the_emulated_plant(example) -> None:
     assert np.all(commanded <= robot.tension_max + 1e-9)
 
 
-def test_the_run_refuses_a_cable_count_its_frame_map_cannot_carry(capsys) -> None:
-    """Until the run speaks CANopen PDOs, its frame map has 8 winches per role: m = 6 is
-    refused in one line, exit 2, before anything starts."""
+def test_the_emulated_run_refuses_a_cable_count_its_devices_cannot_carry(capsys) -> None:
+    """The emulated prototype's devices carry 8 winches: an emulated m = 6 run is refused in
+    one line, exit 2, before anything starts."""
     from cdrpr.tools import cli
 
     code = cli.main(["run", "--emulate", "--lockstep", "--no-rerun",
                      "--config", str(config_path("six_cable.yaml"))])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
-    assert "robot.base_anchors: 6 cables" in err[0] and "8 winches per role" in err[0]
+    assert "robot.base_anchors: 6 cables" in err[0] and "carry 8 winches" in err[0]
 
 
 def test_the_run_report_says_when_there_is_no_redundancy() -> None:

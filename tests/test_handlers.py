@@ -128,7 +128,7 @@ def test_hold_captures_the_pose_on_entry_and_stops_after_hold_s() -> None:
     p.sup._enter(State.HOLD, 1.0)
     hold.enter()
     np.testing.assert_array_equal(p.ctx.hold_pose, p.ctx.pose)
-    assert p.law.smc.integrator_frozen
+    assert p.law.smc._frozen                # the disturbance estimate holds still
     p.ctx.pose[0] += 0.01                   # the platform moves; the hold pose stays
     hold.step(1.0 + p.cfg.hold_s / 2)
     np.testing.assert_array_equal(p.ctx.desired, p.ctx.hold_pose)

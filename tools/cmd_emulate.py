@@ -35,6 +35,7 @@ from cdrpr.tools.can_args import add_bus_arguments, bus_settings
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import COUNT, PORT, RATE_HZ, SECONDS, SEED
+from cdrpr.tools.service import check_emulated_cable_count
 
 if TYPE_CHECKING:  # the emulator pulls in the plant (scipy): imported when the command runs
     import can
@@ -99,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     from cdrpr.sim.emulator import Emulator
 
     cfg = load_config(args.config)
+    check_emulated_cable_count(cfg)
     loop = getattr(cfg, "loop", None) or parse_loop_config(cfg.raw)
     rate = args.rate or loop.rate_hz
     settings = bus_settings(cfg.can, args)
