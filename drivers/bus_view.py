@@ -209,7 +209,9 @@ class BusView:
         sync = self._sync()
         pdos = [self._pdo(cid, f, sync["rate_hz"]) for cid, f in sorted(self.flows.items())
                 if cob_service(cid)[0] in _PDOS]
-        unknown_nodes = sorted(n for n in self.node_frames if n not in self.roles)
+        master = self.cfg.controller_node_id
+        unknown_nodes = sorted(n for n in self.node_frames if n not in self.roles and n != master)
+        hb = self.heartbeats.get(master)
         unknown_ids = [{"id": f"0x{cid:03X}", "frames": f.count}
                        for cid, f in sorted(self.flows.items())
                        if cob_service(cid)[0] == "unknown"]
@@ -218,6 +220,8 @@ class BusView:
             "ok": not silent, "seconds": round(seconds, 3), "frames": self.frames,
             "silent": silent,
             "nodes": nodes,
+            "controller": {"node_id": master, "heard": master in self.node_frames,
+                           "heartbeat_hz": _r(hb.rate_hz(), 1) if hb else None},
             "unknown_nodes": unknown_nodes,
             "unknown_ids": unknown_ids,
             "extended_frames": self.extended,

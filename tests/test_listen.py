@@ -278,3 +278,20 @@ def test_any_frame_is_taken_without_an_exception() -> None:
     assert doc["extended_frames"] > 0 and doc["remote_frames"] > 0
     assert doc["bus"]["error_frames"] == view.health.error_frames > 0
     assert json.dumps(doc)                      # a plain JSON document
+
+
+def test_the_controllers_heartbeat_is_the_master_not_a_stranger() -> None:
+    """`cdrpr run` produces a heartbeat on 0x700 + canopen.controller_node_id: the bus view
+    names it as the controller, with its rate, and keeps it out of the unknown nodes."""
+    run_cfg = config()
+    cfg = canopen_config_of(run_cfg.raw, run_cfg.path.parent)
+    view = BusView(cfg, BusHealth(None, "virtual"))
+    master = cfg.controller_node_id
+    for k in range(6):
+        view.feed(can.Message(arbitration_id=0x700 + master, data=[0x05],
+                              is_extended_id=False, timestamp=0.2 * k), 0.2 * k)
+    view.feed(can.Message(arbitration_id=0x700 + 0x6E, data=[0x05], is_extended_id=False,
+                          timestamp=1.2), 1.2)
+    doc = view.report(1.2)
+    assert doc["controller"] == {"node_id": master, "heard": True, "heartbeat_hz": 5.0}
+    assert doc["unknown_nodes"] == [0x6E]

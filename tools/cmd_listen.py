@@ -95,6 +95,10 @@ def _table(doc: dict[str, Any]) -> str:
     for e in doc["emcy"]:
         lines.append(f"EMCY from 0x{e['node_id']:02X}: error code {e['error_code']}, register "
                      f"{e['register']} ({e['count']}x)")
+    c = doc["controller"]
+    if c["heard"]:
+        lines.append(f"controller (master) 0x{c['node_id']:02X}: heartbeat "
+                     f"{c['heartbeat_hz'] if c['heartbeat_hz'] is not None else '-'} Hz")
     if doc["unknown_nodes"]:
         lines.append("nodes not in the config: "
                      + ", ".join(f"0x{n:02X}" for n in doc["unknown_nodes"]))
