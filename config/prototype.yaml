@@ -215,6 +215,9 @@ safety:
   # later than this: overrun trip (s)
   max_stall_s: 0.04
   heartbeat_timeout_s: 1.0      # start-up: every node's heartbeat within this (s)
+  # running: a node whose last heartbeat is older than this is lost (the heartbeat consumer of
+  # CiA 301 on the cycle clock; 2.5 x the nodes' 200 ms producer time) (s)
+  node_lost_s: 0.5
   enable_timeout_s: 1.0         # start-up: every drive in operation enabled within this (s)
   ramp_s: 0.5                   # start-up tension ramp (s)
   stop_ramp_s: 0.5              # controlled stop: ramp to the static tensions, then disable (s)

@@ -12,7 +12,8 @@ _LOOP_KEYS = frozenset({"rate_hz", "receive_fraction", "lockstep_timeout_s", "gc
                         "settling_s", "realtime_priority"})
 _SAFETY_KEYS = frozenset({
     "stale_cycles", "fk_failures", "fk_residual_jump_m", "infeasible_cycles",
-    "overruns_in_a_row", "max_stall_s", "heartbeat_timeout_s", "enable_timeout_s", "ramp_s",
+    "overruns_in_a_row", "max_stall_s", "heartbeat_timeout_s", "node_lost_s", "enable_timeout_s",
+    "ramp_s",
     "stop_ramp_s", "hold_s", "max_position_error_m", "max_angle_error_rad", "max_speed_m_s",
     "max_angular_rate_rad_s", "tension_rate_limit_n_per_cycle",
 })
@@ -41,6 +42,7 @@ class SafetyConfig:
     overruns_in_a_row: int            # cycles in a row longer than a period (overload)
     max_stall_s: float                # wall clock: the latest wake-up ridden through (s)
     heartbeat_timeout_s: float        # start-up: every node's heartbeat within this
+    node_lost_s: float                # running: a node's heartbeat older than this is a trip
     enable_timeout_s: float           # start-up: every drive in "operation enabled" within this
     ramp_s: float                     # start-up tension ramp
     stop_ramp_s: float                # controlled stop: ramp to the stop tensions
@@ -81,6 +83,7 @@ def parse_safety_config(doc: Mapping[str, Any]) -> SafetyConfig:
         max_stall_s=s.number(sec, "max_stall_s", p, default=0.04, min=0.0),
         heartbeat_timeout_s=s.number(sec, "heartbeat_timeout_s", p, default=1.0, min=0.0,
                                      min_exclusive=True),
+        node_lost_s=s.number(sec, "node_lost_s", p, default=0.5, min=0.0, min_exclusive=True),
         enable_timeout_s=s.number(sec, "enable_timeout_s", p, default=1.0, min=0.0,
                                   min_exclusive=True),
         ramp_s=s.number(sec, "ramp_s", p, default=0.5, min=0.0),

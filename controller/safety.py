@@ -126,6 +126,11 @@ class SafetyMonitor:
         self.fk = FkWatch(cfg)
         self.distribution_watch = DistributionWatch(cfg, ctx.period)
         self.nodes = NodeWatch(len(snapshot.heartbeat_nodes))
+        # the heartbeat consumer (CiA 301) on the cycle clock: the nodes the loop waits for
+        self._watched = np.array([s for s, n in enumerate(snapshot.heartbeat_nodes)
+                                  if n in node_names], dtype=np.int64)
+        self._ages = np.zeros(self._watched.size, dtype=np.int64)
+        self._lost_cycles = max(1, round(cfg.node_lost_s / ctx.period))
         self._isolate = isolate
         self._lo = np.array(robot.position_min, dtype=float)
         self._hi = np.array(robot.position_max, dtype=float)
@@ -195,6 +200,8 @@ class SafetyMonitor:
             name = self.node_names.get(node, f"0x{node:02X}")
             sup.trip(t, "node_reset", f"{name} (node 0x{node:02X}) sent a boot-up heartbeat: "
                      "it restarted", estimate_ok=False)
+        if sup.state in _RUNNING and self._watched.size:
+            self._node_lost(t, rec)
         if ctx.drives_on and sup.state in _RUNNING and states.count(_ENABLED) != len(states):
             i = drives_not_enabled(rec.drive_states, ctx.active)
             if i is not None:
@@ -204,6 +211,18 @@ class SafetyMonitor:
         self._timing(t)
         if sup.state == State.TRACKING and ctx.pose_ok:
             self._tracking(t)
+
+    def _node_lost(self, t: float, rec: Any) -> None:
+        """A node the loop waits for whose last heartbeat is older than ``node_lost_s``."""
+        ages = self._ages
+        np.take(rec.heartbeat_age, self._watched, out=ages)
+        if int(ages.max()) <= self._lost_cycles:
+            return
+        node = rec.heartbeat_nodes[int(self._watched[int(np.argmax(ages))])]
+        name = self.node_names.get(node, f"0x{node:02X}")
+        self.sup.trip(t, "node_lost", f"{name} (node 0x{node:02X}): no heartbeat for "
+                      f"{int(ages.max()) * self.ctx.period * 1e3:.0f} ms (node_lost_s "
+                      f"{self.cfg.node_lost_s * 1e3:.0f} ms)", estimate_ok=False)
 
     def _timing(self, t: float) -> None:
         """Overload (cycles longer than a period in a row) and stalls (a wake-up that

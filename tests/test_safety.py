@@ -29,7 +29,8 @@ def _snapshot() -> SimpleNamespace:
         encoder_age=np.zeros(M, dtype=np.int64), tension_age=np.zeros(M, dtype=np.int64),
         drive_states=np.full(M, ENABLED, dtype=np.int16), drive_errors=np.zeros(M, np.int64),
         emcy_count=0, emcy_events=[], heartbeat_nodes=nodes,
-        heartbeat_boots=np.zeros(len(nodes), dtype=np.int64))
+        heartbeat_boots=np.zeros(len(nodes), dtype=np.int64),
+        heartbeat_age=np.zeros(len(nodes), dtype=np.int64))
 
 
 def _tracking(**safety: float):  # type: ignore[no-untyped-def]
@@ -81,6 +82,20 @@ def test_a_node_restart_stops_and_names_the_node() -> None:
     mon.watch(0.3)
     assert sup.state == State.STOPPING
     assert sup.fault.detail == "ENC_1 (node 0x11) sent a boot-up heartbeat: it restarted"
+
+
+def test_a_silent_node_is_lost_after_node_lost_s_and_named() -> None:
+    """The heartbeat consumer on the cycle clock: ages up to node_lost_s ride through, one
+    cycle more stops the run naming the node and the time."""
+    mon, sup, _, snap, _ = _tracking(node_lost_s=0.5)
+    limit = round(0.5 / DT)
+    snap.heartbeat_age[1] = limit
+    mon.watch(0.3)
+    assert sup.state == State.TRACKING
+    snap.heartbeat_age[1] = limit + 1
+    mon.watch(0.305)
+    assert sup.state == State.STOPPING and sup.fault.kind == "node_lost"
+    assert sup.fault.detail == "DRIVE_2 (node 0x02): no heartbeat for 505 ms (node_lost_s 500 ms)"
 
 
 def test_a_tracking_error_holds_then_a_second_finding_stops() -> None:
