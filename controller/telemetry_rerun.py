@@ -82,6 +82,7 @@ class RerunEncoding:
         self._t_min = np.array(robot.tension_min, dtype=float)
         self._t_max = np.array(robot.tension_max, dtype=float)
         self._box = sc.platform_box(robot, box_height)
+        self._radii = sc.scene_radii(robot)   # in proportion to the frame's span
         lo, hi = self._t_min, self._t_max
         if np.all(lo == lo[0]) and np.all(hi == hi[0]):
             self._limits = np.array([lo[0], hi[0]])
@@ -216,7 +217,7 @@ class RerunEncoding:
                 else rr.components.FillMode.Solid)
         self.rec.log(sc.BOX[source], rr.Boxes3D(
             half_sizes=[self._box.half_size], centers=[self._box.center],
-            colors=[sc.BOX_COLORS[source]], fill_mode=fill, radii=0.002,
+            colors=[sc.BOX_COLORS[source]], fill_mode=fill, radii=self._radii.box,
             labels=[source] if source != "estimate" else None), static=True)
 
     def send_static(self) -> None:
@@ -225,11 +226,11 @@ class RerunEncoding:
         limit_names = self._limit_names
         rec.log(sc.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log(sc.ANCHORS, rr.Points3D(
-            self._anchors, radii=0.012, colors=[sc.ANCHOR_COLOR],
+            self._anchors, radii=self._radii.anchor, colors=[sc.ANCHOR_COLOR],
             labels=[f"B{i + 1}" for i in range(len(self._anchors))]), static=True)
         self._log_box("estimate")
         self._log_box("desired")
-        rec.log(sc.CABLES, rr.LineStrips3D.from_fields(radii=[0.003]), static=True)
+        rec.log(sc.CABLES, rr.LineStrips3D.from_fields(radii=[self._radii.cable]), static=True)
         for axis in sc.AXES:
             rec.log(sc.pose_series(axis), rr.SeriesLines(
                 names=list(sc.POSE_SOURCES),
