@@ -93,7 +93,6 @@ class CanopenHardware:
         self.node_names = {n: name for n, name in self.layout.node_names.items() if n != ctrl}
         self._heartbeat_id = HEARTBEAT_BASE + ctrl
         self._heartbeat_cycles = max(1, round(cfg.heartbeat_producer_ms * 1e-3 / period_s))
-        self.consumer_cycles = max(1, round(cfg.heartbeat_consumer_ms * 1e-3 / period_s))
         self._next_heartbeat = 0
         self._datas: list[bytes] = []
         self._sync_ids = (SYNC_ID,)
@@ -213,8 +212,3 @@ class CanopenHardware:
     def deactivate(self, k: int) -> None:
         off = cia402.DISABLE_OPERATION
         self._send_raw(self._cmd_ids, [encode(0.0, off) for encode in self._commands])
-
-    def overdue_nodes(self) -> list[int]:
-        """Nodes silent for more than ``heartbeat_consumer_ms`` (CiA 301's heartbeat event,
-        found by the master on the cycle clock)."""
-        return self.snapshot.heartbeat_overdue(self.consumer_cycles)

@@ -147,7 +147,6 @@ class PdoReceiver:
         self._bits = 0                       # bit i encoder i, bit m + i tension i
         self._open = False
         self.cycle = -1
-        self.watch_since = -1                # the first cycle: never-heard nodes count from it
         self.complete_ns = 0
         self._build_table()
 
@@ -166,8 +165,6 @@ class PdoReceiver:
         if cycle <= self.cycle:
             raise ValueError(f"start_cycle: cycle {cycle} must be greater than the previous "
                              f"{self.cycle}")
-        if self.watch_since < 0:
-            self.watch_since = cycle
         self.cycle = cycle
         self._open = False
         self._bits = 0
@@ -392,13 +389,6 @@ class PdoReceiver:
         s = self._hb_slot[node_id]
         return (int(self.heartbeat_seen[s]), int(self.heartbeat_state[s]),
                 int(self.heartbeat_age[s]))
-
-    def heartbeat_overdue(self, limit_cycles: int) -> list[int]:
-        """Nodes whose last heartbeat — or, never heard, the first cycle — is more than
-        ``limit_cycles`` old (the heartbeat consumer of CiA 301, on the cycle clock)."""
-        since = self.cycle - self.watch_since
-        return [n for s, n in enumerate(self.heartbeat_nodes)
-                if (self.heartbeat_age[s] if self.heartbeat_seen[s] else since) > limit_cycles]
 
     def missing(self) -> tuple[list[int], list[int]]:
         """Winch indices whose encoder / tension PDO is not in this window."""

@@ -90,7 +90,7 @@ def test_lifecycle_against_the_emulated_network() -> None:
         e = snap.stats.to_dict()["errors"]
         assert e["late"] == e["duplicate"] == 0, snap.stats.to_dict()
         seen = snap.heartbeat_seen[snap.heartbeat_nodes.index(0x01)]
-        assert seen > 0 and hw.overdue_nodes() == []
+        assert seen > 0 and int(snap.heartbeat_age.max()) < 100   # no node near node_lost_s
         with pytest.raises(EncodeError, match=r"drive 1: torque 1000\.0 N·m outside its window"):
             hw.write(k, np.full(n, 1000.0), cw)
         hw.deactivate(k + 1)

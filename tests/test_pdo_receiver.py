@@ -138,12 +138,11 @@ def test_drive_status_heartbeat_and_emcy(buses) -> None:
     assert rx.emcy_events[-1].node_id == 6 and rx.emcy_events[-1].error_code == 0x2310
     assert rx.heartbeat_of(0x06) == (1, 5, 0) and rx.heartbeat_of(0x16)[1] == 0
     assert rx.heartbeat_boots[rx.heartbeat_nodes.index(0x16)] == 1
-    # the heartbeat consumer on the cycle clock: silent nodes are overdue after the limit
+    # heartbeat ages on the cycle clock (what the safety monitor's node_lost judges)
     for k in range(1, 5):
         _cycle(rx, k, src, dev, after=[_msg(0x700 + 0x06, b"\x05")])
-    overdue = rx.heartbeat_overdue(3)
-    assert 0x06 not in overdue and 0x16 in overdue and 0x21 in overdue
-    assert rx.heartbeat_overdue(10) == []
+    age = {n: int(rx.heartbeat_age[s]) for s, n in enumerate(rx.heartbeat_nodes)}
+    assert age[0x06] == 0 and age[0x16] >= 4
     # EMCY "no error" clears the drive's error code and is no emergency
     _cycle(rx, 5, src, dev, before=[_msg(0x086, b"\0" * 8)])
     assert rx.drive_errors[5] == 0 and rx.emcy_count == 1
