@@ -13,6 +13,7 @@ records, as the drives take — the frames and records of a run stay those of th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -184,12 +185,19 @@ class Hold(Handler):
 class Stop(Handler):
     """Tensions blend to the static distribution at the last trustworthy pose (no feedback)
     over ``safety.stop_ramp_s``, then every drive is disabled (their brakes close under load:
-    no drop, no yank) — once none is in operation enabled, or 0.2 s later."""
+    no drop, no yank) — once none is in operation enabled, or 0.2 s later. The blend's ends
+    are taken on the first cycle of the state, whether the state began in this cycle (a trip
+    in the safety monitor) or in the previous one (the end of a hold)."""
+
+    def __init__(self, parts: Parts) -> None:
+        super().__init__(parts)
+        self._blend_of = math.nan    # `state_since` of the STOPPING whose blend ends are set
 
     def step(self, t: float) -> None:
         sup, ctx = self.sup, self.ctx
         in_state = sup.time_in_state(t)
-        if in_state < ctx.period * 0.5:
+        if sup.state_since != self._blend_of:
+            self._blend_of = sup.state_since
             ctx.u_start[:] = ctx.u_cmd
             pose = ctx.pose if ctx.pose_ok else ctx.hold_pose
             ctx.u_target[:] = self.law.static_tensions(pose) if ctx.drives_on else ctx.u_cmd

@@ -161,3 +161,27 @@ def test_stop_ramps_then_disables_every_drive() -> None:
     p.snap.drive_states[:] = int(DS.SWITCHED_ON)
     stop.step(t + DT)
     assert p.sup.state == State.STOPPED and not ctx.drives_on
+
+
+def test_a_stop_after_a_hold_blends_from_the_tensions_of_the_hold() -> None:
+    """A hold that ends enters STOPPING inside its own handler: the stop's first cycle is one
+    period into the state, and it still takes its blend's ends then — not the start-up
+    ramp's stale ones."""
+    p = _parts()
+    ctx = p.ctx
+    ctx.drives_on = True
+    ctx.pose_ok = True
+    p.gate.reset(np.full(M, 30.0))
+    ctx.u_start[:] = 11.0                    # what the start-up ramp left
+    ctx.u_target[:] = 99.0
+    p.snap.drive_states[:] = int(DS.OPERATION_ENABLED)
+    hold, stop = Hold(p), Stop(p)
+    p.sup._enter(State.HOLD, 1.0)
+    hold.enter()
+    t = 1.0 + p.cfg.hold_s
+    hold.step(t)
+    assert p.sup.state == State.STOPPING
+    before = ctx.u_cmd.copy()
+    stop.step(t + DT)
+    np.testing.assert_array_equal(ctx.u_start, before)
+    np.testing.assert_allclose(ctx.u_target, p.law.static_tensions(ctx.pose))
