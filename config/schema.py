@@ -44,6 +44,17 @@ def join(path: str, key: str | int) -> str:
     return f"{path}.{key}" if path else key
 
 
+def _lookup(doc: Mapping[str, Any], key: str, where: str, default: Any) -> tuple[Any, bool]:
+    """``doc[key]`` and True; ``default`` and False when the key is absent and optional; the
+    error naming the key when it is absent and required."""
+    value = doc.get(key, _MISSING)
+    if value is not _MISSING:
+        return value, True
+    if default is _MISSING:
+        raise ConfigError(f"{where}: missing required key")
+    return default, False
+
+
 def section(doc: Mapping[str, Any], key: str, path: str = "", *, default: Any = _MISSING
             ) -> Mapping[str, Any]:
     """A nested mapping; ``default`` (usually ``{}``) when absent and optional."""
@@ -80,11 +91,9 @@ def number(doc: Mapping[str, Any], key: str, path: str, *, default: Any = _MISSI
            min_exclusive: bool = False) -> float:
     """A finite float within [min, max] (``min_exclusive`` makes the lower bound strict)."""
     where = join(path, key)
-    value = doc.get(key, _MISSING)
-    if value is _MISSING:
-        if default is _MISSING:
-            raise ConfigError(f"{where}: missing required key")
-        return float(default)
+    value, given = _lookup(doc, key, where, default)
+    if not given:
+        return float(value)
     f = _number(value, where)
     if min is not None and (f <= min if min_exclusive else f < min):
         rel = ">" if min_exclusive else ">="
@@ -97,11 +106,9 @@ def number(doc: Mapping[str, Any], key: str, path: str, *, default: Any = _MISSI
 def integer(doc: Mapping[str, Any], key: str, path: str, *, default: Any = _MISSING,
             min: int | None = None, max: int | None = None) -> int:
     where = join(path, key)
-    value = doc.get(key, _MISSING)
-    if value is _MISSING:
-        if default is _MISSING:
-            raise ConfigError(f"{where}: missing required key")
-        return int(default)
+    value, given = _lookup(doc, key, where, default)
+    if not given:
+        return int(value)
     if isinstance(value, bool) or not isinstance(value, int):
         raise ConfigError(f"{where}: must be an integer, got {type(value).__name__} {value!r}")
     if min is not None and value < min:
@@ -113,11 +120,9 @@ def integer(doc: Mapping[str, Any], key: str, path: str, *, default: Any = _MISS
 
 def boolean(doc: Mapping[str, Any], key: str, path: str, *, default: Any = _MISSING) -> bool:
     where = join(path, key)
-    value = doc.get(key, _MISSING)
-    if value is _MISSING:
-        if default is _MISSING:
-            raise ConfigError(f"{where}: missing required key")
-        return bool(default)
+    value, given = _lookup(doc, key, where, default)
+    if not given:
+        return bool(value)
     if not isinstance(value, bool):
         raise ConfigError(f"{where}: must be true or false, got {value!r}")
     return value
@@ -126,11 +131,9 @@ def boolean(doc: Mapping[str, Any], key: str, path: str, *, default: Any = _MISS
 def string(doc: Mapping[str, Any], key: str, path: str, *, default: Any = _MISSING,
            choices: tuple[str, ...] | None = None) -> str:
     where = join(path, key)
-    value = doc.get(key, _MISSING)
-    if value is _MISSING:
-        if default is _MISSING:
-            raise ConfigError(f"{where}: missing required key")
-        return str(default)
+    value, given = _lookup(doc, key, where, default)
+    if not given:
+        return str(value)
     if not isinstance(value, str):
         raise ConfigError(f"{where}: must be a string, got {type(value).__name__} {value!r}")
     if choices is not None and value not in choices:
@@ -146,11 +149,7 @@ def array(doc: Mapping[str, Any], key: str, path: str, shape: tuple[int, ...], *
     A scalar is accepted for a 1-D shape and broadcast (``tension_min: 5`` for every cable).
     """
     where = join(path, key)
-    value = doc.get(key, _MISSING)
-    if value is _MISSING:
-        if default is _MISSING:
-            raise ConfigError(f"{where}: missing required key")
-        value = default
+    value, _ = _lookup(doc, key, where, default)
     if len(shape) == 1 and isinstance(value, (int, float)) and not isinstance(value, bool):
         value = [value] * shape[0]
     out = np.empty(shape, dtype=float)
@@ -193,11 +192,7 @@ def int_list(doc: Mapping[str, Any], key: str, path: str, length: int, *,
              default: Any = _MISSING, min: int | None = None, max: int | None = None,
              ) -> tuple[int, ...]:
     where = join(path, key)
-    value = doc.get(key, _MISSING)
-    if value is _MISSING:
-        if default is _MISSING:
-            raise ConfigError(f"{where}: missing required key")
-        value = default
+    value, _ = _lookup(doc, key, where, default)
     if not isinstance(value, (list, tuple)) or len(value) != length:
         raise ConfigError(f"{where}: must be a list of {length} integers, got {value!r}")
     out = []

@@ -384,12 +384,6 @@ class PdoReceiver:
         return on_frame
 
     # -- convenience -------------------------------------------------------------------------
-    def heartbeat_of(self, node_id: int) -> tuple[int, int, int]:
-        """(frames seen, last NMT state or -1, age in cycles) of ``node_id``."""
-        s = self._hb_slot[node_id]
-        return (int(self.heartbeat_seen[s]), int(self.heartbeat_state[s]),
-                int(self.heartbeat_age[s]))
-
     def missing(self) -> tuple[list[int], list[int]]:
         """Winch indices whose encoder / tension PDO is not in this window."""
         return ([i for i in range(self.n) if not self.encoder_fresh[i]],

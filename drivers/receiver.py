@@ -406,12 +406,6 @@ class CycleReceiver:
         self.stats.errors[_E_UNEXPECTED][node] += 1
 
     # -- convenience ---------------------------------------------------------------------
-    def heartbeat_of(self, node_id: int) -> tuple[int, int, int]:
-        """(frames seen, last NMT state or -1, age in cycles) of ``node_id``."""
-        s = self._hb_slot[node_id]
-        return (int(self.heartbeat_seen[s]), int(self.heartbeat_state[s]),
-                int(self.heartbeat_age[s]))
-
     def missing(self) -> tuple[list[int], list[int]]:
         """Device indices (0..7) whose encoder / tension frame is not in for this cycle."""
         return ([i for i in range(N) if not self.encoder_fresh[i]],

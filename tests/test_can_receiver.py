@@ -16,6 +16,12 @@ L0 = np.array([1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7])
 
 
 @pytest.fixture(scope="module")
+
+def heartbeat_of(rx, node_id: int) -> tuple[int, int, int]:  # type: ignore[no-untyped-def]
+    """(frames seen, last NMT state or -1, age in cycles) of ``node_id`` from the snapshot."""
+    s = rx.heartbeat_nodes.index(node_id)
+    return (int(rx.heartbeat_seen[s]), int(rx.heartbeat_state[s]), int(rx.heartbeat_age[s]))
+
 def codec() -> Codec:
     return Codec(FrameMap.load(), np.full(8, 5.0), np.full(8, 120.0), 0.03)
 
@@ -140,14 +146,14 @@ def test_status_heartbeat_emcy_and_foreign_master(rx: CycleReceiver, codec: Code
     assert rx.drive_states[3] == 4 and rx.drive_torques[3] == pytest.approx(1.25)
     assert rx.status_age[3] == 2 and rx.status_fresh[3]
     rx.feed(codec.heartbeat(0x12, cia402.NmtState.OPERATIONAL))
-    assert rx.heartbeat_of(0x12) == (1, 5, 0)
+    assert heartbeat_of(rx, 0x12) == (1, 5, 0)
     rx.feed(codec.emcy(0x04, cia402.ERROR_COMMAND_TIMEOUT, 0x11, b"\x07"))
     assert rx.emcy_count == 1
     ev = rx.emcy_events[-1]
     assert (ev.cycle, ev.node_id, ev.error_code, ev.register) == (20, 4, 0x8250, 0x11)
     rx.start_cycle(25)
     assert rx.status_age[3] == 7 and not rx.status_fresh[3]
-    assert rx.heartbeat_of(0x12)[2] == 5
+    assert heartbeat_of(rx, 0x12)[2] == 5
     rx.feed(codec.sync(25))
     rx.feed(codec.drive_command(1, 0.5, cia402.ENABLE_OPERATION, 25))
     assert rx.stats.to_dict()["errors"]["unexpected"] == 2

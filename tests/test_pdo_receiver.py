@@ -23,6 +23,12 @@ LAYOUT = build_layout(canopen_config_of({}))
 M = LAYOUT.n
 
 
+
+def heartbeat_of(rx, node_id: int) -> tuple[int, int, int]:  # type: ignore[no-untyped-def]
+    """(frames seen, last NMT state or -1, age in cycles) of ``node_id`` from the snapshot."""
+    s = rx.heartbeat_nodes.index(node_id)
+    return (int(rx.heartbeat_seen[s]), int(rx.heartbeat_state[s]), int(rx.heartbeat_age[s]))
+
 def _receiver() -> PdoReceiver:
     lo, hi = window_from_tensions([5.0] * M, [200.0] * M, 0.03)
     codec = PdoCodec(LAYOUT, DeviceScales((4000,) * M, (0,) * M, (2,) * M, (0x00210000,) * M),
@@ -136,7 +142,7 @@ def test_drive_status_heartbeat_and_emcy(buses) -> None:
     assert rx.drive_torque_actual[5] == pytest.approx(-1.0)
     assert rx.drive_errors[5] == 0x2310 and rx.emcy_count == 1
     assert rx.emcy_events[-1].node_id == 6 and rx.emcy_events[-1].error_code == 0x2310
-    assert rx.heartbeat_of(0x06) == (1, 5, 0) and rx.heartbeat_of(0x16)[1] == 0
+    assert heartbeat_of(rx, 0x06) == (1, 5, 0) and heartbeat_of(rx, 0x16)[1] == 0
     assert rx.heartbeat_boots[rx.heartbeat_nodes.index(0x16)] == 1
     # heartbeat ages on the cycle clock (what the safety monitor's node_lost judges)
     for k in range(1, 5):
