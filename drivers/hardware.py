@@ -1,7 +1,6 @@
 """The hardware boundary: what the loop calls, as ros2_control's SystemInterface (read, write,
 a lifecycle). The loop knows no frame: the rig's CANopen network and the emulated prototype are
-implementations behind it that differ by configuration (drivers/frame_hardware.py: today's
-frame map; a CANopen one beside it).
+the same implementation, drivers/canopen_hardware.py, and differ by configuration only.
 
 One cycle is ``read(k, deadline_ns)`` (SYNC k, this cycle's frames into ``snapshot``), the
 controller's work on ``snapshot``, then ``write(k, torques_nm, controlwords)``. Before the loop
