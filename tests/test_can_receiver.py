@@ -15,13 +15,13 @@ MPC = np.array([1e-4, 1e-4, 2e-4, 1e-4, 1e-4, 1e-4, 1e-4, -1e-4])
 L0 = np.array([1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7])
 
 
-@pytest.fixture(scope="module")
-
 def heartbeat_of(rx, node_id: int) -> tuple[int, int, int]:  # type: ignore[no-untyped-def]
     """(frames seen, last NMT state or -1, age in cycles) of ``node_id`` from the snapshot."""
     s = rx.heartbeat_nodes.index(node_id)
     return (int(rx.heartbeat_seen[s]), int(rx.heartbeat_state[s]), int(rx.heartbeat_age[s]))
 
+
+@pytest.fixture(scope="module")
 def codec() -> Codec:
     return Codec(FrameMap.load(), np.full(8, 5.0), np.full(8, 120.0), 0.03)
 
