@@ -63,6 +63,9 @@ winch:
   coulomb_friction: 0.15
   friction_velocity_band: 0.05
   cable_stiffness: 3.0e+5
+  # the start-up's command is the middle of 20-600 N, the platform hangs at 20-60 N: with the
+  # 20 N default the stretch estimate follows the command (0.97 mm off) and start-up FK fails
+  stretch_max_deviation: 300.0
 
 encoder:
   metres_per_count: 1.0e-5

@@ -26,7 +26,7 @@ from cdrpr.controller.loop_config import SafetyConfig
 from cdrpr.controller.supervisor import State, Supervisor
 from cdrpr.controller.timing import CycleTimer
 from cdrpr.drivers import cia402
-from cdrpr.drivers.receiver import NEVER
+from cdrpr.drivers.pdo_receiver import NEVER
 from numba import njit
 
 _ENABLED = int(cia402.DriveState.OPERATION_ENABLED)

@@ -1,4 +1,5 @@
-"""Bus-load budget from the frame map, the loop rate and the bit rates (worst-case stuffing).
+"""Bus-load budget of the configured CANopen PDO set at a SYNC rate and bit rates (worst-case
+stuffing).
 
 Classical CAN, 11-bit id, n data bytes (Davis et al. 2007, "Controller Area Network (CAN)
 schedulability analysis: refuted, revisited and revised")::
@@ -26,7 +27,8 @@ bit-rate switch the data phase runs at the nominal rate.
 
 FD "bits" are nominal bit-time equivalents: nominal + data · bitrate / data_bitrate.
 
-Load at loop rate f: per-cycle frames every cycle, periodic frames (drive status, heartbeats)
+Load at SYNC rate f: per-cycle frames (SYNC, PDOs of transmission type n on 1/n of the
+cycles) every cycle, periodic frames (heartbeats, event-driven TPDOs at their inhibit time)
 at their own rate, averaged; event frames (EMCY) are not steady load and are listed apart::
 
     load(f) = (f · T_cycle + Σ_periodic T_frame / period) / 1 s
@@ -39,7 +41,6 @@ import math
 from dataclasses import dataclass
 
 from cdrpr.drivers.canopen_config import TT_EVENT, CanopenConfig
-from cdrpr.drivers.frames import FrameInfo, FrameMap, Timing
 
 DEFAULT_RATE_HZ = 200.0
 DEFAULT_BITRATE = 1_000_000
@@ -102,9 +103,9 @@ class Budget:
     rate_hz: float
     timing: BusTiming
     load_limit: float
-    frames_per_cycle: int            # per-cycle frames (SYNC, encoders, tensions, commands)
+    frames_per_cycle: int            # per-cycle frames (SYNC, sensor TPDOs, drive RPDOs)
     cycle_frame_bits: float          # their worst-case bits
-    periodic_frames_per_s: float     # drive status, heartbeats
+    periodic_frames_per_s: float     # heartbeats, event-driven TPDOs (drive status)
     periodic_bits_per_s: float
     bits_per_cycle: float            # per-cycle bits + periodic bits averaged over a cycle
     bus_load: float                  # fraction of the bus time, averaged
@@ -123,8 +124,9 @@ class Budget:
         fix = ("lower the rate, raise the data bitrate or split the devices over two buses"
                if t.fd else "lower the rate, raise the bitrate or use CAN FD")
         return (f"loop rate {self.rate_hz:g} Hz gives a bus load of {self.bus_load:.1%} on "
-                f"{bus}, above the limit {self.load_limit:.0%} (at most "
-                f"{self.max_rate_hz:.1f} Hz; {fix})")
+                f"{bus} ({self.frames_per_cycle} frames, {self.cycle_frame_bits:.0f} bit a "
+                f"cycle worst case + {self.periodic_bits_per_s:.0f} bit/s periodic), above the "
+                f"limit {self.load_limit:.0%} (at most {self.max_rate_hz:.1f} Hz; {fix})")
 
     def check(self) -> None:
         """Refuse a configuration over the load limit (raises `BudgetError`)."""
@@ -153,36 +155,6 @@ class Budget:
             "event_frame_bits": self.event_frame_bits,
             "ok": self.ok,
         }
-
-
-def compute_budget(frame_map: FrameMap, rate_hz: float = DEFAULT_RATE_HZ,
-                   timing: BusTiming | None = None,
-                   load_limit: float = DEFAULT_LOAD_LIMIT) -> Budget:
-    """The worst-case bus budget of ``frame_map`` at loop rate ``rate_hz``."""
-    if not (math.isfinite(rate_hz) and rate_hz > 0):
-        raise ValueError(f"loop rate must be a positive number of Hz, got {rate_hz}")
-    if not 0 < load_limit <= 1:
-        raise ValueError(f"load limit must be in (0, 1], got {load_limit}")
-    t = timing or BusTiming()
-    cyc: list[FrameInfo] = [f for f in frame_map.frames if f.timing is Timing.PER_CYCLE]
-    per: list[FrameInfo] = [f for f in frame_map.frames if f.timing is Timing.PERIODIC]
-    ev: list[FrameInfo] = [f for f in frame_map.frames if f.timing is Timing.ON_EVENT]
-    cycle_bits = sum(t.frame_bits(f.length) for f in cyc)
-    periodic_fps = sum(f.rate_hz(rate_hz) for f in per)
-    periodic_bps = sum(t.frame_bits(f.length) * f.rate_hz(rate_hz) for f in per)
-    bits_per_cycle = cycle_bits + periodic_bps / rate_hz
-    load = bits_per_cycle * rate_hz / t.bitrate
-    max_rate = max(0.0, (load_limit * t.bitrate - periodic_bps) / cycle_bits)
-    peak = cycle_bits + sum(t.frame_bits(f.length) for f in per)
-    event_bits: dict[str, float] = {}
-    if ev:
-        event_bits = {"EMCY (each)": t.frame_bits(ev[0].length),
-                      "EMCY (all nodes at once)": sum(t.frame_bits(f.length) for f in ev)}
-    return Budget(rate_hz=float(rate_hz), timing=t, load_limit=float(load_limit),
-                  frames_per_cycle=len(cyc), cycle_frame_bits=cycle_bits,
-                  periodic_frames_per_s=periodic_fps, periodic_bits_per_s=periodic_bps,
-                  bits_per_cycle=bits_per_cycle, bus_load=load, max_rate_hz=max_rate,
-                  peak_bits_per_cycle=peak, event_frame_bits=event_bits)
 
 
 def canopen_budget(cfg: CanopenConfig, rate_hz: float = DEFAULT_RATE_HZ,

@@ -260,7 +260,7 @@ def _role(role: str, sec: Any, where: str, base_dir: Path | None, n_winches: int
 
 def canopen_config_of(doc: Mapping[str, Any], base_dir: Path | None = None) -> CanopenConfig:
     """The ``canopen`` section of a whole config document; a document without one gets the
-    shipped prototype's (as a config without ``can.dbc`` gets the shipped frame map). Read on
+    shipped prototype's. Read on
     demand by the commands that need it (reading three EDS files costs ~0.1 s)."""
     if doc.get(SECTION) is None:
         shipped = config_path(DEFAULT_CONFIG)

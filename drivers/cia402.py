@@ -1,5 +1,5 @@
-"""CiA 402 drive states and controlword bits, CiA 301 NMT states and EMCY codes, as the frame
-map carries them (the numbers match the value tables of `config/cdrpr.dbc`).
+"""CiA 402 drive states and controlword bits, CiA 301 NMT states and EMCY codes (the numbers
+match the value tables of the DBC `cdrpr can-map --write-dbc` writes).
 
 The controlword travels as one byte (bits 0-7 of the CiA 402 controlword). Quick stop is
 active low, exactly as in CiA 402: bit 2 = 1 means "no quick stop"; clearing it requests one.
@@ -12,7 +12,7 @@ import enum
 
 
 class DriveState(enum.IntEnum):
-    """CiA 402 power drive states (DRIVE_STATUS.State)."""
+    """CiA 402 power drive states (decoded from the statusword 0x6041)."""
 
     NOT_READY_TO_SWITCH_ON = 0
     SWITCH_ON_DISABLED = 1
@@ -122,7 +122,7 @@ def state_of_statusword(word: int) -> int:
 STATE_OF_LOW_BITS = tuple(state_of_statusword(b) for b in range(0x80))
 
 
-# CiA 301 / 402 error codes the value tables name (EMCY.ErrorCode, DRIVE_STATUS.ErrorCode).
+# CiA 301 / 402 error codes the value tables name (EMCY.ErrorCode, 0x603F error code).
 ERROR_NONE = 0x0000
 ERROR_GENERIC = 0x1000
 ERROR_OVERCURRENT = 0x2310
@@ -137,8 +137,3 @@ ERROR_HEARTBEAT_TIMEOUT = 0x8130
 ERROR_COMMAND_TIMEOUT = 0x8250
 ERROR_VELOCITY_LIMIT = 0x8400
 ERROR_CABLE_SLACK = 0xFF00
-
-# Encoder / tension sensor Status bits.
-STATUS_OK = 0
-STATUS_ERROR = 0x01     # the reading is invalid
-STATUS_WARNING = 0x02   # the reading is valid, the device warns

@@ -1,4 +1,4 @@
-"""The YAML section ``can:`` — which bus, at which rates, with which frame map.
+"""The YAML section ``can:`` — which bus, at which rates.
 
 Every key is optional. ``interface``, ``channel`` and ``bitrate`` left unset fall through to
 python-can's own configuration (see `drivers/bus.py` for the precedence), so a rig picks its
@@ -12,7 +12,6 @@ adapter with ``CAN_INTERFACE`` / ``CAN_CHANNEL`` or ``~/.canrc`` and no change t
       data_bitrate: 5000000       # CAN FD data phase (bit/s); unset: no bit-rate switch
       load_limit: 0.6             # refuse a loop rate whose bus load is above this fraction
       receive_own_messages: false
-      dbc: null                   # frame map; default: the shipped config/cdrpr.dbc
       options: {}                 # passed to can.Bus as keyword arguments (back-end specific)
 """
 
@@ -20,7 +19,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 from cdrpr.config import schema as s
@@ -28,7 +26,7 @@ from cdrpr.config.schema import ConfigError
 
 SECTION = "can"
 _KEYS = frozenset({"interface", "channel", "bitrate", "fd", "data_bitrate", "load_limit",
-                   "receive_own_messages", "dbc", "options"})
+                   "receive_own_messages", "options"})
 # keys open_bus sets itself: not allowed in options
 _RESERVED_OPTIONS = frozenset({"interface", "channel", "bitrate", "fd", "data_bitrate",
                                "receive_own_messages", "bustype", "context", "config"})
@@ -45,7 +43,6 @@ class BusSettings:
     data_bitrate: int | None = None
     load_limit: float = 0.6
     receive_own_messages: bool = False
-    dbc: Path | None = None
     options: Mapping[str, Any] = field(default_factory=dict)
 
     def with_overrides(self, **overrides: Any) -> BusSettings:
@@ -56,10 +53,13 @@ class BusSettings:
         return replace(self, **{k: v for k, v in overrides.items() if v is not None})
 
 
-def parse_can_config(doc: Mapping[str, Any], base_dir: Path | None = None) -> BusSettings:
-    """Parse the ``can`` section (absent: all defaults). A relative ``dbc`` path is taken
-    relative to ``base_dir`` (the config file's folder)."""
+def parse_can_config(doc: Mapping[str, Any]) -> BusSettings:
+    """Parse the ``can`` section (absent: all defaults)."""
     sec = s.section(doc, SECTION, default={})
+    if "dbc" in sec:
+        raise ConfigError("can.dbc: there is no frame-map DBC any more; the cyclic path is the "
+                          "canopen: section's PDO set (cdrpr can-map --write-dbc FILE writes "
+                          "its DBC)")
     s.reject_unknown(sec, _KEYS, SECTION)
     interface = _opt_str(sec, "interface")
     if interface is not None:
@@ -87,14 +87,6 @@ def parse_can_config(doc: Mapping[str, Any], base_dir: Path | None = None) -> Bu
     load_limit = s.number(sec, "load_limit", SECTION, default=0.6, min=0.0, max=1.0,
                           min_exclusive=True)
     own = s.boolean(sec, "receive_own_messages", SECTION, default=False)
-    dbc: Path | None = None
-    if sec.get("dbc") is not None:
-        p = Path(s.string(sec, "dbc", SECTION))
-        if not p.is_absolute() and base_dir is not None:
-            p = base_dir / p
-        if not p.is_file():
-            raise ConfigError(f"can.dbc: file not found: {p}")
-        dbc = p
     options = s.section(sec, "options", SECTION, default={})
     for key in options:
         if not isinstance(key, str) or key in _RESERVED_OPTIONS:
@@ -102,7 +94,7 @@ def parse_can_config(doc: Mapping[str, Any], base_dir: Path | None = None) -> Bu
                               "not in options")
     return BusSettings(interface=interface, channel=channel, bitrate=bitrate, fd=fd,
                        data_bitrate=data_bitrate, load_limit=load_limit,
-                       receive_own_messages=own, dbc=dbc, options=dict(options))
+                       receive_own_messages=own, options=dict(options))
 
 
 def _opt_str(sec: Mapping[str, Any], key: str) -> str | None:

@@ -21,7 +21,7 @@ class HardwareError(Exception):
 
 
 class Snapshot(Protocol):
-    """This cycle's readings, under the names of `drivers.receiver.CycleReceiver` (m is the
+    """This cycle's readings, under the names of `drivers.pdo_receiver.PdoReceiver` (m is the
     robot's cable count): ``lengths`` (m,) metres, ``tensions`` (m,) N, ``encoder_fresh``,
     ``tension_fresh`` (m,) bool, ``encoder_age``, ``tension_age``, ``sensor_age`` (cycles since
     a fresh frame), ``drive_states`` (m,) `cia402.DriveState` values, ``drive_errors`` (m,),

@@ -1,5 +1,5 @@
 """Several received frames in one read: `frame_source(bus)` returns what the per-cycle receive
-(`drivers/receiver.py`, `CycleReceiver.receive`) reads frames from.
+(`drivers/pdo_receiver.py`, `PdoReceiver.receive`) reads frames from.
 
 For a python-can-remote client (the loopback bridge, sim/bridge.py) the source takes every
 complete binary frame message already in the socket with one peek and one read, and hands each

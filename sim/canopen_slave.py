@@ -1,16 +1,15 @@
-"""The emulated prototype's 24 devices as CANopen slaves (CiA 301; CiA 402, 406, 404).
+"""The emulated prototype's 3m devices as CANopen slaves (CiA 301; CiA 402, 406, 404).
 
 Each node serves the object dictionary of its role's EDS over SDO: a `canopen.LocalNode`
 (the library's SDO server) whose live objects are read and written through callbacks —
 the drive's statusword, mode, error code and torque from the winch's `Drive` state machine
-(`sim.devices`, the one CiA 402 implementation), the encoder's position value and the load
+(`sim.drive`, the one CiA 402 implementation), the encoder's position value and the load
 cell's process value from the plant's latest readings. What the library lacks is here:
 
 - NMT (CiA 301): power-on → boot-up message (0x700 + id, one byte 0x00) → PRE-OPERATIONAL,
-  or OPERATIONAL at once with ``emulator_autostart`` (today's frame-map controller starts no
-  node); start, stop, enter pre-operational, reset node, reset communication (the
-  communication objects 0x1000-0x1FFF back to their EDS values, then a boot-up). STOPPED
-  answers no SDO and sends no PDO. `nmt_state` exposes the state.
+  or OPERATIONAL at once with ``emulator_autostart``; start, stop, enter pre-operational,
+  reset node, reset communication (the communication objects 0x1000-0x1FFF back to their EDS
+  values, then a boot-up). STOPPED answers no SDO and sends no PDO.
 - Heartbeat producer on the emulator's step clock at each node's 0x1017 (0 = none).
 - PDOs: the communication (0x1400 / 0x1800) and mapping (0x1600 / 0x1A00) parameters are
   stored and checked as CiA 301 asks (a mapping is written with the PDO invalid, bit 31 of its
@@ -20,26 +19,22 @@ cell's process value from the plant's latest readings. What the library lacks is
   at each SYNC), no sooner than the inhibit time, and at least every event timer. A valid
   RPDO is unpacked into its mapped objects (a controlword or target torque in it drives the
   CiA 402 machine at once). Each PDO is compiled into one `struct` layout when its
-  parameters change (`sim.slave_pdos`); a SYNC's TPDOs go into the devices' outbox with
-  the frame map's answer, one flush.
-- SYNC: with a counter (one byte, 1..0x1019) or without (empty: the next cycle, answered
-  by the TPDOs alone); the emulator un-wraps the counter at the nodes' 0x1019 overflow.
+  parameters change (`sim.slave_pdos`). A node sends nothing on SYNC until a master mapped
+  and enabled its PDOs (the shipped EDS files start every PDO invalid).
+- SYNC: with a counter (one byte, 1..0x1019) or without (empty: the next cycle); the
+  emulator un-wraps the counter at the nodes' 0x1019 overflow.
 - EMCY on a drive fault is the drive's own (`sim.devices`).
 
-Faults: the frame faults act on the TPDOs as on the frame map's frames (`on_sync`);
-``node-absent`` (the node sends nothing and answers nothing, from power-on) and
-``wrong-identity`` (0x1018:2 one above the configured product code). Until the frame map's
-run path is retired the two coexist on one bus: a node whose TPDO1 is valid speaks
-CANopen (its TPDOs when OPERATIONAL, no frame-map frame on the same COB-ID in any state);
-every other node's frame-map frames flow as before. The shipped EDS files start every PDO
-invalid, so a frame-map run is untouched (the DBC's ENCODER_k, TENSION_k and DRIVE_CMD_k use
-the pre-defined TPDO1 / RPDO1 COB-IDs of their nodes; a drive with a valid TPDO1 sends no
-DRIVE_STATUS_k either).
+Faults: the frame faults act on the TPDOs (`sim.slave_pdos.answer_sync`); a delayed TPDO is
+held and sent after the master's receive window closed (`release_late`); ``node-absent``
+(the node sends nothing and answers nothing, from power-on) and ``wrong-identity`` (0x1018:2
+one above the configured product code).
 """
 
 from __future__ import annotations
 
 import re
+import struct
 from collections.abc import Callable
 from functools import lru_cache
 from typing import Any
@@ -52,11 +47,13 @@ from canopen.sdo import SdoAbortedError
 from cdrpr.drivers import cia402
 from cdrpr.drivers.canopen_config import CanopenConfig, DeviceRole
 from cdrpr.drivers.cia402 import NmtState
-from cdrpr.sim.devices import Devices
+from cdrpr.sim.devices import Devices, heartbeat
 from cdrpr.sim.slave_pdos import (
+    COB_ID_INVALID,
     N_LIVE,
     Pdo,
     answer_sync,
+    check_mapping,
     position_value,
     process_value,
     torque_permille,
@@ -66,13 +63,11 @@ NMT_ID = 0x000
 SYNC_ID = 0x080
 NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
 NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
-COB_ID_INVALID = 0x80000000
 SERIAL_BASE = 0x00C0_0000          # the emulated devices' serial number: base + node id
 # SDO abort codes (CiA 301)
-ABORT_DEVICE_STATE = 0x08000022    # not in the present device state
-ABORT_NOT_MAPPABLE = 0x06040041
-ABORT_PDO_LENGTH = 0x06040042
 ABORT_VALUE_RANGE = 0x06090030
+ABORT_COMMAND = 0x05040001         # command specifier not valid or unknown
+ABORT_FRAME = struct.Struct("<BHBL")
 _STORE_SLOTS = 8                   # a TPDO's slots for mapped objects that are not live
 _NODEID_RE = re.compile(r"\+?\$NODEID\+?", re.IGNORECASE)
 
@@ -210,27 +205,7 @@ class EmulatedNode(canopen.LocalNode):
         elif index == 0x1005 and value & 0x7FF != SYNC_ID:
             raise SdoAbortedError(ABORT_VALUE_RANGE)   # the emulated nodes' SYNC is 0x080
         elif 0x1600 <= index <= 0x1603 or 0x1A00 <= index <= 0x1A03:
-            self._check_mapping(index, subindex, value)
-
-    def _check_mapping(self, index: int, subindex: int, value: int) -> None:
-        comm = index - 0x200
-        if self.value(comm, 1) & COB_ID_INVALID == 0:
-            raise SdoAbortedError(ABORT_DEVICE_STATE)     # map only a disabled PDO
-        if subindex == 0:
-            if value > 8 or sum(self.value(index, i) & 0xFF for i in range(1, value + 1)) > 64:
-                raise SdoAbortedError(ABORT_PDO_LENGTH)
-            return
-        if self.value(index, 0) != 0:
-            raise SdoAbortedError(ABORT_DEVICE_STATE)     # sub-index 0 must be 0 first
-        if value == 0:
-            return
-        obj_index, obj_sub, bits = value >> 16, (value >> 8) & 0xFF, value & 0xFF
-        try:
-            obj = self._find_object(obj_index, obj_sub)
-        except SdoAbortedError:
-            raise SdoAbortedError(ABORT_NOT_MAPPABLE) from None
-        if not obj.pdo_mappable or len(obj) != bits or (index < 0x1A00 and not obj.writable):
-            raise SdoAbortedError(ABORT_NOT_MAPPABLE)
+            check_mapping(self, index, subindex, value)
 
     def set_data(self, index: int, subindex: int, data: bytes,
                  check_writable: bool = False) -> None:
@@ -341,8 +316,8 @@ class SlaveNetwork:
         self._sync_nodes: list[EmulatedNode] = []
         #: delayed sensor TPDOs (winch, frame): out at the next SYNC, before its answer
         self._held: list[tuple[int, can.Message]] = []
-        #: the SYNC counter's cycle (0x1019 overflow when the nodes have one, else the frame
-        #: map's cycle byte, 256)
+        #: the SYNC counter's cycle (0x1019 overflow when the nodes have one, else 256: the
+        #: cycles the emulator counts for SYNCs without counter)
         self.sync_modulus = 256
         for node in self.nodes.values():
             node.power_on_application()
@@ -385,7 +360,7 @@ class SlaveNetwork:
         node.nmt_state = NmtState.OPERATIONAL if self.autostart else NmtState.PRE_OPERATIONAL
         node.next_heartbeat = self.step
         self._next_due = min(self._next_due, self.step)
-        return self.devices.codec.heartbeat(node.id, NmtState.BOOT_UP)
+        return heartbeat(node.id, NmtState.BOOT_UP)
 
     def next_heartbeat(self) -> int | None:
         """The step of the next heartbeat due (None: no node produces one)."""
@@ -417,7 +392,7 @@ class SlaveNetwork:
         for node in self.nodes.values():
             p = node.heartbeat_steps
             if p > 0 and step >= node.next_heartbeat:
-                dev.emit(dev.codec.heartbeat(node.id, node.nmt_state), node.winch)
+                dev.emit(heartbeat(node.id, node.nmt_state), node.winch)
                 node.next_heartbeat = (step // p + 1) * p
         self._reschedule()
 
@@ -454,13 +429,9 @@ class SlaveNetwork:
         ids = {NMT_ID}
         rpdo: dict[int, tuple[EmulatedNode, Pdo]] = {}
         sync_nodes = []
-        m = len(self.devices.drives)
-        speaks = {"drive": [False] * m, "encoder": [False] * m, "tension": [False] * m}
         overflow = 0
         for node in self.nodes.values():
             overflow = max(overflow, node.value(0x1019))
-            tpdo1 = node.tpdos.get(1)
-            speaks[node.role][node.winch] = tpdo1 is not None and tpdo1.active
             if node.nmt_state != NmtState.STOPPED:
                 ids.add(0x600 + node.id)
             if node.nmt_state != NmtState.OPERATIONAL:
@@ -474,9 +445,6 @@ class SlaveNetwork:
         self.rx_ids = ids
         self._rpdo = rpdo
         self._sync_nodes = sync_nodes
-        dev = self.devices
-        dev.pdo_drive, dev.pdo_encoder, dev.pdo_tension = (
-            speaks["drive"], speaks["encoder"], speaks["tension"])
         self.sync_modulus = overflow if overflow > 1 else 256
 
     def receive(self, msg: can.Message, step: int) -> None:
@@ -490,7 +458,12 @@ class SlaveNetwork:
             return
         node = self.nodes.get(fid - 0x600)
         if node is not None and len(msg.data) == 8:
-            node.sdo.on_request(fid, bytes(msg.data), 0.0)
+            try:
+                node.sdo.on_request(fid, bytes(msg.data), 0.0)
+            except struct.error:
+                # the library's server cannot abort a transfer that never began (a segment
+                # or an unknown command first: its abort packs index None): abort it here
+                self.send(node, 0x580 + node.id, ABORT_FRAME.pack(0x80, 0, 0, ABORT_COMMAND))
 
     def is_rpdo(self, fid: int) -> bool:
         """``fid`` is an active RPDO's COB-ID (a node listens to it now)."""
@@ -514,7 +487,7 @@ class SlaveNetwork:
         self._held.clear()
 
     def on_sync(self, step: int, cycle: int) -> None:
-        """SYNC ``cycle`` (its counter, or the frame map's cycle byte): the TPDOs delayed at
+        """SYNC ``cycle`` (its counter, or the emulator's count): the TPDOs delayed at
         the last SYNC, then every operational node's due TPDOs (`sim.slave_pdos.answer_sync`)
         into the devices' outbox, from this SYNC's readings (`counts`, `tensions`: the
         faults already applied)."""

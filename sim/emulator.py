@@ -12,9 +12,9 @@ and answers a SYNC (`_answer`, the place where the devices answer). On SYNC k th
    every step due by the SYNC's arrival, step j at ``t0 + j · physics_dt``;
 2. hands out latched fault events due by then (cable-break, drive-fault), checks the
    drives' command timeouts, queues the status / EMCY / heartbeat frames due;
-3. samples the encoders and tension sensors and sends their frames with SYNC k's Cycle,
-   after every other queued frame, so a controller that waits for the 16 sensor frames has
-   everything else of the cycle already;
+3. samples the encoders and tension sensors and sends the nodes' TPDOs of SYNC k
+   (`sim.canopen_slave`), after every other queued frame, so a controller that waits for the
+   2m sensor TPDOs has everything else of the cycle already;
 4. records the ground truth of that instant (`truth_at`; sim/truth.py).
 
 Nothing in lockstep reads a clock (only the idle heartbeats before the first SYNC do, and
@@ -23,8 +23,9 @@ wall clock the loop is event-driven (200 wake-ups a second plus the frames, not 
 physics step) and records its own wake-up lateness (`sim.lateness`).
 
 The nodes' CANopen side (`sim.canopen_slave`: NMT, SDO, heartbeats, PDOs of the configured
-mapping) gets the frames it listens to (NMT, SDO requests, enabled RPDOs) before the frame
-map's devices, and every SYNC; its answers are sent at once (SDO is acyclic, in lockstep too).
+mapping, node ids from the ``canopen:`` section, any m) gets the frames it listens to (NMT,
+SDO requests, enabled RPDOs) and every SYNC; its answers are sent at once (SDO is acyclic,
+in lockstep too). Any other frame is counted (``ignored_frames``) and dropped.
 
 Runs in-process as a thread (`Emulator.start` / `stop`, a context manager) on any python-can
 bus — the virtual bus in tests, the loopback bridge (`sim.bridge`) between processes, a real
@@ -47,8 +48,6 @@ import can
 import numpy as np
 from cdrpr.config.robot import RobotConfig
 from cdrpr.drivers.canopen_config import CanopenConfig, canopen_config_of
-from cdrpr.drivers.codec import Codec
-from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.remote_wire import (
     BINARY_MSG,
     DATA_AT,
@@ -62,17 +61,17 @@ from cdrpr.sim.config import EmulatorConfig, steps_per_cycle
 from cdrpr.sim.devices import Devices, DeviceTiming
 from cdrpr.sim.emulator_clock import POLL_S, EmulatorClock, LockstepClock, WallClock
 from cdrpr.sim.emulator_io import BusIO, EmulatorStats
-from cdrpr.sim.faults import FaultSchedule, FaultSpec
+from cdrpr.sim.faults import FaultSchedule, FaultSpec, check_devices
 from cdrpr.sim.lateness import WakeLateness
 from cdrpr.sim.plant import Plant
 from cdrpr.sim.run_config import DEFAULT_COMMAND_TIMEOUT_CYCLES
 from cdrpr.sim.truth import (
-    TRUTH_WIDTH,
     TruthRecord,
     TruthStore,
     record_from_row,
     split_rows,
     truth_row,
+    truth_width,
 )
 from cdrpr.sim.truth_log import TruthLogWriter
 from cdrpr.sim.truth_log import read_truth_log as read_truth_log  # the process mode's reader
@@ -87,7 +86,7 @@ class Emulator:
                  rate_hz: float = DEFAULT_RATE_HZ, lockstep: bool = True,
                  faults: Sequence[FaultSpec] = (),
                  command_timeout_cycles: int = DEFAULT_COMMAND_TIMEOUT_CYCLES,
-                 frame_map: FrameMap | None = None, fd: bool = False, seed: int = 0,
+                 seed: int = 0,
                  can_log: str | Path | None = None, truth_log: str | Path | None = None,
                  keep_truth: bool = True, canopen: CanopenConfig | None = None) -> None:
         self.robot = robot
@@ -97,27 +96,27 @@ class Emulator:
         self.lockstep = lockstep
         self.clock: EmulatorClock = LockstepClock(self) if lockstep else WallClock(self)
         self.steps_per_cycle = steps_per_cycle(config.physics_rate_hz, self.rate_hz)
-        self.frame_map = frame_map if frame_map is not None else FrameMap.load()
-        self.codec = Codec(self.frame_map, robot.tension_min, robot.tension_max,
-                           robot.drum_radius, fd=fd)
-        self.plant = Plant(robot, config, seed=seed)
-        self.timing = DeviceTiming.from_map(self.frame_map, config.physics_rate_hz,
-                                            self.steps_per_cycle, command_timeout_cycles)
-        self.devices = Devices(self.codec, self.frame_map, self.timing,
-                               robot.metres_per_count)
         self.faults = tuple(faults)
+        check_devices(self.faults, robot.n_cables)
+        co = canopen if canopen is not None else canopen_config_of({})
+        if len(co.roles["drive"].nodes) != robot.n_cables:
+            raise ValueError(f"canopen.devices.drive.nodes: {len(co.roles['drive'].nodes)} "
+                             f"nodes for a robot with {robot.n_cables} cables")
+        self.plant = Plant(robot, config, seed=seed)
+        self.timing = DeviceTiming.of(self.steps_per_cycle, command_timeout_cycles)
+        self.devices = Devices(co.roles["drive"].nodes, self.timing, robot.metres_per_count)
         self.schedule = FaultSchedule(self.faults, self.rate_hz)
-        self.slaves = self._slave_network(canopen if canopen is not None
-                                          else canopen_config_of({}))
+        self.slaves = self._slave_network(co)
         self.stats = EmulatorStats()
         self.error: BaseException | None = None
         self.period_costs_ns = np.zeros(_COST_RING, dtype=np.int64)
         #: wall clock: the lateness of each wake-up that found physics due (sim/lateness.py)
         self.lateness = WakeLateness(round(1e9 / self.rate_hz))
         self._keep_truth = keep_truth
-        self._truth = TruthStore()
-        self._row = np.empty(TRUTH_WIDTH)
-        self._truth_log = TruthLogWriter(truth_log) if truth_log is not None else None
+        width = truth_width(robot.n_cables)
+        self._truth = TruthStore(width)
+        self._row = np.empty(width)
+        self._truth_log = TruthLogWriter(truth_log, width) if truth_log is not None else None
         self._wall0 = time.time()
         self.io = BusIO(bus, self.stats, can_log=can_log, log_clock=self.log_clock,
                         stamp_received=lockstep)
@@ -140,16 +139,10 @@ class Emulator:
         self._closed = False
 
     def _slave_network(self, cfg: CanopenConfig) -> SlaveNetwork:
-        fm = self.frame_map
-        for role, ids in (("drive", fm.drive_node_ids), ("encoder", fm.encoder_node_ids),
-                          ("tension", fm.tension_node_ids)):
-            if cfg.roles[role].nodes != ids:
-                raise ValueError(f"canopen.devices.{role}.nodes must be the frame map's "
-                                 f"{role} nodes {', '.join(f'0x{n:02X}' for n in ids)} while the "
-                                 "cyclic path runs on it")
         absent = frozenset(f.device for f in self.faults if f.kind == "node-absent")
         wrong = frozenset(f.device for f in self.faults if f.kind == "wrong-identity")
-        self.devices.absent(absent)
+        drives = cfg.roles["drive"].nodes
+        self.devices.absent(frozenset(i for i, n in enumerate(drives) if n in absent))
         return SlaveNetwork(cfg, self.devices, self.config.physics_rate_hz,
                             self.plant.motor_torques, absent=absent, wrong_identity=wrong)
 
@@ -157,14 +150,12 @@ class Emulator:
     @classmethod
     def from_config(cls, cfg: Any, bus: can.BusABC, **kwargs: Any) -> Emulator:
         """From a `tools.config_loader.Config`: the robot, the emulator section, the runner
-        keys (faults, command timeout, seed; keyword arguments override), the frame map."""
+        keys (faults, command timeout, seed; keyword arguments override), the CANopen
+        network."""
         run = cfg.emulator_run
         kwargs.setdefault("faults", run.faults)
         kwargs.setdefault("command_timeout_cycles", run.command_timeout_cycles)
         kwargs.setdefault("seed", run.seed)
-        kwargs.setdefault("fd", bool(cfg.can.fd))
-        if "frame_map" not in kwargs:
-            kwargs["frame_map"] = FrameMap.load(cfg.can.dbc)
         if "canopen" not in kwargs:
             kwargs["canopen"] = canopen_config_of(cfg.raw, cfg.path.parent)
         return cls(cfg.robot, cfg.emulator, bus, **kwargs)
@@ -185,7 +176,7 @@ class Emulator:
         return record_from_row(self._truth.row_of(cycle))
 
     def truth_arrays(self) -> dict[str, np.ndarray]:
-        """Every recorded cycle's truth as named arrays (see `TRUTH_FIELDS`)."""
+        """Every recorded cycle's truth as named arrays (see `truth_fields`)."""
         return split_rows(self._truth.rows())
 
     def wait_for_cycle(self, cycle: int, timeout: float) -> bool:
@@ -266,7 +257,6 @@ class Emulator:
         self._last_sync_wall = time.monotonic()
         self._boot_ns = time.perf_counter_ns()
         self.slaves.boot()
-        self.devices.boot()
         self.flush()
         try:
             self._run_loop()
@@ -354,7 +344,6 @@ class Emulator:
             self.devices.after_physics(plant.steps)
             self._events()
             self.slaves.heartbeats(plant.steps)
-            self.devices.periodic(plant.steps, plant.motor_torques)
 
     def _events(self) -> None:
         k = self.plant.steps // self.steps_per_cycle
@@ -366,7 +355,7 @@ class Emulator:
 
     def first_cycle(self, raw: int) -> int:
         """The un-wrapped cycle of a first SYNC carrying ``raw``: a CANopen SYNC counter
-        (0x1019) runs 1..overflow from cycle 0, the frame map's cycle byte is the cycle."""
+        (0x1019) runs 1..overflow from cycle 0; without counter the emulator's count is."""
         return raw - 1 if self.slaves.sync_modulus != 256 else raw
 
     def _count_sync(self, raw: int) -> None:
@@ -377,19 +366,17 @@ class Emulator:
         self._last_sync = raw
 
     def _answer(self, raw: int) -> None:
-        """Sample and send the sensor frames (frame map) and TPDOs (`sim.canopen_slave`)
-        answering SYNC ``raw`` in one flush; record the truth."""
+        """Sample and send the TPDOs (`sim.canopen_slave`) answering SYNC ``raw`` in one
+        flush; record the truth."""
         plant = self.plant
         dev = self.devices
         k = plant.steps // self.steps_per_cycle
         self._events()
         dev.set_faults(self.schedule.state(k))
         self.slaves.heartbeats(plant.steps)
-        dev.periodic(plant.steps, plant.motor_torques)
         net = self.slaves
         net.counts, net.tensions = dev.sensor_readings(plant.encoder_counts(),
                                                        plant.measured_tensions())
-        dev.answer_sync(raw, net.counts, net.tensions)
         if net.sync_active:
             net.on_sync(plant.steps, raw)
         self.flush()
@@ -409,21 +396,20 @@ class Emulator:
 
     def next_due_step(self) -> int:
         """The next physics step the wall-clock loop must wake for: the next control-period
-        boundary (latched fault events, the lateness record), or an earlier heartbeat,
-        status frame or command timeout."""
+        boundary (latched fault events, the lateness record), or an earlier heartbeat or
+        command timeout."""
         n = self.steps_per_cycle
         due = (self.plant.steps // n + 1) * n
         return min(due, self.slaves.next_due, self.devices.next_due())
 
     def _start(self, now_ns: int) -> None:
-        """The first SYNC starts the step clock: heartbeats and statuses due at step 0."""
+        """The first SYNC starts the step clock: heartbeats due at step 0."""
         self._started = True
         self.clock.start(now_ns)
         self.stats.started_ns = now_ns
         self._cpu0 = time.thread_time_ns()
         self.slaves.restart_clock()
         self.slaves.heartbeats(0)
-        self.devices.periodic(0, None)
 
     # -- the run loop --------------------------------------------------------------------
     def _run_loop(self) -> None:
@@ -455,8 +441,7 @@ class Emulator:
                 if payload is None:
                     continue
                 _, fid, _, flags = BINARY_MSG.unpack_from(payload, 1)
-                # NMT and SDO become messages; an RPDO and a device frame are decoded from
-                # the bytes
+                # NMT and SDO become messages; an RPDO and a SYNC are read from the bytes
                 rpdo = self.slaves.is_rpdo(fid) and not flags & (IS_EXT | IS_RTR | IS_ERR)
                 msg = (message_of_payload(payload, is_rx=True, channel=bus.channel_info)
                        if fid in self.slaves.rx_ids and not rpdo else None)
@@ -467,8 +452,7 @@ class Emulator:
                 self.stats.frames_received += 1
             if self._started:
                 clock.frame_arrived(t_busy)
-            # commands arrive here: the CANopen side's (NMT, SDO; an RPDO from its bytes), the
-            # frame map's
+            # commands arrive here: NMT, SDO, an RPDO (from its bytes on a relay bus)
             if rpdo:
                 self.slaves.receive_rpdo(fid, payload[DATA_AT:], plant.steps)
                 handled = True
@@ -477,16 +461,17 @@ class Emulator:
             if handled:
                 sync = None
             elif msg is not None:
-                sync = dev.receive(msg, plant.steps)
+                sync = dev.sync_of(fid, msg.data, msg.is_extended_id,
+                                   msg.is_remote_frame or msg.is_error_frame)
             else:
-                sync = dev.receive_data(fid, payload[DATA_AT:], plant.steps,
-                                        bool(flags & IS_EXT), bool(flags & (IS_RTR | IS_ERR)))
+                sync = dev.sync_of(fid, payload[DATA_AT:], bool(flags & IS_EXT),
+                                   bool(flags & (IS_RTR | IS_ERR)))
             # the devices answer a SYNC here
             if sync is not None:
                 if self._started:
                     clock.sync()
                 else:
                     self._start(t_busy)
-                self._answer(sync.cycle)
+                self._answer(sync)
             clock.frame_done(self._started and (handled or sync is not None))
             self.stats.busy_ns += time.perf_counter_ns() - t_busy

@@ -5,7 +5,7 @@ A fault is ``KIND[:N]@T[+D]`` on the command line (``--fault tension-dead:3@2.5`
 mapping ``{kind, device, at, duration}`` in ``emulator.faults``:
 
 - ``kind``: one of `FAULT_KINDS`;
-- ``N`` / ``device``: the winch (cable, device node) 1..8; required for every kind except
+- ``N`` / ``device``: the winch (cable, device node) 1..m; required for every kind except
   ``bus-silence``, which takes none. The CANopen node kinds (`NODE_FAULT_EFFECTS`:
   ``node-absent``, ``wrong-identity``) take a node id instead, written in hexadecimal as
   docs/can.md lists them (``wrong-identity:12`` is node 0x12, the encoder of winch 2), and act
@@ -29,15 +29,16 @@ from dataclasses import dataclass
 from typing import Any
 
 from cdrpr.config import schema as s
+from cdrpr.config.robot import MAX_CABLES
 from cdrpr.config.schema import ConfigError
 
-N_DEVICES = 8
+N_DEVICES = MAX_CABLES      # a spec names winch 1..16; `check_devices` holds it to the robot's m
 
 FAULT_EFFECTS: dict[str, str] = {
     "drop": "winch N's devices (encoder, tension sensor, drive) send nothing",
-    "delay": "winch N's encoder and tension frames (or TPDOs) of cycle k arrive after "
-             "SYNC k+1 (one period late, past the controller's deadline)",
-    "corrupt": "winch N's encoder and tension frames (or TPDOs) are bad: one byte short on "
+    "delay": "winch N's encoder and tension TPDOs of cycle k are sent after the controller's "
+             "receive window of cycle k closed, before SYNC k+1 (a slow node)",
+    "corrupt": "winch N's encoder and tension TPDOs are bad: one byte short on "
                "even cycles, an out-of-range raw value on odd cycles",
     "stuck-encoder": "encoder N repeats the counts it had when the fault started",
     "encoder-jump": "encoder N reads 1 cm (ENCODER_JUMP_M) longer than the cable is",
@@ -161,7 +162,7 @@ def _seconds(text: str, name: str, spec: str) -> float:
 
 
 def parse_fault(spec: str) -> FaultSpec:
-    """Parse ``KIND[:N]@T[+D]`` (N 1..8, T and D in seconds); errors name what is wrong."""
+    """Parse ``KIND[:N]@T[+D]`` (N 1..16, T and D in seconds); errors name what is wrong."""
     m = _SPEC_RE.match(spec.strip())
     kind = m["kind"].strip() if m is not None else ""
     if m is None or (m["at"] is None and kind not in NODE_FAULT_EFFECTS):
@@ -189,8 +190,19 @@ def parse_fault(spec: str) -> FaultSpec:
     return FaultSpec(kind, device, at, duration)
 
 
-def parse_faults(items: Any, path: str = "emulator.faults") -> tuple[FaultSpec, ...]:
-    """The YAML list ``[{kind, device, at, duration}, ...]``; a `ConfigError` names the key.
+def check_devices(faults: Sequence[FaultSpec], m: int) -> None:
+    """Every winch fault names one of the robot's ``m`` winches (`FaultSpecError` if not)."""
+    for f in faults:
+        if (f.kind not in NODE_FAULT_EFFECTS and f.device is not None
+                and not 1 <= f.device <= m):
+            raise FaultSpecError(f"fault {f}: device {f.device} out of range 1..{m} (the "
+                                 f"robot's cables)")
+
+
+def parse_faults(items: Any, path: str = "emulator.faults", m: int = N_DEVICES
+                 ) -> tuple[FaultSpec, ...]:
+    """The YAML list ``[{kind, device, at, duration}, ...]`` for a robot of ``m`` cables; a
+    `ConfigError` names the key.
 
     A list entry may also be a CLI-style string (``"drop:2@1.5"``)."""
     if items is None:
@@ -203,6 +215,7 @@ def parse_faults(items: Any, path: str = "emulator.faults") -> tuple[FaultSpec, 
         if isinstance(item, str):
             try:
                 out.append(parse_fault(item))
+                check_devices(out[-1:], m)
             except FaultSpecError as exc:
                 raise ConfigError(f"{where}: {exc}") from None
             continue
@@ -223,7 +236,7 @@ def parse_faults(items: Any, path: str = "emulator.faults") -> tuple[FaultSpec, 
                                   "no device")
             device = None
         else:
-            device = s.integer(item, "device", where, min=1, max=N_DEVICES)
+            device = s.integer(item, "device", where, min=1, max=m)
         at = s.number(item, "at", where, min=0.0)
         duration = None
         if item.get("duration") is not None:
@@ -236,9 +249,9 @@ def parse_faults(items: Any, path: str = "emulator.faults") -> tuple[FaultSpec, 
 
 @dataclass(frozen=True)
 class FaultState:
-    """Which faults act on the frames of one control cycle: per-winch flags (tuples of 8
-    bools) and bus silence. Latched faults (drive-fault, cable-break) are events instead:
-    `FaultSchedule.due_events`."""
+    """Which faults act on the frames of one control cycle: per-winch flags (tuples of
+    `N_DEVICES` bools, winch i at index i - 1) and bus silence. Latched faults (drive-fault,
+    cable-break) are events instead: `FaultSchedule.due_events`."""
 
     drop: tuple[bool, ...]
     delay: tuple[bool, ...]

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from cdrpr.config import schema as s
-from cdrpr.sim.faults import FaultSpec, parse_faults
+from cdrpr.config.robot import cable_count
+from cdrpr.sim.faults import N_DEVICES, FaultSpec, parse_faults
 
 SECTION = "emulator"
 RUN_KEYS = frozenset({"faults", "command_timeout_cycles", "seed"})
@@ -33,8 +34,10 @@ class EmulatorRunConfig:
 def parse_emulator_run_config(doc: Mapping[str, Any]) -> EmulatorRunConfig:
     """The runner keys of ``emulator`` (absent: defaults); errors name the key."""
     sec = s.section(doc, SECTION, default={})
+    robot = doc.get("robot")
+    m = cable_count(robot) if isinstance(robot, Mapping) else N_DEVICES
     return EmulatorRunConfig(
-        faults=parse_faults(sec.get("faults"), f"{SECTION}.faults"),
+        faults=parse_faults(sec.get("faults"), f"{SECTION}.faults", m),
         command_timeout_cycles=s.integer(sec, "command_timeout_cycles", SECTION,
                                          default=DEFAULT_COMMAND_TIMEOUT_CYCLES, min=1,
                                          max=100_000),

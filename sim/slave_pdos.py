@@ -14,7 +14,7 @@ The live values are written once here, and the SDO server reads the same functio
   saturated to INT32;
 - CiA 402 torque actual 0x6077 (I16, ‰ of the rated torque 0x6076 in mN·m), saturated;
   statusword 0x6041, error code 0x603F, error register 0x1001 and the mode display 0x6061
-  from the winch's drive (`sim.devices.Drive`).
+  from the winch's drive (`sim.drive.Drive`).
 
 A mapped object that is none of these is read from the node's store at each SYNC.
 """
@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 import can
 import numpy as np
 from canopen.objectdictionary import ODVariable
+from canopen.sdo import SdoAbortedError
 from cdrpr.drivers import cia402
 from cdrpr.drivers.canopen_config import TT_EVENT
 
@@ -49,6 +50,11 @@ POSITION_MODULUS = 1 << 32
 OUT_OF_RANGE_COUNTS = _I32_MIN     # corrupt: counts −2³¹ (±214 km at 0.1 mm/count)
 OUT_OF_RANGE_PROCESS_VALUE = _I32_MIN   # corrupt: −2³¹ (a negative tension of meganewtons)
 _STATUSWORDS = {int(s): cia402.statusword(s) for s in cia402.DriveState}
+COB_ID_INVALID = 0x80000000
+# SDO abort codes (CiA 301) of a mapping write
+ABORT_DEVICE_STATE = 0x08000022    # not in the present device state
+ABORT_NOT_MAPPABLE = 0x06040041
+ABORT_PDO_LENGTH = 0x06040042
 
 
 def position_value(counts: int, preset: int) -> int:
@@ -152,6 +158,30 @@ class Pdo:
     def pack(self, live: list[Any]) -> bytes:
         """The TPDO's data from the node's live values."""
         return self.packer.pack(*self.values(live))
+
+
+def check_mapping(node: Any, index: int, subindex: int, value: int) -> None:
+    """CiA 301 rules on an SDO write of a mapping parameter (0x1600 / 0x1A00, sub-index
+    ``subindex``) of ``node`` (`sim.canopen_slave.EmulatedNode`), before it is stored: an
+    `SdoAbortedError` refuses it."""
+    comm = index - 0x200
+    if node.value(comm, 1) & COB_ID_INVALID == 0:
+        raise SdoAbortedError(ABORT_DEVICE_STATE)     # map only a disabled PDO
+    if subindex == 0:
+        if value > 8 or sum(node.value(index, i) & 0xFF for i in range(1, value + 1)) > 64:
+            raise SdoAbortedError(ABORT_PDO_LENGTH)
+        return
+    if node.value(index, 0) != 0:
+        raise SdoAbortedError(ABORT_DEVICE_STATE)     # sub-index 0 must be 0 first
+    if value == 0:
+        return
+    obj_index, obj_sub, bits = value >> 16, (value >> 8) & 0xFF, value & 0xFF
+    try:
+        obj = node._find_object(obj_index, obj_sub)
+    except SdoAbortedError:
+        raise SdoAbortedError(ABORT_NOT_MAPPABLE) from None
+    if not obj.pdo_mappable or len(obj) != bits or (index < 0x1A00 and not obj.writable):
+        raise SdoAbortedError(ABORT_NOT_MAPPABLE)
 
 
 def answer_sync(nodes: Sequence[Any], dev: Devices, counts: list[int], tensions: list[float],

@@ -1,8 +1,9 @@
 """The emulator's ground truth: one row of floats per answered SYNC, never on the bus.
 
-`TRUTH_FIELDS` is the row layout (`Emulator.truth_arrays` names its columns so); `TruthStore`
-keeps the rows of a run (the emulator thread appends, the test or tool reads); `truth_row`
-writes one row from the plant's `Truth`, `split_rows` and `record_from_row` read them back.
+`truth_fields(m)` is the row layout of a robot with m cables (`Emulator.truth_arrays` names
+its columns so; m follows from a row's width, `cables_of_width`); `TruthStore` keeps the rows
+of a run (the emulator thread appends, the test or tool reads); `truth_row` writes one row
+from the plant's `Truth`, `split_rows` and `record_from_row` read them back.
 The truth log of process mode (sim/truth_log.py) writes the same rows to a file.
 """
 
@@ -11,23 +12,40 @@ from __future__ import annotations
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from cdrpr.sim.plant import Truth
 
-# One truth record = one row of floats; the layout of `truth_arrays`.
-TRUTH_FIELDS: tuple[tuple[str, int], ...] = (
-    ("cycle", 1), ("sync", 1), ("time", 1), ("pose", 6), ("twist", 6), ("pose_rate", 6),
-    ("tensions", 8), ("cable_lengths", 8), ("paid_out", 8), ("winch_angles", 8),
-    ("winch_velocities", 8), ("motor_torques", 8), ("mass", 1), ("drive_states", 8),
-)
+_FIXED = (("cycle", 1), ("sync", 1), ("time", 1), ("pose", 6), ("twist", 6), ("pose_rate", 6))
+_PER_CABLE = ("tensions", "cable_lengths", "paid_out", "winch_angles", "winch_velocities",
+              "motor_torques")
 INT_FIELDS = frozenset(("cycle", "sync", "drive_states"))   # stored as floats, read as int64
-TRUTH_SLICES: dict[str, slice] = {}
-_o = 0
-for _name, _n in TRUTH_FIELDS:
-    TRUTH_SLICES[_name] = slice(_o, _o + _n)
-    _o += _n
-TRUTH_WIDTH = _o
+
+
+@lru_cache(maxsize=32)
+def truth_fields(m: int) -> tuple[tuple[str, int], ...]:
+    """One truth record = one row of floats: (name, width) of each field, m cables."""
+    return _FIXED + tuple((n, m) for n in _PER_CABLE) + (("mass", 1), ("drive_states", m))
+
+
+@lru_cache(maxsize=32)
+def truth_slices(m: int) -> dict[str, slice]:
+    out: dict[str, slice] = {}
+    o = 0
+    for name, n in truth_fields(m):
+        out[name] = slice(o, o + n)
+        o += n
+    return out
+
+
+def truth_width(m: int) -> int:
+    return sum(n for _, n in truth_fields(m))
+
+
+def cables_of_width(width: int) -> int:
+    """m of a truth row ``width`` floats wide (19 + 1 fixed, 7 per cable, `truth_fields`)."""
+    return (width - truth_width(0)) // (len(_PER_CABLE) + 1)
 
 
 @dataclass(frozen=True)
@@ -43,8 +61,8 @@ class TruthRecord:
 class TruthStore:
     """Per-cycle truth rows in a growing float64 array (thread-safe append / read)."""
 
-    def __init__(self, capacity: int = 4096) -> None:
-        self._rows = np.empty((capacity, TRUTH_WIDTH))
+    def __init__(self, width: int, capacity: int = 4096) -> None:
+        self._rows = np.empty((capacity, width))
         self._n = 0
         self._first_cycle: int | None = None
         self._lock = threading.Lock()
@@ -55,7 +73,7 @@ class TruthStore:
     def append(self, row: np.ndarray) -> None:
         with self._lock:
             if self._n == self._rows.shape[0]:
-                grown = np.empty((2 * self._n, TRUTH_WIDTH))
+                grown = np.empty((2 * self._n, self._rows.shape[1]))
                 grown[:self._n] = self._rows
                 self._rows = grown
             self._rows[self._n] = row
@@ -84,27 +102,30 @@ class TruthStore:
 
 
 def truth_row(cycle: int, sync: int, t: Truth, states: Sequence[int], out: np.ndarray) -> None:
+    sl = truth_slices(len(states))
     out[0] = cycle
     out[1] = sync
     out[2] = t.time
-    out[TRUTH_SLICES["pose"]] = t.pose
-    out[TRUTH_SLICES["twist"]] = t.twist
-    out[TRUTH_SLICES["pose_rate"]] = t.pose_rate
-    out[TRUTH_SLICES["tensions"]] = t.tensions
-    out[TRUTH_SLICES["cable_lengths"]] = t.cable_lengths
-    out[TRUTH_SLICES["paid_out"]] = t.paid_out
-    out[TRUTH_SLICES["winch_angles"]] = t.winch_angles
-    out[TRUTH_SLICES["winch_velocities"]] = t.winch_velocities
-    out[TRUTH_SLICES["motor_torques"]] = t.motor_torques
-    out[TRUTH_SLICES["mass"]] = t.mass
-    out[TRUTH_SLICES["drive_states"]] = states
+    out[sl["pose"]] = t.pose
+    out[sl["twist"]] = t.twist
+    out[sl["pose_rate"]] = t.pose_rate
+    out[sl["tensions"]] = t.tensions
+    out[sl["cable_lengths"]] = t.cable_lengths
+    out[sl["paid_out"]] = t.paid_out
+    out[sl["winch_angles"]] = t.winch_angles
+    out[sl["winch_velocities"]] = t.winch_velocities
+    out[sl["motor_torques"]] = t.motor_torques
+    out[sl["mass"]] = t.mass
+    out[sl["drive_states"]] = states
 
 
 def split_rows(rows: np.ndarray) -> dict[str, np.ndarray]:
     """Truth rows as named arrays (``cycle`` and ``sync`` as int64)."""
+    m = cables_of_width(rows.shape[1])
+    sl = truth_slices(m)
     out: dict[str, np.ndarray] = {}
-    for name, n in TRUTH_FIELDS:
-        col = rows[:, TRUTH_SLICES[name]]
+    for name, n in truth_fields(m):
+        col = rows[:, sl[name]]
         if n == 1:
             col = col[:, 0]
         if name in INT_FIELDS:
@@ -114,7 +135,9 @@ def split_rows(rows: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def record_from_row(row: np.ndarray) -> TruthRecord:
-    a = {name: row[TRUTH_SLICES[name]].copy() for name, _ in TRUTH_FIELDS}
+    m = cables_of_width(row.shape[0])
+    sl = truth_slices(m)
+    a = {name: row[sl[name]].copy() for name, _ in truth_fields(m)}
     truth = Truth(time=float(a["time"][0]), pose=a["pose"], twist=a["twist"],
                   pose_rate=a["pose_rate"], tensions=a["tensions"],
                   cable_lengths=a["cable_lengths"], paid_out=a["paid_out"],

@@ -8,15 +8,23 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from cdrpr.sim.truth import INT_FIELDS, TRUTH_FIELDS, TRUTH_SLICES, TRUTH_WIDTH, split_rows
+from cdrpr.sim.truth import (
+    INT_FIELDS,
+    cables_of_width,
+    split_rows,
+    truth_fields,
+    truth_slices,
+)
 
 
 class TruthLogWriter:
     """The truth log of process mode: ``.jsonl`` streams one JSON object per cycle (with the
     wall time), ``.npz`` writes every row at the end (``truth_arrays`` + ``wall_time``)."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, width: int) -> None:
         self.path = Path(path)
+        self.width = width
+        self._m = cables_of_width(width)
         suffix = self.path.suffix.lower()
         if suffix not in (".npz", ".jsonl"):
             raise ValueError(f"{self.path}: truth log must be .npz or .jsonl, got {suffix!r}")
@@ -36,8 +44,9 @@ class TruthLogWriter:
     def write(self, row: np.ndarray, wall: float) -> None:
         if self._file is not None:
             rec: dict[str, Any] = {"wall_time": wall}
-            for name, n in TRUTH_FIELDS:
-                v = row[TRUTH_SLICES[name]]
+            sl = truth_slices(self._m)
+            for name, n in truth_fields(self._m):
+                v = row[sl[name]]
                 if name in INT_FIELDS:
                     rec[name] = int(v[0]) if n == 1 else [int(x) for x in v]
                 else:
@@ -52,7 +61,7 @@ class TruthLogWriter:
             self._file.close()
             self._file = None
             return
-        rows = np.array(self._rows).reshape(-1, TRUTH_WIDTH)
+        rows = np.array(self._rows).reshape(-1, self.width)
         arrays = split_rows(rows)
         np.savez_compressed(self.path, wall_time=np.array(self._wall), **arrays)
 
@@ -65,7 +74,8 @@ def read_truth_log(path: str | Path) -> dict[str, np.ndarray]:
             return {k: z[k] for k in z.files}
     recs = [json.loads(line) for line in p.read_text(encoding="utf-8").splitlines() if line]
     out: dict[str, np.ndarray] = {"wall_time": np.array([r["wall_time"] for r in recs])}
-    for name, _ in TRUTH_FIELDS:
+    m = len(recs[0]["tensions"]) if recs else 0
+    for name, _ in truth_fields(m):
         dtype = np.int64 if name in INT_FIELDS else float
         out[name] = np.array([r[name] for r in recs], dtype=dtype)
     return out

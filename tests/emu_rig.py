@@ -1,4 +1,5 @@
-"""Test rig: an in-process lockstep emulator on its own virtual channel and a bus client."""
+"""Test rig: an in-process lockstep emulator on its own virtual channel, commissioned as
+`cdrpr run` commissions it (`drivers.commission`), and a PDO client playing the master."""
 
 from __future__ import annotations
 
@@ -11,7 +12,9 @@ from typing import Any
 import can
 import numpy as np
 from cdrpr.drivers import cia402
-from cdrpr.sim.bus_client import BusClient, CycleAnswer
+from cdrpr.drivers.canopen_config import CanopenConfig, canopen_config_of
+from cdrpr.drivers.commission import commission
+from cdrpr.sim.bus_client import CycleAnswer, PdoClient
 from cdrpr.sim.emulator import Emulator
 from cdrpr.tools.config_loader import Config, load_config
 
@@ -30,9 +33,15 @@ def config(*, brake: bool | None = None) -> Config:
     return dataclasses.replace(_CFG, emulator=dataclasses.replace(_CFG.emulator, drive=drive))
 
 
+def network(cfg: Config) -> CanopenConfig:
+    """The config's CANopen network, with an SDO timeout a loaded host keeps."""
+    return dataclasses.replace(canopen_config_of(cfg.raw, cfg.path.parent), sdo_timeout_s=2.0)
+
+
 @contextlib.contextmanager
-def rig(**kwargs: Any) -> Iterator[tuple[Emulator, BusClient]]:
-    """A started lockstep emulator and a client that knows when a cycle is answered."""
+def rig(**kwargs: Any) -> Iterator[tuple[Emulator, PdoClient]]:
+    """A started lockstep emulator, commissioned, every node started, and a client that
+    knows when a cycle is answered."""
     cfg = kwargs.pop("cfg", None) or config()
     channel = f"test-{uuid.uuid4().hex}"
     emu_bus = can.Bus(interface="virtual", channel=channel)
@@ -40,19 +49,24 @@ def rig(**kwargs: Any) -> Iterator[tuple[Emulator, BusClient]]:
     try:
         kwargs.setdefault("lockstep", True)
         emu = Emulator.from_config(cfg, emu_bus, **kwargs)
-        client = BusClient(cli_bus, emu.codec, answered=lambda k: emu.wait_for_cycle(k, 10.0))
+        co = network(cfg)
         with emu:
+            report = commission(cli_bus, co)
+            assert report.ok, [n.problem for n in report.nodes if not n.ok]
+            client = PdoClient(cli_bus, co, answered=lambda k: emu.wait_for_cycle(k, 10.0))
+            client.start()
+            while cli_bus.recv(0.05) is not None:     # commissioning's answers
+                pass
             yield emu, client
     finally:
         emu_bus.shutdown()
         cli_bus.shutdown()
 
 
-def enable_and_hold(emu: Emulator, client: BusClient, cycles: int) -> list[Any]:
+def enable_and_hold(emu: Emulator, client: PdoClient, cycles: int) -> list[CycleAnswer]:
     """SHUTDOWN before SYNC 0, then ENABLE_OPERATION with the static torques every cycle."""
     torques = emu.plant.static_torques()
-    for i in range(8):
-        client.bus.send(emu.codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
+    client.command([0.0] * len(torques), cia402.SHUTDOWN)
     return [client.cycle(torques, cia402.ENABLE_OPERATION) for _ in range(cycles)]
 
 
@@ -61,6 +75,23 @@ def expected_counts(emu: Emulator, paid_out: np.ndarray) -> np.ndarray:
     return np.rint((paid_out - r.length_at_zero) / r.metres_per_count).astype(np.int64)
 
 
-def of_kind(answer: CycleAnswer, kind: type) -> list[Any]:
-    """The frames of one kind among a cycle's other (not sensor) frames."""
-    return [d for d in answer.other if isinstance(d, kind)]
+def statuses(answer: CycleAnswer, drives: tuple[int, ...]) -> dict[int, tuple[int, int]]:
+    """The drives' TPDO1 in a window: winch → (statusword, torque actual ‰)."""
+    out = {}
+    for node, datas in answer.of(0x180).items():
+        if node in drives:
+            d = datas[-1]
+            out[drives.index(node)] = (int.from_bytes(d[:2], "little"),
+                                       int.from_bytes(d[2:4], "little", signed=True))
+    return out
+
+
+def emcys(answer: CycleAnswer) -> list[tuple[int, int, int]]:
+    """The EMCY frames of a window: (node, error code, error register)."""
+    return [(node, int.from_bytes(d[:2], "little"), d[2])
+            for node, datas in answer.of(0x080).items() for d in datas if len(d) == 8]
+
+
+def heartbeats(answer: CycleAnswer) -> dict[int, int]:
+    """The heartbeats of a window: node → NMT state."""
+    return {node: datas[-1][0] for node, datas in answer.of(0x700).items()}

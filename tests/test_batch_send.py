@@ -120,25 +120,23 @@ def test_the_emulators_own_server_sends_a_batch_in_order() -> None:
 
 
 @pytest.mark.parametrize("fd", [False, True])
-def test_frames_given_by_id_and_data_arrive_as_the_codecs_messages(fd: bool) -> None:
-    import numpy as np
+def test_frames_given_by_id_and_data_arrive_as_the_given_messages(fd: bool) -> None:
     from cdrpr.drivers import cia402
     from cdrpr.drivers.batch import raw_batch_sender
-    from cdrpr.drivers.codec import Codec
-    from cdrpr.drivers.frames import FrameMap
 
-    codec = Codec(FrameMap.load(), np.full(8, 5.0), np.full(8, 120.0), 0.03, fd=fd)
-    fm = codec.frame_map
-    want = [codec.sync(7)] + [codec.drive_command(i, 0.03 * (10.0 + i),
-                                                  cia402.ENABLE_OPERATION, 7) for i in range(8)]
-    ids = [fm.sync_id, *fm.drive_cmd_ids]
-    datas = [codec.sync_data(7)] + [codec.drive_command_data(i, 0.03 * (10.0 + i),
-                                                             cia402.ENABLE_OPERATION, 7)
-                                    for i in range(8)]
+    def message(frame_id: int, data: bytes) -> can.Message:
+        return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False,
+                           is_fd=fd, bitrate_switch=fd)
+
+    ids = [0x080, *(0x201 + i for i in range(8))]
+    datas = [bytes((7,))] + [cia402.ENABLE_OPERATION.to_bytes(2, "little")
+                             + (75 + i).to_bytes(2, "little", signed=True) for i in range(8)]
+    want = [message(f, d) for f, d in zip(ids, datas, strict=True)]
+    codec_message = message
     with Bridge(server="relay") as bridge:
         tx, rx = bridge.connect(), bridge.connect()
         try:
-            send = raw_batch_sender(tx, codec.message)
+            send = raw_batch_sender(tx, codec_message)
             for _ in range(20):
                 send(ids, datas)
             got = _collect(rx, 20 * len(want))
@@ -148,8 +146,8 @@ def test_frames_given_by_id_and_data_arrive_as_the_codecs_messages(fd: bool) -> 
             rx.shutdown()
     sent: list[can.Message] = []
 
-    class Recording:   # any other bus: the codec's messages, one send each
+    class Recording:   # any other bus: the messages, one send each
         def send(self, msg: can.Message, timeout: float | None = None) -> None:
             sent.append(msg)
-    raw_batch_sender(Recording(), codec.message)(ids, datas)  # type: ignore[arg-type]
+    raw_batch_sender(Recording(), codec_message)(ids, datas)  # type: ignore[arg-type]
     assert len(sent) == len(want) and all(_same(s, w) for s, w in zip(sent, want, strict=True))

@@ -4,21 +4,16 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import can
-import numpy as np
 import pytest
 from cdrpr.config.schema import ConfigError
 from cdrpr.drivers import cia402
 from cdrpr.drivers.bus import BusError, open_bus, resolve
-from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.config import BusSettings, parse_can_config
-from cdrpr.drivers.frames import FrameMap
-from cdrpr.drivers.receiver import CycleReceiver
 from cdrpr.drivers.recording import BusRecorder, RecordingError
 
 
@@ -30,23 +25,22 @@ def _no_python_can_env(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr("cdrpr.drivers.bus.load_file_config", lambda *a, **k: {})
 
 
-@pytest.fixture(scope="module")
-def codec() -> Codec:
-    return Codec(FrameMap.load(), np.full(8, 5.0), np.full(8, 120.0), 0.03)
+def _f(frame_id: int, data: bytes, **kw: Any) -> can.Message:
+    return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, **kw)
+
+
+SYNC = _f(0x080, bytes((1,)))
 
 
 # -- config ------------------------------------------------------------------------------
-def test_can_section_defaults_and_values(tmp_path: Path) -> None:
+def test_can_section_defaults_and_values() -> None:
     assert parse_can_config({}) == BusSettings()
-    dbc = tmp_path / "m.dbc"
-    dbc.write_text("")
     s = parse_can_config({"can": {"interface": "socketcan", "channel": "can0",
                                   "bitrate": 500000, "fd": True, "data_bitrate": 2000000,
-                                  "load_limit": 0.5, "dbc": "m.dbc",
-                                  "options": {"state": "ACTIVE"}}}, tmp_path)
+                                  "load_limit": 0.5, "options": {"state": "ACTIVE"}}})
     assert (s.interface, s.channel, s.bitrate, s.fd, s.data_bitrate, s.load_limit) == (
         "socketcan", "can0", 500000, True, 2000000, 0.5)
-    assert s.dbc == dbc and s.options == {"state": "ACTIVE"}
+    assert s.options == {"state": "ACTIVE"}
 
 
 @pytest.mark.parametrize(("section", "needle"), [
@@ -59,7 +53,7 @@ def test_can_section_defaults_and_values(tmp_path: Path) -> None:
     ({"load_limit": 0}, "can.load_limit: must be > 0"),
     ({"load_limit": 1.5}, "can.load_limit: must be <= 1"),
     ({"channel": [1]}, "can.channel: must be a string or an integer"),
-    ({"dbc": "nope.dbc"}, "can.dbc: file not found"),
+    ({"dbc": "cdrpr.dbc"}, "can.dbc: there is no frame-map DBC any more"),
     ({"options": {"bitrate": 5}}, "can.options.bitrate: set by its own key"),
 ])
 def test_can_section_errors_name_the_key(section: dict[str, Any], needle: str) -> None:
@@ -121,35 +115,16 @@ def test_bad_python_can_values_are_named(monkeypatch: pytest.MonkeyPatch) -> Non
 
 
 # -- opening ------------------------------------------------------------------------------
-def test_virtual_round_trip_through_open_bus(codec: Codec) -> None:
+def test_virtual_round_trip_through_open_bus() -> None:
     settings = BusSettings(channel="test-round-trip")
     ctl, dev = open_bus(settings), open_bus(settings)
     try:
-        rx = CycleReceiver(codec, np.full(8, 1e-4), np.zeros(8))
-
-        def devices() -> None:  # answer one SYNC like the encoders and sensors would
-            msg = dev.recv(2.0)
-            assert msg is not None
-            k = codec.decode(msg).cycle  # type: ignore[union-attr]
-            for i in range(8):
-                dev.send(codec.encoder(i, 1000 * (i + 1), k))
-                dev.send(codec.tension(i, 10.0 + i, k))
-            cmd = [codec.decode(dev.recv(2.0)) for _ in range(8)]  # type: ignore[arg-type]
-            assert [c.index for c in cmd] == list(range(8))  # type: ignore[union-attr]
-
-        t = threading.Thread(target=devices)
-        t.start()
-        rx.start_cycle(7)
-        ctl.send(codec.sync(7))
-        while not rx.complete():
-            msg = ctl.recv(2.0)
-            assert msg is not None, "timed out"
-            rx.feed(msg)
-        for i in range(8):
-            ctl.send(codec.drive_command(i, 20.0 * 0.03, cia402.ENABLE_OPERATION, 7))
-        t.join(5)
-        np.testing.assert_allclose(rx.lengths, 0.1 * np.arange(1, 9))
-        np.testing.assert_allclose(rx.tensions, 10.0 + np.arange(8))
+        ctl.send(SYNC)
+        msg = dev.recv(2.0)
+        assert msg is not None and (msg.arbitration_id, bytes(msg.data)) == (0x080, b"\x01")
+        dev.send(_f(0x191, (1234).to_bytes(4, "little")))
+        back = ctl.recv(2.0)
+        assert back is not None and int.from_bytes(back.data, "little") == 1234
     finally:
         ctl.shutdown()
         dev.shutdown()
@@ -176,10 +151,10 @@ def test_a_bridge_that_does_not_answer_gives_a_clear_error() -> None:
 
 # -- recording ------------------------------------------------------------------------------
 @pytest.mark.parametrize("ext", [".blf", ".asc", ".log", ".trc"])
-def test_recording_round_trip(tmp_path: Path, codec: Codec, ext: str) -> None:
-    sent = [codec.sync(1), codec.drive_command(3, 0.6, cia402.ENABLE_OPERATION, 1)]
-    received = [codec.encoder(0, -5, 1), codec.tension(7, 12.5, 1),
-                codec.emcy(0x21, cia402.ERROR_SENSOR, 1, b"ab")]
+def test_recording_round_trip(tmp_path: Path, ext: str) -> None:
+    sent = [SYNC, _f(0x203, cia402.ENABLE_OPERATION.to_bytes(2, "little") + b"\x96\x00")]
+    received = [_f(0x191, (5).to_bytes(4, "little")), _f(0x1A8, (1250).to_bytes(4, "little")),
+                _f(0x0A1, cia402.ERROR_SENSOR.to_bytes(2, "little") + b"\x01ab\x00\x00\x00")]
     path = tmp_path / f"bus{ext}"
     with BusRecorder(path) as rec:
         rec.tx(sent[0])
@@ -192,11 +167,9 @@ def test_recording_round_trip(tmp_path: Path, codec: Codec, ext: str) -> None:
     assert [(m.arbitration_id, bytes(m.data), m.is_extended_id) for m in back] == [
         (m.arbitration_id, bytes(m.data), False) for m in expect]
     assert [m.is_rx for m in back] == [False, True, True, True, False]
-    for m in back:
-        codec.decode(m)  # every recorded frame still decodes
 
 
-def test_recorder_as_a_notifier_listener(tmp_path: Path, codec: Codec) -> None:
+def test_recorder_as_a_notifier_listener(tmp_path: Path) -> None:
     a = open_bus(BusSettings(channel="rec-listener"))
     b = open_bus(BusSettings(channel="rec-listener"))
     path = tmp_path / "n.asc"
@@ -204,7 +177,7 @@ def test_recorder_as_a_notifier_listener(tmp_path: Path, codec: Codec) -> None:
     notifier = can.Notifier(b, [rec])
     try:
         for k in range(10):
-            rec.send(a, codec.sync(k))  # the sending side records Tx
+            rec.send(a, _f(0x080, bytes((k + 1,))))  # the sending side records Tx
         deadline = time.monotonic() + 5
         while rec.frames < 20 and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -225,11 +198,11 @@ def test_recorder_refuses_an_unknown_format(tmp_path: Path) -> None:
         BusRecorder(tmp_path / "no" / "such" / "dir.asc")
 
 
-def test_recording_replays_with_the_python_can_player(tmp_path: Path, codec: Codec) -> None:
+def test_recording_replays_with_the_python_can_player(tmp_path: Path) -> None:
     path = tmp_path / "replay.blf"
     with BusRecorder(path) as rec:
         for k in range(5):
-            rec.tx(codec.sync(k))
+            rec.tx(_f(0x080, bytes((k + 1,))))
     out = subprocess.run([sys.executable, "-m", "can.player", "-i", "virtual", "-c", "replay",
                           "--ignore-timestamps", str(path)],
                          capture_output=True, text=True, timeout=60)
@@ -237,16 +210,16 @@ def test_recording_replays_with_the_python_can_player(tmp_path: Path, codec: Cod
 
 
 def test_can_fd_is_configuration() -> None:
-    fd_codec = Codec(FrameMap.load(), np.full(8, 5.0), np.full(8, 120.0), 0.03, fd=True)
     settings = BusSettings(channel="fd-round-trip", fd=True, data_bitrate=5_000_000)
     r = resolve(settings)
     assert r.fd and r.timing.data_bitrate == 5_000_000
     a, b = open_bus(settings), open_bus(settings)
     try:
-        a.send(fd_codec.encoder(2, -9, 3))
+        a.send(_f(0x192, (-9).to_bytes(4, "little", signed=True), is_fd=True,
+                  bitrate_switch=True))
         msg = b.recv(2.0)
         assert msg is not None and msg.is_fd and msg.bitrate_switch
-        assert fd_codec.decode(msg).counts == -9  # type: ignore[union-attr]
+        assert int.from_bytes(msg.data, "little", signed=True) == -9
     finally:
         a.shutdown()
         b.shutdown()

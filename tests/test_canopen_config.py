@@ -92,8 +92,36 @@ def test_can_map_reports_the_pdo_set(capsys: pytest.CaptureFixture[str]) -> None
     doc = json.loads(capsys.readouterr().out)
     assert doc["canopen"]["bus_load"] == pytest.approx(0.553125)
     assert doc["canopen"]["ok"] is True
-    # at 230 Hz the frame map still fits, the PDO set the run uses does not: it decides
+    # at 230 Hz the PDO set does not fit: exit 2 with the arithmetic
     assert main(["can-map", "--no-frames", "--rate", "230"]) == 2
     captured = capsys.readouterr()
     assert json.loads(captured.out)["canopen"]["ok"] is False
     assert "error: the CANopen PDO set: loop rate 230 Hz" in captured.err
+
+
+def test_sixteen_winches_are_48_valid_distinct_ids_and_the_emulated_network_builds_them(
+        ) -> None:
+    """m = 16, the shipped id scheme (drives from 0x01, encoders 0x11, load cells 0x21):
+    0x01-0x10, 0x11-0x20, 0x21-0x30 — CANopen ids, no two alike, and no COB-ID of one node
+    (TPDO1, RPDO1, EMCY, SDO, heartbeat) on another's; the emulated prototype builds all 48."""
+    import numpy as np
+    from cdrpr.sim.canopen_slave import SlaveNetwork
+    from cdrpr.sim.devices import Devices, DeviceTiming
+
+    doc = {"canopen": copy.deepcopy(DOC["canopen"])}
+    for role, first in (("drive", 0x01), ("encoder", 0x11), ("tension", 0x21)):
+        doc["canopen"]["devices"][role]["nodes"] = list(range(first, first + 16))
+    cfg = parse_canopen_config(doc, config_path("prototype.yaml").parent)
+    ids = [n for n, _ in cfg.nodes()]
+    assert len(ids) == len(set(ids)) == 48 and min(ids) >= 1 and max(ids) == 0x30
+    assert cfg.controller_node_id not in ids
+    cobs = [base + n for n in ids for base in (0x080, 0x180, 0x200, 0x580, 0x600, 0x700)]
+    assert len(cobs) == len(set(cobs)) and 0x080 not in cobs and 0x000 not in cobs
+    dev = Devices(cfg.roles["drive"].nodes, DeviceTiming.of(10), np.full(16, 1e-4))
+    net = SlaveNetwork(cfg, dev, 2000.0, lambda: np.zeros(16))
+    assert sorted(net.nodes) == ids
+    assert {net.nodes[n].winch for n in cfg.roles["tension"].nodes} == set(range(16))
+    # one more drive than encoders: the counts must agree, the reader says which
+    doc["canopen"]["devices"]["drive"]["nodes"] = list(range(1, 18))
+    with pytest.raises(ConfigError, match=r"nodes: must have 17 entries"):
+        parse_canopen_config(doc, config_path("prototype.yaml").parent)

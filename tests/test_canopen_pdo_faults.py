@@ -96,15 +96,14 @@ def _of(window: list[tuple[int, bytes]], can_id: int) -> list[bytes]:
     return [d for i, d in window if i == can_id]
 
 
-def test_mapped_nodes_send_their_tpdos_and_the_others_the_frame_map(
+def test_mapped_nodes_send_their_tpdos_and_the_others_nothing(
         baseline: list[list[tuple[int, bytes]]]) -> None:
     windows, emu = _windows(None)
     assert windows == baseline                     # lockstep: run to run identical
     for w in windows:
         enc, ten = _of(w, 0x180 + ENC), _of(w, 0x180 + TEN)
         assert [len(d) for d in enc] == [4] and [len(d) for d in ten] == [4]
-        assert [len(d) for d in _of(w, 0x180 + 0x11)] == [6]   # winch 1: the frame map
-        assert _of(w, 0x282) == []                 # no frame-map status of drive 2
+        assert _of(w, 0x180 + 0x11) == []          # winch 1: not mapped, no PDO
     last = windows[-1]
     counts = int(emu.slaves.counts[1])
     assert int.from_bytes(_of(last, 0x192)[0], "little") == (counts + PRESET) % (1 << 32)
@@ -119,7 +118,7 @@ def test_mapped_nodes_send_their_tpdos_and_the_others_the_frame_map(
     assert sw & 0x6F == 0x27                       # operation enabled
     torque = int.from_bytes(status[-1][1][2:], "little", signed=True)
     assert abs(torque - TORQUE_PERMILLE) <= 4
-    assert emu.devices.stats["drive_cmd"] == 0     # commands came as RPDOs
+    assert emu.devices.drives[1].commands == SYNCS   # commands came as RPDOs
 
 
 def _sensor_frames(windows: list[list[tuple[int, bytes]]], can_id: int) -> list[list[bytes]]:
@@ -134,10 +133,7 @@ def test_silencing_faults_stop_the_tpdos(fault: str,
     assert windows[:first] == baseline[:first]
     for w in windows[first:]:
         assert not [i for i, _ in w if i in (0x192, 0x1A2, 0x182, 0x702, 0x712, 0x722)]
-        if fault == "bus-silence":
-            assert [i for i, _ in w if i != 0x202] == []     # only the master's RPDO
-        else:
-            assert _of(w, 0x191)                   # winch 1 still sends
+        assert [i for i, _ in w if i != 0x202] == []         # only the master's RPDO
 
 
 def test_delay_sends_a_sensor_tpdo_in_the_next_window(
@@ -253,6 +249,5 @@ def test_wall_clock_emulator_serves_the_commissioned_pdos_over_the_relay() -> No
     rated = 4.0                                        # N·m, 0x6076 of the shipped EDS
     for i, torque in enabled:
         assert torque == pytest.approx(round(torques[i] / rated * 1000) * rated / 1000)
-    assert emu.devices.stats["drive_cmd"] == 0         # every command came as an RPDO
     last = answers[-1]
     assert all(t is not None and 0.0 < t < 200.0 for t in last.tensions)

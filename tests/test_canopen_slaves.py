@@ -225,7 +225,7 @@ def test_drive_rpdo_drives_the_state_machine_and_the_status_tpdo_follows() -> No
         tx.inhibit_time = 100                          # 10 ms in 100 µs units
         tx.enabled = True
         tx.save()
-        # pre-operational: the RPDO's COB-ID is the frame map's DRIVE_CMD_3, not CiA 402's
+        # pre-operational: the RPDO is valid but not listened to (no PDO before operational)
         assert emu.slaves.nodes[3].rpdos[1].valid
         assert 0x203 not in emu.slaves.rx_ids
         d.nmt.state = "OPERATIONAL"
@@ -240,4 +240,4 @@ def test_drive_rpdo_drives_the_state_machine_and_the_status_tpdo_follows() -> No
         net.sync.transmit()                            # nothing changed: nothing sent
         time.sleep(0.05)
         assert len(frames.of(0x183)) == 1
-        assert emu.devices.stats["drive_cmd"] == 0     # none reached the frame map's path
+        assert emu.devices.drives[2].commands == 1      # the one RPDO

@@ -69,17 +69,13 @@ RIG = re.compile(r"\bv?can0\b|--arm\b|^sudo |^ip |^candump |^ssh ")
 DISPLAY = re.compile(r"^(\.venv/bin/)?rerun( [^ ]+\.rrd$| rerun\+http|$)")
 TERMINAL_UI = re.compile(r"^cantools monitor ")
 PLACEHOLDER = re.compile(r"…|\.\.\.|\[|\||(?<![-\w])[A-Z][A-Z0-9_]*(?:\.[a-z]+)?\b")
-#: the example robots with m ≠ 8: the emulated devices (sim/devices.py) carry 8 winches, so
-#: their emulated runs are checked as synopses, their physics and the controller's numerics by
-#: tests/test_example_robots.py
-PDO_PENDING = re.compile(r"^cdrpr run .*--config config/(six_cable|twelve_cable)\.yaml")
-MARKS = {"rig": "needs the rig", "display": "needs a display", "terminal": "terminal UI",
-         "pdo": "needs emulated devices for m ≠ 8"}
+MARKS = {"rig": "needs the rig", "display": "needs a display", "terminal": "terminal UI"}
 
 #: (pattern, replacement) applied to a command before it runs: see the module docstring
 SHORTER: list[tuple[str, str]] = [
     (r"^cdrpr run --emulate$", "cdrpr run --emulate --duration 2"),
-    (r"^(cdrpr run --emulate --config config/crane_8\.yaml --lockstep .*)$", r"\1 --duration 2"),
+    (r"^(cdrpr run --emulate --config config/(crane_8|six_cable|twelve_cable)\.yaml "
+     r"--lockstep .*)$", r"\1 --duration 2"),
     (r"^cdrpr run --emulate --lockstep$", "cdrpr run --emulate --lockstep --duration 2"),
     (r"^cdrpr run --emulate --trajectory wave --duration 20$",
      "cdrpr run --emulate --trajectory wave --duration 2"),
@@ -205,8 +201,6 @@ def _kind(q: Quoted) -> str:
         return "terminal"
     if DISPLAY.search(t) and t not in ("rerun", ".venv/bin/rerun"):
         return "display"
-    if PDO_PENDING.search(t):
-        return "pdo"
     words = _substitute(t, dict.fromkeys(FILES, "x")).split()
     if PLACEHOLDER.search(" ".join(words)) or _reference(words):
         return "synopsis"
@@ -260,7 +254,7 @@ def _subparser(words: list[str]):
 
 
 @pytest.mark.parametrize("q", [q for q in ALL
-                               if _kind(q) in ("rig", "display", "terminal", "pdo")], ids=str)
+                               if _kind(q) in ("rig", "display", "terminal")], ids=str)
 def test_what_needs_hardware_says_so(q: Quoted) -> None:
     kind = _kind(q)
     assert MARKS[kind] in q.context, f"{q}: mark it in the doc ({MARKS[kind]!r})"

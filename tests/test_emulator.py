@@ -4,18 +4,29 @@ lockstep determinism."""
 from __future__ import annotations
 
 import time
+import uuid
 
 import can
 import numpy as np
 import pytest
 from cdrpr.drivers import cia402
 from cdrpr.drivers.cia402 import DriveState, NmtState
-from cdrpr.drivers.codec import DriveStatusFrame, EmcyFrame, HeartbeatFrame
-from cdrpr.sim.devices import Drive
+from cdrpr.sim.drive import Drive
 from cdrpr.sim.emulator import Emulator
-from emu_rig import config, enable_and_hold, expected_counts, of_kind, rig
+from emu_rig import (
+    config,
+    emcys,
+    enable_and_hold,
+    expected_counts,
+    heartbeats,
+    network,
+    rig,
+    statuses,
+)
 
 S = DriveState
+DRIVES = network(config()).roles["drive"].nodes
+ALL_NODES = {n for n, _ in network(config()).nodes()}
 
 
 # -- the CiA 402 state machine -----------------------------------------------------------------
@@ -98,30 +109,42 @@ def test_cia402_timeout_only_while_enabled() -> None:
 
 
 # -- devices on the bus --------------------------------------------------------------------
-def test_boot_and_sync_answer() -> None:
-    with rig() as (emu, client):
-        boot = client.wait_for_heartbeat(5.0)
-        deadline = time.monotonic() + 5.0                  # boot-ups + statuses all sent
-        while emu.stats.frames_sent < 32 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        boot += [emu.codec.decode(m) for m in client.drain()]
-        heartbeats = [d for d in boot if isinstance(d, HeartbeatFrame)]
-        assert {d.node_id for d in heartbeats if d.nmt_state == NmtState.BOOT_UP} == set(
-            range(1, 9)) | set(range(0x11, 0x19)) | set(range(0x21, 0x29))
-        statuses = [d for d in boot if isinstance(d, DriveStatusFrame)]
-        assert sorted(d.index for d in statuses) == list(range(8))
-        assert all(d.state == S.SWITCH_ON_DISABLED for d in statuses)
+def test_boot_then_no_pdo_until_mapped() -> None:
+    channel = f"emu-boot-{uuid.uuid4().hex}"
+    a, b = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual",
+                                                                   channel=channel)
+    try:
+        emu = Emulator.from_config(config(), a)
+        with emu:
+            boot: dict[int, int] = {}
+            deadline = time.monotonic() + 5.0
+            while len(boot) < len(ALL_NODES) and time.monotonic() < deadline:
+                msg = b.recv(0.1)
+                if msg is not None and 0x700 < msg.arbitration_id < 0x780:
+                    boot.setdefault(msg.arbitration_id - 0x700, msg.data[0])
+            assert boot == dict.fromkeys(ALL_NODES, NmtState.BOOT_UP)
+            # no master mapped a PDO: a SYNC is answered by nothing but heartbeats
+            b.send(can.Message(arbitration_id=0x080, data=bytes((1,)), is_extended_id=False))
+            assert emu.wait_for_cycle(0, 5.0)
+            while (msg := b.recv(0.05)) is not None:
+                assert 0x700 < msg.arbitration_id < 0x780, hex(msg.arbitration_id)
+    finally:
+        a.shutdown()
+        b.shutdown()
 
+
+def test_sync_answer_after_commissioning() -> None:
+    with rig() as (emu, client):
         ans = client.sync()
-        assert ans.complete and not ans.bad and not ans.stale
+        assert ans.complete
         truth = emu.truth_at(0).truth
         assert ans.counts == expected_counts(emu, truth.paid_out).tolist()
         # sensor noise 0.2 N std, no offset in the shipped config
         assert np.allclose(ans.tensions, truth.tensions, atol=1.5)
-        assert all(s == cia402.STATUS_OK for s in ans.status)
-        # SYNC 0 also brings the periodic heartbeats (OPERATIONAL) and statuses
-        assert {d.nmt_state for d in of_kind(ans, HeartbeatFrame)} == {NmtState.OPERATIONAL}
-        assert len(of_kind(ans, HeartbeatFrame)) == 24
+        # SYNC 0 also brings the periodic heartbeats (OPERATIONAL) and the drives' status
+        assert heartbeats(ans) == dict.fromkeys(ALL_NODES, NmtState.OPERATIONAL)
+        st = statuses(ans, DRIVES)
+        assert {w: sw & 0x4F for w, (sw, _) in st.items()} == dict.fromkeys(range(8), 0x40)
         # nothing moves without a SYNC: physics time is 0 until the second one
         assert emu.time == 0.0
         client.sync()
@@ -132,10 +155,10 @@ def test_commands_ignored_unless_enabled() -> None:
     with rig() as (emu, client):
         torque = 1.0
         client.cycle([torque] * 8, cia402.SHUTDOWN)
-        client.cycle([torque] * 8, cia402.SWITCH_ON)      # RTSO -> SO: not enabled
+        ans = client.cycle([torque] * 8, cia402.SWITCH_ON)      # RTSO -> SO: not enabled
         ans = client.sync()
-        st = {d.index: d.state for d in of_kind(ans, DriveStatusFrame)}
-        assert st == dict.fromkeys(range(8), S.SWITCHED_ON)
+        st = {w: sw & 0x6F for w, (sw, _) in statuses(ans, DRIVES).items()}
+        assert st == dict.fromkeys(range(8), 0x23)              # switched on
         client.command([torque] * 8, cia402.SWITCH_ON)
         client.sync()
         truth = emu.truth_at(3)
@@ -154,21 +177,20 @@ def test_command_timeout_faults_and_reset_recovers() -> None:
         emcy, status = [], []
         for _ in range(timeout + 2):
             ans = client.sync()
-            emcy += of_kind(ans, EmcyFrame)
-            status += of_kind(ans, DriveStatusFrame)
-        assert sorted(e.node_id for e in emcy) == list(range(1, 9))
-        assert {e.error_code for e in emcy} == {cia402.ERROR_COMMAND_TIMEOUT}
-        assert {e.register for e in emcy} == {0x11}
-        faulted = [s for s in status if s.state == S.FAULT]
-        assert {s.error_code for s in faulted} == {cia402.ERROR_COMMAND_TIMEOUT}
+            emcy += emcys(ans)
+            status += list(statuses(ans, DRIVES).values())
+        assert sorted(n for n, _, _ in emcy) == list(DRIVES)
+        assert {c for _, c, _ in emcy} == {cia402.ERROR_COMMAND_TIMEOUT}
+        assert {r for _, _, r in emcy} == {0x11}
+        assert any(sw & 0x4F == 0x08 for sw, _ in status)       # fault in the statusword
         assert emu.devices.states() == (S.FAULT,) * 8
         # fault after exactly `timeout` missed commands: cycle 3 + timeout is the first faulted
         assert emu.truth_at(2 + timeout).drive_states == (S.OPERATION_ENABLED,) * 8
         assert emu.truth_at(3 + timeout).drive_states == (S.FAULT,) * 8
         client.command([0.0] * 8, cia402.FAULT_RESET)
         ans = client.sync()
-        cleared = of_kind(ans, EmcyFrame)
-        assert len(cleared) == 8 and {e.error_code for e in cleared} == {0}
+        cleared = emcys(ans)
+        assert len(cleared) == 8 and {c for _, c, _ in cleared} == {0}
         assert emu.devices.states() == (S.SWITCH_ON_DISABLED,) * 8
 
 
@@ -181,7 +203,7 @@ def test_static_torques_hold_the_platform_for_10_s() -> None:
     home = config().robot.home_pose
     assert len(tr["cycle"]) == 2001 and tr["time"][-1] == pytest.approx(10.0)
     assert np.array_equal(tr["cycle"], np.arange(2001))
-    assert np.array_equal(tr["sync"], np.arange(2001) & 0xFF)      # the counter wraps
+    assert np.array_equal(tr["sync"], np.arange(2001) % 240 + 1)   # the counter wraps
     err = np.linalg.norm(tr["pose"][:, :3] - home[:3], axis=1)
     assert err.max() < 1e-3
     assert np.abs(tr["pose"][:, 3:] - home[3:]).max() < 1e-3
@@ -209,8 +231,7 @@ def test_disabled_drives_the_platform_falls_and_cables_go_slack() -> None:
 def _lockstep_run() -> tuple[dict[str, np.ndarray], list[list[object]]]:
     with rig(faults=[]) as (emu, client):
         base = emu.plant.static_torques()
-        for i in range(8):
-            client.bus.send(emu.codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
+        client.command([0.0] * 8, cia402.SHUTDOWN)
         frames = []
         for k in range(150):
             torques = base * (1.0 + 0.2 * np.sin(0.1 * k + np.arange(8)))
@@ -238,8 +259,7 @@ def test_wall_clock_runs_in_real_time_and_times_out_commands() -> None:
         client.answered = None                    # wall clock: wait for the frames themselves
         client.timeout = 1.0
         torques = emu.plant.static_torques()
-        for i in range(8):
-            client.bus.send(emu.codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
+        client.command([0.0] * 8, cia402.SHUTDOWN)
         t0 = time.perf_counter()
         answers = []
         while time.perf_counter() - t0 < 0.3:     # ~200 Hz, commands every cycle
@@ -264,14 +284,17 @@ def test_wall_clock_runs_in_real_time_and_times_out_commands() -> None:
         assert not emu.plant.motor_torques().any()  # the faulted drives' torque is off
 
 
-def test_drive_status_reports_the_sync_it_answers() -> None:
+def test_drive_status_reports_the_torque_it_holds() -> None:
     with rig() as (emu, client):
         answers = enable_and_hold(emu, client, 41)
-    periodic = [d for d in of_kind(answers[40], DriveStatusFrame)]
-    assert len(periodic) == 8 and {d.cycle for d in periodic} == {40}
-    assert {d.state for d in periodic} == {S.OPERATION_ENABLED}
-    assert all(abs(d.torque_nm - t) < 2e-3 for d, t in zip(
-        sorted(periodic), emu.plant.static_torques(config().robot.home_pose), strict=True))
+    # the drive's TPDO1 goes out on change (inhibit 10 ms) and at least every 100 ms
+    seen = [statuses(a, DRIVES) for a in answers[20:]]
+    last = {w: v for st in seen for w, v in st.items()}
+    assert sorted(last) == list(range(8))
+    assert {sw & 0x6F for sw, _ in last.values()} == {0x27}          # operation enabled
+    rated = 4.0                                        # N·m, 0x6076 of the shipped EDS
+    hold = emu.plant.static_torques(config().robot.home_pose)
+    assert all(abs(last[w][1] * rated / 1000 - hold[w]) < 2 * rated / 1000 for w in range(8))
 
 
 def test_a_dying_emulator_thread_is_reported() -> None:

@@ -12,6 +12,7 @@ from cdrpr.sim.faults import (
     FaultSpec,
     FaultSpecError,
     FaultState,
+    check_devices,
     parse_fault,
     parse_faults,
 )
@@ -39,8 +40,8 @@ def test_parse_duration_and_whitespace() -> None:
 
 @pytest.mark.parametrize(("text", "needle"), [
     ("explode:1@1", "unknown fault kind 'explode'"),
-    ("drop:0@1", "device 0 out of range 1..8"),
-    ("drop:9@1", "device 9 out of range 1..8"),
+    ("drop:0@1", "device 0 out of range 1..16"),
+    ("drop:17@1", "device 17 out of range 1..16"),
     ("drop:x@1", "device must be an integer"),
     ("drop:1.5@1", "device must be an integer"),
     ("drop@1", "drop needs a device number"),
@@ -65,7 +66,7 @@ def test_parse_errors_name_the_problem(text: str, needle: str) -> None:
 
 def test_dataclass_validates_itself() -> None:
     with pytest.raises(FaultSpecError, match="out of range"):
-        FaultSpec("drop", 12, 0.0)
+        FaultSpec("drop", 17, 0.0)
     with pytest.raises(FaultSpecError, match="unknown fault kind"):
         FaultSpec("melt", 1, 0.0)
 
@@ -86,6 +87,7 @@ def test_yaml_list() -> None:
     ([{"kind": "drop", "device": 1}], "emulator.faults[0].at: missing required key"),
     ([{"kind": "nope", "device": 1, "at": 0}], "emulator.faults[0].kind: must be one of"),
     ([{"kind": "drop", "device": 9, "at": 0}], "emulator.faults[0].device: must be <= 8"),
+    (["drop:9@1"], "emulator.faults[0]: fault drop:9@1: device 9 out of range 1..8"),
     ([{"kind": "drop", "device": True, "at": 0}], "emulator.faults[0].device: must be an integer"),
     ([{"kind": "drop", "at": 0}], "emulator.faults[0].device: missing required key"),
     ([{"kind": "drop", "device": 1, "at": -2}], "emulator.faults[0].at: must be >= 0"),
@@ -98,8 +100,16 @@ def test_yaml_list() -> None:
 ])
 def test_yaml_errors_name_the_key(items: object, needle: str) -> None:
     with pytest.raises(ConfigError) as info:
-        parse_faults(items)
+        parse_faults(items, m=8)
     assert needle in str(info.value)
+
+
+def test_a_fault_names_one_of_the_robots_winches() -> None:
+    assert parse_faults(["drop:12@1"], m=12) == (FaultSpec("drop", 12, 1.0),)
+    check_devices([FaultSpec("drop", 12, 1.0)], 12)
+    with pytest.raises(FaultSpecError, match=r"device 12 out of range 1\.\.6"):
+        check_devices([FaultSpec("drop", 12, 1.0)], 6)
+    check_devices([FaultSpec("node-absent", 0x2C, 0.0), FaultSpec("bus-silence", None, 1.0)], 6)
 
 
 def _any_active(st: FaultState) -> bool:
@@ -116,7 +126,7 @@ def test_schedule_by_cycle() -> None:
     assert not _any_active(sched.state(0))
     assert not sched.state(1).drop[1]
     s2 = sched.state(2)
-    assert s2.drop == (False, True) + (False,) * 6
+    assert s2.drop == (False, True) + (False,) * 14
     assert sched.state(3) is s2  # cached while nothing changes
     assert not sched.state(4).drop[1]
     assert not _any_active(sched.state(5))

@@ -7,13 +7,17 @@ from __future__ import annotations
 import sys
 import time
 
+import can
 import pytest
-from cdrpr.drivers.codec import Codec
-from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.virtual import FastVirtualBus
 from cdrpr.sim.emulator import Emulator
 from cdrpr.sim.lateness import MAX_STALLS, WakeLateness
 from cdrpr.tools.config_loader import load_config
+
+
+def _sync(k: int) -> can.Message:
+    """SYNC k with its counter (1..240, as the shipped 0x1019 runs it)."""
+    return can.Message(arbitration_id=0x080, data=bytes((k % 240 + 1,)), is_extended_id=False)
 
 
 def test_lateness_percentiles_maximum_and_stalls() -> None:
@@ -36,11 +40,9 @@ def test_lateness_percentiles_maximum_and_stalls() -> None:
 @pytest.mark.xdist_group("wall_clock")
 def test_a_stalled_emulator_thread_records_its_own_lateness() -> None:
     cfg = load_config(None)
-    fm = FrameMap.load(cfg.can.dbc)
     channel = f"lateness-{time.monotonic_ns()}"
     ctrl, bus = FastVirtualBus(channel=channel), FastVirtualBus(channel=channel)
-    codec = Codec(fm, cfg.robot.tension_min, cfg.robot.tension_max, cfg.robot.drum_radius)
-    emu = Emulator.from_config(cfg, bus, rate_hz=200.0, lockstep=False, frame_map=fm,
+    emu = Emulator.from_config(cfg, bus, rate_hz=200.0, lockstep=False,
                                keep_truth=False)
     interval = sys.getswitchinterval()
     try:
@@ -48,7 +50,7 @@ def test_a_stalled_emulator_thread_records_its_own_lateness() -> None:
         k = 0
         stalled_at = None
         while k < 80:    # SYNCs, not seconds: a loaded machine makes each one take longer
-            ctrl.send(codec.sync(k & 0xFF))
+            ctrl.send(_sync(k))
             k += 1
             while ctrl.recv(0.0) is not None:
                 pass
@@ -80,16 +82,14 @@ def test_the_wall_clock_loop_wakes_per_period_not_per_physics_step() -> None:
     """Event-driven: the timed wake-ups come per control period (10 physics steps at 2 kHz /
     200 Hz), not per step, while the physics still follows the wall clock."""
     cfg = load_config(None)
-    fm = FrameMap.load(cfg.can.dbc)
     channel = f"wakeups-{time.monotonic_ns()}"
     ctrl, bus = FastVirtualBus(channel=channel), FastVirtualBus(channel=channel)
-    codec = Codec(fm, cfg.robot.tension_min, cfg.robot.tension_max, cfg.robot.drum_radius)
-    emu = Emulator.from_config(cfg, bus, rate_hz=200.0, lockstep=False, frame_map=fm,
+    emu = Emulator.from_config(cfg, bus, rate_hz=200.0, lockstep=False,
                                keep_truth=False)
     try:
         emu.start()
         for k in range(60):
-            ctrl.send(codec.sync(k & 0xFF))
+            ctrl.send(_sync(k))
             while ctrl.recv(0.0) is not None:
                 pass
             time.sleep(0.005)

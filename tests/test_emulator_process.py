@@ -18,13 +18,12 @@ import numpy as np
 import pytest
 import yaml
 from cdrpr.drivers import cia402
-from cdrpr.drivers.codec import Codec, EncoderFrame, SyncFrame
-from cdrpr.drivers.frames import FrameMap
+from cdrpr.drivers.commission import commission
 from cdrpr.sim.bridge import Bridge, tune_remote_bus
-from cdrpr.sim.bus_client import BusClient
+from cdrpr.sim.bus_client import PdoClient
 from cdrpr.sim.truth_log import read_truth_log
 from cdrpr.tools.cli import main
-from emu_rig import config
+from emu_rig import config, network
 
 CYCLES = 30
 
@@ -56,9 +55,7 @@ def _json_line(lines: queue.Queue[str], event: str, timeout: float) -> dict[str,
 def test_emulate_process_over_the_bridge(tmp_path: Path, server: str) -> None:
     """``server``: the bridge's relay or python-can-remote's server between the processes, or
     ``emulate --serve`` (the emulator is the server)."""
-    cfg = config()
-    codec = Codec(FrameMap.load(), cfg.robot.tension_min, cfg.robot.tension_max,
-                  cfg.robot.drum_radius)
+    co = network(config())
     truth_log = tmp_path / "truth.npz"
     can_log = tmp_path / "bus.asc"
     proc: subprocess.Popen[str] | None = None
@@ -86,11 +83,12 @@ def test_emulate_process_over_the_bridge(tmp_path: Path, server: str) -> None:
             assert url.startswith("ws://127.0.0.1:")
             bus = can.Bus(interface="remote", channel=url)
             assert tune_remote_bus(bus)
-            client = BusClient(bus, codec, timeout=10.0)
-            client.wait_for_heartbeat(10.0)
+            assert commission(bus, co).ok
+            client = PdoClient(bus, co, timeout=10.0)
+            client.start()
             torques = [0.0] * 8
             answers = [client.cycle(torques, cia402.SHUTDOWN) for _ in range(CYCLES)]
-            assert all(a.complete and not a.bad and not a.stale for a in answers)
+            assert all(a.complete for a in answers)
             # the emulator counts the last SYNC only after its answer: wait for our commands
             time.sleep(0.2)
         finally:
@@ -106,14 +104,14 @@ def test_emulate_process_over_the_bridge(tmp_path: Path, server: str) -> None:
     assert proc is not None and proc.returncode == 0, stderr_path.read_text()
     done = _json_line(lines, "done", 5.0)
     assert done["syncs"] == CYCLES and done["last_cycle"] == CYCLES - 1
-    assert done["devices"]["drive_cmd"] == 8 * CYCLES            # type: ignore[index]
+    assert done["drive_commands"] == [CYCLES] * 8            # the RPDOs, every cycle
 
     tr = read_truth_log(truth_log)
     assert np.array_equal(tr["cycle"], np.arange(CYCLES))
     assert tr["pose"].shape == (CYCLES, 6) and tr["time"][-1] == pytest.approx(0.145)
     assert np.all(np.diff(tr["wall_time"]) >= 0)
 
-    # the CAN log replays with python-can's player logic onto a bus and decodes cleanly
+    # the CAN log replays with python-can's player logic onto a bus, frame for frame
     logged = list(can.LogReader(str(can_log)))
     syncs = [m for m in logged if m.arbitration_id == 0x080]
     assert len(syncs) == CYCLES and all(m.is_rx for m in syncs)
@@ -126,10 +124,10 @@ def test_emulate_process_over_the_bridge(tmp_path: Path, server: str) -> None:
             tx.send(msg)
         replayed = []
         while (m := rx.recv(0.0)) is not None:
-            replayed.append(codec.decode(m))
-    assert len(replayed) == len(logged)
-    assert sum(isinstance(d, SyncFrame) for d in replayed) == CYCLES
-    assert sum(isinstance(d, EncoderFrame) for d in replayed) == 8 * CYCLES
+            replayed.append((m.arbitration_id, bytes(m.data)))
+    assert replayed == [(m.arbitration_id, bytes(m.data)) for m in logged]
+    assert sum(i == 0x080 for i, _ in replayed) == CYCLES
+    assert sum(0x191 <= i <= 0x198 for i, _ in replayed) == 8 * CYCLES
 
 
 def test_emulate_cli_errors(capsys: pytest.CaptureFixture[str]) -> None:

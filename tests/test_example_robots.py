@@ -5,6 +5,7 @@ at rest, the wrong counts named, the two platform forms."""
 from __future__ import annotations
 
 import copy
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -209,8 +210,8 @@ def test_cli_exit_2_with_one_line_naming_the_key(tmp_path: Path) -> None:
 
 
 def test_controller_tracks_the_tour_on_the_emulated_plant(example) -> None:
-    """The controller's numerics on the emulated physics, without the bus (the frame layer
-    for m ≠ 8 is the CANopen PDO path's): encoder counts and load-cell readings of the plant →
+    """The controller's numerics on the emulated physics, without the bus (the run over the
+    bus is the test below): encoder counts and load-cell readings of the plant →
     stretch compensation → warm FK → rate → SMC → distribution → winch torques → the plant,
     once a period. True-pose RMS within the issue's 5 mm and 0.2°, tensions within limits."""
     cfg, m, tour = example
@@ -263,16 +264,26 @@ def test_controller_tracks_the_tour_on_the_emulated_plant(example) -> None:
     assert np.all(commanded <= robot.tension_max + 1e-9)
 
 
-def test_the_emulated_run_refuses_a_cable_count_its_devices_cannot_carry(capsys) -> None:
-    """The emulated prototype's devices carry 8 winches: an emulated m = 6 run is refused in
-    one line, exit 2, before anything starts."""
+@pytest.mark.parametrize(("name", "tour"), [(n, t) for n, _, t in ROBOTS if n != "crane_8.yaml"])
+def test_the_emulated_run_over_the_bus_tracks_the_tour(name: str, tour: str, tmp_path: Path
+                                                       ) -> None:
+    """`cdrpr run --emulate --lockstep` of the m = 6 and 12 robots: the emulated prototype's
+    3m CANopen nodes from the robot's own `canopen:` section, commissioned, on the PDOs; the
+    tour completes with true-pose RMS within 5 mm and 0.2°, every commanded tension within
+    the limits."""
     from cdrpr.tools import cli
 
-    code = cli.main(["run", "--emulate", "--lockstep", "--no-rerun",
-                     "--config", str(config_path("six_cable.yaml"))])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1
-    assert "robot.base_anchors: 6 cables" in err[0] and "carry 8 winches" in err[0]
+    report = tmp_path / "report.json"
+    code = cli.main(["run", "--emulate", "--lockstep", "--no-rerun", "--config",
+                     str(config_path(name)), "--trajectory",
+                     str(config_path(f"trajectories/{tour}")), "--report", str(report)])
+    doc = json.loads(report.read_text())
+    assert code == 0 and doc["exit"] == "completed", doc["events"]
+    assert doc["tracking"]["rms_position_mm"] <= 5.0
+    assert doc["tracking"]["rms_angle_deg"] <= 0.2
+    t = doc["tension"]
+    assert t["limit_min_n"] - 1e-9 <= t["min_n"] <= t["max_n"] <= t["limit_max_n"] + 1e-9
+    assert doc["frames"]["errors"] == dict.fromkeys(doc["frames"]["errors"], 0)
 
 
 def test_the_run_report_says_when_there_is_no_redundancy() -> None:

@@ -5,24 +5,22 @@ Three measurements in one process (the shipped prototype unless ``--config``):
 
 - ``plant`` (baseline): `Plant.step` of one control period (physics_rate / rate steps) with
   the holding torques, no bus.
-- ``lockstep``: the emulator thread on a virtual bus, a `BusClient` in the main thread as
-  fast as the answers come (SYNC, 16 sensor frames, 8 commands): cycles/s.
-- ``wall``: the emulator thread in real time, the client in the main thread sending SYNC
-  on absolute 200 Hz deadlines. Real-time factor = emulator time / wall time since the first
+- ``lockstep``: the emulated network commissioned first (`drivers.commission`, the
+  configured PDO set), every node started, the emulator thread on a virtual bus and a
+  `PdoClient` in the main thread as fast as the answers come (SYNC with its counter, the 2m
+  sensor TPDOs, the m drive RPDOs): cycles/s.
+- ``wall``: the same with the emulator in real time, the client in the main thread sending
+  SYNC on absolute 200 Hz deadlines. Real-time factor = emulator time / wall time since the first
   SYNC (1.0 when it keeps up); CPU share = the emulator thread's CPU time / wall time;
   headroom = 1 / CPU share (how many times faster than real time the emulator's own work
   could go on one core); max lag = the latest a physics deadline was served; SYNC → 16th
   frame latency as the client sees it.
-- ``lockstep_canopen`` / ``wall_canopen``: the same two on the CANopen PDOs — the emulated
-  network commissioned first (`drivers.commission`, the shipped PDO set), every node
-  started, a `PdoClient` sending SYNC with its counter and the drives' RPDOs and waiting for
-  the 16 sensor TPDOs: the PDO path's cost beside the frame map's, in the same run.
 
 With ``--bridge`` also two processes: ``cdrpr emulate`` as its own process and the client
 here, connected by ``emulate --serve`` (one TCP hop), the relay bridge, or python-can-remote's
 server (`sim.bridge`) — lockstep
-cycles/s, and at the wall clock the share of cycles whose 16 sensor frames arrive within
-half a period (the controller's default receive window) with the SYNC → 16th frame latency.
+cycles/s, and at the wall clock the share of cycles whose 2m sensor TPDOs arrive within
+half a period (the controller's default receive window) with the SYNC → last sensor frame latency.
 
 Both threads share one interpreter (the GIL): latencies and lags include waiting for the
 client's share of the interpreter, a pessimistic bound for the emulator as its own process
@@ -39,10 +37,8 @@ import can
 import numpy as np
 from cdrpr.drivers import cia402
 from cdrpr.drivers.canopen_config import canopen_config_of
-from cdrpr.drivers.codec import Codec
 from cdrpr.drivers.commission import commission
-from cdrpr.drivers.frames import FrameMap
-from cdrpr.sim.bus_client import BusClient, PdoClient
+from cdrpr.sim.bus_client import PdoClient
 from cdrpr.sim.emulator import Emulator
 from cdrpr.sim.plant import Plant
 from cdrpr.tools import jsonout
@@ -76,7 +72,7 @@ def _plant_alone(cfg: object, rate: float, periods: int) -> dict[str, float]:
     plant = Plant(cfg.robot, cfg.emulator, seed=0)  # type: ignore[attr-defined]
     n = cfg.emulator.steps_per_cycle(rate)  # type: ignore[attr-defined]
     torques = plant.static_torques()
-    enabled = np.ones(8, dtype=bool)
+    enabled = np.ones(len(torques), dtype=bool)
     costs = np.empty(periods, dtype=np.int64)
     clock = time.perf_counter_ns
     for k in range(periods):
@@ -96,39 +92,30 @@ def _pair(cfg: object, lockstep: bool, rate: float) -> tuple[Emulator, list[can.
     return emu, buses
 
 
-def _client(cfg: object, emu: Emulator, bus: can.BusABC, canopen: bool
-            ) -> tuple[BusClient | PdoClient, np.ndarray]:
-    """A started emulator's client with the drives shut down (ready to enable), and the
-    holding torques. ``canopen``: the network commissioned first (`drivers.commission`),
-    every node started, the client on the PDOs; else the frame map's."""
-    torques = emu.plant.static_torques()
-    if not canopen:
-        client: BusClient | PdoClient = BusClient(bus, emu.codec, timeout=1.0)
-        client.wait_for_heartbeat(5.0)
-        client.drain()
-        for i in range(8):
-            bus.send(emu.codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
-        return client, torques
+def _client(cfg: object, bus: can.BusABC, torques: np.ndarray, timeout: float = 1.0
+            ) -> PdoClient:
+    """The network on ``bus`` commissioned (`drivers.commission`), every node started, the
+    drives shut down (ready to enable): the client."""
     co = canopen_config_of(cfg.raw, cfg.path.parent)  # type: ignore[attr-defined]
     report = commission(bus, co)
     if not report.ok:
         bad = [n.problem for n in report.nodes if not n.ok]
         raise RuntimeError(f"commissioning the emulated network failed: {bad[0]}")
-    client = PdoClient(bus, co, timeout=1.0)
+    client = PdoClient(bus, co, timeout=timeout)
     client.start()
     time.sleep(0.05)
     while bus.recv(0.0) is not None:
         pass
     client.command([0.0] * len(torques), cia402.SHUTDOWN)
-    return client, torques
+    return client
 
 
-def _lockstep(cfg: object, rate: float, cycles: int, canopen: bool = False
-              ) -> dict[str, object]:
+def _lockstep(cfg: object, rate: float, cycles: int) -> dict[str, object]:
     emu, buses = _pair(cfg, True, rate)
     try:
         with emu:
-            client, torques = _client(cfg, emu, buses[1], canopen)
+            torques = emu.plant.static_torques()
+            client = _client(cfg, buses[1], torques)
             client.cycle(torques, cia402.ENABLE_OPERATION)
             t0 = time.perf_counter()
             complete = sum(client.cycle(torques, cia402.ENABLE_OPERATION).complete
@@ -145,12 +132,12 @@ def _lockstep(cfg: object, rate: float, cycles: int, canopen: bool = False
             b.shutdown()
 
 
-def _wall(cfg: object, rate: float, seconds: float, canopen: bool = False
-          ) -> dict[str, object]:
+def _wall(cfg: object, rate: float, seconds: float) -> dict[str, object]:
     emu, buses = _pair(cfg, False, rate)
     try:
         with emu:
-            client, torques = _client(cfg, emu, buses[1], canopen)
+            torques = emu.plant.static_torques()
+            client = _client(cfg, buses[1], torques)
             cycles = int(seconds * rate)
             complete, latencies = _paced(client, torques, rate, cycles)
             end_ns = time.perf_counter_ns()
@@ -166,13 +153,13 @@ def _wall(cfg: object, rate: float, seconds: float, canopen: bool = False
                 "physics_fraction": st.physics_ns * 1e-9 / wall,
                 "max_lag_us": st.max_lag_ns * 1e-3, "late_steps": st.late_steps,
                 "physics_per_period": _pct(costs),
-                "sync_to_16th_frame": _pct(latencies)}
+                "sync_to_last_frame": _pct(latencies)}
     finally:
         for b in buses:
             b.shutdown()
 
 
-def _paced(client: BusClient | PdoClient, torques: np.ndarray, rate: float, cycles: int
+def _paced(client: PdoClient, torques: np.ndarray, rate: float, cycles: int
            ) -> tuple[int, np.ndarray]:
     """SYNC on absolute deadlines; returns (complete cycles, SYNC → last frame ns)."""
     period_ns = round(1e9 / rate)
@@ -203,8 +190,6 @@ def _two_processes(cfg: object, rate: float, lockstep: bool, cycles: int, server
 
     from cdrpr.sim.bridge import Bridge, tune_remote_bus
 
-    codec = Codec(FrameMap.load(cfg.can.dbc), cfg.robot.tension_min,  # type: ignore[attr-defined]
-                  cfg.robot.tension_max, cfg.robot.drum_radius)  # type: ignore[attr-defined]
     cmd = [sys.executable, "-m", "cdrpr.tools.cli", "emulate", "--rate", str(rate),
            "--wall-timeout", "120", "--idle-timeout", "10"]
     if lockstep:
@@ -225,12 +210,8 @@ def _two_processes(cfg: object, rate: float, lockstep: bool, cycles: int, server
         url = bridge.url if bridge is not None else ready["bridge_url"]
         bus = can.Bus(interface="remote", channel=url)
         tune_remote_bus(bus)
-        client = BusClient(bus, codec, timeout=2.0 if lockstep else 0.1)
-        client.wait_for_heartbeat(20.0)
-        client.drain()
         hold = Plant(cfg.robot, cfg.emulator).static_torques()  # type: ignore[attr-defined]
-        for i in range(8):
-            bus.send(codec.drive_command(i, 0.0, cia402.SHUTDOWN, 0))
+        client = _client(cfg, bus, hold, timeout=2.0 if lockstep else 0.1)
         if lockstep:
             t0 = time.perf_counter()
             complete = sum(client.cycle(hold, cia402.ENABLE_OPERATION).complete
@@ -241,7 +222,7 @@ def _two_processes(cfg: object, rate: float, lockstep: bool, cycles: int, server
         in_window = int(np.sum(lat <= 0.5e9 / rate))
         return {"cycles": cycles, "complete": complete,
                 "complete_within_half_period": in_window,
-                "share_complete": in_window / cycles, "sync_to_16th_frame": _pct(lat)}
+                "share_complete": in_window / cycles, "sync_to_last_frame": _pct(lat)}
     finally:
         if bus is not None:
             bus.shutdown()
@@ -266,9 +247,7 @@ def run(args: argparse.Namespace) -> int:
            "steps_per_period": n,
            "plant": _plant_alone(cfg, rate, args.plant_periods),
            "lockstep": _lockstep(cfg, rate, args.lockstep_cycles),
-           "wall": _wall(cfg, rate, args.wall_seconds),
-           "lockstep_canopen": _lockstep(cfg, rate, args.lockstep_cycles, canopen=True),
-           "wall_canopen": _wall(cfg, rate, args.wall_seconds, canopen=True)}
+           "wall": _wall(cfg, rate, args.wall_seconds)}
     if args.bridge:
         for server in TRANSPORTS:
             out[f"bridge_{server}_lockstep"] = _two_processes(
@@ -276,7 +255,7 @@ def run(args: argparse.Namespace) -> int:
             out[f"bridge_{server}_wall"] = _two_processes(
                 cfg, rate, False, int(args.wall_seconds * rate), server)
     base = out["plant"]["median_us"]
-    for key in ("lockstep", "wall", "lockstep_canopen", "wall_canopen"):
+    for key in ("lockstep", "wall"):
         ppp = out[key]["physics_per_period"]  # type: ignore[index]
         ppp["ratio_to_plant"] = ppp["median_us"] / base
     if args.json:
@@ -288,33 +267,31 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'physics per period':<22} {'median µs':>10} {'p99 µs':>9} {'×plant':>7}")
     print(f"{'plant alone':<22} {p['median_us']:10.1f} {p['p99_us']:9.1f} {1.0:7.2f}   "
           f"(plant alone could run {p['rtf']:.2f}× real time)")
-    for name, key in (("lockstep emulator", "lockstep"), ("wall-clock emulator", "wall"),
-                      ("lockstep, PDOs", "lockstep_canopen"),
-                      ("wall-clock, PDOs", "wall_canopen")):
+    for name, key in (("lockstep emulator", "lockstep"), ("wall-clock emulator", "wall")):
         q = out[key]["physics_per_period"]  # type: ignore[index]
         print(f"{name:<22} {q['median_us']:10.1f} {q['p99_us']:9.1f} "
               f"{q['ratio_to_plant']:7.2f}")
-    for how, suffix in (("frame map", ""), ("CANopen PDOs", "_canopen")):
-        lk, w = out["lockstep" + suffix], out["wall" + suffix]
+    for how in ("CANopen PDOs",):
+        lk, w = out["lockstep"], out["wall"]
         print(f"{how}, lockstep: {lk['cycles_per_s']:.0f} cycles/s = "
               f"{lk['speed_vs_real_time']:.2f}× real time ({lk['complete']}/{lk['cycles']} "
               f"complete cycles; emulator CPU {lk['emulator_cpu_per_cycle_us']:.0f} µs per "
               "cycle)")
-        lat = w["sync_to_16th_frame"]  # type: ignore[index]
+        lat = w["sync_to_last_frame"]  # type: ignore[index]
         print(f"{how}, wall clock: real-time factor {w['real_time_factor']:.4f}; emulator "
               f"CPU {100 * w['cpu_fraction']:.1f} % of the wall time -> headroom "
               f"{w['headroom_x']:.2f}×; max lag {w['max_lag_us']:.0f} µs, late steps "
-              f"{w['late_steps']}; SYNC → 16th frame median {lat['median_us']:.0f} µs, "
+              f"{w['late_steps']}; SYNC → last sensor frame median {lat['median_us']:.0f} µs, "
               f"p99 {lat['p99_us']:.0f} µs; {w['complete']}/{w['cycles']} complete cycles")
     if args.bridge:
         for server in TRANSPORTS:
             bl, bw = out[f"bridge_{server}_lockstep"], out[f"bridge_{server}_wall"]
-            lat = bw["sync_to_16th_frame"]  # type: ignore[index]
+            lat = bw["sync_to_last_frame"]  # type: ignore[index]
             how = {"serve": "emulate --serve, one hop", "relay": "relay bridge",
                    "remote": "python-can-remote bridge"}[server]
             print(f"two processes ({how}): lockstep "
                   f"{bl['cycles_per_s']:.0f} cycles/s; wall clock "
                   f"{100 * bw['share_complete']:.1f} % of cycles complete within half a "
-                  f"period, SYNC → 16th frame median {lat['median_us']:.0f} µs, "
+                  f"period, SYNC → last sensor frame median {lat['median_us']:.0f} µs, "
                   f"p99 {lat['p99_us']:.0f} µs")
     return 0

@@ -1,26 +1,18 @@
-"""`cdrpr can-map [--rate HZ] [--bitrate BPS] [--config FILE] [--write-dbc FILE]`: the CAN
-frame map and the bus-load budget as JSON; exit status 2 when the load is over the limit.
-Under ``canopen``: the budget of the configured CANopen PDO set
-(`drivers.budget.canopen_budget`), with a warning when it is over the limit (the cyclic path
-still runs on the frame map, which decides the exit status). ``--write-dbc FILE`` writes a
-DBC of the configured CANopen network for `cantools monitor` (`drivers.pdo_dbc`) and names
-it under ``canopen_dbc``."""
+"""`cdrpr can-map [--rate HZ] [--bitrate BPS] [--config FILE] [--write-dbc FILE]`: the
+configured CANopen PDO set (`canopen:`, drivers/pdo_layout.py) and its worst-case bus-load
+budget (`drivers.budget.canopen_budget`) as JSON; exit status 2 when the load is over the
+limit, with the arithmetic on stderr. ``--write-dbc FILE`` writes a DBC of the configured
+network for `cantools monitor` (`drivers.pdo_dbc`) and names it under ``canopen_dbc``."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from cdrpr.drivers.budget import (
-    DEFAULT_RATE_HZ,
-    Budget,
-    BusTiming,
-    canopen_budget,
-    compute_budget,
-)
-from cdrpr.drivers.canopen_config import canopen_config_of
-from cdrpr.drivers.frames import FrameMap, FrameMapError
+from cdrpr.drivers.budget import DEFAULT_RATE_HZ, Budget, BusTiming, canopen_budget
+from cdrpr.drivers.canopen_config import TT_EVENT, canopen_config_of
 from cdrpr.drivers.pdo_dbc import write_dbc
+from cdrpr.drivers.pdo_layout import build_layout
 from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
@@ -28,7 +20,7 @@ from cdrpr.tools.numbers import BITRATE, FRACTION, RATE_HZ
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("can-map", help="CAN frame map and bus-load budget (JSON)")
+    p = sub.add_parser("can-map", help="CANopen PDO set and bus-load budget (JSON)")
     p.add_argument("--rate", type=RATE_HZ, help="loop (SYNC) rate in Hz (default: loop.rate_hz "
                                               f"of the config, else {DEFAULT_RATE_HZ:g})")
     p.add_argument("--bitrate", type=BITRATE, help="nominal bit rate (default: can.bitrate)")
@@ -36,7 +28,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="CAN FD (default: can.fd)")
     p.add_argument("--data-bitrate", type=BITRATE, help="CAN FD data-phase bit rate")
     p.add_argument("--load-limit", type=FRACTION, help="bus-load limit (default: can.load_limit)")
-    p.add_argument("--dbc", help="frame map (default: can.dbc, else the shipped cdrpr.dbc)")
     p.add_argument("--config", help="config YAML (default: the shipped prototype)")
     p.add_argument("--no-frames", action="store_true", help="the budget only")
     p.add_argument("--write-dbc", metavar="FILE",
@@ -57,17 +48,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--data-bitrate needs CAN FD (--fd or can.fd: true)")
     limit = args.load_limit or can.load_limit
     try:
-        fm = FrameMap.load(args.dbc or can.dbc)
         timing = BusTiming(bitrate, fd, dbr)
-    except (FrameMapError, ValueError) as exc:
+    except ValueError as exc:
         raise UsageError(str(exc)) from None
-    budget = compute_budget(fm, rate, timing, limit)
     co = canopen_config_of(cfg.raw, cfg.path.parent)
-    pdo_budget = canopen_budget(co, rate, timing, limit)
+    budget = canopen_budget(co, rate, timing, limit)
     out: dict[str, object] = budget.to_dict()
     out["notes"] = _notes(budget)
-    out["dbc"] = str(fm.path)
-    out["canopen"] = pdo_budget.to_dict()
+    out["canopen"] = budget.to_dict()
+    out["dbc"] = str(args.write_dbc) if args.write_dbc else None   # no DBC ships: it is written
     if args.write_dbc:
         try:
             db = write_dbc(co, args.write_dbc)
@@ -76,12 +65,17 @@ def run(args: argparse.Namespace) -> int:
                              f"{exc.strerror or exc}") from None
         out["canopen_dbc"] = {"path": str(args.write_dbc), "messages": len(db.messages)}
     if not args.no_frames:
-        out["frames"] = fm.to_dict()["frames"]
+        lay = build_layout(co)
+        tt = {(r.role, p.name): p.transmission for r in co.roles.values() for p in r.pdos}
+        out["frames"] = [
+            {"name": f"{lay.node_names[f.node_id]} {f.pdo}", "id": f.cob_id,
+             "node_id": f.node_id, "length": f.length,
+             "timing": "event" if tt[(f.role, f.pdo)] in TT_EVENT else "sync",
+             "objects": [f"0x{i:04X}:{s}" for i, s in f.objects]}
+            for f in lay.commands + lay.encoders + lay.tensions + lay.statuses + lay.others]
     print(jsonout.dumps(out))
     if not budget.ok:
-        print(f"cdrpr: warning: the frame map: {budget.message()}", file=sys.stderr)
-    if not pdo_budget.ok:   # the run's cyclic path: what decides
-        print(f"cdrpr: error: the CANopen PDO set: {pdo_budget.message()}", file=sys.stderr)
+        print(f"cdrpr: error: the CANopen PDO set: {budget.message()}", file=sys.stderr)
         return 2
     return 0
 
@@ -95,7 +89,7 @@ def _notes(budget: Budget) -> dict[str, str]:
     return {
         "ok": f"the average bus load bus_load ({budget.bus_load:.1%}) against load_limit "
               f"({budget.load_limit:.0%})",
-        "peak_cycle_load": "the worst single cycle, every periodic frame (heartbeats, drive "
-                           "status) on the same SYNC as the cyclic ones, as a fraction of a "
-                           f"period; not judged by ok; {spill}",
+        "peak_cycle_load": "the worst single cycle, every periodic frame (heartbeats, "
+                           "event-driven drive status) on the same SYNC as the cyclic ones, "
+                           f"as a fraction of a period; not judged by ok; {spill}",
     }

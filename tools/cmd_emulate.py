@@ -27,7 +27,6 @@ from typing import TYPE_CHECKING
 from cdrpr.controller.loop_config import parse_loop_config
 from cdrpr.controller.realtime import freeze_heap
 from cdrpr.drivers.bus import BusError, open_bus
-from cdrpr.drivers.frames import FrameMap, FrameMapError
 from cdrpr.drivers.recording import RecordingError
 from cdrpr.sim.bridge import SERVERS, Bridge, BridgeError
 from cdrpr.sim.faults import FaultSpecError, parse_fault
@@ -35,7 +34,6 @@ from cdrpr.tools.can_args import add_bus_arguments, bus_settings
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import COUNT, PORT, RATE_HZ, SECONDS, SEED
-from cdrpr.tools.service import check_emulated_cable_count
 
 if TYPE_CHECKING:  # the emulator pulls in the plant (scipy): imported when the command runs
     import can
@@ -100,7 +98,6 @@ def run(args: argparse.Namespace) -> int:
     from cdrpr.sim.emulator import Emulator
 
     cfg = load_config(args.config)
-    check_emulated_cable_count(cfg)
     loop = getattr(cfg, "loop", None) or parse_loop_config(cfg.raw)
     rate = args.rate or loop.rate_hz
     settings = bus_settings(cfg.can, args)
@@ -120,10 +117,6 @@ def run(args: argparse.Namespace) -> int:
         settings = settings.with_overrides(interface="remote", channel=bridge.url)
     try:
         try:
-            frame_map = FrameMap.load(cfg.can.dbc)
-        except FrameMapError as exc:
-            raise UsageError(str(exc)) from None
-        try:
             if args.serve is not None:
                 from cdrpr.sim.relay import RelayBus
 
@@ -137,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
                              f"({exc.strerror or exc})") from None
         try:
             faults = tuple(cfg.emulator_run.faults) + tuple(args.fault)
-            kwargs: dict[str, object] = {"faults": faults, "frame_map": frame_map}
+            kwargs: dict[str, object] = {"faults": faults}
             if args.command_timeout is not None:
                 kwargs["command_timeout_cycles"] = args.command_timeout
             if args.seed is not None:
@@ -188,6 +181,7 @@ def _serve(emu: Emulator, args: argparse.Namespace, bus: can.BusABC, bridge: Bri
            "run_wall_s": run_wall_s,
            "frames_sent": st.frames_sent, "frames_received": st.frames_received,
            "devices": emu.devices.stats, "drive_states": list(emu.devices.states()),
+           "drive_commands": [d.commands for d in emu.devices.drives],
            "cpu_s": round(st.cpu_ns * 1e-9, 3),
            "wake_lateness": None if emu.lockstep else emu.lateness.to_dict()})
     return 0

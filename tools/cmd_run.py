@@ -43,7 +43,7 @@ from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import RATE_HZ, SECONDS, SEED
 from cdrpr.tools.rate_check import check_rate
-from cdrpr.tools.service import ControllerChoice, build_loop, check_emulated_cable_count
+from cdrpr.tools.service import ControllerChoice, build_loop
 from cdrpr.tools.session import (
     RunResult,
     make_report,
@@ -112,8 +112,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 # -- the run --------------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
-    if args.emulate:
-        check_emulated_cable_count(cfg)
     _check_args(args)
     trajectory = args.trajectory or DEFAULT_TRAJECTORY
     preset = args.preset or _config_preset(cfg)

@@ -57,7 +57,7 @@ def load_config(path: str | Path | None = None) -> Config:
     schema.reject_unknown(doc, KNOWN_SECTIONS, "")
     return Config(path=p, robot=parse_robot_config(doc),
                   emulator=parse_emulator_config(without_run_keys(doc)),
-                  can=parse_can_config(doc, p.parent), raw=doc,
+                  can=parse_can_config(doc), raw=doc,
                   emulator_run=parse_emulator_run_config(doc),
                   loop=parse_loop_config(doc), safety=parse_safety_config(doc),
                   control=parse_control_config(doc))

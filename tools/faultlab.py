@@ -22,7 +22,6 @@ import can
 import numpy as np
 from cdrpr.controller.loop import ControlLoop
 from cdrpr.drivers import cia402
-from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.pdo_codec import PdoCodec
 from cdrpr.drivers.pdo_layout import CONTROLWORD, TARGET_TORQUE, PdoLayout
 from cdrpr.drivers.pdo_receiver import EMCY_BASE, HEARTBEAT_BASE, NMT_ID, SYNC_ID
@@ -177,12 +176,11 @@ class Restarter:
     same virtual channel (its devices boot again: boot-up heartbeats, drives disabled)."""
 
     def __init__(self, bus: Any, cfg: Config, emulator: Any, barrier: LockstepBarrierBus,
-                 frame_map: FrameMap, at_sync: int) -> None:
+                 at_sync: int) -> None:
         self._bus = bus
         self._cfg = cfg
         self._emu = emulator
         self._barrier = barrier
-        self._fm = frame_map
         self._at = at_sync
         self._syncs = 0
         self.spare: Any = None
@@ -203,8 +201,7 @@ class Restarter:
         old.stop()
         self._spare_bus = FastVirtualBus(channel=old.bus.channel_id)
         self.spare = Emulator.from_config(self._cfg, self._spare_bus, rate_hz=old.rate_hz,
-                                          lockstep=True, frame_map=self._fm,
-                                          faults=())
+                                          lockstep=True, faults=())
         self.spare.start()
         self._barrier.attach(self.spare)
 
@@ -284,7 +281,6 @@ def run_fault(cfg: Config, trajectory: str, duration_s: float,
               can_log: str | None = None, sinks: Any = None,
               seed: int | None = None) -> FaultRun:
     """One lockstep run with emulator ``faults`` and controller-side ``extras``."""
-    fm = FrameMap.load(cfg.can.dbc)
     state: dict[str, Any] = {}
 
     def configure(loop: ControlLoop, emu: Any) -> None:
@@ -302,7 +298,7 @@ def run_fault(cfg: Config, trajectory: str, duration_s: float,
                 bus, hw.layout, unknown=extras.junk_unknown,
                 wrong_length=extras.junk_wrong_length, start=round(extras.junk_start_s * rate)))
         if extras.restart_at_s is not None:
-            bus = state.setdefault("restart", Restarter(bus, cfg, emu, barrier, fm,
+            bus = state.setdefault("restart", Restarter(bus, cfg, emu, barrier,
                                                         round(extras.restart_at_s * rate)))
         tap = CommandTap(bus, hw.codec)
         state["tap"] = tap
@@ -311,7 +307,7 @@ def run_fault(cfg: Config, trajectory: str, duration_s: float,
     try:
         result = run_lockstep(cfg, ControllerChoice(trajectory=trajectory), duration_s,
                               faults=faults, seed=seed, sinks=sinks, can_log=can_log,
-                              frame_map=fm, configure=configure)
+                              configure=configure)
     finally:
         if "restart" in state:
             state["restart"].close()

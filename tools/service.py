@@ -9,7 +9,6 @@ from typing import Any
 
 import can
 import numpy as np
-from cdrpr.config.schema import ConfigError
 from cdrpr.controller.control_config import ControlConfig, parse_control_config
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.feasibility import check_trajectory
@@ -24,7 +23,6 @@ from cdrpr.controller.trajectory import Trajectory, make_trajectory
 from cdrpr.controller.velocity import VelocityEstimator
 from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.canopen_hardware import CanopenHardware
-from cdrpr.drivers.frames import N_DEVICES
 from cdrpr.drivers.recording import BusRecorder
 from cdrpr.tools.config_loader import Config
 
@@ -75,17 +73,6 @@ def trajectory_factory(cfg: Config, name: str) -> Callable[[np.ndarray], Traject
         return traj
 
     return build
-
-
-def check_emulated_cable_count(cfg: Config) -> None:
-    """The emulated prototype's devices (sim/devices.py) carry `N_DEVICES` winches: refuse an
-    emulated robot with another cable count in one line, before anything starts."""
-    m = cfg.robot.n_cables
-    if m != N_DEVICES:
-        raise ConfigError(f"robot.base_anchors: {m} cables, and the emulated prototype's devices "
-                          f"carry {N_DEVICES} winches: an emulated run of a robot with another "
-                          "cable count is not supported yet (cdrpr ik, fk, trajectory and "
-                          "can-map take it)")
 
 
 def canopen_hardware(cfg: Config, bus: can.BusABC, period_s: float, *,

@@ -28,7 +28,6 @@ import numpy as np
 from cdrpr.controller.loop import STAGES, ControlLoop
 from cdrpr.controller.realtime import set_fifo_all
 from cdrpr.controller.supervisor import STATE_NAMES, Outcome
-from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.recording import BusRecorder, RecordingError
 from cdrpr.drivers.virtual import FastVirtualBus
 from cdrpr.sim.barrier import LockstepBarrierBus
@@ -132,7 +131,6 @@ def align_truth(loop: ControlLoop, arrays: dict[str, np.ndarray]) -> np.ndarray:
 def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
                  faults: Sequence[Any] = (), seed: int | None = None,
                  sinks: Any = None, can_log: str | None = None,
-                 frame_map: FrameMap | None = None,
                  live_truth: bool = True,
                  configure: Callable[[ControlLoop, Any], None] | None = None) -> RunResult:
     """The controller against the in-process emulator, lockstep on a private virtual bus.
@@ -141,13 +139,11 @@ def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
     starts (experiments use it to plug in a tension law or an evaluation-only pose source)."""
     from cdrpr.sim.emulator import Emulator
 
-    fm = frame_map if frame_map is not None else FrameMap.load(cfg.can.dbc)
     rate = choice.rate_hz or cfg.loop.rate_hz
     channel = f"cdrpr-lockstep-{os.getpid()}-{time.monotonic_ns()}"
     ctrl_bus = FastVirtualBus(channel=channel)
     emu_bus = FastVirtualBus(channel=channel)
-    kwargs: dict[str, Any] = {"faults": tuple(cfg.emulator_run.faults) + tuple(faults),
-                              "frame_map": fm}
+    kwargs: dict[str, Any] = {"faults": tuple(cfg.emulator_run.faults) + tuple(faults)}
     if seed is not None:
         kwargs["seed"] = seed
     try:
@@ -167,7 +163,7 @@ def run_lockstep(cfg: Config, choice: ControllerChoice, duration_s: float, *,
                 # exact lockstep receive: a frame missing when the emulator answered SYNC k
                 # is missing from cycle k (no per-cycle timeout; sim/barrier.py)
                 hw = loop.hardware
-                hw.bus = LockstepBarrierBus(hw.bus, emu, fm.sync_id)
+                hw.bus = LockstepBarrierBus(hw.bus, emu)
                 if configure is not None:
                     configure(loop, emu)
                 emu.start()
