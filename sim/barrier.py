@@ -12,6 +12,11 @@ The emulator answers SYNC k (`Emulator.wait_for_cycle`) only after every frame o
 cycle went out, and python-can's virtual bus queues a sent frame on the receiving bus
 before ``send`` returns, so "answered" means "all frames are in the controller's queue".
 `attach` swaps the emulator (a restarted one counts its SYNCs afresh).
+
+A delay fault's TPDOs of SYNC k go out when the emulator takes the controller's first
+command after its window closed (`Emulator.late_pending`): the first read after the
+controller wrote waits for them, so they are queued — late, before SYNC k+1 — exactly
+when the controller drains before its next SYNC.
 """
 
 from __future__ import annotations
@@ -31,18 +36,24 @@ class LockstepBarrierBus:
         self._first: int | None = None     # un-wrapped cycle of the first SYNC it will see
         self._sent = 0                     # SYNCs sent since attach
         self._done = 0                     # SYNCs known to be answered
+        self._wrote = False                # a frame sent since the last SYNC's answer
+        self._late_taken = False           # this cycle's late frames waited for
 
     def attach(self, emulator: Any) -> None:
         """From the next SYNC on, wait for ``emulator`` instead."""
         self._emu = emulator
         self._first = None
         self._sent = self._done = 0
+        self._wrote = self._late_taken = False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.arbitration_id == self._sync_id and not msg.is_extended_id:
             if self._first is None:
                 self._first = self._emu.first_cycle(msg.data[0]) if len(msg.data) else 0
             self._sent += 1
+            self._wrote = self._late_taken = False
+        elif self._sent and self._done == self._sent:
+            self._wrote = True
         self._bus.send(msg, timeout)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
@@ -58,6 +69,11 @@ class LockstepBarrierBus:
             if answered:
                 self._done = self._sent
             return self._bus.recv(0.0)
+        if self._wrote and not self._late_taken:
+            self._late_taken = True
+            cycle = self._first + self._sent - 1
+            if self._emu.late_pending(cycle) and self._emu.wait_late(cycle, 2.0):
+                return self._bus.recv(0.0)
         return None
 
     def __getattr__(self, name: str) -> Any:

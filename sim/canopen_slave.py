@@ -22,13 +22,11 @@ cell's process value from the plant's latest readings. What the library lacks is
   parameters change (`sim.slave_pdos`). A node sends nothing on SYNC until a master mapped
   and enabled its PDOs (the shipped EDS files start every PDO invalid).
 - SYNC: with a counter (one byte, 1..0x1019) or without (empty: the next cycle); the
-  emulator un-wraps the counter at the nodes' 0x1019 overflow.
-- EMCY on a drive fault is the drive's own (`sim.devices`).
+  emulator un-wraps the counter at the nodes' 0x1019 overflow. EMCY is `sim.devices`'.
 
-Faults: the frame faults act on the TPDOs (`sim.slave_pdos.answer_sync`); a delayed TPDO is
-held and sent after the master's receive window closed (`release_late`); ``node-absent``
-(the node sends nothing and answers nothing, from power-on) and ``wrong-identity`` (0x1018:2
-one above the configured product code).
+Faults: the frame faults act on the TPDOs (`sim.slave_pdos.answer_sync`; a delayed one is
+held for `release_late`); ``node-absent`` (nothing sent or answered, from power-on) and
+``wrong-identity`` (0x1018:2 one above the configured product code).
 """
 
 from __future__ import annotations
@@ -314,7 +312,8 @@ class SlaveNetwork:
         self.rx_ids: set[int] = set()
         self._rpdo: dict[int, tuple[EmulatedNode, Pdo]] = {}
         self._sync_nodes: list[EmulatedNode] = []
-        #: delayed sensor TPDOs (winch, frame): out at the next SYNC, before its answer
+        #: delayed sensor TPDOs (winch, frame): out once the master's window closed
+        #: (`release_late`), at the latest before the next SYNC's answer
         self._held: list[tuple[int, can.Message]] = []
         #: the SYNC counter's cycle (0x1019 overflow when the nodes have one, else 256: the
         #: cycles the emulator counts for SYNCs without counter)
@@ -327,11 +326,6 @@ class SlaveNetwork:
     def sync_active(self) -> bool:
         """Some node sends TPDOs on SYNC now (operational, a valid TPDO)."""
         return bool(self._sync_nodes)
-
-    def nmt_state(self, node_id: int) -> int | None:
-        """A node's NMT state (None: the node is absent)."""
-        node = self.nodes.get(node_id)
-        return None if node is None else int(node.nmt_state)
 
     def steps_of_ms(self, ms: float) -> int:
         return round(ms * self.physics_rate_hz / 1000.0)
@@ -480,20 +474,24 @@ class SlaveNetwork:
             self.devices.stats["bad_frames"] += 1
         return True
 
-    def _release(self, out: list[can.Message]) -> None:
-        """The delayed TPDOs of the last SYNC (fault delay) into ``out``."""
+    @property
+    def late_pending(self) -> bool:
+        """TPDOs of the last SYNC are held by a delay fault."""
+        return bool(self._held)
+
+    def release_late(self, out: list[can.Message]) -> None:
+        """The TPDOs held at the last SYNC (fault delay) into ``out``."""
         for w, msg in self._held:
             self._queue(out, w, msg)
         self._held.clear()
 
     def on_sync(self, step: int, cycle: int) -> None:
-        """SYNC ``cycle`` (its counter, or the emulator's count): the TPDOs delayed at
-        the last SYNC, then every operational node's due TPDOs (`sim.slave_pdos.answer_sync`)
-        into the devices' outbox, from this SYNC's readings (`counts`, `tensions`: the
-        faults already applied)."""
+        """SYNC ``cycle`` (its counter, or the emulator's count): every operational node's
+        due TPDOs (`sim.slave_pdos.answer_sync`) into the devices' outbox, from this SYNC's
+        readings (`counts`, `tensions`: the faults already applied)."""
         self.step = step
         dev = self.devices
-        if self._held:                     # delayed at the last SYNC: now, first
-            self._release(dev.outbox)
+        if self._held:                     # still held (no command came): now, first
+            self.release_late(dev.outbox)
         answer_sync(self._sync_nodes, dev, self.counts.tolist(), self.tensions.tolist(),
                     self.torques, step, cycle, self._held, self.reuse_messages)

@@ -17,6 +17,13 @@ and answers a SYNC (`_answer`, the place where the devices answer). On SYNC k th
    2m sensor TPDOs has everything else of the cycle already;
 4. records the ground truth of that instant (`truth_at`; sim/truth.py).
 
+A delay fault's TPDOs of SYNC k (held at the answer) go out with the first RPDO the emulator
+takes after it — the master sends its commands once its receive window closed — so they
+arrive after the window and before SYNC k+1, as a slow node's do on a real bus; without
+any command, at the latest before SYNC k+1's answer. `late_pending` / `wait_late` let the
+lockstep barrier (sim/barrier.py) wait for them, so that in lockstep too they are queued
+when the controller drains before its next SYNC.
+
 Nothing in lockstep reads a clock (only the idle heartbeats before the first SYNC do, and
 they touch no state), so two runs with the same inputs are bit-identical at any load. On the
 wall clock the loop is event-driven (200 wake-ups a second plus the frames, not one per
@@ -121,6 +128,9 @@ class Emulator:
         self.io = BusIO(bus, self.stats, can_log=can_log, log_clock=self.log_clock,
                         stamp_received=lockstep)
         self.slaves.reuse_messages = self.io.recorder is None   # the CAN log queues messages
+        self._late: list[can.Message] = []      # a delay fault's TPDOs, out of the window
+        self.late_cycle = -1         # the cycle whose answer held TPDOs (delay)
+        self.late_sent = -1          # the last cycle whose held TPDOs went out
         self._torque = np.zeros(robot.n_cables)
         self._enabled = np.zeros(robot.n_cables, dtype=bool)
         self._started = False
@@ -188,6 +198,24 @@ class Emulator:
         if self.error is not None:
             raise RuntimeError(f"the emulator thread failed: {self.error!r}") from self.error
         return self._cycle >= cycle
+
+    def late_pending(self, cycle: int) -> bool:
+        """The answer of SYNC ``cycle`` held TPDOs (delay) that have not gone out yet."""
+        return self.late_cycle == cycle and self.late_sent < cycle
+
+    def wait_late(self, cycle: int, timeout: float) -> bool:
+        """Block until the TPDOs held at SYNC ``cycle`` went out (True) or ``timeout``."""
+        with self._cycle_event:
+            return self._cycle_event.wait_for(
+                lambda: self.late_sent >= cycle or self.error is not None, timeout)
+
+    def _release_late(self) -> None:
+        """The held TPDOs out now (after the master's window: see the module docstring)."""
+        self.slaves.release_late(self._late)
+        self.io.send(self._late)
+        with self._cycle_event:
+            self.late_sent = self.late_cycle
+            self._cycle_event.notify_all()
 
     def period_costs(self) -> np.ndarray:
         """Physics cost (ns) of each control period so far (the last 65536)."""
@@ -375,12 +403,16 @@ class Emulator:
         dev.set_faults(self.schedule.state(k))
         self.slaves.heartbeats(plant.steps)
         net = self.slaves
+        if net.late_pending:               # no command came: before this answer (on_sync)
+            self.late_sent = self.late_cycle
         net.counts, net.tensions = dev.sensor_readings(plant.encoder_counts(),
                                                        plant.measured_tensions())
         if net.sync_active:
             net.on_sync(plant.steps, raw)
         self.flush()
         self._count_sync(raw)
+        if net.late_pending:
+            self.late_cycle = self._cycle
         self.stats.syncs += 1
         if self._idle_timeout is not None:
             self._last_sync_wall = time.monotonic()
@@ -457,7 +489,10 @@ class Emulator:
                 self.slaves.receive_rpdo(fid, payload[DATA_AT:], plant.steps)
                 handled = True
             else:
+                rpdo = self.slaves.is_rpdo(fid)
                 handled = msg is not None and self._canopen_frame(msg)
+            if rpdo and self.slaves.late_pending:
+                self._release_late()
             if handled:
                 sync = None
             elif msg is not None:

@@ -62,7 +62,7 @@ def test_lifecycle_against_the_emulated_network() -> None:
     with network() as (emu, bus):
         hw = _hardware(bus)
         hw.configure()
-        assert emu.slaves.nmt_state(0x14) == 127                     # commissioned: pre-op
+        assert emu.slaves.nodes[0x14].nmt_state == 127                     # commissioned: pre-op
         assert hw.codec.scales.rated_torque_mnm == (4000,) * 8       # read over SDO
         hw.activate()
         r = config().robot
@@ -81,7 +81,7 @@ def test_lifecycle_against_the_emulated_network() -> None:
             if enabled and k > 10:
                 break
         assert all(s == S.OPERATION_ENABLED for s in snap.drive_states.tolist()), k
-        assert emu.slaves.nmt_state(0x21) == 5                       # started by activate
+        assert emu.slaves.nodes[0x21].nmt_state == 5                       # started by activate
         lengths = np.asarray(r.length_at_zero) + np.asarray(r.metres_per_count) * \
             emu.slaves.counts
         assert snap.lengths == pytest.approx(lengths, abs=1e-9)

@@ -74,6 +74,8 @@ def _windows(fault: str | None) -> tuple[list[list[tuple[int, bytes]]], Any]:
             torque = 0 if k == 1 else TORQUE_PERMILLE
             net.send_message(0x202, control.to_bytes(2, "little")
                              + torque.to_bytes(2, "little", signed=True))
+            if emu.late_pending(emu.cycle):        # a slow node's TPDOs: before the SYNC,
+                assert emu.wait_late(emu.cycle, 2.0)   # as a master's cycle has time for
             net.sync.transmit(k)
             assert emu.wait_for_cycle(k, 2.0)      # answered: its frames are on the bus
         windows: list[list[tuple[int, bytes]]] = []
@@ -136,14 +138,19 @@ def test_silencing_faults_stop_the_tpdos(fault: str,
         assert [i for i, _ in w if i != 0x202] == []         # only the master's RPDO
 
 
-def test_delay_sends_a_sensor_tpdo_in_the_next_window(
+def test_delay_sends_a_sensor_tpdo_after_the_masters_window(
         baseline: list[list[tuple[int, bytes]]]) -> None:
+    """A slow node: its TPDO of SYNC k goes out after the master's command (the master sends
+    it once its window closed), before SYNC k + 1; with no command after the last SYNC it is
+    still held."""
     windows, emu = _windows(f"delay:2@{FAULT_AT}")
     for can_id in (0x192, 0x1A2):
         got, want = _sensor_frames(windows, can_id), _sensor_frames(baseline, can_id)
-        assert got[:4] == want[:4]
-        assert got[4] == []                        # held back
-        assert got[5:] == want[4:-1]               # each one window late
+        assert got[:-1] == want[:-1] and got[-1] == []     # the same readings, the last held
+    for w, w0 in zip(windows[4:-1], baseline[4:-1], strict=True):
+        ids, ids0 = [i for i, _ in w], [i for i, _ in w0]
+        assert ids0.index(0x192) < ids0.index(0x202)        # on time: before the command
+        assert ids.index(0x202) < ids.index(0x192) and ids.index(0x202) < ids.index(0x1A2)
     assert emu.devices.stats["delayed"] == 2 * (SYNCS - 4)
 
 

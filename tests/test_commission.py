@@ -86,7 +86,7 @@ def test_commission_writes_the_configured_mapping(capsys: pytest.CaptureFixture[
                     drive.value(0x1800, 5)) == (255, 100, 100)
             assert drive.value(0x6061) == 10
             assert (drive.value(0x60C2, 1), drive.value(0x60C2, 2)) == (50, -4)
-            assert emu.slaves.nmt_state(0x14) == 127
+            assert emu.slaves.nodes[0x14].nmt_state == 127
     finally:
         bus.shutdown()
     assert "24 of 24 nodes as configured" in table

@@ -125,3 +125,26 @@ def test_cable_break_stops_on_seven_with_the_broken_cable_out() -> None:
     ten = truth["tensions"][k:stop_k]
     seven = np.delete(ten, 2, axis=1)
     assert seven.max() <= U_MAX.max()
+
+
+def test_a_delayed_node_is_late_and_stale_the_same_way_every_run() -> None:
+    """`delay`: the slow node's PDOs come after the window, before the next SYNC — counted
+    late and dropped, `sensor_stale` names its encoder within 4 cycles; two lockstep runs
+    give the same events, records and frame counts."""
+    runs = [run_fault(CFG, "hold", 1.5, [parse_fault("delay:5@1.0")]) for _ in range(2)]
+    events = []
+    for run in runs:
+        _check_common(run)
+        sup = run.loop.supervisor
+        first = next(e for e in sup.events if e.kind not in ("nodes", "enabled", "tracking"))
+        assert first.kind == "sensor_stale" and first.detail.startswith("encoder 5:")
+        assert 0 <= round((first.t - 1.0) / run.loop.period) <= 4
+        stats = run.loop.hardware.snapshot.stats.to_dict()
+        assert stats["errors"]["late"] >= 2 * 3          # encoder 5 and tension sensor 5
+        events.append(([e.to_dict() for e in sup.events], stats))
+    assert events[0] == events[1]
+    a, b = (r.loop.record for r in runs)
+    assert a.cycles == b.cycles
+    for name in ("state", "estimate", "tensions_cmd", "tensions_meas", "lengths"):
+        assert np.array_equal(getattr(a, name)[:a.cycles], getattr(b, name)[:b.cycles],
+                              equal_nan=True), name

@@ -149,3 +149,27 @@ def test_a_stall_over_the_limit_trips() -> None:
     assert sup.outcome is not None and sup.outcome.value == "safe_stop"
     assert sup.state.name == "STOPPED"
     assert any(kind == "overrun" and detail == f.detail for _, kind, detail in sink.events)
+
+
+def test_a_delayed_node_trips_sensor_stale_on_the_wall_clock() -> None:
+    """`delay` at the wall clock: the emulator (its own process) sends the slow node's PDOs
+    with the controller's commands, after the window; the receiver finds them before its
+    next SYNC, counts them late, and three cycles without a fresh one stop the run."""
+    from cdrpr.sim.faults import parse_fault
+
+    with emulator_process(CFG, rate_hz=CFG.loop.rate_hz,
+                          faults=(parse_fault("delay:4@1.0"),)) as emu:
+        bus = emu.connect()
+        try:
+            loop = build_loop(CFG, bus, choice=ControllerChoice(trajectory="hold"),
+                              lockstep=False, duration_s=1.5, telemetry=None)
+            loop.run()
+        finally:
+            bus.shutdown()
+        emu.finish()
+    f = loop.supervisor.fault
+    assert f is not None and f.kind == "sensor_stale", [e.to_dict() for e in
+                                                         loop.supervisor.events]
+    assert f.detail.startswith(("encoder 4:", "tension 4:")), f.detail
+    assert 1.0 - loop.period <= f.t <= 1.0 + 8 * loop.period    # a few cycles after 1.0 s
+    assert loop.hardware.snapshot.stats.to_dict()["errors"]["late"] >= 4

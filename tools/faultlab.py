@@ -41,11 +41,10 @@ MID = ("sway", 2.0, 1.8)
 MATRIX: list[tuple[str, tuple[str, float, float], str, str | None, int | None]] = [
     ("drop:2", REST, "safe_stop", "sensor_stale", 3),
     ("drop:4", MID, "safe_stop", "sensor_stale", 3),
-    # a sensor PDO held to the next SYNC answers that SYNC with the reading before: without a
-    # counter in the PDO nothing tells it from an on-time answer (docs/faults.md, docs/can.md):
-    # one period of latency on that cable, ridden through
-    ("delay:3", REST, "completed", None, None),
-    ("delay:6", MID, "completed", None, None),
+    # a slow node: its sensor PDOs arrive after the window closed, before the next SYNC;
+    # counted late and dropped, three cycles without a fresh one trip sensor_stale
+    ("delay:3", REST, "safe_stop", "sensor_stale", 3),
+    ("delay:6", MID, "safe_stop", "sensor_stale", 3),
     ("corrupt:1", REST, "safe_stop", "sensor_stale", 3),
     ("corrupt:7", MID, "safe_stop", "sensor_stale", 3),
     ("stuck-encoder:2", REST, "completed", None, None),   # at rest a held reading is right
