@@ -54,6 +54,7 @@ from cdrpr.sim.slave_pdos import (
     check_mapping,
     position_value,
     process_value,
+    sensor_fast_path,
     torque_permille,
 )
 
@@ -118,6 +119,7 @@ class EmulatedNode(canopen.LocalNode):
         #: this SYNC's live values and mapped store objects (`sim.slave_pdos` slots)
         self.live: list[Any] = [0] * (N_LIVE + _STORE_SLOTS * len(self.tpdos))
         self.active_tpdos: tuple[Pdo, ...] = ()
+        self.fast: tuple[Pdo, bool] | None = None   # `sim.slave_pdos.sensor_fast_path`
         self.preset = 0            # 0x6003 (encoder)
         self.scale = 1.0           # 10 ** 0x6132:1 (tension sensor)
         self.rated = 0             # 0x6076 mN·m (drive)
@@ -257,6 +259,7 @@ class EmulatedNode(canopen.LocalNode):
         pdo.message = can.Message(arbitration_id=pdo.cob_id, data=bytes(pdo.size),
                                   is_extended_id=False)
         self.active_tpdos = tuple(p for p in self.tpdos.values() if p.active)
+        self.fast = sensor_fast_path(self.role, self.active_tpdos)
 
     # -- PDOs ----------------------------------------------------------------------------
     def receive_rpdo(self, pdo: Pdo, data: bytes, step: int) -> bool:

@@ -508,5 +508,7 @@ class Emulator:
                 else:
                     self._start(t_busy)
                 self._answer(sync)
-            clock.frame_done(self._started and (handled or sync is not None))
+            # a command only moves its drive's timeout later: the due step it leaves is early,
+            # never late (sim/emulator_clock.py), so an RPDO reschedules nothing
+            clock.frame_done(self._started and ((handled and not rpdo) or sync is not None))
             self.stats.busy_ns += time.perf_counter_ns() - t_busy

@@ -90,9 +90,10 @@ class WallClock:
         """The physics is already at the SYNC's step (`frame_arrived`)."""
 
     def frame_done(self, acted: bool) -> None:
-        """After a SYNC or a CANopen frame (``acted``) the next due step may be earlier; what
-        the frame queued goes out at once. A drive command only moves its own timeout later:
-        the due step it may leave stale is early, never late (one wake-up more)."""
+        """After a SYNC or an NMT / SDO frame (``acted``) the next due step may be earlier;
+        what the frame queued goes out at once. A drive command (an RPDO) only moves its own
+        timeout later: the due step it leaves stale is early, never late (one wake-up more),
+        so the emulator does not reschedule for it."""
         if acted:
             self._schedule()
         self._emu.flush()

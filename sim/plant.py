@@ -254,8 +254,12 @@ class Plant:
         r = matrix_from_quaternion(y[_Q:_Q + 4])
         rc = r @ self._com
         omega = r @ y[_WB:_WB + 3]
-        # O_P = p_c − R c, v_O = v_c + ω × (−R c)
-        return y[_PC:_PC + 3] - rc, y[_VC:_VC + 3] - np.cross(omega, rc), omega, r
+        # O_P = p_c − R c, v_O = v_c + ω × (−R c); the cross product written out (np.cross
+        # costs ~50 µs for two 3-vectors; the same products and differences, the same bits)
+        o0, o1, o2 = omega.tolist()
+        c0, c1, c2 = rc.tolist()
+        w_x_rc = np.array((o1 * c2 - o2 * c1, o2 * c0 - o0 * c2, o0 * c1 - o1 * c0))
+        return y[_PC:_PC + 3] - rc, y[_VC:_VC + 3] - w_x_rc, omega, r
 
     def _init_equilibrium(self, pose: np.ndarray) -> None:
         """Rest at ``pose``: tensions from a distribution of the gravity wrench, cables

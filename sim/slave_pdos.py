@@ -32,6 +32,7 @@ from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 from cdrpr.drivers import cia402
 from cdrpr.drivers.canopen_config import TT_EVENT
+from cdrpr.sim.faults import NO_FAULTS
 
 if TYPE_CHECKING:
     from cdrpr.sim.devices import Devices
@@ -160,6 +161,19 @@ class Pdo:
         return self.packer.pack(*self.values(live))
 
 
+def sensor_fast_path(role: str, tpdos: Sequence[Pdo]) -> tuple[Pdo, bool] | None:
+    """A sensor node whose one active TPDO goes out every SYNC with its one live value (the
+    shipped set: 0x6004, 0x9130:1): (the TPDO, is an encoder) for `answer_sync`'s path
+    without faults; None for anything else (the general path)."""
+    if role == "drive" or len(tpdos) != 1:
+        return None
+    pdo = tpdos[0]
+    live = (0x6004, 0) if role == "encoder" else (0x9130, 1)
+    if pdo.transmission != 1 or pdo.store or [e[:2] for e in pdo.entries] != [live]:
+        return None
+    return pdo, role == "encoder"
+
+
 def check_mapping(node: Any, index: int, subindex: int, value: int) -> None:
     """CiA 301 rules on an SDO write of a mapping parameter (0x1600 / 0x1A00, sub-index
     ``subindex``) of ``node`` (`sim.canopen_slave.EmulatedNode`), before it is stored: an
@@ -202,8 +216,22 @@ def answer_sync(nodes: Sequence[Any], dev: Devices, counts: list[int], tensions:
     out = dev.outbox
     silence = f.bus_silence
     drop = f.drop
+    no_faults = f is NO_FAULTS
     for node in nodes:
         w = node.winch
+        fast = node.fast
+        if fast is not None and no_faults:     # a sensor's one value, every SYNC
+            pdo, encoder = fast
+            data = pdo.packer.pack((counts[w] + node.preset) % POSITION_MODULUS if encoder
+                                   else process_value(tensions[w], node.scale))
+            if reuse:
+                msg = pdo.message
+                msg.data = data
+                out.append(msg)
+            else:
+                out.append(can.Message(arbitration_id=pdo.cob_id, data=data,
+                                       is_extended_id=False))
+            continue
         live = node.live
         role = node.role
         sensor = role != "drive"
