@@ -10,7 +10,9 @@ tension sensor or a broken cable, controller/fault_monitor.py; the FK watchdog),
 (stale sensors, drive fault, EMCY, a node restart, a drive out of operation enabled, overload
 and stalls, then tracking, speed and workspace while tracking), and from the control law the
 distribution watchdog (saturation is an event; a static wrench that cannot be held, the fault).
-A check sees the state its predecessors left, as the supervisor decided it.
+A check sees the state its predecessors left, as the supervisor decided it. First of all, in
+every state of the run, `watch` takes the CAN bus's change of state (drivers/bus_health.py):
+bus off stops, warning, error passive and recovery are events.
 """
 
 from __future__ import annotations
@@ -169,6 +171,8 @@ class SafetyMonitor:
     # -- the watchdogs -----------------------------------------------------------------------
     def watch(self, t: float) -> None:
         sup, rec, cfg, ctx = self.sup, self.snap, self.cfg, self.ctx
+        if rec.bus_finding is not None:
+            self._bus(t, rec.bus_finding)
         if sup.state in _UNWATCHED:
             return
         # a complete cycle has every sensor age 0 (stale_cycles >= 1): no test needed
@@ -211,6 +215,16 @@ class SafetyMonitor:
         self._timing(t)
         if sup.state == State.TRACKING and ctx.pose_ok:
             self._tracking(t)
+
+    def _bus(self, t: float, found: Any) -> None:
+        """A change of the CAN bus state (drivers/bus_health.py `HealthFinding`): bus off
+        stops (nothing the controller sends reaches the drives); warning, error passive and
+        recovery are events. Either is on the record, whatever the state."""
+        n = len(self.sup.events)
+        if found.trip:
+            self.sup.trip(t, found.kind, found.detail, estimate_ok=False)
+        if len(self.sup.events) == n:
+            self.sup.event(t, found.kind, found.detail)
 
     def _node_lost(self, t: float, rec: Any) -> None:
         """A node the loop waits for whose last heartbeat is older than ``node_lost_s``."""

@@ -22,11 +22,19 @@ Two sources, whichever the interface has:
   is *not* taken as error passive: on pcan, ixxat and systec it means the listen-only mode
   the bus was opened in.
 
-The hardware read hands every error frame to `on_error_frame` and calls `check(k)` once per
+A bus that is neither — python-can's ``virtual`` bus between the controller and the
+emulated prototype, or the ``remote`` bridge client — has no CAN controller at all: no error
+counter, no state; its health is "error active" because nothing can report otherwise
+(`to_dict`'s ``source`` says so), and only error frames someone puts on it are seen.
+
+The hardware read (drivers/canopen_hardware.py) hands every error frame to `on_error` from
+the receive path's rare branch (drivers/pdo_receiver.py) and calls `check(k)` once per
 cycle: in the common case (no error frame, no state poll due) that is one comparison and no
-allocation. A change of state makes one `HealthFinding`: an event on warning, error passive
-and back to error active (`EVENT_WARNING`, `EVENT_ERROR_PASSIVE`, `EVENT_ERROR_ACTIVE`), a
-trip on bus-off (`TRIP_BUS_OFF`, the reason string the loop uses: the controller can no
+allocation. `health_of(bus)` finds the interface and the bus to poll under this project's
+wrappers (each keeps the bus it wraps as ``inner``). A change of state makes one
+`HealthFinding`: an event on warning, error passive and back to error active
+(`EVENT_WARNING`, `EVENT_ERROR_PASSIVE`, `EVENT_ERROR_ACTIVE`), a trip on bus-off
+(`TRIP_BUS_OFF`, the reason string the loop uses: the controller can no
 longer command the drives, whose command timeout and heartbeat consumer 0x1016 disable them).
 """
 
@@ -47,6 +55,8 @@ TRIP_BUS_OFF = "bus_off"
 
 #: interfaces whose error frames carry SocketCAN's layout (see the module docstring)
 SOCKETCAN_LAYOUT = frozenset({"socketcan", "virtual", "remote"})
+#: interfaces with no CAN controller behind them: nothing reports a state or counters
+NO_CONTROLLER = frozenset({"virtual", "remote"})
 
 # linux/can/error.h: error classes (bits of the error frame's CAN id)
 CLASSES = {0x001: "tx_timeout", 0x002: "lost_arbitration", 0x004: "controller",
@@ -70,6 +80,39 @@ class BusErrorState(IntEnum):
     ERROR_WARNING = 1
     ERROR_PASSIVE = 2
     BUS_OFF = 3
+
+
+def _chain(bus: Any) -> list[Any]:
+    """``bus`` and the buses under it (this project's wrappers keep theirs as ``inner``)."""
+    out = [bus]
+    while (inner := getattr(out[-1], "inner", None)) is not None and len(out) < 8:
+        out.append(inner)
+    return out
+
+
+def interface_of(bus: Any) -> str:
+    """The python-can interface name of ``bus`` (its class or a base in python-can's
+    back-end table), looked up under the wrappers; "unknown" if none matches."""
+    backends = {(mod, name): key for key, (mod, name) in can.interfaces.BACKENDS.items()}
+    for b in _chain(bus):
+        for cls in type(b).__mro__:
+            key = backends.get((cls.__module__, cls.__name__))
+            if key is not None:
+                return key
+    return "unknown"
+
+
+def _polls_state(bus: Any) -> bool:
+    t = type(bus)
+    return isinstance(bus, can.BusABC) and t.state is not can.BusABC.state
+
+
+def health_of(bus: Any, **kwargs: Any) -> BusHealth:
+    """A `BusHealth` for ``bus`` (a python-can bus or one of this project's wrappers around
+    one): its interface by `interface_of`, and ``bus.state`` polled on the outermost bus in
+    the chain whose class implements it."""
+    polled = next((b for b in _chain(bus) if _polls_state(b)), None)
+    return BusHealth(polled, interface_of(bus), **kwargs)
 
 
 def _names(bits: int, table: dict[int, str]) -> list[str]:
@@ -170,7 +213,7 @@ class BusHealth:
             raise ValueError(f"state_poll_cycles must be >= 1, got {state_poll_cycles}")
         self.interface = interface
         self.decodes = interface in SOCKETCAN_LAYOUT
-        polled = bus is not None and type(bus).state is not can.BusABC.state
+        polled = bus is not None and _polls_state(bus)
         self._bus = bus if polled else None
         self._poll_every = state_poll_cycles
         self._next_poll = 0 if polled else 1 << 62
@@ -192,12 +235,15 @@ class BusHealth:
         return self._bus is not None
 
     def on_error_frame(self, msg: can.Message) -> None:
-        """One error frame from the receive path (anything else is not looked at); decoded
-        in full only when a finding or the report names it (`last_error`)."""
+        """One error frame from the receive path (anything else is not looked at)."""
+        self.on_error(msg.arbitration_id, msg.data)
+
+    def on_error(self, classes: int, data: bytes | bytearray) -> None:
+        """One error frame by its CAN id (the class bits) and data; decoded in full only when
+        a finding or the report names it (`last_error`)."""
         self.error_frames += 1
         if not self.decodes:
             return
-        classes, data = msg.arbitration_id, msg.data
         self._last_raw = (classes, bytes(data))
         counts = self.class_counts
         for bit, name in _CLASS_ITEMS:
@@ -250,12 +296,26 @@ class BusHealth:
         self.findings.append(finding)
         return finding
 
+    @property
+    def source(self) -> str:
+        """Where the state comes from, in words (the report's ``source``)."""
+        if self.interface in NO_CONTROLLER:
+            return (f"none: the {self.interface} bus has no CAN controller (no error counter, "
+                    "no state); only error frames put on it are seen")
+        said = []
+        if self.state_polled:
+            said.append(f"bus.state every {self._poll_every} cycles")
+        said.append("error frames, decoded (SocketCAN layout)" if self.decodes
+                    else "error frames, counted (not decoded on this interface)")
+        return "; ".join(said)
+
     def to_dict(self) -> dict[str, Any]:
         return {"interface": self.interface, "state": self.state.name.lower(),
+                "source": self.source,
                 "state_polled": self.state_polled, "error_frames_decoded": self.decodes,
                 "error_frames": self.error_frames,
                 "classes": {k: v for k, v in self.class_counts.items() if v},
                 "tx_errors": self.tx_errors, "rx_errors": self.rx_errors,
                 "bus_off_count": self.bus_off_count,
                 "last_error": None if (last := self.last_error) is None else last.to_dict(),
-                "findings": [f.to_dict() for f in self.findings]}
+                "transitions": [f.to_dict() for f in self.findings]}

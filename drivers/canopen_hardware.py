@@ -13,7 +13,9 @@ Lifecycle, as ros2_control's SystemInterface:
 - ``activate()``: NMT start all nodes and the controller's first heartbeat;
 - ``read(k, deadline_ns)``: the queued frames (late ones, drivers/pdo_receiver.py), SYNC k
   (with the controller's heartbeat when due: one write), the receive window until
-  ``deadline_ns``;
+  ``deadline_ns``; then the bus health once (drivers/bus_health.py: the error frames the
+  receive passed on, ``bus.state`` every few cycles where the interface has one) into the
+  snapshot's ``bus_finding``;
 - ``write(k, torques_nm, controlwords)``: every drive's RPDO in one write; a torque outside
   a drive's window is refused (`EncodeError`);
 - ``deactivate(k)``: every drive torque 0 with "disable operation".
@@ -34,6 +36,7 @@ import numpy as np
 from canopen.objectdictionary import ODVariable
 from cdrpr.drivers import cia402
 from cdrpr.drivers.batch import raw_batch_sender
+from cdrpr.drivers.bus_health import health_of
 from cdrpr.drivers.canopen_config import CanopenConfig, DeviceRole
 from cdrpr.drivers.commission import NodeProblem, SdoNode, commission
 from cdrpr.drivers.hardware import HardwareError
@@ -176,9 +179,11 @@ class CanopenHardware:
         self.snapshot.use(self.codec)
 
     def activate_bindings(self) -> None:
-        """The sender and the reader on ``bus`` as it is now."""
+        """The sender, the reader and the bus health on ``bus`` as it is now."""
         self._send_raw = raw_batch_sender(self.bus, _message)
         self._source = frame_source(self.bus)
+        self.snapshot.bus_health = health = health_of(self.bus)
+        self._health_check = health.check
         self._commands = self.codec.command_encoders()
         self._cmd_ids = self.codec.command_ids
 
@@ -199,7 +204,9 @@ class CanopenHardware:
         else:
             self._send_raw(self._sync_ids, (sync,))
         rec.open_window()
-        return spent + rec.receive(self._source, deadline_ns)
+        spent += rec.receive(self._source, deadline_ns)
+        rec.bus_finding = self._health_check(k)
+        return spent
 
     def write(self, k: int, torques_nm: np.ndarray, controlwords: np.ndarray) -> None:
         datas = self._datas

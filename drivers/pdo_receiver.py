@@ -17,6 +17,10 @@ kept (a node's frames arrive in the order it sent them, so the newer one is the 
 this SYNC if either is). The SYNC counter (0x1019) does not help here: the devices do not echo
 it; docs/can.md says why it is sent anyway. A rejected frame leaves the previous value, the
 fresh mask says so and the age grows — the stale-sensor watchdog works on these ages as before.
+
+An error frame (the CAN controller's state and error counters, drivers/bus_health.py) goes to
+``bus_health`` from the branch that already sorts out what is not a standard data frame:
+nothing more per data frame. The hardware read sets ``bus_finding`` once per cycle.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from typing import NamedTuple
 
 import can
 import numpy as np
+from cdrpr.drivers.bus_health import BusErrorState, BusHealth, HealthFinding
 from cdrpr.drivers.pdo_codec import DecodeError, PdoCodec, PdoError
 from cdrpr.drivers.remote_reader import BusSource, RemoteSource
 from cdrpr.drivers.remote_wire import IS_ERR, IS_EXT, IS_RTR
@@ -104,7 +109,9 @@ class PdoReceiver:
     mapped or never heard), ``drive_errors`` (the last EMCY error code of each drive);
     heartbeats per node in ``heartbeat_nodes`` order: ``heartbeat_seen``,
     ``heartbeat_state`` (-1 = never), ``heartbeat_boots``, ``heartbeat_age``; ``emcy_events``
-    (the last 64), ``emcy_count``; ``stats``.
+    (the last 64), ``emcy_count``; ``stats``; the bus: ``bus_health`` (`BusHealth`, the
+    hardware's), ``bus_state`` (its `BusErrorState`), ``bus_finding`` (this cycle's change of
+    the bus state, or None).
     """
 
     def __init__(self, codec: PdoCodec) -> None:
@@ -118,6 +125,7 @@ class PdoReceiver:
         self.stats = PdoStats(lay.node_names)
         self.emcy_events: deque[EmcyEvent] = deque(maxlen=64)
         self.emcy_count = 0
+        self.bus_health = BusHealth(None, "unknown")
         self._all = (1 << 2 * m) - 1
         self._encoders = (1 << m) - 1
         self.reset()
@@ -148,7 +156,13 @@ class PdoReceiver:
         self._open = False
         self.cycle = -1
         self.complete_ns = 0
+        self.bus_finding: HealthFinding | None = None
         self._build_table()
+
+    @property
+    def bus_state(self) -> BusErrorState:
+        """The CAN controller's state as last seen (error active … bus off)."""
+        return self.bus_health.state
 
     def use(self, codec: PdoCodec) -> None:
         """Decode with ``codec`` from now on (the same layout, the units the nodes reported
@@ -224,6 +238,9 @@ class PdoReceiver:
         """One received frame (O(1); counted and dropped if bad or late)."""
         handler = self._table.get(msg.arbitration_id)
         if handler is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            if msg.is_error_frame:
+                self.bus_health.on_error(msg.arbitration_id, msg.data)
+                return
             self._foreign(msg.arbitration_id, handler is not None and not msg.is_extended_id)
             return
         handler(msg.data)
@@ -233,6 +250,9 @@ class PdoReceiver:
         drivers/remote_wire.py), as drivers/remote_reader.py reads them."""
         handler = self._table.get(frame_id)
         if handler is None or flags & _NOT_STANDARD_DATA:
+            if flags & IS_ERR:
+                self.bus_health.on_error(frame_id, data)
+                return
             self._foreign(frame_id, handler is not None and not flags & IS_EXT)
             return
         handler(data)

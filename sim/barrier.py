@@ -60,5 +60,10 @@ class LockstepBarrierBus:
             return self._bus.recv(0.0)
         return None
 
+    @property
+    def inner(self) -> Any:
+        """The bus wrapped (the bus health looks under wrappers: drivers/bus_health.py)."""
+        return self._bus
+
     def __getattr__(self, name: str) -> Any:
         return getattr(self._bus, name)

@@ -105,7 +105,7 @@ def test_error_passive_is_an_event_bus_off_a_trip(wire: Wire) -> None:
     assert wire.health.bus_off_count == 1 and wire.data_frames == 1
     doc = wire.health.to_dict()
     assert doc["state"] == "error_active" and doc["classes"]["bus_off"] == 1
-    assert [f["kind"] for f in doc["findings"]] == [EVENT_WARNING, EVENT_ERROR_PASSIVE,
+    assert [f["kind"] for f in doc["transitions"]] == [EVENT_WARNING, EVENT_ERROR_PASSIVE,
                                                     TRIP_BUS_OFF, EVENT_ERROR_ACTIVE]
 
 

@@ -14,6 +14,12 @@ from cdrpr.controller.safety import DistributionWatch, FkWatch, SafetyMonitor
 from cdrpr.controller.supervisor import Outcome, State, Supervisor
 from cdrpr.controller.timing import CycleTimer
 from cdrpr.drivers import cia402
+from cdrpr.drivers.bus_health import (
+    EVENT_ERROR_ACTIVE,
+    EVENT_ERROR_PASSIVE,
+    TRIP_BUS_OFF,
+    HealthFinding,
+)
 from cdrpr.tools.config_loader import load_config
 
 CFG = load_config(None)
@@ -30,7 +36,7 @@ def _snapshot() -> SimpleNamespace:
         drive_states=np.full(M, ENABLED, dtype=np.int16), drive_errors=np.zeros(M, np.int64),
         emcy_count=0, emcy_events=[], heartbeat_nodes=nodes,
         heartbeat_boots=np.zeros(len(nodes), dtype=np.int64),
-        heartbeat_age=np.zeros(len(nodes), dtype=np.int64))
+        heartbeat_age=np.zeros(len(nodes), dtype=np.int64), bus_finding=None)
 
 
 def _tracking(**safety: float):  # type: ignore[no-untyped-def]
@@ -96,6 +102,40 @@ def test_a_silent_node_is_lost_after_node_lost_s_and_named() -> None:
     mon.watch(0.305)
     assert sup.state == State.STOPPING and sup.fault.kind == "node_lost"
     assert sup.fault.detail == "DRIVE_2 (node 0x02): no heartbeat for 505 ms (node_lost_s 500 ms)"
+
+
+def test_bus_error_passive_is_an_event_bus_off_stops_naming_the_bus_state() -> None:
+    mon, sup, _, snap, _ = _tracking()
+    snap.bus_finding = HealthFinding(60, EVENT_ERROR_PASSIVE, "CAN bus error passive", False)
+    mon.watch(0.3)
+    assert sup.state == State.TRACKING and sup.fault is None
+    assert (sup.events[-1].kind, sup.events[-1].detail) == ("bus_error_passive",
+                                                            "CAN bus error passive")
+    snap.bus_finding = None
+    mon.watch(0.305)
+    assert sup.events[-1].kind == "bus_error_passive"       # one event per change
+    snap.bus_finding = HealthFinding(62, TRIP_BUS_OFF, "CAN bus bus off (TEC 256)", True)
+    mon.watch(0.31)
+    assert sup.state == State.STOPPING and sup.outcome == Outcome.SAFE_STOP
+    assert (sup.fault.kind, sup.fault.detail) == ("bus_off", "CAN bus bus off (TEC 256)")
+    # already stopping: a later change of the bus state is still on the record
+    snap.bus_finding = HealthFinding(70, EVENT_ERROR_ACTIVE, "CAN bus back to error active",
+                                     False)
+    mon.watch(0.35)
+    assert sup.events[-1].kind == "bus_error_active" and sup.fault.kind == "bus_off"
+
+
+def test_bus_off_before_the_nodes_are_there_aborts_the_start() -> None:
+    cfg = CFG.safety
+    ctx = LoopContext(CFG.robot, DT)
+    sup = Supervisor(cfg, DT)
+    snap = _snapshot()
+    mon = SafetyMonitor(ctx, sup, snap, {1: "DRIVE_1"}, CycleTimer(), cfg, CFG.robot,
+                        lambda a: None)
+    snap.bus_finding = HealthFinding(3, TRIP_BUS_OFF, "CAN bus bus off", True)
+    mon.watch(0.015)
+    assert sup.state == State.STOPPING and sup.outcome == Outcome.ABORTED
+    assert sup.fault.kind == "bus_off"
 
 
 def test_a_tracking_error_holds_then_a_second_finding_stops() -> None:

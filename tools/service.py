@@ -46,6 +46,11 @@ class RecordedBus:
             self.recorder.rx(msg)
         return msg
 
+    @property
+    def inner(self) -> Any:
+        """The bus wrapped (the bus health looks under wrappers: drivers/bus_health.py)."""
+        return self._bus
+
     def __getattr__(self, name: str) -> Any:   # channel_info, state, ...: the bus's own
         return getattr(self._bus, name)
 

@@ -396,8 +396,9 @@ def make_report(cfg: Config, result: RunResult, *, trajectory: str, duration_s: 
     """The run report (`tools/report.py`) of ``result``."""
     loop = result.loop
     sup = loop.supervisor
-    extra: dict[str, Any] = {"mode": result.mode, "frames": loop.hardware.snapshot.stats.to_dict(),
-                             **result.extra}
+    snap = loop.hardware.snapshot
+    extra: dict[str, Any] = {"mode": result.mode, "frames": snap.stats.to_dict(),
+                             "bus": snap.bus_health.to_dict(), **result.extra}
     if sup.fault is not None:
         extra["reason"] = f"{sup.fault.kind}: {sup.fault.detail}"
     return reports.build_report(
