@@ -171,3 +171,22 @@ def test_the_common_cycle_allocates_nothing(wire: Wire) -> None:
         tracemalloc.stop()
     mine = snap.filter_traces([tracemalloc.Filter(True, bus_health.__file__)])
     assert sum(s.size for s in mine.statistics("filename")) == 0
+
+
+def test_health_of_names_the_interface_under_the_wrappers() -> None:
+    from cdrpr.drivers.listen_only import ReceiveOnlyBus
+    from cdrpr.drivers.virtual import FastVirtualBus
+
+    inner = FastVirtualBus(channel=f"test-{uuid.uuid4().hex}")
+    try:
+        wrapped = ReceiveOnlyBus(inner)
+        assert bus_health.interface_of(wrapped) == "virtual"
+        h = bus_health.health_of(wrapped)
+        assert h.interface == "virtual" and h.decodes and not h.state_polled
+        assert h.to_dict()["source"].startswith("none: the virtual bus has no CAN controller")
+        polled = bus_health.health_of(ReceiveOnlyBus(_StateBus()))
+        assert polled.state_polled and polled.interface == "unknown"
+        assert "bus.state every 20 cycles" in polled.source
+        assert "counted (not decoded" in polled.source
+    finally:
+        inner.shutdown()

@@ -176,3 +176,24 @@ def test_never_heard_is_never_and_cycles_must_increase() -> None:
     assert rx.encoder_age[0] >= NEVER and np.isnan(rx.lengths).all()
     with pytest.raises(ValueError, match="cycle 3 must be greater than the previous 3"):
         rx.start_cycle(3)
+
+
+def test_error_frames_go_to_the_bus_health_not_the_frame_statistics(buses) -> None:
+    """An error frame (SocketCAN's layout: bus off in the class bits) by either receive path
+    reaches ``bus_health``; data frames on the same ids are untouched."""
+    from cdrpr.drivers.bus_health import BusErrorState, BusHealth
+    from cdrpr.drivers.remote_wire import IS_ERR
+
+    rx = _receiver()
+    rx.bus_health = BusHealth(None, "socketcan")
+    dev, ctrl = buses
+    src = BusSource(ctrl)
+    passive = can.Message(arbitration_id=0x004, is_error_frame=True, is_extended_id=False,
+                          data=bytes([0, 0x20, 0, 0, 0, 0, 0, 0]))
+    _cycle(rx, 0, src, dev, after=[passive, *_answers()])
+    assert rx.complete() and rx.bus_health.error_frames == 1
+    assert rx.bus_state == BusErrorState.ERROR_PASSIVE
+    rx.feed_frame(0x080 | 0x040, IS_ERR, bytes(8))     # bus_error | bus_off, on SYNC's id
+    assert rx.bus_state == BusErrorState.BUS_OFF and rx.bus_health.error_frames == 2
+    errors = rx.stats.to_dict()["errors"]
+    assert errors["unknown_id"] == errors["not_data"] == 0
