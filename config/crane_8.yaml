@@ -118,6 +118,7 @@ canopen:
   devices:
     drive:
       eds: drive_cia402_crane.eds   # the crane's drives: 100 N·m rated (0x6076)
+      rated_torque_nm: 100.0    # checked at commissioning; ±3276.7 N·m in 0.1 N·m steps
       device_type: 0x00020192
       vendor_id: 0x00000CD7
       product_code: 0x00000402
@@ -140,5 +141,6 @@ canopen:
       vendor_id: 0x00000CD7
       product_code: 0x00000404
       nodes: [0x21, 0x22, 0x23, 0x24, 0x25, 0x26, 0x27, 0x28]
+      full_scale_n: 5000.0      # 5 kN load cells; 0.01 N a count (0x6132 = 2): 0.0002 %
       pdos:
         tpdo1: {map: ["0x9130:1"], transmission: 1}

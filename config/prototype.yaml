@@ -299,5 +299,6 @@ canopen:
       product_code: 0x00000404
       nodes: [0x21, 0x22, 0x23, 0x24, 0x25, 0x26, 0x27, 0x28]
       range: [-50.0, 500.0]      # N: a process value outside is rejected (not a reading)
+      full_scale_n: 500.0        # N: the load cells' capacity (cables.tension_max must fit)
       pdos:
         tpdo1: {map: ["0x9130:1"], transmission: 1}        # AI process value I32, every SYNC

@@ -5,9 +5,12 @@ shipped one), the expected device type (0x1000) and identity (0x1018:1 vendor id
 product code), the node ids, one per cable (winch i = position i in the list; m entries, m
 the robot's cable count) and the PDO set the master writes at commissioning (which objects
 in which PDO, transmission type, inhibit time, event timer); the drive's mode of operation
-(0x6060). Network-wide: SYNC period (0x1006), SYNC counter overflow (0x1019), heartbeat
-producer time of every node (0x1017) and the consumer time after which the master calls a
-node's heartbeat missing.
+(0x6060); the devices' ranges where the EDS cannot say them (the load cell's full scale, the
+drive's rated torque and the amplifier's decimal digits as they are set in the devices:
+drivers/device_ranges.py checks the robot's limits against them when the file is read, and
+commissioning checks the nodes against them). Network-wide: SYNC period (0x1006), SYNC
+counter overflow (0x1019), heartbeat producer time of every node (0x1017) and the consumer
+time after which the master calls a node's heartbeat missing.
 
 Every PDO entry is checked against the role's EDS when the file is read: the object exists,
 may be mapped, an RPDO's object is writable, at most 64 bits per PDO. docs/can.md shows the
@@ -26,7 +29,7 @@ import canopen
 from canopen.objectdictionary import ObjectDictionary, ODVariable
 from cdrpr.config import DEFAULT_CONFIG, config_path
 from cdrpr.config import schema as s
-from cdrpr.config.robot import cable_count
+from cdrpr.config.robot import cable_count, parse_robot_config
 from cdrpr.config.schema import ConfigError
 
 SECTION = "canopen"
@@ -36,7 +39,8 @@ _KEYS = frozenset({"sync_period_us", "sync_counter_overflow", "heartbeat_produce
                    "heartbeat_consumer_ms", "boot_timeout_s", "sdo_timeout_s",
                    "emulator_autostart", "controller_node_id", "devices"})
 _ROLE_KEYS = frozenset({"eds", "device_type", "vendor_id", "product_code", "nodes", "pdos",
-                        "mode", "range"})
+                        "mode", "range", "rated_torque_nm", "full_scale_n", "decimals"})
+_ROLE_ONLY = {"rated_torque_nm": "drive", "full_scale_n": "tension", "decimals": "tension"}
 _PDO_KEYS = frozenset({"map", "transmission", "inhibit_ms", "event_ms"})
 _PDO_RE = re.compile(r"^(?P<dir>rpdo|tpdo)(?P<n>[1-4])$")
 _ENTRY_RE = re.compile(r"^\s*(0x[0-9A-Fa-f]{1,4}|\d+)\s*(?::\s*(0x[0-9A-Fa-f]{1,2}|\d+))?\s*$")
@@ -105,6 +109,9 @@ class DeviceRole:
     pdos: tuple[PdoConfig, ...]
     mode: int | None               # 0x6060 written at commissioning (drives)
     range: tuple[float, float] | None = None   # a reading outside is rejected (physical units)
+    rated_torque_nm: float | None = None   # drive: 0x6076 expected (None: the EDS default)
+    full_scale_n: float | None = None      # tension: the load cell's rated capacity
+    decimals: int | None = None            # tension: 0x6132:n expected (None: the EDS default)
 
     def object_dictionary(self, node_id: int) -> ObjectDictionary:
         """The role's EDS read for ``node_id`` ($NODEID resolved)."""
@@ -255,7 +262,16 @@ def _role(role: str, sec: Any, where: str, base_dir: Path | None, n_winches: int
             raise ConfigError(f"{s.join(where, 'range')}: must be [low, high] with low < high, "
                               f"got {list(lo_hi)}")
         span = (float(lo_hi[0]), float(lo_hi[1]))
-    return DeviceRole(role, eds, dtype, vendor, product, nodes, pdos, mode, span)
+    for key, owner in _ROLE_ONLY.items():
+        if key in sec and role != owner:
+            raise ConfigError(f"{s.join(where, key)}: only canopen.devices.{owner} has {key}")
+    rated = (s.number(sec, "rated_torque_nm", where, min=0.0, min_exclusive=True)
+             if "rated_torque_nm" in sec else None)
+    full = (s.number(sec, "full_scale_n", where, min=0.0, min_exclusive=True)
+            if "full_scale_n" in sec else None)
+    digits = s.integer(sec, "decimals", where, min=0, max=9) if "decimals" in sec else None
+    return DeviceRole(role, eds, dtype, vendor, product, nodes, pdos, mode, span, rated, full,
+                      digits)
 
 
 def canopen_config_of(doc: Mapping[str, Any], base_dir: Path | None = None) -> CanopenConfig:
@@ -264,8 +280,15 @@ def canopen_config_of(doc: Mapping[str, Any], base_dir: Path | None = None) -> C
     demand by the commands that need it (reading three EDS files costs ~0.1 s)."""
     if doc.get(SECTION) is None:
         shipped = config_path(DEFAULT_CONFIG)
-        return parse_canopen_config(s.load_yaml(shipped), shipped.parent)
-    return parse_canopen_config(doc, base_dir)
+        doc, base_dir = s.load_yaml(shipped), shipped.parent
+    cfg = parse_canopen_config(doc, base_dir)
+    if isinstance(doc.get("robot"), Mapping):
+        # the devices' ranges against the robot's limits (a late import: device_ranges
+        # reads the cyclic layout, which is built from this module's types)
+        from cdrpr.drivers.device_ranges import check_config_ranges
+
+        check_config_ranges(cfg, parse_robot_config(doc))
+    return cfg
 
 
 def parse_canopen_config(doc: Mapping[str, Any], base_dir: Path | None = None

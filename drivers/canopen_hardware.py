@@ -8,8 +8,9 @@ Lifecycle, as ros2_control's SystemInterface:
   period, heartbeats, CST mode) unless the bus is already commissioned (``commissioned``);
   then, either way, the units the cyclic codecs need are read over SDO: rated torque 0x6076
   of every drive, preset 0x6003 of every encoder, decimals 0x6132:n and unit 0x6131:n of
-  every load cell. A node that is absent or not as configured raises `HardwareError` naming
-  the node and the object;
+  every load cell, checked against what ``canopen.devices`` states (rated torque, decimals)
+  and the robot's limits against them (drivers/device_ranges.py). A node that is absent or
+  not as configured raises `HardwareError` naming the node and the object;
 - ``activate()``: NMT start all nodes and the controller's first heartbeat;
 - ``read(k, deadline_ns)``: the queued frames (late ones, drivers/pdo_receiver.py), SYNC k
   (with the controller's heartbeat when due: one write), the receive window until
@@ -33,12 +34,12 @@ from typing import Any
 import can
 import canopen
 import numpy as np
-from canopen.objectdictionary import ODVariable
 from cdrpr.drivers import cia402
 from cdrpr.drivers.batch import raw_batch_sender
 from cdrpr.drivers.bus_health import health_of
 from cdrpr.drivers.canopen_config import CanopenConfig, DeviceRole
 from cdrpr.drivers.commission import NodeProblem, SdoNode, commission
+from cdrpr.drivers.device_ranges import check_ranges, configured_scales, expected_scales
 from cdrpr.drivers.hardware import HardwareError
 from cdrpr.drivers.pdo_codec import DeviceScales, PdoCodec, window_from_tensions
 from cdrpr.drivers.pdo_layout import (
@@ -58,14 +59,6 @@ HEARTBEAT_OPERATIONAL = bytes((int(cia402.NmtState.OPERATIONAL),))
 
 def _message(frame_id: int, data: bytes) -> can.Message:
     return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False)
-
-
-def _default(role: DeviceRole, index: int, sub: int) -> int:
-    """An object's EDS default (the scale until the node itself is asked)."""
-    od = role.object_dictionary(role.nodes[0])
-    obj = od[index]
-    var = obj if isinstance(obj, ODVariable) else obj[sub]
-    return int(var.default if var.default is not None else 0)
 
 
 class CanopenHardware:
@@ -90,7 +83,8 @@ class CanopenHardware:
                            length_at_zero=list(length_at_zero))
         self._torque_lo, self._torque_hi = window_from_tensions(tension_min, tension_max,
                                                                 drum_radius)
-        self.codec = self._codec(self._eds_scales())
+        self._limits = (list(tension_min), list(tension_max), drum_radius)
+        self.codec = self._codec(configured_scales(cfg))
         self.snapshot = PdoReceiver(self.codec)
         ctrl = self.layout.controller_node_id
         self.node_names = {n: name for n, name in self.layout.node_names.items() if n != ctrl}
@@ -111,14 +105,6 @@ class CanopenHardware:
                             length_range=self.cfg.roles["encoder"].range, **self._model)
         except ValueError as exc:
             raise HardwareError(str(exc)) from None
-
-    def _eds_scales(self) -> DeviceScales:
-        r, ch = self.cfg.roles, self.layout.tension_channel
-        m = self.layout.n
-        return DeviceScales((_default(r["drive"], RATED_TORQUE, 0),) * m,
-                            (_default(r["encoder"], ENCODER_PRESET, 0),) * m,
-                            (_default(r["tension"], AI_DECIMALS, ch),) * m,
-                            (_default(r["tension"], AI_UNIT, ch),) * m)
 
     def _read_scales(self) -> DeviceScales:
         """Rated torque, preset, decimals and unit of every node, over SDO; with
@@ -175,7 +161,15 @@ class CanopenHardware:
                                   f": {n.problem}" for n in bad[:3])
                 more = f" and {len(bad) - 3} more" if len(bad) > 3 else ""
                 raise HardwareError(f"commissioning failed: {first}{more}")
-        self.codec = self._codec(self._read_scales())
+        scales = self._read_scales()
+        problem = expected_scales(self.cfg, scales)
+        if problem is not None:
+            raise HardwareError(problem)
+        try:       # the robot's limits against what the nodes report
+            check_ranges(self.cfg, scales, *self._limits)
+        except ValueError as exc:
+            raise HardwareError(f"the nodes' units: {exc}") from None
+        self.codec = self._codec(scales)
         self.snapshot.use(self.codec)
 
     def activate_bindings(self) -> None:

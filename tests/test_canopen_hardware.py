@@ -121,3 +121,16 @@ def test_commissioned_names_a_node_nobody_commissioned() -> None:
         with pytest.raises(HardwareError, match=r"node 0x01 \(drive 1\): 0x1400:1 \(COB-ID of "
                            r"rpdo1\) is 0x80000201, configured 0x201 valid: not commissioned"):
             hw.configure()
+
+
+def test_configure_holds_the_nodes_against_the_stated_rated_torque() -> None:
+    """canopen.devices.drive.rated_torque_nm states 0x6076 as set in the drives: a node that
+    reports another is named (here every emulated drive reports 4 N·m)."""
+    with network() as (_, bus):
+        hw = _hardware(bus)
+        drive = dataclasses.replace(hw.cfg.roles["drive"], rated_torque_nm=5.0)
+        hw.cfg = dataclasses.replace(hw.cfg, roles={**hw.cfg.roles, "drive": drive})
+        with pytest.raises(HardwareError, match=r"^node 0x01 \(drive 1\): 0x6076 \(rated "
+                           r"torque\) is 4000 mN·m, canopen\.devices\.drive\.rated_torque_nm "
+                           r"says 5 N·m$"):
+            hw.configure()

@@ -4,7 +4,8 @@ Under ``canopen``: the budget of the configured CANopen PDO set
 (`drivers.budget.canopen_budget`), with a warning when it is over the limit (the cyclic path
 still runs on the frame map, which decides the exit status). ``--write-dbc FILE`` writes a
 DBC of the configured CANopen network for `cantools monitor` (`drivers.pdo_dbc`) and names
-it under ``canopen_dbc``."""
+it under ``canopen_dbc``. ``devices``: every tension sensor's and drive's range and resolution
+against what the robot's limits need (`drivers.device_ranges`)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from cdrpr.drivers.budget import (
     compute_budget,
 )
 from cdrpr.drivers.canopen_config import canopen_config_of
+from cdrpr.drivers.device_ranges import ranges_to_dict
 from cdrpr.drivers.frames import FrameMap, FrameMapError
 from cdrpr.drivers.pdo_dbc import write_dbc
 from cdrpr.tools import jsonout
@@ -68,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
     out["notes"] = _notes(budget)
     out["dbc"] = str(fm.path)
     out["canopen"] = pdo_budget.to_dict()
+    out["devices"] = ranges_to_dict(co, cfg.robot)
     if args.write_dbc:
         try:
             db = write_dbc(co, args.write_dbc)
