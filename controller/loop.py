@@ -104,7 +104,7 @@ class ControlLoop:
         self.timer = CycleTimer()
         self.timer.set_breakdown(STAGES)
         n = max_cycles if max_cycles is not None else self._cycles_for(duration_s)
-        self.record = RunRecord.allocate(n, ctx.n_cables)
+        self.record = RunRecord.allocate(n, ctx.n_cables, len(snap.heartbeat_nodes))
         self.supervisor = sup = Supervisor(c.safety_cfg, self.period, on_enter=self._entered)
         self.estimator = Estimator(ctx, model, c.fk, c.velocity,
                                    CableStretch(c.robot.cable_stiffness,

@@ -18,7 +18,8 @@ class TelemetrySink:
     def log_cycle(self, t: float, desired: np.ndarray, estimate: np.ndarray,
                   truth: np.ndarray | None, tensions_cmd: np.ndarray,
                   tensions_meas: np.ndarray, lengths: np.ndarray, sliding: np.ndarray,
-                  compute_us: float, jitter_us: float, state: int) -> None: ...
+                  compute_us: float, jitter_us: float, state: int,
+                  devices: Any = None) -> None: ...
 
     def log_event(self, t: float, kind: str, detail: str) -> None: ...
 
@@ -35,14 +36,25 @@ class RunRecord:
     tensions_cmd: np.ndarray  # (n, m)
     tensions_meas: np.ndarray  # (n, m)
     lengths: np.ndarray      # (n, m)
+    # the devices as the snapshot saw them: drive torque actual 0x6077 (N·m, NaN where not
+    # mapped or never heard), CiA 402 drive state (-1 never heard), per node in the
+    # snapshot's heartbeat_nodes order its heartbeat's NMT state (-1 never) and age (cycles
+    # since it was last heard, ≥ 2⁶⁰ never), the CAN controller's state (BusErrorState)
+    torque_actual: np.ndarray    # (n, m)
+    drive_state: np.ndarray      # (n, m) int8
+    heartbeat_state: np.ndarray  # (n, nodes) int8
+    heartbeat_age: np.ndarray    # (n, nodes) int64
+    bus_state: np.ndarray        # (n,) int8
     cycles: int = 0
     tracking_start_t: float = math.nan
 
     @classmethod
-    def allocate(cls, n: int, m: int) -> RunRecord:
+    def allocate(cls, n: int, m: int, nodes: int = 0) -> RunRecord:
         return cls(np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int8),
                    np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, m)), np.zeros((n, m)),
-                   np.zeros((n, m)))
+                   np.zeros((n, m)), np.zeros((n, m)), np.zeros((n, m), dtype=np.int8),
+                   np.zeros((n, nodes), dtype=np.int8), np.zeros((n, nodes), dtype=np.int64),
+                   np.zeros(n, dtype=np.int8))
 
     @property
     def capacity(self) -> int:
@@ -62,6 +74,11 @@ class RunRecord:
         self.tensions_cmd[i] = ctx.u_cmd
         self.tensions_meas[i] = snap.tensions
         self.lengths[i] = snap.lengths
+        self.torque_actual[i] = snap.drive_torque_actual
+        self.drive_state[i] = snap.drive_states
+        self.heartbeat_state[i] = snap.heartbeat_state
+        self.heartbeat_age[i] = snap.heartbeat_age
+        self.bus_state[i] = snap.bus_state
         self.cycles = i + 1
 
 
@@ -78,7 +95,7 @@ class TelemetryFeed:
         sink, sup = self.sink, self.sup
         truth = self.truth(k) if self.truth is not None else None
         sink.log_cycle(t, ctx.desired, ctx.pose, truth, ctx.u_cmd, snap.tensions, snap.lengths,
-                       sliding, compute_us, jitter_us, int(sup.state))
+                       sliding, compute_us, jitter_us, int(sup.state), snap)
         if len(sup.events) != self._events_sent:
             for e in sup.events[self._events_sent:]:
                 sink.log_event(e.t, e.kind, e.detail)

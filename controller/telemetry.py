@@ -25,7 +25,7 @@ import threading
 import time
 from collections.abc import Callable
 from types import TracebackType
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import rerun as rr
@@ -104,6 +104,10 @@ class Telemetry:
         self._buf = np.zeros((buffer_cycles, lay.width))
         self._views = [(row, row[DES], row[EST], row[TRU], row[lay.ucmd], row[lay.umeas],
                         row[lay.length], row[SLIDE]) for row in self._buf]
+        self._device_views = [(row[lay.torque], row[lay.drive_state], row[lay.hb_state],
+                               row[lay.hb_age]) for row in self._buf]
+        self._node_names: list[str] | None = None     # from the first snapshot given
+        self._nodes_named = False
         self._head = 0       # rows written (producer)
         self._tail = 0       # rows taken (consumer)
         self._cycle = 0      # log_cycle calls, dropped included
@@ -122,7 +126,7 @@ class Telemetry:
         if recording_name:
             self._rec.send_recording_name(recording_name)
         self._encoding = RerunEncoding(robot, self._rec, scene_every=self.scene_every,
-                                       box_height=box_height)
+                                       box_height=box_height, rate_hz=self.rate_hz)
         self._encoding.send_static()
         self._encoding.warm_up()
         self._stop = threading.Event()
@@ -138,9 +142,11 @@ class Telemetry:
     def log_cycle(self, t: float, desired: np.ndarray, estimate: np.ndarray,
                   truth: np.ndarray | None, tensions_cmd: np.ndarray, tensions_meas: np.ndarray,
                   lengths: np.ndarray, sliding: np.ndarray, compute_us: float, jitter_us: float,
-                  state: int) -> None:
+                  state: int, devices: Any = None) -> None:
         """Copy one cycle into the ring (no rerun call, never blocks). A full ring, a closed
-        or disabled telemetry drops the sample and counts it in `dropped`."""
+        or disabled telemetry drops the sample and counts it in `dropped`. ``devices``: the
+        hardware's snapshot (drive_torque_actual, drive_states, heartbeat_state,
+        heartbeat_age, heartbeat_nodes and node_names), or None (no device columns)."""
         cycle = self._cycle
         self._cycle = cycle + 1
         head = self._head
@@ -165,11 +171,29 @@ class Telemetry:
             row[COMPUTE] = compute_us
             row[JITTER] = jitter_us
             row[STATE] = state
+            torque, drive, hb_state, hb_age = self._device_views[head % self._cap]
+            if devices is None:
+                torque.fill(math.nan)
+                drive.fill(math.nan)
+                hb_state.fill(math.nan)
+                hb_age.fill(math.nan)
+            else:
+                torque[...] = devices.drive_torque_actual
+                drive[...] = devices.drive_states
+                hb_state[...] = devices.heartbeat_state
+                hb_age[...] = devices.heartbeat_age
+                if self._node_names is None:
+                    self._name_nodes(devices)
         except (ValueError, TypeError):
             self._raise_bad_input(t, desired, estimate, truth, tensions_cmd, tensions_meas,
                                   lengths, sliding, compute_us, jitter_us, state)
             raise
         self._head = head + 1
+
+    def _name_nodes(self, devices: Any) -> None:
+        """Once: the node series' legends, from the snapshot (sent by the drain thread)."""
+        names = devices.node_names
+        self._node_names = [names.get(n, f"node 0x{n:02X}") for n in devices.heartbeat_nodes]
 
     def _raise_bad_input(self, t: object, *args: object) -> None:
         fields = self._layout.fields
@@ -240,6 +264,9 @@ class Telemetry:
         enc = self._encoding
         assert enc is not None and self._rec is not None
         batch = self._take()
+        if self._node_names is not None and not self._nodes_named:
+            enc.log_node_names(self._node_names)
+            self._nodes_named = True
         if len(batch):
             self.scene_rows_sent += enc.queue_batch(batch, self.dropped)
             self.rows_sent += len(batch)

@@ -32,11 +32,15 @@ HAS_TRUTH = 20
 SLIDE = slice(21, 27)
 COMPUTE, JITTER, STATE = 27, 28, 29
 PER_CABLE = 30
+NEVER_CYCLES = float(1 << 59)     # a heartbeat age at least this: never heard
 
 
 @dataclass(frozen=True)
 class RowLayout:
-    """The per-cable columns of a row for m cables (commanded, measured tensions, lengths)."""
+    """The per-cable columns of a row for m cables (commanded, measured tensions, lengths),
+    then the devices': each drive's torque actual (N·m) and CiA 402 state, each of the 3m
+    nodes' (a drive, an encoder and a load cell per cable, in the snapshot's heartbeat_nodes
+    order) heartbeat NMT state and age (cycles); NaN where unknown."""
 
     m: int
     ucmd: slice
@@ -44,6 +48,10 @@ class RowLayout:
     length: slice
     width: int
     fields: tuple[tuple[str, slice, int], ...]
+    torque: slice
+    drive_state: slice
+    hb_state: slice
+    hb_age: slice
 
 
 def row_layout(m: int) -> RowLayout:
@@ -53,7 +61,10 @@ def row_layout(m: int) -> RowLayout:
     fields = (("desired", DES, 6), ("estimate", EST, 6), ("truth", TRU, 6),
               ("tensions_cmd", ucmd, m), ("tensions_meas", umeas, m), ("lengths", length, m),
               ("sliding", SLIDE, 6))
-    return RowLayout(m, ucmd, umeas, length, PER_CABLE + 3 * m, fields)
+    dev = PER_CABLE + 3 * m
+    return RowLayout(m, ucmd, umeas, length, dev + 8 * m, fields, slice(dev, dev + m),
+                     slice(dev + m, dev + 2 * m), slice(dev + 2 * m, dev + 5 * m),
+                     slice(dev + 5 * m, dev + 8 * m))
 
 
 Job = tuple[str, list[rr.TimeColumn], Callable[[], Iterable[rr.ComponentColumn]]]
@@ -69,8 +80,9 @@ class RerunEncoding:
     """Rows → jobs for one robot on one recording (see the module docstring)."""
 
     def __init__(self, robot: RobotConfig, rec: rr.RecordingStream, *, scene_every: int,
-                 box_height: float | None = None) -> None:
+                 box_height: float | None = None, rate_hz: float = 200.0) -> None:
         self.robot = robot
+        self.rate_hz = rate_hz
         self.rec = rec
         self.scene_every = scene_every
         self.layout = row_layout(robot.n_cables)
@@ -157,8 +169,31 @@ class RerunEncoding:
         self._scalars(sc.TIMING, idx, b[:, COMPUTE:JITTER + 1])
         self._scalars(sc.STATE_CODE, idx, b[:, STATE])
         self._queue_state_changes(b)
+        self._queue_devices(b, idx)
         self._scalars(sc.DROPPED, time_index(t[-1:], cycle[-1:]), np.array([float(dropped)]))
         return self._queue_scene(b)
+
+    def _queue_devices(self, b: np.ndarray, idx: list[rr.TimeColumn]) -> None:
+        """Drive torque actual and state, every node's heartbeat age (ms) and NMT state; rows
+        without device data (a loop that gave none) are left out."""
+        lay = self.layout
+        known = np.isfinite(b[:, lay.hb_age]).any(axis=1)
+        if not known.any():
+            return
+        if not known.all():
+            b = b[known]
+            idx = time_index(b[:, T_COL], b[:, CYCLE_COL].astype(np.int64))
+        age = b[:, lay.hb_age]
+        age_ms = np.where(age < NEVER_CYCLES, age * (1e3 / self.rate_hz), np.nan)
+        self._scalars(sc.DRIVE_TORQUE, idx, b[:, lay.torque])
+        self._scalars(sc.DRIVE_STATE, idx, b[:, lay.drive_state])
+        self._scalars(sc.HEARTBEAT_AGE, idx, age_ms)
+        self._scalars(sc.NMT_STATE, idx, b[:, lay.hb_state])
+
+    def log_node_names(self, names: list[str]) -> None:
+        """The node series' legends (the snapshot's heartbeat_nodes order)."""
+        for path in (sc.HEARTBEAT_AGE, sc.NMT_STATE):
+            self.rec.log(path, rr.SeriesLines(names=names), static=True)
 
     def _queue_state_changes(self, b: np.ndarray) -> None:
         state = b[:, STATE]
@@ -253,6 +288,11 @@ class RerunEncoding:
         rec.log(sc.SLIDING, rr.SeriesLines(names=[f"S {a}" for a in sc.AXES]), static=True)
         rec.log(sc.TIMING, rr.SeriesLines(names=["compute", "period jitter"]), static=True)
         rec.log(sc.STATE_CODE, rr.SeriesLines(names=["state code"]), static=True)
+        drives = [f"drive {i + 1}" for i in range(n_cables)]
+        rec.log(sc.DRIVE_TORQUE, rr.SeriesLines(names=drives, colors=cable_colors),
+                static=True)
+        rec.log(sc.DRIVE_STATE, rr.SeriesLines(names=drives, colors=cable_colors),
+                static=True)
         rec.log(sc.DROPPED, rr.SeriesLines(names=["dropped samples"]), static=True)
 
     def warm_up(self) -> None:

@@ -41,6 +41,12 @@ TIMING = "timing"  # [compute µs, period jitter µs]
 STATE = "supervisor/state"
 STATE_CODE = "supervisor/state_code"
 DROPPED = "telemetry/dropped"
+# Per drive: torque actual 0x6077 (N·m), CiA 402 state code; per node (heartbeat_nodes order):
+# heartbeat age (ms since last heard), NMT state of its last heartbeat.
+DRIVE_TORQUE = "drives/torque_actual"
+DRIVE_STATE = "drives/state"
+HEARTBEAT_AGE = "nodes/heartbeat_age"
+NMT_STATE = "nodes/nmt_state"
 EVENTS = "events"
 
 # Colours (RGBA).

@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -353,3 +354,42 @@ def test_spawn_without_a_display_warns_and_keeps_the_other_sinks(tmp_path, robot
     with Telemetry(robot, TelemetrySinks(spawn=True, save=tmp_path / "k.rrd"),
                    rate_hz=RATE) as both:
         assert both.enabled and len(both.warnings) == 1
+
+
+def test_the_devices_are_recorded_drive_torque_state_and_every_heartbeat(tmp_path, robot,
+                                                                          model) -> None:
+    """With the hardware's snapshot the ring carries each drive's torque actual and CiA 402
+    state and each node's heartbeat NMT state and age (ms); a node never heard is NaN, the
+    node series are named from the snapshot; a row without a snapshot carries none."""
+    m = model.n_cables
+    nodes = tuple(range(1, m + 1)) + tuple(range(0x11, 0x11 + m)) + tuple(range(0x21, 0x21 + m))
+    snap = SimpleNamespace(drive_torque_actual=np.zeros(m), drive_states=np.full(m, 5),
+                           heartbeat_state=np.full(3 * m, 5), heartbeat_nodes=nodes,
+                           heartbeat_age=np.zeros(3 * m, dtype=np.int64),
+                           node_names={n: f"dev {n:02X}" for n in nodes[:-1]})
+    rrd = tmp_path / "dev.rrd"
+    tel = Telemetry(robot, TelemetrySinks(save=rrd), rate_hz=RATE)
+    x = np.asarray(robot.home_pose, dtype=float)
+    u, lengths, s = np.full(m, 30.0), model.lengths(x), np.zeros(6)
+    n = 40
+    for i in range(n):
+        snap.drive_torque_actual[:] = 0.01 * i + np.arange(m)
+        snap.heartbeat_age[:] = i % 40
+        snap.heartbeat_age[-1] = 1 << 60              # the last node never heard
+        tel.log_cycle(i / RATE, x, x, None, u, u, lengths, s, 1.0, 1.0, 2,
+                      snap if i < n - 1 else None)
+    tel.close()
+    assert tel.dropped == 0 and tel.warnings == []
+    torque = np.array(_column(rrd, f"/{sc.DRIVE_TORQUE}", "Scalars:scalars"))
+    assert torque.shape == (n - 1, m)                 # the row without a snapshot left out
+    np.testing.assert_allclose(torque[:, 2], 0.01 * np.arange(n - 1) + 2)
+    age = np.array(_column(rrd, f"/{sc.HEARTBEAT_AGE}", "Scalars:scalars"), dtype=float)
+    np.testing.assert_allclose(age[:, 0], np.arange(n - 1) * 1e3 / RATE)   # cycles → ms
+    assert np.isnan(age[:, -1]).all()
+    assert np.array(_column(rrd, f"/{sc.DRIVE_STATE}", "Scalars:scalars")).max() == 5
+    assert np.array(_column(rrd, f"/{sc.NMT_STATE}", "Scalars:scalars")).shape == (n - 1,
+                                                                                   3 * m)
+    names = [c.to_record_batch() for c in RrdReader(rrd).stream()
+             if c.entity_path == f"/{sc.HEARTBEAT_AGE}" and c.is_static]
+    labels = names[0].column("SeriesLines:names").to_pylist()[0]
+    assert labels[0] == "dev 01" and labels[-1] == f"node 0x{nodes[-1]:02X}"

@@ -21,6 +21,8 @@ from cdrpr.controller.kinematics import rotation
 from cdrpr.controller.record import RunRecord
 from cdrpr.controller.supervisor import State
 from cdrpr.controller.tension import redundancy_note
+from cdrpr.drivers.cia402 import DriveState, NmtState
+from cdrpr.drivers.pdo_receiver import NEVER
 
 
 def _angle_error(a: np.ndarray, b: np.ndarray) -> float:
@@ -109,6 +111,48 @@ def tracking_not_judged(record: RunRecord, settling_s: float) -> str | None:
 def _period(record: RunRecord) -> float:
     n = record.cycles
     return float(np.median(np.diff(record.t[:n]))) if n > 1 else 0.0
+
+
+def _name(enum_type: Any, code: int) -> str:
+    try:
+        return str(enum_type(code).name.lower())
+    except ValueError:
+        return "never heard" if code < 0 else str(code)
+
+
+def devices_summary(record: RunRecord, heartbeat_nodes: tuple[int, ...],
+                    node_names: dict[int, str]) -> dict[str, Any]:
+    """The report's ``devices``: per drive its torque actual 0x6077 range (N·m, null where not
+    mapped or never heard) and the CiA 402 states it went through in order, once the drives
+    were being enabled; per node (by name) the longest time without a heartbeat while the run was on
+    (ms) and its last NMT state."""
+    n = record.cycles
+    period = _period(record)
+    on = record.state[:n] >= State.ENABLING
+    drives = []
+    for i in range(record.torque_actual.shape[1]):
+        tq = record.torque_actual[:n, i][on]
+        tq = tq[np.isfinite(tq)]
+        states = record.drive_state[:n, i][on]
+        seen = [int(v) for j, v in enumerate(states) if j == 0 or v != states[j - 1]]
+        drives.append({"drive": i + 1,
+                       "torque_actual_nm": ({"min": round(float(tq.min()), 6),
+                                             "max": round(float(tq.max()), 6)}
+                                            if tq.size else None),
+                       "states": [_name(DriveState, v) for v in seen]})
+    nodes = {}
+    running = record.state[:n] > State.WAIT_NODES
+    for s, node in enumerate(heartbeat_nodes):
+        age = record.heartbeat_age[:n, s][running]
+        heard = age[age < NEVER]
+        last = int(record.heartbeat_state[n - 1, s]) if n else -1
+        nodes[node_names.get(node, f"node 0x{node:02X}")] = {
+            "node_id": node,
+            "heartbeat_age_max_ms": (round(float(heard.max()) * period * 1e3, 3)
+                                     if heard.size else None),
+            "never_heard": bool(age.size and heard.size < age.size),
+            "nmt_state": _name(NmtState, last)}
+    return {"drives": drives, "nodes": nodes}
 
 
 def build_report(*, record: RunRecord, truth: np.ndarray | None, trajectory: str,

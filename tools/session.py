@@ -398,7 +398,10 @@ def make_report(cfg: Config, result: RunResult, *, trajectory: str, duration_s: 
     sup = loop.supervisor
     snap = loop.hardware.snapshot
     extra: dict[str, Any] = {"mode": result.mode, "frames": snap.stats.to_dict(),
-                             "bus": snap.bus_health.to_dict(), **result.extra}
+                             "bus": snap.bus_health.to_dict(),
+                             "devices": reports.devices_summary(loop.record, snap.heartbeat_nodes,
+                                                                loop.hardware.node_names),
+                             **result.extra}
     if sup.fault is not None:
         extra["reason"] = f"{sup.fault.kind}: {sup.fault.detail}"
     return reports.build_report(
