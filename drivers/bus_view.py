@@ -24,30 +24,19 @@ _PDO_BASES = {0x180: "tpdo1", 0x200: "rpdo1", 0x280: "tpdo2", 0x300: "rpdo2",
 _PDOS = frozenset(_PDO_BASES.values())
 
 
+_FIXED_IDS = {0x000: "nmt", 0x080: "sync", 0x100: "time", 0x7E4: "lss", 0x7E5: "lss"}
+_NODE_BASES = {**_PDO_BASES, 0x080: "emcy", 0x580: "sdo_response", 0x600: "sdo_request",
+               0x700: "heartbeat"}
+
+
 def cob_service(can_id: int) -> tuple[str, int | None]:
     """A standard id's CiA 301 service and node id (pre-defined connection set)."""
-    if can_id == 0x000:
-        return "nmt", None
-    if can_id == 0x080:
-        return "sync", None
-    if can_id == 0x100:
-        return "time", None
-    if can_id in (0x7E4, 0x7E5):
-        return "lss", None
+    if can_id in _FIXED_IDS:
+        return _FIXED_IDS[can_id], None
     base, node = can_id & 0x780, can_id & 0x7F
-    if node == 0:
+    if node == 0 or base not in _NODE_BASES:
         return "unknown", None
-    if base == 0x080:
-        return "emcy", node
-    if base in _PDO_BASES:
-        return _PDO_BASES[base], node
-    if base == 0x580:
-        return "sdo_response", node
-    if base == 0x600:
-        return "sdo_request", node
-    if base == 0x700:
-        return "heartbeat", node
-    return "unknown", None
+    return _NODE_BASES[base], node
 
 
 class _Flow:

@@ -124,32 +124,18 @@ def test_a_reference_the_cables_cannot_hold_trips_the_infeasible_watchdog(
                                     < 1e-12)
 
 
+PLANTS = {"as configured": lambda c: c, "20 % heavier": lambda c: heavier(c, 1.2),
+          "with waves": with_waves}
+
+
+@pytest.mark.parametrize("plant", PLANTS)
 @pytest.mark.parametrize("trajectory", SINGLE_AXIS)
-def test_single_axis_tracking_meets_the_bounds(cfg: Config, trajectory: str) -> None:
+def test_single_axis_tracking_meets_the_bounds(cfg: Config, trajectory: str, plant: str
+                                               ) -> None:
     """Default settings: 0.1 mm encoders, sensor noise, winch friction all on in the
-    emulator; true pose vs desired."""
-    result, report = run(cfg, trajectory, SINGLE_AXIS_S)
-    assert report["exit"] == "completed", report["events"]
-    tr = report["tracking"]
-    assert tr["rms_position_mm"] <= POSITION_BOUND_MM, tr
-    assert tr["rms_angle_deg"] <= ANGLE_BOUND_DEG, tr
-    assert_tensions_within_limits(cfg, result)
-
-
-@pytest.mark.parametrize("trajectory", SINGLE_AXIS)
-def test_a_20_percent_heavier_plant_meets_the_same_bounds(cfg: Config, trajectory: str) -> None:
-    result, report = run(heavier(cfg, 1.2), trajectory, SINGLE_AXIS_S)
-    assert report["exit"] == "completed", report["events"]
-    tr = report["tracking"]
-    assert tr["rms_position_mm"] <= POSITION_BOUND_MM, tr
-    assert tr["rms_angle_deg"] <= ANGLE_BOUND_DEG, tr
-    assert_tensions_within_limits(cfg, result)
-
-
-@pytest.mark.parametrize("trajectory", SINGLE_AXIS)
-def test_the_wave_disturbance_is_rejected_within_the_bounds(cfg: Config, trajectory: str
-                                                           ) -> None:
-    result, report = run(with_waves(cfg), trajectory, SINGLE_AXIS_S)
+    emulator; true pose vs desired. The same bounds hold on a 20 % heavier plant and under
+    the wave disturbance (rejected by the disturbance estimate)."""
+    result, report = run(PLANTS[plant](cfg), trajectory, SINGLE_AXIS_S)
     assert report["exit"] == "completed", report["events"]
     tr = report["tracking"]
     assert tr["rms_position_mm"] <= POSITION_BOUND_MM, tr
