@@ -299,7 +299,7 @@ class BusHealth:
     @property
     def source(self) -> str:
         """Where the state comes from, in words (the report's ``source``)."""
-        if self.interface in NO_CONTROLLER:
+        if self.interface in NO_CONTROLLER and not self.state_polled:
             return (f"none: the {self.interface} bus has no CAN controller (no error counter, "
                     "no state); only error frames put on it are seen")
         said = []

@@ -75,10 +75,15 @@ class DeviceRange:
 
 
 def eds_default(role: DeviceRole, index: int, sub: int) -> int:
-    """An object's EDS default (the scale until the node itself is asked)."""
+    """An object's EDS default (the scale until the node itself is asked); an EDS without
+    the object is refused naming the role's ``eds`` key."""
     od = role.object_dictionary(role.nodes[0])
-    obj = od[index]
-    var = obj if isinstance(obj, ODVariable) else obj[sub]
+    try:
+        obj = od[index]
+        var = obj if isinstance(obj, ODVariable) else obj[sub]
+    except KeyError:
+        raise ConfigError(f"canopen.devices.{role.role}.eds: {role.eds.name} has no "
+                          f"0x{index:04X}:{sub}, which scales the cyclic values") from None
     return int(var.default if var.default is not None else 0)
 
 
@@ -183,11 +188,8 @@ def check_config_ranges(cfg: CanopenConfig, robot: Any) -> None:
     if len(cfg.roles["drive"].nodes) != len(robot.tension_max):
         return
     try:
-        scales = configured_scales(cfg)
-    except ValueError as exc:
-        raise ConfigError(f"{_TENSION}: {exc}") from None
-    try:
-        check_ranges(cfg, scales, robot.tension_min, robot.tension_max, robot.drum_radius)
+        check_ranges(cfg, configured_scales(cfg), robot.tension_min, robot.tension_max,
+                     robot.drum_radius)
     except ConfigError:
         raise
     except ValueError as exc:            # a unit 0x6131 that is not newtons

@@ -154,3 +154,24 @@ def test_what_the_nodes_report_is_held_against_the_file() -> None:
     plain = copy.deepcopy(_doc("crane_8.yaml"))
     del plain["canopen"]["devices"]["drive"]["rated_torque_nm"]
     assert expected_scales(_network(plain), bad) is None      # nothing stated: nothing held
+
+
+def test_an_eds_without_the_scaling_objects_is_named(tmp_path: Path) -> None:
+    eds = (CONFIG / "drive_cia402_crane.eds").read_text(encoding="utf-8")
+    head, tail = eds.split("[6076]", 1)
+    tail = tail.split("\n[", 1)[1]
+    (tmp_path / "no6076.eds").write_text(head + "[" + tail, encoding="utf-8")
+    doc = _doc("crane_8.yaml")
+    del doc["canopen"]["devices"]["drive"]["rated_torque_nm"]
+    doc["canopen"]["devices"]["drive"]["eds"] = str(tmp_path / "no6076.eds")
+    with pytest.raises(ConfigError, match=r"^canopen\.devices\.drive\.eds: no6076\.eds has no "
+                       r"0x6076:0, which scales the cyclic values$"):
+        _network(doc)
+    unit = (CONFIG / "tension_cia404.eds").read_text(encoding="utf-8").replace(
+        "DefaultValue=0x00210000", "DefaultValue=0x00220000")          # 0x22: not newtons
+    (tmp_path / "volts.eds").write_text(unit, encoding="utf-8")
+    doc = _doc("crane_8.yaml")
+    doc["canopen"]["devices"]["tension"]["eds"] = str(tmp_path / "volts.eds")
+    with pytest.raises(ConfigError, match=r"^canopen\.devices\.tension\.eds: tension sensor 1: "
+                       r"0x6131 unit 0x00220000 is not newtons"):
+        _network(doc)
