@@ -2,7 +2,9 @@
 configured CANopen PDO set (`canopen:`, drivers/pdo_layout.py) and its worst-case bus-load
 budget (`drivers.budget.canopen_budget`) as JSON; exit status 2 when the load is over the
 limit, with the arithmetic on stderr. ``--write-dbc FILE`` writes a DBC of the configured
-network for `cantools monitor` (`drivers.pdo_dbc`) and names it under ``canopen_dbc``."""
+network for `cantools monitor` (`drivers.pdo_dbc`) and names it under ``canopen_dbc``.
+``devices``: every tension sensor's and drive's range and resolution against what the
+robot's limits need (`drivers.device_ranges`)."""
 
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import sys
 
 from cdrpr.drivers.budget import DEFAULT_RATE_HZ, Budget, BusTiming, canopen_budget
 from cdrpr.drivers.canopen_config import TT_EVENT, canopen_config_of
+from cdrpr.drivers.device_ranges import ranges_to_dict
 from cdrpr.drivers.pdo_dbc import write_dbc
 from cdrpr.drivers.pdo_layout import build_layout
 from cdrpr.tools import jsonout
@@ -57,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     out["notes"] = _notes(budget)
     out["canopen"] = budget.to_dict()
     out["dbc"] = str(args.write_dbc) if args.write_dbc else None   # no DBC ships: it is written
+    out["devices"] = ranges_to_dict(co, cfg.robot)
     if args.write_dbc:
         try:
             db = write_dbc(co, args.write_dbc)
