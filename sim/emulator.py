@@ -1,8 +1,10 @@
 """The emulator runner: the plant and its CAN devices behind one bus, one run loop over a clock.
 
 The loop (`_run_loop`) waits for a frame, lets the clock (sim/emulator_clock.py) move the
-physics to it, hands it to the CANopen side or the devices (the place where commands arrive)
-and answers a SYNC (`_answer`, the place where the devices answer). On SYNC k the emulator
+physics to it, hands it to the CANopen side (`sim.canopen_slave`: NMT, SDO requests, enabled
+RPDOs — the place where commands arrive; node ids from the ``canopen:`` section, any m; any
+other frame is counted, ``ignored_frames``, and dropped) and answers a SYNC (`_answer`). On
+SYNC k the emulator
 
 1. lets the clock advance the physics: lockstep (``lockstep=True``, the mode tests use)
    applies the drive commands received so far (their CiA 402 transitions happened on
@@ -11,35 +13,26 @@ and answers a SYNC (`_answer`, the place where the devices answer). On SYNC k th
    SYNC, which starts the emulator's time at 0; the wall clock (``lockstep=False``) has run
    every step due by the SYNC's arrival, step j at ``t0 + j · physics_dt``;
 2. hands out latched fault events due by then (cable-break, drive-fault), checks the
-   drives' command timeouts, queues the status / EMCY / heartbeat frames due;
-3. samples the encoders and tension sensors and sends the nodes' TPDOs of SYNC k
-   (`sim.canopen_slave`), after every other queued frame, so a controller that waits for the
-   2m sensor TPDOs has everything else of the cycle already;
+   drives' command timeouts, queues the EMCY / heartbeat frames due;
+3. samples the encoders and tension sensors and sends the nodes' TPDOs of SYNC k after every
+   other queued frame (SDO answers go out at once, in lockstep too);
 4. records the ground truth of that instant (`truth_at`; sim/truth.py).
 
-A delay fault's TPDOs of SYNC k (held at the answer) go out with the first RPDO the emulator
-takes after it — the master sends its commands once its receive window closed — so they
-arrive after the window and before SYNC k+1, as a slow node's do on a real bus; without
-any command, at the latest before SYNC k+1's answer. `late_pending` / `wait_late` let the
-lockstep barrier (sim/barrier.py) wait for them, so that in lockstep too they are queued
-when the controller drains before its next SYNC.
+A delay fault's TPDOs of SYNC k go out with the first RPDO taken after the answer (the
+master commands once its window closed): after the window, before SYNC k+1, as a slow
+node's; with no command, before SYNC k+1's answer. `late_pending` / `wait_late` let the
+lockstep barrier (sim/barrier.py) wait for them before the controller's next drain.
 
 Nothing in lockstep reads a clock (only the idle heartbeats before the first SYNC do, and
 they touch no state), so two runs with the same inputs are bit-identical at any load. On the
 wall clock the loop is event-driven (200 wake-ups a second plus the frames, not one per
 physics step) and records its own wake-up lateness (`sim.lateness`).
 
-The nodes' CANopen side (`sim.canopen_slave`: NMT, SDO, heartbeats, PDOs of the configured
-mapping, node ids from the ``canopen:`` section, any m) gets the frames it listens to (NMT,
-SDO requests, enabled RPDOs) and every SYNC; its answers are sent at once (SDO is acyclic,
-in lockstep too). Any other frame is counted (``ignored_frames``) and dropped.
-
 Runs in-process as a thread (`Emulator.start` / `stop`, a context manager) on any python-can
 bus — the virtual bus in tests, the loopback bridge (`sim.bridge`) between processes, a real
-adapter — or in the calling thread (`run`, used by ``cdrpr emulate``).
-
-Ground truth never goes on the bus: `truth_at(cycle)` / `truth_arrays()` in-process and a
-truth log file (``.npz`` or ``.jsonl``, sim/truth_log.py) in process mode.
+adapter — or in the calling thread (`run`, used by ``cdrpr emulate``). Ground truth never
+goes on the bus: `truth_at(cycle)` / `truth_arrays()` in-process and a truth log file
+(``.npz`` or ``.jsonl``, sim/truth_log.py) in process mode.
 """
 
 from __future__ import annotations
@@ -129,8 +122,7 @@ class Emulator:
                         stamp_received=lockstep)
         self.slaves.reuse_messages = self.io.recorder is None   # the CAN log queues messages
         self._late: list[can.Message] = []      # a delay fault's TPDOs, out of the window
-        self.late_cycle = -1         # the cycle whose answer held TPDOs (delay)
-        self.late_sent = -1          # the last cycle whose held TPDOs went out
+        self.late_cycle = self.late_sent = -1   # cycles whose TPDOs were held / went out
         self._torque = np.zeros(robot.n_cables)
         self._enabled = np.zeros(robot.n_cables, dtype=bool)
         self._started = False
@@ -139,13 +131,11 @@ class Emulator:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._cycle_event = threading.Condition()
-        self._period_acc_ns = 0
-        self._cpu0 = 0
+        self._period_acc_ns = self._cpu0 = self._boot_ns = 0
         self._duration: float | None = None
         self._wall_deadline: float | None = None
         self._idle_timeout: float | None = None
         self._last_sync_wall = 0.0
-        self._boot_ns = 0
         self._closed = False
 
     def _slave_network(self, cfg: CanopenConfig) -> SlaveNetwork:
@@ -209,8 +199,7 @@ class Emulator:
             return self._cycle_event.wait_for(
                 lambda: self.late_sent >= cycle or self.error is not None, timeout)
 
-    def _release_late(self) -> None:
-        """The held TPDOs out now (after the master's window: see the module docstring)."""
+    def _release_late(self) -> None:     # after the master's window (module docstring)
         self.slaves.release_late(self._late)
         self.io.send(self._late)
         with self._cycle_event:
@@ -316,16 +305,12 @@ class Emulator:
         """Send the devices' queued frames (one batch on a bridge client)."""
         self.io.send(self.devices.outbox)
 
-    def _flush_canopen(self) -> None:
-        """The CANopen side's answers, at once."""
-        self.io.send(self.slaves.outbox, batch=False)
-
     def _canopen_frame(self, msg: can.Message) -> bool:
         """NMT, SDO and enabled RPDOs to the CANopen side (True: handled there)."""
         if msg.arbitration_id not in self.slaves.rx_ids:
             return False
         self.slaves.receive(msg, self.plant.steps)
-        self._flush_canopen()
+        self.io.send(self.slaves.outbox, batch=False)     # the answers, at once
         return True
 
     def _idle_heartbeats(self, next_ns: int) -> int:
