@@ -464,5 +464,7 @@ def test_the_whole_file_stays_short() -> None:
     36: the rig guide's commissioning against `cdrpr emulate --serve` (~2 s on an idle core)
     came with the CANopen work; the bench-loop and sway duplicates are one run each. 37: the
     rig guide's `cdrpr listen` against `cdrpr emulate --serve` (its default 2 s). 38: the crane's
-    lockstep run on the emulated CANopen network (README, 2 s of its tour, ~5 s)."""
-    assert len(_unique_runs()) <= 38
+    lockstep run on the emulated CANopen network (README, 2 s of its tour, ~5 s). 39: the six-
+    and twelve-cable robots' lockstep runs (README, 2 s each) now that the emulated prototype
+    takes any m; can.md's bare `cantools monitor` mention is prose now."""
+    assert len(_unique_runs()) <= 39
