@@ -298,3 +298,13 @@ def test_the_run_report_says_when_there_is_no_redundancy() -> None:
 
     assert any("no redundancy" in w for w in warnings(6))
     assert not any("no redundancy" in w for w in warnings(8))
+
+
+def test_a_fault_on_a_winch_the_robot_lacks_is_one_line(capsys) -> None:
+    from cdrpr.tools import cli
+
+    code = cli.main(["run", "--emulate", "--lockstep", "--no-rerun", "--fault", "drop:9@1",
+                     "--config", str(config_path("six_cable.yaml"))])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert "device 9 out of range 1..6" in err[0]

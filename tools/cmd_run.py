@@ -36,6 +36,7 @@ from cdrpr.controller.trajectory import NAMES, make_trajectory
 from cdrpr.drivers.budget import canopen_budget
 from cdrpr.drivers.bus import BusError, open_bus
 from cdrpr.drivers.canopen_config import canopen_config_of
+from cdrpr.sim.faults import FaultSpecError, check_devices
 from cdrpr.tools import interrupt, jsonout
 from cdrpr.tools.can_args import add_bus_arguments, bus_settings
 from cdrpr.tools.cmd_emulate import fault_argument
@@ -113,6 +114,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     _check_args(args)
+    try:   # a fault's winch is one of this robot's m
+        check_devices(args.fault, cfg.robot.n_cables)
+    except FaultSpecError as exc:
+        raise UsageError(f"--fault: {exc}") from None
     trajectory = args.trajectory or DEFAULT_TRAJECTORY
     preset = args.preset or _config_preset(cfg)
     rate = args.rate or cfg.loop.rate_hz
