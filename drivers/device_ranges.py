@@ -12,8 +12,8 @@ what the nodes report, drivers/canopen_hardware.py).
   ``full_scale_n`` (the load cell's rated capacity), else the high end of ``range``, else what
   the mapped integer carries (INT32 at 2 decimals: 21 MN; INT16 at 2 decimals: 327.67 N).
   Refused: a full scale the mapped integer cannot carry; a cable's ``tension_max`` above the
-  full scale or above ``range``'s high end (its readings would be rejected); one count more
-  than 0.1 % of the full scale.
+  full scale, or its tension limits outside ``range`` (its readings would be rejected); one
+  count more than 0.1 % of the full scale.
 - **Drive** (CiA 402): the target torque 0x6071 (INT16) counts ‰ of the rated torque 0x6076
   (``canopen.devices.drive.rated_torque_nm`` states it, else the EDS default): one count is
   0.1 % of the rated torque by construction, the range ±32.767 × rated. Refused: a torque
@@ -163,6 +163,10 @@ def check_ranges(cfg: CanopenConfig, scales: DeviceScales, tension_min: Sequence
         if ten.range is not None and s.need_high > ten.range[1]:
             raise ConfigError(f"{_TENSION}.range: its high end {ten.range[1]:g} N is below "
                               f"cables.tension_max {s.need_high:g} N of cable {i}: readings "
+                              "the robot needs would be rejected")
+        if ten.range is not None and s.need_low < ten.range[0]:
+            raise ConfigError(f"{_TENSION}.range: its low end {ten.range[0]:g} N is above "
+                              f"cables.tension_min {s.need_low:g} N of cable {i}: readings "
                               "the robot needs would be rejected")
         if s.resolution > MAX_RESOLUTION * s.full_scale * (1 + 1e-9):
             raise ConfigError(f"{_TENSION}.decimals: one count of {s.device} is "

@@ -84,6 +84,8 @@ def test_a_5_kn_sensor_and_a_300_nm_drive_fit() -> None:
      "torque 4 N·m, canopen.devices.drive.rated_torque_nm)"),
     (lambda d: d["canopen"]["devices"]["tension"].update(range=[0.0, 3000.0]),
      "canopen.devices.tension.range: its high end 3000 N is below cables.tension_max 4000 N"),
+    (lambda d: d["canopen"]["devices"]["tension"].update(range=[200.0, 5000.0]),
+     "canopen.devices.tension.range: its low end 200 N is above cables.tension_min 100 N"),
     (lambda d: d["canopen"]["devices"]["drive"].update(full_scale_n=300.0),
      "canopen.devices.drive.full_scale_n: only canopen.devices.tension has full_scale_n"),
     (lambda d: d["canopen"]["devices"]["drive"].update(rated_torque_nm=-1.0),
