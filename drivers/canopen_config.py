@@ -39,8 +39,10 @@ _KEYS = frozenset({"sync_period_us", "sync_counter_overflow", "heartbeat_produce
                    "heartbeat_consumer_ms", "boot_timeout_s", "sdo_timeout_s",
                    "emulator_autostart", "controller_node_id", "devices"})
 _ROLE_KEYS = frozenset({"eds", "device_type", "vendor_id", "product_code", "nodes", "pdos",
-                        "mode", "range", "rated_torque_nm", "full_scale_n", "decimals"})
-_ROLE_ONLY = {"rated_torque_nm": "drive", "full_scale_n": "tension", "decimals": "tension"}
+                        "mode", "range", "rated_torque_nm", "max_torque_permille",
+                        "full_scale_n", "decimals"})
+_ROLE_ONLY = {"rated_torque_nm": "drive", "max_torque_permille": "drive",
+              "full_scale_n": "tension", "decimals": "tension"}
 _PDO_KEYS = frozenset({"map", "transmission", "inhibit_ms", "event_ms"})
 _PDO_RE = re.compile(r"^(?P<dir>rpdo|tpdo)(?P<n>[1-4])$")
 _ENTRY_RE = re.compile(r"^\s*(0x[0-9A-Fa-f]{1,4}|\d+)\s*(?::\s*(0x[0-9A-Fa-f]{1,2}|\d+))?\s*$")
@@ -110,6 +112,7 @@ class DeviceRole:
     mode: int | None               # 0x6060 written at commissioning (drives)
     range: tuple[float, float] | None = None   # a reading outside is rejected (physical units)
     rated_torque_nm: float | None = None   # drive: 0x6076 expected (None: the EDS default)
+    max_torque_permille: int | None = None  # drive: 0x6072 as set in the drive (‰ of rated)
     full_scale_n: float | None = None      # tension: the load cell's rated capacity
     decimals: int | None = None            # tension: 0x6132:n expected (None: the EDS default)
 
@@ -269,9 +272,12 @@ def _role(role: str, sec: Any, where: str, base_dir: Path | None, n_winches: int
              if "rated_torque_nm" in sec else None)
     full = (s.number(sec, "full_scale_n", where, min=0.0, min_exclusive=True)
             if "full_scale_n" in sec else None)
+    peak = (s.integer(sec, "max_torque_permille", where, min=1, max=32767)
+            if "max_torque_permille" in sec else None)
     digits = s.integer(sec, "decimals", where, min=0, max=9) if "decimals" in sec else None
-    return DeviceRole(role, eds, dtype, vendor, product, nodes, pdos, mode, span, rated, full,
-                      digits)
+    return DeviceRole(role, eds, dtype, vendor, product, nodes, pdos, mode, span,
+                      rated_torque_nm=rated, max_torque_permille=peak, full_scale_n=full,
+                      decimals=digits)
 
 
 def canopen_config_of(doc: Mapping[str, Any], base_dir: Path | None = None) -> CanopenConfig:

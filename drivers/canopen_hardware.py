@@ -39,7 +39,12 @@ from cdrpr.drivers.batch import raw_batch_sender
 from cdrpr.drivers.bus_health import health_of
 from cdrpr.drivers.canopen_config import CanopenConfig, DeviceRole
 from cdrpr.drivers.commission import NodeProblem, SdoNode, commission
-from cdrpr.drivers.device_ranges import check_ranges, configured_scales, expected_scales
+from cdrpr.drivers.device_ranges import (
+    MAX_TORQUE,
+    check_ranges,
+    configured_scales,
+    expected_scales,
+)
 from cdrpr.drivers.hardware import HardwareError
 from cdrpr.drivers.pdo_codec import DeviceScales, PdoCodec, window_from_tensions
 from cdrpr.drivers.pdo_layout import (
@@ -107,7 +112,8 @@ class CanopenHardware:
             raise HardwareError(str(exc)) from None
 
     def _read_scales(self) -> DeviceScales:
-        """Rated torque, preset, decimals and unit of every node, over SDO; with
+        """Rated torque, preset, decimals and unit of every node, over SDO (and the max
+        torque 0x6072 held against ``max_torque_permille`` where the EDS has it); with
         ``commissioned``, also every configured PDO's COB-ID (valid, the configured id): a
         node nobody commissioned is named instead of sending nothing."""
         net = canopen.Network(self.bus)
@@ -135,7 +141,16 @@ class CanopenHardware:
                 return tuple(out)
 
             r = self.cfg.roles
-            return DeviceScales(column(r["drive"], RATED_TORQUE, 0),
+            drive = r["drive"]
+            peak = drive.max_torque_permille
+            if peak is not None and MAX_TORQUE in drive.object_dictionary(drive.nodes[0]):
+                for n, got in zip(drive.nodes, column(drive, MAX_TORQUE, 0), strict=True):
+                    if got != peak:
+                        raise HardwareError(
+                            f"node 0x{n:02X} ({self.layout.node_names[n]}): 0x6072 (max "
+                            f"torque) is {got} ‰, canopen.devices.drive.max_torque_permille "
+                            f"says {peak} ‰")
+            return DeviceScales(column(drive, RATED_TORQUE, 0),
                                 column(r["encoder"], ENCODER_PRESET, 0),
                                 column(r["tension"], AI_DECIMALS, ch),
                                 column(r["tension"], AI_UNIT, ch))

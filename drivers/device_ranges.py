@@ -16,7 +16,9 @@ what the nodes report, drivers/canopen_hardware.py).
   count more than 0.1 % of the full scale.
 - **Drive** (CiA 402): the target torque 0x6071 (INT16) counts ‰ of the rated torque 0x6076
   (``canopen.devices.drive.rated_torque_nm`` states it, else the EDS default): one count is
-  0.1 % of the rated torque by construction, the range ±32.767 × rated. Refused: a torque
+  0.1 % of the rated torque by construction, the range ±32.767 × rated, or ± the max torque
+  0x6072 where ``canopen.devices.drive.max_torque_permille`` states it (the drive clamps its
+  target there: a window beyond it would not be what the drive does). Refused: a torque
   window (each cable's tension limits times ``winch.drum_radius``) outside that range.
 """
 
@@ -43,6 +45,7 @@ from cdrpr.drivers.pdo_layout import (
 
 MAX_RESOLUTION = 1e-3          # one count at most 0.1 % of the full scale
 TORQUE_COUNTS = 32767          # 0x6071 INT16 in ‰ of the rated torque
+MAX_TORQUE = 0x6072            # CiA 402 max torque, ‰ of the rated torque
 _TENSION = "canopen.devices.tension"
 _DRIVE = "canopen.devices.drive"
 
@@ -130,14 +133,16 @@ def device_ranges(cfg: CanopenConfig, scales: DeviceScales, tension_min: Sequenc
                                f"{scales.tension_decimals[i]} decimals")
         sensors.append(DeviceRange(f"tension sensor {i + 1}", "N", full, lo, hi, scale,
                                    float(tension_min[i]), float(tension_max[i]), basis))
+    drive = cfg.roles["drive"]
+    counts = drive.max_torque_permille or TORQUE_COUNTS
     for f in lay.commands:
         i = f.winch
         rated = scales.rated_torque_mnm[i] * 1e-3
         step = rated * 1e-3
-        basis = (f"{_DRIVE}.rated_torque_nm" if cfg.roles["drive"].rated_torque_nm is not None
+        basis = (f"{_DRIVE}.rated_torque_nm" if drive.rated_torque_nm is not None
                  else "0x6076 (rated torque)")
-        drives.append(DeviceRange(f"drive {i + 1}", "N·m", rated, -TORQUE_COUNTS * step,
-                                  TORQUE_COUNTS * step, step, t_lo[i], t_hi[i], basis))
+        drives.append(DeviceRange(f"drive {i + 1}", "N·m", rated, -counts * step,
+                                  counts * step, step, t_lo[i], t_hi[i], basis))
     return sensors, drives
 
 
@@ -173,14 +178,17 @@ def check_ranges(cfg: CanopenConfig, scales: DeviceScales, tension_min: Sequence
                               f"{s.resolution:g} N, {s.resolution_pct:.3g} % of its "
                               f"{s.full_scale:g} N full scale (at most 0.1 %): set more "
                               "decimal digits (0x6132) in the amplifier")
+    peak = cfg.roles["drive"].max_torque_permille
+    limit = (f"{_DRIVE}.max_torque_permille {peak} ‰ (0x6072)" if peak is not None
+             else f"±{TORQUE_COUNTS} ‰ of 0x6071")
     for d in drives:
         if not (d.low <= d.need_low and d.need_high <= d.high):
             i = int(d.device.rsplit(" ", 1)[1])
             raise ConfigError(f"cables.tension_max: cable {i}'s torque window "
                               f"[{d.need_low:g}, {d.need_high:g}] N·m (tension limits × "
                               f"winch.drum_radius) exceeds {d.device}'s ±{d.high:g} N·m "
-                              f"(±{TORQUE_COUNTS} ‰ of 0x6071 at the rated torque "
-                              f"{d.full_scale:g} N·m, {d.basis})")
+                              f"({limit} at the rated torque {d.full_scale:g} N·m, "
+                              f"{d.basis})")
         if not math.isfinite(d.full_scale) or d.full_scale <= 0:
             raise ConfigError(f"{d.basis}: the rated torque of {d.device} is "
                               f"{d.full_scale:g} N·m (must be > 0 to scale ‰)")

@@ -9,10 +9,13 @@ import dataclasses
 import time
 import uuid
 from collections.abc import Iterator
+from pathlib import Path
 
 import can
 import numpy as np
 import pytest
+import yaml
+from cdrpr.config import config_path
 from cdrpr.drivers import cia402
 from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.canopen_hardware import CanopenHardware
@@ -20,14 +23,15 @@ from cdrpr.drivers.hardware import HardwareError
 from cdrpr.drivers.pdo_codec import EncodeError
 from cdrpr.sim.emulator import Emulator
 from cdrpr.sim.faults import parse_fault
+from cdrpr.tools.config_loader import Config, load_config
 from emu_rig import config
 
 S = cia402.DriveState
 
 
 @contextlib.contextmanager
-def network(*faults: str) -> Iterator[tuple[Emulator, can.BusABC]]:
-    cfg = config()
+def network(*faults: str, cfg: Config | None = None) -> Iterator[tuple[Emulator, can.BusABC]]:
+    cfg = cfg or config()
     channel = f"hw-{uuid.uuid4().hex}"
     emu_bus = can.Bus(interface="virtual", channel=channel)
     ctrl_bus = can.Bus(interface="virtual", channel=channel)
@@ -41,12 +45,12 @@ def network(*faults: str) -> Iterator[tuple[Emulator, can.BusABC]]:
         ctrl_bus.shutdown()
 
 
-def _hardware(bus: can.BusABC, **kw: object) -> CanopenHardware:
-    r = config().robot
+def _hardware(bus: can.BusABC, cfg: Config | None = None, **kw: object) -> CanopenHardware:
+    cfg = cfg or config()
+    r = cfg.robot
     # SDO answers of the in-process emulator wait for its thread: on a loaded host more than
     # the shipped 0.3 s now and then (that is the machine, not the protocol)
-    net = dataclasses.replace(canopen_config_of(config().raw, config().path.parent),
-                              sdo_timeout_s=2.0)
+    net = dataclasses.replace(canopen_config_of(cfg.raw, cfg.path.parent), sdo_timeout_s=2.0)
     return CanopenHardware(bus, net,
                            period_s=0.005, drum_radius=r.drum_radius,
                            tension_min=r.tension_min, tension_max=r.tension_max,
@@ -133,4 +137,24 @@ def test_configure_holds_the_nodes_against_the_stated_rated_torque() -> None:
         with pytest.raises(HardwareError, match=r"^node 0x01 \(drive 1\): 0x6076 \(rated "
                            r"torque\) is 4000 mN·m, canopen\.devices\.drive\.rated_torque_nm "
                            r"says 5 N·m$"):
+            hw.configure()
+
+
+def test_configure_holds_the_drives_max_torque_against_the_file(tmp_path: Path) -> None:
+    """Where the drive's EDS has 0x6072 (max torque), commissioning reads it from every
+    drive and names one that differs from canopen.devices.drive.max_torque_permille."""
+    eds = (config_path("drive_cia402.eds")).read_text(encoding="utf-8")
+    (tmp_path / "drive.eds").write_text(eds + "\n[6072]\nParameterName=Max torque\n"
+                                        "ObjectType=0x7\nDataType=0x0006\nAccessType=rw\n"
+                                        "DefaultValue=3000\nPDOMapping=0\n", encoding="utf-8")
+    doc = yaml.safe_load(config().path.read_text(encoding="utf-8"))
+    doc["canopen"]["devices"]["drive"]["eds"] = str(tmp_path / "drive.eds")
+    doc["canopen"]["devices"]["drive"]["max_torque_permille"] = 2500
+    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(doc), encoding="utf-8")
+    cfg = load_config(tmp_path / "rig.yaml")
+    with network(cfg=cfg) as (_, bus):
+        hw = _hardware(bus, cfg)
+        with pytest.raises(HardwareError, match=r"^node 0x01 \(drive 1\): 0x6072 \(max torque\) "
+                           r"is 3000 ‰, canopen\.devices\.drive\.max_torque_permille says "
+                           r"2500 ‰$"):
             hw.configure()

@@ -177,3 +177,18 @@ def test_an_eds_without_the_scaling_objects_is_named(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"^canopen\.devices\.tension\.eds: tension sensor 1: "
                        r"0x6131 unit 0x00220000 is not newtons"):
         _network(doc)
+
+
+def test_the_drives_max_torque_bounds_the_window() -> None:
+    """0x6072 as set in the drives: the crane's 240 N·m window fits 3000 ‰ of 100 N·m (the
+    emulated 300 N·m drive) and not 2000 ‰."""
+    doc = _doc("crane_8.yaml")
+    doc["canopen"]["devices"]["drive"]["max_torque_permille"] = 3000
+    net = _network(doc)
+    _, drives = device_ranges(net, configured_scales(net), [100.0] * 8, [4000.0] * 8, 0.06)
+    assert (drives[0].low, drives[0].high) == (pytest.approx(-300.0), pytest.approx(300.0))
+    doc["canopen"]["devices"]["drive"]["max_torque_permille"] = 2000
+    with pytest.raises(ConfigError, match=r"^cables\.tension_max: cable 1's torque window "
+                       r"\[6, 240\] N·m .* exceeds drive 1's ±200 N·m \(canopen\.devices\.drive"
+                       r"\.max_torque_permille 2000 ‰ \(0x6072\) at the rated torque 100 N·m"):
+        _network(doc)
