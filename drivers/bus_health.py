@@ -20,7 +20,9 @@ Two sources, whichever the interface has:
 - **python-can's ``bus.state``**, on interfaces that implement it (polled every
   ``state_poll_cycles``): `can.BusState.ERROR` is taken as bus-off. `can.BusState.PASSIVE`
   is *not* taken as error passive: on pcan, ixxat and systec it means the listen-only mode
-  the bus was opened in.
+  the bus was opened in. On ``pcan`` the poll reads ``bus.status()`` instead (PCAN-Basic's
+  CAN_GetStatus: bus off, error passive, the error counters' warning limit), which says all
+  four states.
 
 A bus that is neither — python-can's ``virtual`` bus between the controller and the
 emulated prototype, or the ``remote`` bridge client — has no CAN controller at all: no error
@@ -57,6 +59,8 @@ TRIP_BUS_OFF = "bus_off"
 SOCKETCAN_LAYOUT = frozenset({"socketcan", "virtual", "remote"})
 #: interfaces with no CAN controller behind them: nothing reports a state or counters
 NO_CONTROLLER = frozenset({"virtual", "remote"})
+# PCAN-Basic status bits (can/interfaces/pcan/basic.py: PCAN_ERROR_BUSOFF, _BUSPASSIVE, _BUSHEAVY)
+PCAN_BUSOFF, PCAN_BUSPASSIVE, PCAN_BUSHEAVY = 0x00010, 0x40000, 0x00008
 
 # linux/can/error.h: error classes (bits of the error frame's CAN id)
 CLASSES = {0x001: "tx_timeout", 0x002: "lost_arbitration", 0x004: "controller",
@@ -215,6 +219,8 @@ class BusHealth:
         self.decodes = interface in SOCKETCAN_LAYOUT
         polled = bus is not None and _polls_state(bus)
         self._bus = bus if polled else None
+        self._reads_status = polled and interface == "pcan" and callable(
+            getattr(bus, "status", None))
         self._poll_every = state_poll_cycles
         self._next_poll = 0 if polled else 1 << 62
         self.state = BusErrorState.ERROR_ACTIVE
@@ -273,7 +279,9 @@ class BusHealth:
         passed through if that is worse than where it is now), else None."""
         if k >= self._next_poll:
             self._next_poll = k + self._poll_every
-            if self._bus.state is can.BusState.ERROR:        # type: ignore[union-attr]
+            if self._reads_status:
+                self._poll_status()
+            elif self._bus.state is can.BusState.ERROR:        # type: ignore[union-attr]
                 if self.state != BusErrorState.BUS_OFF:
                     self._enter(BusErrorState.BUS_OFF)
             elif self.state == BusErrorState.BUS_OFF:     # the interface says it recovered
@@ -296,6 +304,17 @@ class BusHealth:
         self.findings.append(finding)
         return finding
 
+    def _poll_status(self) -> None:
+        """pcan: the controller state from ``bus.status()`` (a PCAN-Basic status)."""
+        code = self._bus.status()                              # type: ignore[union-attr]
+        code = int(getattr(code, "value", code))
+        state = (BusErrorState.BUS_OFF if code & PCAN_BUSOFF
+                 else BusErrorState.ERROR_PASSIVE if code & PCAN_BUSPASSIVE
+                 else BusErrorState.ERROR_WARNING if code & PCAN_BUSHEAVY
+                 else BusErrorState.ERROR_ACTIVE)
+        if state != self.state:
+            self._enter(state)
+
     @property
     def source(self) -> str:
         """Where the state comes from, in words (the report's ``source``)."""
@@ -304,7 +323,8 @@ class BusHealth:
                     "no state); only error frames put on it are seen")
         said = []
         if self.state_polled:
-            said.append(f"bus.state every {self._poll_every} cycles")
+            what = "bus.status()" if self._reads_status else "bus.state"
+            said.append(f"{what} every {self._poll_every} cycles")
         said.append("error frames, decoded (SocketCAN layout)" if self.decodes
                     else "error frames, counted (not decoded on this interface)")
         return "; ".join(said)

@@ -3,6 +3,7 @@ virtual bus, received as the hardware read receives them, and the events and tri
 
 from __future__ import annotations
 
+import ctypes
 import tracemalloc
 import uuid
 
@@ -190,3 +191,30 @@ def test_health_of_names_the_interface_under_the_wrappers() -> None:
         assert "counted (not decoded" in polled.source
     finally:
         inner.shutdown()
+
+
+class _PcanLike(_StateBus):
+    """pcan's shape: ``state`` is the mode it was opened in, ``status()`` the controller's
+    PCAN-Basic status (a ctypes value, as PCANBasic.GetStatus returns it)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.code = 0
+
+    def status(self) -> ctypes.c_uint:
+        return ctypes.c_uint(self.code)
+
+
+def test_pcan_status_says_all_four_states() -> None:
+    bus = _PcanLike()
+    h = BusHealth(bus, "pcan", state_poll_cycles=1)
+    assert h.check(0) is None and "bus.status() every 1 cycles" in h.source
+    bus.code = 0x00008 | 0x00004                              # BUSHEAVY | BUSLIGHT
+    assert h.check(1).kind == EVENT_WARNING
+    bus.code = 0x40000                                        # BUSPASSIVE
+    assert h.check(2).kind == EVENT_ERROR_PASSIVE
+    bus.code = 0x00010                                        # BUSOFF
+    f = h.check(3)
+    assert f.trip and f.kind == TRIP_BUS_OFF and h.bus_off_count == 1
+    bus.code = 0
+    assert h.check(4).kind == EVENT_ERROR_ACTIVE and h.check(5) is None
