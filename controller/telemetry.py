@@ -178,12 +178,12 @@ class Telemetry:
                 hb_state.fill(math.nan)
                 hb_age.fill(math.nan)
             else:
+                if self._node_names is None:
+                    self._name_nodes(devices)
                 torque[...] = devices.drive_torque_actual
                 drive[...] = devices.drive_states
                 hb_state[...] = devices.heartbeat_state
                 hb_age[...] = devices.heartbeat_age
-                if self._node_names is None:
-                    self._name_nodes(devices)
         except (ValueError, TypeError):
             self._raise_bad_input(t, desired, estimate, truth, tensions_cmd, tensions_meas,
                                   lengths, sliding, compute_us, jitter_us, state)
@@ -191,7 +191,13 @@ class Telemetry:
         self._head = head + 1
 
     def _name_nodes(self, devices: Any) -> None:
-        """Once: the node series' legends, from the snapshot (sent by the drain thread)."""
+        """Once: the node series' legends, from the snapshot (sent by the drain thread); a
+        snapshot with another node count than the layout's 3m is refused naming both."""
+        nodes = len(devices.heartbeat_nodes)
+        if nodes != 3 * self._layout.m:
+            raise ValueError(f"log_cycle devices: {nodes} nodes, the telemetry records "
+                             f"{3 * self._layout.m} (a drive, an encoder and a load cell per "
+                             "cable)")
         names = devices.node_names
         self._node_names = [names.get(n, f"node 0x{n:02X}") for n in devices.heartbeat_nodes]
 

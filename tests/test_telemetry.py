@@ -393,3 +393,8 @@ def test_the_devices_are_recorded_drive_torque_state_and_every_heartbeat(tmp_pat
              if c.entity_path == f"/{sc.HEARTBEAT_AGE}" and c.is_static]
     labels = names[0].column("SeriesLines:names").to_pylist()[0]
     assert labels[0] == "dev 01" and labels[-1] == f"node 0x{nodes[-1]:02X}"
+    with Telemetry(robot, TelemetrySinks(save=tmp_path / "few.rrd"), rate_hz=RATE) as other:
+        snap.heartbeat_nodes = nodes[:-1]
+        with pytest.raises(ValueError, match=rf"^log_cycle devices: {3 * m - 1} nodes, the "
+                           rf"telemetry records {3 * m} "):
+            other.log_cycle(0.0, x, x, None, u, u, lengths, s, 1.0, 1.0, 2, snap)
