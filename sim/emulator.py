@@ -1,8 +1,10 @@
 """The emulator runner: the plant and its CAN devices behind one bus, one run loop over a clock.
 
 The loop (`_run_loop`) waits for a frame, lets the clock (sim/emulator_clock.py) move the
-physics to it, hands it to the CANopen side or the devices (the place where commands arrive)
-and answers a SYNC (`_answer`, the place where the devices answer). On SYNC k the emulator
+physics to it, hands it to the CANopen side (`sim.canopen_slave`: NMT, SDO requests, enabled
+RPDOs — the place where commands arrive; node ids from the ``canopen:`` section, any m; any
+other frame is counted, ``ignored_frames``, and dropped) and answers a SYNC (`_answer`). On
+SYNC k the emulator
 
 1. lets the clock advance the physics: lockstep (``lockstep=True``, the mode tests use)
    applies the drive commands received so far (their CiA 402 transitions happened on
@@ -11,27 +13,26 @@ and answers a SYNC (`_answer`, the place where the devices answer). On SYNC k th
    SYNC, which starts the emulator's time at 0; the wall clock (``lockstep=False``) has run
    every step due by the SYNC's arrival, step j at ``t0 + j · physics_dt``;
 2. hands out latched fault events due by then (cable-break, drive-fault), checks the
-   drives' command timeouts, queues the status / EMCY / heartbeat frames due;
-3. samples the encoders and tension sensors and sends their frames with SYNC k's Cycle,
-   after every other queued frame, so a controller that waits for the 16 sensor frames has
-   everything else of the cycle already;
+   drives' command timeouts, queues the EMCY / heartbeat frames due;
+3. samples the encoders and tension sensors and sends the nodes' TPDOs of SYNC k after every
+   other queued frame (SDO answers go out at once, in lockstep too);
 4. records the ground truth of that instant (`truth_at`; sim/truth.py).
+
+A delay fault's TPDOs of SYNC k go out with the first RPDO taken after the answer (the
+master commands once its window closed): after the window, before SYNC k+1, as a slow
+node's; with no command, before SYNC k+1's answer. `late_pending` / `wait_late` let the
+lockstep barrier (sim/barrier.py) wait for them before the controller's next drain.
 
 Nothing in lockstep reads a clock (only the idle heartbeats before the first SYNC do, and
 they touch no state), so two runs with the same inputs are bit-identical at any load. On the
 wall clock the loop is event-driven (200 wake-ups a second plus the frames, not one per
 physics step) and records its own wake-up lateness (`sim.lateness`).
 
-The nodes' CANopen side (`sim.canopen_slave`: NMT, SDO, heartbeats, PDOs of the configured
-mapping) gets the frames it listens to (NMT, SDO requests, enabled RPDOs) before the frame
-map's devices, and every SYNC; its answers are sent at once (SDO is acyclic, in lockstep too).
-
 Runs in-process as a thread (`Emulator.start` / `stop`, a context manager) on any python-can
 bus — the virtual bus in tests, the loopback bridge (`sim.bridge`) between processes, a real
-adapter — or in the calling thread (`run`, used by ``cdrpr emulate``).
-
-Ground truth never goes on the bus: `truth_at(cycle)` / `truth_arrays()` in-process and a
-truth log file (``.npz`` or ``.jsonl``, sim/truth_log.py) in process mode.
+adapter — or in the calling thread (`run`, used by ``cdrpr emulate``). Ground truth never
+goes on the bus: `truth_at(cycle)` / `truth_arrays()` in-process and a truth log file
+(``.npz`` or ``.jsonl``, sim/truth_log.py) in process mode.
 """
 
 from __future__ import annotations
@@ -47,8 +48,6 @@ import can
 import numpy as np
 from cdrpr.config.robot import RobotConfig
 from cdrpr.drivers.canopen_config import CanopenConfig, canopen_config_of
-from cdrpr.drivers.codec import Codec
-from cdrpr.drivers.frames import FrameMap
 from cdrpr.drivers.remote_wire import (
     BINARY_MSG,
     DATA_AT,
@@ -62,17 +61,17 @@ from cdrpr.sim.config import EmulatorConfig, steps_per_cycle
 from cdrpr.sim.devices import Devices, DeviceTiming
 from cdrpr.sim.emulator_clock import POLL_S, EmulatorClock, LockstepClock, WallClock
 from cdrpr.sim.emulator_io import BusIO, EmulatorStats
-from cdrpr.sim.faults import FaultSchedule, FaultSpec
+from cdrpr.sim.faults import FaultSchedule, FaultSpec, check_devices
 from cdrpr.sim.lateness import WakeLateness
 from cdrpr.sim.plant import Plant
 from cdrpr.sim.run_config import DEFAULT_COMMAND_TIMEOUT_CYCLES
 from cdrpr.sim.truth import (
-    TRUTH_WIDTH,
     TruthRecord,
     TruthStore,
     record_from_row,
     split_rows,
     truth_row,
+    truth_width,
 )
 from cdrpr.sim.truth_log import TruthLogWriter
 from cdrpr.sim.truth_log import read_truth_log as read_truth_log  # the process mode's reader
@@ -87,7 +86,7 @@ class Emulator:
                  rate_hz: float = DEFAULT_RATE_HZ, lockstep: bool = True,
                  faults: Sequence[FaultSpec] = (),
                  command_timeout_cycles: int = DEFAULT_COMMAND_TIMEOUT_CYCLES,
-                 frame_map: FrameMap | None = None, fd: bool = False, seed: int = 0,
+                 seed: int = 0,
                  can_log: str | Path | None = None, truth_log: str | Path | None = None,
                  keep_truth: bool = True, canopen: CanopenConfig | None = None) -> None:
         self.robot = robot
@@ -97,31 +96,33 @@ class Emulator:
         self.lockstep = lockstep
         self.clock: EmulatorClock = LockstepClock(self) if lockstep else WallClock(self)
         self.steps_per_cycle = steps_per_cycle(config.physics_rate_hz, self.rate_hz)
-        self.frame_map = frame_map if frame_map is not None else FrameMap.load()
-        self.codec = Codec(self.frame_map, robot.tension_min, robot.tension_max,
-                           robot.drum_radius, fd=fd)
-        self.plant = Plant(robot, config, seed=seed)
-        self.timing = DeviceTiming.from_map(self.frame_map, config.physics_rate_hz,
-                                            self.steps_per_cycle, command_timeout_cycles)
-        self.devices = Devices(self.codec, self.frame_map, self.timing,
-                               robot.metres_per_count)
         self.faults = tuple(faults)
+        check_devices(self.faults, robot.n_cables)
+        co = canopen if canopen is not None else canopen_config_of({})
+        if len(co.roles["drive"].nodes) != robot.n_cables:
+            raise ValueError(f"canopen.devices.drive.nodes: {len(co.roles['drive'].nodes)} "
+                             f"nodes for a robot with {robot.n_cables} cables")
+        self.plant = Plant(robot, config, seed=seed)
+        self.timing = DeviceTiming.of(self.steps_per_cycle, command_timeout_cycles)
+        self.devices = Devices(co.roles["drive"].nodes, self.timing, robot.metres_per_count)
         self.schedule = FaultSchedule(self.faults, self.rate_hz)
-        self.slaves = self._slave_network(canopen if canopen is not None
-                                          else canopen_config_of({}))
+        self.slaves = self._slave_network(co)
         self.stats = EmulatorStats()
         self.error: BaseException | None = None
         self.period_costs_ns = np.zeros(_COST_RING, dtype=np.int64)
         #: wall clock: the lateness of each wake-up that found physics due (sim/lateness.py)
         self.lateness = WakeLateness(round(1e9 / self.rate_hz))
         self._keep_truth = keep_truth
-        self._truth = TruthStore()
-        self._row = np.empty(TRUTH_WIDTH)
-        self._truth_log = TruthLogWriter(truth_log) if truth_log is not None else None
+        width = truth_width(robot.n_cables)
+        self._truth = TruthStore(width)
+        self._row = np.empty(width)
+        self._truth_log = TruthLogWriter(truth_log, width) if truth_log is not None else None
         self._wall0 = time.time()
         self.io = BusIO(bus, self.stats, can_log=can_log, log_clock=self.log_clock,
                         stamp_received=lockstep)
         self.slaves.reuse_messages = self.io.recorder is None   # the CAN log queues messages
+        self._late: list[can.Message] = []      # a delay fault's TPDOs, out of the window
+        self.late_cycle = self.late_sent = -1   # cycles whose TPDOs were held / went out
         self._torque = np.zeros(robot.n_cables)
         self._enabled = np.zeros(robot.n_cables, dtype=bool)
         self._started = False
@@ -130,26 +131,18 @@ class Emulator:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._cycle_event = threading.Condition()
-        self._period_acc_ns = 0
-        self._cpu0 = 0
+        self._period_acc_ns = self._cpu0 = self._boot_ns = 0
         self._duration: float | None = None
         self._wall_deadline: float | None = None
         self._idle_timeout: float | None = None
         self._last_sync_wall = 0.0
-        self._boot_ns = 0
         self._closed = False
 
     def _slave_network(self, cfg: CanopenConfig) -> SlaveNetwork:
-        fm = self.frame_map
-        for role, ids in (("drive", fm.drive_node_ids), ("encoder", fm.encoder_node_ids),
-                          ("tension", fm.tension_node_ids)):
-            if cfg.roles[role].nodes != ids:
-                raise ValueError(f"canopen.devices.{role}.nodes must be the frame map's "
-                                 f"{role} nodes {', '.join(f'0x{n:02X}' for n in ids)} while the "
-                                 "cyclic path runs on it")
         absent = frozenset(f.device for f in self.faults if f.kind == "node-absent")
         wrong = frozenset(f.device for f in self.faults if f.kind == "wrong-identity")
-        self.devices.absent(absent)
+        drives = cfg.roles["drive"].nodes
+        self.devices.absent(frozenset(i for i, n in enumerate(drives) if n in absent))
         return SlaveNetwork(cfg, self.devices, self.config.physics_rate_hz,
                             self.plant.motor_torques, absent=absent, wrong_identity=wrong)
 
@@ -157,14 +150,12 @@ class Emulator:
     @classmethod
     def from_config(cls, cfg: Any, bus: can.BusABC, **kwargs: Any) -> Emulator:
         """From a `tools.config_loader.Config`: the robot, the emulator section, the runner
-        keys (faults, command timeout, seed; keyword arguments override), the frame map."""
+        keys (faults, command timeout, seed; keyword arguments override), the CANopen
+        network."""
         run = cfg.emulator_run
         kwargs.setdefault("faults", run.faults)
         kwargs.setdefault("command_timeout_cycles", run.command_timeout_cycles)
         kwargs.setdefault("seed", run.seed)
-        kwargs.setdefault("fd", bool(cfg.can.fd))
-        if "frame_map" not in kwargs:
-            kwargs["frame_map"] = FrameMap.load(cfg.can.dbc)
         if "canopen" not in kwargs:
             kwargs["canopen"] = canopen_config_of(cfg.raw, cfg.path.parent)
         return cls(cfg.robot, cfg.emulator, bus, **kwargs)
@@ -185,7 +176,7 @@ class Emulator:
         return record_from_row(self._truth.row_of(cycle))
 
     def truth_arrays(self) -> dict[str, np.ndarray]:
-        """Every recorded cycle's truth as named arrays (see `TRUTH_FIELDS`)."""
+        """Every recorded cycle's truth as named arrays (see `truth_fields`)."""
         return split_rows(self._truth.rows())
 
     def wait_for_cycle(self, cycle: int, timeout: float) -> bool:
@@ -197,6 +188,23 @@ class Emulator:
         if self.error is not None:
             raise RuntimeError(f"the emulator thread failed: {self.error!r}") from self.error
         return self._cycle >= cycle
+
+    def late_pending(self, cycle: int) -> bool:
+        """The answer of SYNC ``cycle`` held TPDOs (delay) that have not gone out yet."""
+        return self.late_cycle == cycle and self.late_sent < cycle
+
+    def wait_late(self, cycle: int, timeout: float) -> bool:
+        """Block until the TPDOs held at SYNC ``cycle`` went out (True) or ``timeout``."""
+        with self._cycle_event:
+            return self._cycle_event.wait_for(
+                lambda: self.late_sent >= cycle or self.error is not None, timeout)
+
+    def _release_late(self) -> None:     # after the master's window (module docstring)
+        self.slaves.release_late(self._late)
+        self.io.send(self._late)
+        with self._cycle_event:
+            self.late_sent = self.late_cycle
+            self._cycle_event.notify_all()
 
     def period_costs(self) -> np.ndarray:
         """Physics cost (ns) of each control period so far (the last 65536)."""
@@ -266,7 +274,6 @@ class Emulator:
         self._last_sync_wall = time.monotonic()
         self._boot_ns = time.perf_counter_ns()
         self.slaves.boot()
-        self.devices.boot()
         self.flush()
         try:
             self._run_loop()
@@ -298,16 +305,12 @@ class Emulator:
         """Send the devices' queued frames (one batch on a bridge client)."""
         self.io.send(self.devices.outbox)
 
-    def _flush_canopen(self) -> None:
-        """The CANopen side's answers, at once."""
-        self.io.send(self.slaves.outbox, batch=False)
-
     def _canopen_frame(self, msg: can.Message) -> bool:
         """NMT, SDO and enabled RPDOs to the CANopen side (True: handled there)."""
         if msg.arbitration_id not in self.slaves.rx_ids:
             return False
         self.slaves.receive(msg, self.plant.steps)
-        self._flush_canopen()
+        self.io.send(self.slaves.outbox, batch=False)     # the answers, at once
         return True
 
     def _idle_heartbeats(self, next_ns: int) -> int:
@@ -354,7 +357,6 @@ class Emulator:
             self.devices.after_physics(plant.steps)
             self._events()
             self.slaves.heartbeats(plant.steps)
-            self.devices.periodic(plant.steps, plant.motor_torques)
 
     def _events(self) -> None:
         k = self.plant.steps // self.steps_per_cycle
@@ -366,7 +368,7 @@ class Emulator:
 
     def first_cycle(self, raw: int) -> int:
         """The un-wrapped cycle of a first SYNC carrying ``raw``: a CANopen SYNC counter
-        (0x1019) runs 1..overflow from cycle 0, the frame map's cycle byte is the cycle."""
+        (0x1019) runs 1..overflow from cycle 0; without counter the emulator's count is."""
         return raw - 1 if self.slaves.sync_modulus != 256 else raw
 
     def _count_sync(self, raw: int) -> None:
@@ -377,23 +379,25 @@ class Emulator:
         self._last_sync = raw
 
     def _answer(self, raw: int) -> None:
-        """Sample and send the sensor frames (frame map) and TPDOs (`sim.canopen_slave`)
-        answering SYNC ``raw`` in one flush; record the truth."""
+        """Sample and send the TPDOs (`sim.canopen_slave`) answering SYNC ``raw`` in one
+        flush; record the truth."""
         plant = self.plant
         dev = self.devices
         k = plant.steps // self.steps_per_cycle
         self._events()
         dev.set_faults(self.schedule.state(k))
         self.slaves.heartbeats(plant.steps)
-        dev.periodic(plant.steps, plant.motor_torques)
         net = self.slaves
+        if net.late_pending:               # no command came: before this answer (on_sync)
+            self.late_sent = self.late_cycle
         net.counts, net.tensions = dev.sensor_readings(plant.encoder_counts(),
                                                        plant.measured_tensions())
-        dev.answer_sync(raw, net.counts, net.tensions)
         if net.sync_active:
             net.on_sync(plant.steps, raw)
         self.flush()
         self._count_sync(raw)
+        if net.late_pending:
+            self.late_cycle = self._cycle
         self.stats.syncs += 1
         if self._idle_timeout is not None:
             self._last_sync_wall = time.monotonic()
@@ -409,21 +413,20 @@ class Emulator:
 
     def next_due_step(self) -> int:
         """The next physics step the wall-clock loop must wake for: the next control-period
-        boundary (latched fault events, the lateness record), or an earlier heartbeat,
-        status frame or command timeout."""
+        boundary (latched fault events, the lateness record), or an earlier heartbeat or
+        command timeout."""
         n = self.steps_per_cycle
         due = (self.plant.steps // n + 1) * n
         return min(due, self.slaves.next_due, self.devices.next_due())
 
     def _start(self, now_ns: int) -> None:
-        """The first SYNC starts the step clock: heartbeats and statuses due at step 0."""
+        """The first SYNC starts the step clock: heartbeats due at step 0."""
         self._started = True
         self.clock.start(now_ns)
         self.stats.started_ns = now_ns
         self._cpu0 = time.thread_time_ns()
         self.slaves.restart_clock()
         self.slaves.heartbeats(0)
-        self.devices.periodic(0, None)
 
     # -- the run loop --------------------------------------------------------------------
     def _run_loop(self) -> None:
@@ -455,8 +458,7 @@ class Emulator:
                 if payload is None:
                     continue
                 _, fid, _, flags = BINARY_MSG.unpack_from(payload, 1)
-                # NMT and SDO become messages; an RPDO and a device frame are decoded from
-                # the bytes
+                # NMT and SDO become messages; an RPDO and a SYNC are read from the bytes
                 rpdo = self.slaves.is_rpdo(fid) and not flags & (IS_EXT | IS_RTR | IS_ERR)
                 msg = (message_of_payload(payload, is_rx=True, channel=bus.channel_info)
                        if fid in self.slaves.rx_ids and not rpdo else None)
@@ -467,26 +469,31 @@ class Emulator:
                 self.stats.frames_received += 1
             if self._started:
                 clock.frame_arrived(t_busy)
-            # commands arrive here: the CANopen side's (NMT, SDO; an RPDO from its bytes), the
-            # frame map's
+            # commands arrive here: NMT, SDO, an RPDO (from its bytes on a relay bus)
             if rpdo:
                 self.slaves.receive_rpdo(fid, payload[DATA_AT:], plant.steps)
                 handled = True
             else:
+                rpdo = self.slaves.is_rpdo(fid)
                 handled = msg is not None and self._canopen_frame(msg)
+            if rpdo and self.slaves.late_pending:
+                self._release_late()
             if handled:
                 sync = None
             elif msg is not None:
-                sync = dev.receive(msg, plant.steps)
+                sync = dev.sync_of(fid, msg.data, msg.is_extended_id,
+                                   msg.is_remote_frame or msg.is_error_frame)
             else:
-                sync = dev.receive_data(fid, payload[DATA_AT:], plant.steps,
-                                        bool(flags & IS_EXT), bool(flags & (IS_RTR | IS_ERR)))
+                sync = dev.sync_of(fid, payload[DATA_AT:], bool(flags & IS_EXT),
+                                   bool(flags & (IS_RTR | IS_ERR)))
             # the devices answer a SYNC here
             if sync is not None:
                 if self._started:
                     clock.sync()
                 else:
                     self._start(t_busy)
-                self._answer(sync.cycle)
-            clock.frame_done(self._started and (handled or sync is not None))
+                self._answer(sync)
+            # a command only moves its drive's timeout later: the due step it leaves is early,
+            # never late (sim/emulator_clock.py), so an RPDO reschedules nothing
+            clock.frame_done(self._started and ((handled and not rpdo) or sync is not None))
             self.stats.busy_ns += time.perf_counter_ns() - t_busy

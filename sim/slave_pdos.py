@@ -14,7 +14,7 @@ The live values are written once here, and the SDO server reads the same functio
   saturated to INT32;
 - CiA 402 torque actual 0x6077 (I16, ‰ of the rated torque 0x6076 in mN·m), saturated;
   statusword 0x6041, error code 0x603F, error register 0x1001 and the mode display 0x6061
-  from the winch's drive (`sim.devices.Drive`).
+  from the winch's drive (`sim.drive.Drive`).
 
 A mapped object that is none of these is read from the node's store at each SYNC.
 """
@@ -29,8 +29,10 @@ from typing import TYPE_CHECKING, Any
 import can
 import numpy as np
 from canopen.objectdictionary import ODVariable
+from canopen.sdo import SdoAbortedError
 from cdrpr.drivers import cia402
 from cdrpr.drivers.canopen_config import TT_EVENT
+from cdrpr.sim.faults import NO_FAULTS
 
 if TYPE_CHECKING:
     from cdrpr.sim.devices import Devices
@@ -49,6 +51,11 @@ POSITION_MODULUS = 1 << 32
 OUT_OF_RANGE_COUNTS = _I32_MIN     # corrupt: counts −2³¹ (±214 km at 0.1 mm/count)
 OUT_OF_RANGE_PROCESS_VALUE = _I32_MIN   # corrupt: −2³¹ (a negative tension of meganewtons)
 _STATUSWORDS = {int(s): cia402.statusword(s) for s in cia402.DriveState}
+COB_ID_INVALID = 0x80000000
+# SDO abort codes (CiA 301) of a mapping write
+ABORT_DEVICE_STATE = 0x08000022    # not in the present device state
+ABORT_NOT_MAPPABLE = 0x06040041
+ABORT_PDO_LENGTH = 0x06040042
 
 
 def position_value(counts: int, preset: int) -> int:
@@ -154,6 +161,43 @@ class Pdo:
         return self.packer.pack(*self.values(live))
 
 
+def sensor_fast_path(role: str, tpdos: Sequence[Pdo]) -> tuple[Pdo, bool] | None:
+    """A sensor node whose one active TPDO goes out every SYNC with its one live value (the
+    shipped set: 0x6004, 0x9130:1): (the TPDO, is an encoder) for `answer_sync`'s path
+    without faults; None for anything else (the general path)."""
+    if role == "drive" or len(tpdos) != 1:
+        return None
+    pdo = tpdos[0]
+    live = (0x6004, 0) if role == "encoder" else (0x9130, 1)
+    if pdo.transmission != 1 or pdo.store or [e[:2] for e in pdo.entries] != [live]:
+        return None
+    return pdo, role == "encoder"
+
+
+def check_mapping(node: Any, index: int, subindex: int, value: int) -> None:
+    """CiA 301 rules on an SDO write of a mapping parameter (0x1600 / 0x1A00, sub-index
+    ``subindex``) of ``node`` (`sim.canopen_slave.EmulatedNode`), before it is stored: an
+    `SdoAbortedError` refuses it."""
+    comm = index - 0x200
+    if node.value(comm, 1) & COB_ID_INVALID == 0:
+        raise SdoAbortedError(ABORT_DEVICE_STATE)     # map only a disabled PDO
+    if subindex == 0:
+        if value > 8 or sum(node.value(index, i) & 0xFF for i in range(1, value + 1)) > 64:
+            raise SdoAbortedError(ABORT_PDO_LENGTH)
+        return
+    if node.value(index, 0) != 0:
+        raise SdoAbortedError(ABORT_DEVICE_STATE)     # sub-index 0 must be 0 first
+    if value == 0:
+        return
+    obj_index, obj_sub, bits = value >> 16, (value >> 8) & 0xFF, value & 0xFF
+    try:
+        obj = node._find_object(obj_index, obj_sub)
+    except SdoAbortedError:
+        raise SdoAbortedError(ABORT_NOT_MAPPABLE) from None
+    if not obj.pdo_mappable or len(obj) != bits or (index < 0x1A00 and not obj.writable):
+        raise SdoAbortedError(ABORT_NOT_MAPPABLE)
+
+
 def answer_sync(nodes: Sequence[Any], dev: Devices, counts: list[int], tensions: list[float],
                 motor_torques: Callable[[], np.ndarray], step: int, cycle: int,
                 held: list[tuple[int, can.Message]], reuse: bool) -> None:
@@ -172,8 +216,22 @@ def answer_sync(nodes: Sequence[Any], dev: Devices, counts: list[int], tensions:
     out = dev.outbox
     silence = f.bus_silence
     drop = f.drop
+    no_faults = f is NO_FAULTS
     for node in nodes:
         w = node.winch
+        fast = node.fast
+        if fast is not None and no_faults:     # a sensor's one value, every SYNC
+            pdo, encoder = fast
+            data = pdo.packer.pack((counts[w] + node.preset) % POSITION_MODULUS if encoder
+                                   else process_value(tensions[w], node.scale))
+            if reuse:
+                msg = pdo.message
+                msg.data = data
+                out.append(msg)
+            else:
+                out.append(can.Message(arbitration_id=pdo.cob_id, data=data,
+                                       is_extended_id=False))
+            continue
         live = node.live
         role = node.role
         sensor = role != "drive"
