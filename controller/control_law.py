@@ -16,9 +16,38 @@ from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.kinematics import structure_at_pose_into
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.safety import SafetyMonitor
-from cdrpr.controller.smc import SlidingModeController
+from cdrpr.controller.smc import SlidingModeController, _update_into
 from cdrpr.controller.tension import TensionDistributor
 from cdrpr.controller.timing import DIST, SMC, CycleTimer
+from cdrpr.controller.winch import WinchTorques, _feedforward_into
+from numba import njit
+
+
+@njit(cache=True)
+def _wrench_step(anchors: np.ndarray, points: np.ndarray, pose: np.ndarray, r: np.ndarray,
+                 arms: np.ndarray, units: np.ndarray, lengths: np.ndarray, at: np.ndarray,
+                 new_pose: bool, feedforward: bool, desired: np.ndarray,
+                 desired_rate: np.ndarray, coefficients: np.ndarray, dt: float,
+                 have_rate: bool, t_scratch: np.ndarray, rate: np.ndarray,
+                 ff_out: np.ndarray, desired_acc: np.ndarray, pose_rate: np.ndarray,
+                 axes: np.ndarray, estimate: bool, integrate: bool, excess: np.ndarray,
+                 disturbance: np.ndarray, error: np.ndarray, sliding: np.ndarray,
+                 compensation: np.ndarray, acc: np.ndarray, mass: float,
+                 inertia_p: np.ndarray, com_p: np.ndarray, weight: np.ndarray,
+                 work: np.ndarray, vec: np.ndarray, mm: np.ndarray, c_term: np.ndarray,
+                 g_term: np.ndarray, w: np.ndarray) -> None:
+    """The wrench stage of one cycle in one call, each kernel as it is, in the loop's order:
+    Aᵀ at the pose estimate when ``new_pose`` (kinematics.structure_at_pose_into), the winch
+    feed-forward along the reference when ``feedforward`` (winch._feedforward_into), the SMC
+    wrench of eq. (30) into ``w`` (smc._update_into)."""
+    if new_pose:
+        structure_at_pose_into(anchors, points, pose, r, arms, units, lengths, at)
+    if feedforward:
+        _feedforward_into(at, desired, desired_rate, coefficients, dt, have_rate, t_scratch,
+                          rate, ff_out)
+    _update_into(desired, desired_rate, desired_acc, pose, pose_rate, axes, estimate,
+                 integrate, excess, disturbance, error, sliding, compensation, acc, mass,
+                 inertia_p, com_p, weight, work, vec, mm, c_term, g_term, w)
 
 
 class TensionLaw(Protocol):
@@ -48,6 +77,10 @@ class ControlLaw:
         self._at = np.zeros((6, m))   # Aᵀ at the pose estimate of cycle `_at_k`
         self._at_k = -1
         self._ik = (np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m))
+        self._pose_args = (model.anchors, model.cable_points, ctx.pose, *self._ik, self._at)
+        # `_wrench_step`'s feed-forward arguments when there is none (never read)
+        self._no_feedforward = (np.zeros(4), 0.0, False, np.zeros((3, 3)), np.zeros(m),
+                                np.zeros(m))
 
     def set_active(self, active: np.ndarray) -> None:
         """Distribute over the ``active`` cables only (a broken one left out)."""
@@ -70,22 +103,41 @@ class ControlLaw:
             self._at_k = ctx.k
         return self._at
 
-    def tensions(self, t: float, lengths: np.ndarray) -> np.ndarray:
+    def tensions(self, t: float, lengths: np.ndarray, winch: WinchTorques | None = None
+                 ) -> np.ndarray:
         """This cycle's tensions toward the context's reference (``lengths``: the measured
-        ones, for a tension law); the SMC and distribution times go to the timer."""
+        ones, for a tension law); with ``winch``, its feed-forward along the reference too
+        (while tracking). The SMC time (Aᵀ and the feed-forward included) and the
+        distribution's go to the timer; the returned array may be reused by the next call."""
         ctx = self.ctx
         if self.tension_law is not None:
+            if winch is not None:
+                winch.update_reference(self.structure(), ctx.desired, ctx.desired_rate,
+                                       ctx.steps)
             return self.tension_law.update(ctx.desired, ctx.desired_rate, ctx.desired_acc,
                                            lengths)
-        a = time.perf_counter_ns()
-        at = self.structure()
-        w = self.smc.update(ctx.desired, ctx.desired_rate, ctx.desired_acc, ctx.pose,
-                            ctx.pose_rate)
-        b = time.perf_counter_ns()
-        dist = self.distributor.solve(at, w)
+        clock = time.perf_counter_ns
+        a = clock()
+        smc, at = self.smc, self._at
+        ff = winch is not None and winch.enabled
+        estimate = smc.disturbance_estimate
+        _wrench_step(*self._pose_args, self._at_k != ctx.k, ff, ctx.desired, ctx.desired_rate,
+                     *(winch.call_args(ctx.steps) if ff else self._no_feedforward),  # type: ignore[union-attr]
+                     ctx.desired_acc, ctx.pose_rate, smc._axes, estimate, smc.integrating,
+                     *smc.buffers)
+        self._at_k = ctx.k
+        w = smc.buffers[-1]
+        b = clock()
+        u = self.distributor.solve_inside(at, w)
         timer = self.timer
         timer.record_stage(SMC, (b - a) * 1e-3)
-        timer.record_stage(DIST, (time.perf_counter_ns() - b) * 1e-3)
+        if u is not None:   # the common cycle: the unconstrained optimum met the wrench
+            timer.record_stage(DIST, (clock() - b) * 1e-3)
+            smc.note_saturation(None)
+            self.monitor.distribution(t, True, "estimated", None)
+            return u
+        dist = self.distributor.solve(at, w)
+        timer.record_stage(DIST, (clock() - b) * 1e-3)
         if dist.feasible:
             self.smc.note_saturation(None)
             self.monitor.distribution(t, True, "estimated", None)

@@ -161,9 +161,7 @@ class Track(Handler):
         trajectory: Trajectory = ctx.trajectory  # type: ignore[assignment]
         trajectory.sample_into(t - ctx.tracking_t0, ctx.desired, ctx.desired_rate,
                                ctx.desired_acc)
-        self.winch.update_reference(self.law.structure(), ctx.desired, ctx.desired_rate,
-                                    ctx.steps)
-        self.gate.tensions(self.law.tensions(t, self.snap.lengths))
+        self.gate.tensions(self.law.tensions(t, self.snap.lengths, self.winch))
 
 
 class Hold(Handler):

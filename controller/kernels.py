@@ -18,6 +18,7 @@ from typing import TextIO
 import numpy as np
 from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import (
+    control_law,
     dynamics,
     estimate,
     fault_monitor,
@@ -40,7 +41,7 @@ from numba.core.registry import CPUDispatcher
 
 KERNEL_MODULES: tuple[ModuleType, ...] = (kinematics, dynamics, smc, winch, gate, tension,
                                           stretch, velocity, fault_monitor, fk_direct, fk,
-                                          estimate, safety)
+                                          estimate, safety, control_law)
 _DT = 0.005
 _ENABLED = int(DriveState.OPERATION_ENABLED)
 _warmed = False
@@ -85,12 +86,21 @@ def compile_kernels(robot: RobotConfig) -> None:
     wrench = law.update(pose, rate, rate, pose, rate)
     law.dynamics.static_wrench(pose)
     tension.TensionDistributor(robot).solve(at, wrench.copy())
+    tension.TensionDistributor(robot).solve_inside(at, wrench.copy())
     # winch feed-forward and torques, called directly: a config may have it off
     wt = winch.WinchTorques(robot, _DT)
     ff = np.zeros(n)
     winch._feedforward_into(at, pose, rate, wt._coefficients, _DT, False, np.empty((3, 3)),
                             np.zeros(n), ff)
+    # the fused wrench stage (controller/control_law.py): Aᵀ, feed-forward, SMC
+    control_law._wrench_step(model.anchors, model.cable_points, pose.copy(), np.empty((3, 3)),
+                             np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty((6, n)),
+                             True, True, pose, rate, *wt.call_args(1), rate, rate, law._axes,
+                             True, True, *law.buffers)
     safety._tracking_errors(pose, pose, rate, np.full(3, -1.0), np.ones(3))
+    ages = np.zeros(2 * n, dtype=np.int64)
+    safety._scan(ages, np.full(n, _ENABLED, dtype=np.int16), 8, _ENABLED, ages,
+                 np.arange(2, dtype=np.int64))
     gate._tensions_into(np.full(n, 10.0), 10.0, np.zeros(n), np.full(n, 100.0), np.ones(n))
     gate._torques_into(np.full(n, 10.0), np.full(n, 10.0), ff, np.zeros(n), wt.radius, 10.0,
                        True, np.full(n, 0.1), np.full(n, 4.0), np.empty(n))

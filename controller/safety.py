@@ -54,6 +54,32 @@ def _tracking_errors(desired: np.ndarray, pose: np.ndarray, rate: np.ndarray, lo
     return pos_err, ang_err, speed, turn, outside
 
 
+@njit(cache=True)
+def _scan(sensor_age: np.ndarray, drive_states: np.ndarray, fault: int, enabled: int,
+          heartbeat_age: np.ndarray, watched: np.ndarray) -> tuple[int, int, bool, int, int]:
+    """The watchdogs' numbers of one cycle in one pass: (the largest sensor age, the first
+    drive in ``fault`` or −1, whether every drive is ``enabled``, the largest heartbeat age of
+    the ``watched`` slots and the first slot with it, −1 when none is watched)."""
+    oldest = 0
+    for i in range(sensor_age.shape[0]):
+        if sensor_age[i] > oldest or i == 0:
+            oldest = sensor_age[i]
+    faulted = -1
+    all_enabled = True
+    for i in range(drive_states.shape[0]):
+        s = drive_states[i]
+        if s == fault and faulted < 0:
+            faulted = i
+        if s != enabled:
+            all_enabled = False
+    silent, worst = 0, -1
+    for j in range(watched.shape[0]):
+        a = heartbeat_age[watched[j]]
+        if worst < 0 or a > silent:
+            silent, worst = a, watched[j]
+    return oldest, faulted, all_enabled, silent, worst
+
+
 class FkWatch:
     """FK failing ``fk_failures`` cycles in a row, or its residual jumping (a cable length
     inconsistent with the others)."""
@@ -129,7 +155,6 @@ class SafetyMonitor:
         # the heartbeat consumer (CiA 301) on the cycle clock: the nodes the loop waits for
         self._watched = np.array([s for s, n in enumerate(snapshot.heartbeat_nodes)
                                   if n in node_names], dtype=np.int64)
-        self._ages = np.zeros(self._watched.size, dtype=np.int64)
         self._lost_cycles = max(1, round(cfg.node_lost_s / ctx.period))
         self._isolate = isolate
         self._lo = np.array(robot.position_min, dtype=float)
@@ -171,8 +196,10 @@ class SafetyMonitor:
         sup, rec, cfg, ctx = self.sup, self.snap, self.cfg, self.ctx
         if sup.state in _UNWATCHED:
             return
+        oldest, faulted, all_enabled, silent, silent_slot = _scan(
+            rec.sensor_age, rec.drive_states, _FAULT, _ENABLED, rec.heartbeat_age, self._watched)
         # a complete cycle has every sensor age 0 (stale_cycles >= 1): no test needed
-        if not rec.complete() and int(rec.sensor_age.max()) >= cfg.stale_cycles:
+        if not rec.complete() and oldest >= cfg.stale_cycles:
             worst = int(np.argmax(rec.encoder_age))
             if rec.encoder_age[worst] >= cfg.stale_cycles:
                 sup.trip(t, "sensor_stale", f"encoder {worst + 1}: no fresh frame for "
@@ -184,9 +211,8 @@ class SafetyMonitor:
                 sup.trip(t, "sensor_stale", f"tension sensor {worst + 1}: no fresh frame for "
                          f"{_age(rec.tension_age[worst])} cycles{self._late()}",
                          estimate_ok=ctx.pose_ok)
-        states = rec.drive_states.tolist()
-        if ctx.drives_on and _FAULT in states:
-            i = states.index(_FAULT)
+        if ctx.drives_on and faulted >= 0:
+            i = faulted
             sup.trip(t, "drive_fault", f"drive {i + 1} in fault (error code "
                      f"0x{int(rec.drive_errors[i]):04X})", estimate_ok=ctx.pose_ok)
         if rec.emcy_count != self._emcy_seen:
@@ -200,9 +226,9 @@ class SafetyMonitor:
             name = self.node_names.get(node, f"0x{node:02X}")
             sup.trip(t, "node_reset", f"{name} (node 0x{node:02X}) sent a boot-up heartbeat: "
                      "it restarted", estimate_ok=False)
-        if sup.state in _RUNNING and self._watched.size:
-            self._node_lost(t, rec)
-        if ctx.drives_on and sup.state in _RUNNING and states.count(_ENABLED) != len(states):
+        if sup.state in _RUNNING and silent > self._lost_cycles:
+            self._node_lost(t, rec, silent, silent_slot)
+        if ctx.drives_on and sup.state in _RUNNING and not all_enabled:
             i = drives_not_enabled(rec.drive_states, ctx.active)
             if i is not None:
                 name = cia402.DriveState(int(rec.drive_states[i])).name.lower()
@@ -212,16 +238,13 @@ class SafetyMonitor:
         if sup.state == State.TRACKING and ctx.pose_ok:
             self._tracking(t)
 
-    def _node_lost(self, t: float, rec: Any) -> None:
-        """A node the loop waits for whose last heartbeat is older than ``node_lost_s``."""
-        ages = self._ages
-        np.take(rec.heartbeat_age, self._watched, out=ages)
-        if int(ages.max()) <= self._lost_cycles:
-            return
-        node = rec.heartbeat_nodes[int(self._watched[int(np.argmax(ages))])]
+    def _node_lost(self, t: float, rec: Any, age: int, slot: int) -> None:
+        """A node the loop waits for (heartbeat ``slot``) whose last heartbeat, ``age``
+        cycles ago, is older than ``node_lost_s``."""
+        node = rec.heartbeat_nodes[slot]
         name = self.node_names.get(node, f"0x{node:02X}")
         self.sup.trip(t, "node_lost", f"{name} (node 0x{node:02X}): no heartbeat for "
-                      f"{int(ages.max()) * self.ctx.period * 1e3:.0f} ms (node_lost_s "
+                      f"{age * self.ctx.period * 1e3:.0f} ms (node_lost_s "
                       f"{self.cfg.node_lost_s * 1e3:.0f} ms)", estimate_ok=False)
 
     def _timing(self, t: float) -> None:

@@ -194,6 +194,13 @@ class SlidingModeController:
         self._c_term = np.zeros(6)
         self._g_term = np.zeros(6)
         self._wrench = np.zeros(6)
+        dyn = self.dynamics
+        #: `_update_into`'s arguments after ``integrate`` (the same objects every cycle; a
+        #: fused caller passes them as they are: controller/control_law.py)
+        self.buffers = (self._excess, self.disturbance, self.error, self.sliding,
+                        self.compensation, self._acc, dyn.mass, dyn.inertia_p, dyn.com_p,
+                        dyn.weight, dyn.work, dyn.vec, self._mm, self._c_term, self._g_term,
+                        self._wrench)
 
     def reset(self, pose: np.ndarray, disturbance: np.ndarray | None = None) -> None:
         """Forget the last cycle; the estimate restarts from ``disturbance`` (default D2)."""
@@ -225,16 +232,17 @@ class SlidingModeController:
             self._excess[:] = 0.0
             self._saturated = False
 
+    @property
+    def integrating(self) -> bool:
+        """The disturbance estimate steps this cycle (on and not frozen)."""
+        return self.disturbance_estimate and not self._frozen
+
     def update(self, desired: np.ndarray, desired_rate: np.ndarray, desired_acc: np.ndarray,
                pose: np.ndarray, pose_rate: np.ndarray) -> np.ndarray:
         """The wrench w (6,) in frame B, moments about O_P, for this cycle (eq. 30); the
         returned array is reused by the next call. ``sliding``, ``error`` and
         ``compensation`` are updated in place. Compiled kernels, no allocation."""
         estimate = self.disturbance_estimate
-        dyn = self.dynamics
         _update_into(desired, desired_rate, desired_acc, pose, pose_rate, self._axes, estimate,
-                     estimate and not self._frozen, self._excess, self.disturbance, self.error,
-                     self.sliding, self.compensation, self._acc, dyn.mass, dyn.inertia_p,
-                     dyn.com_p, dyn.weight, dyn.work, dyn.vec, self._mm, self._c_term,
-                     self._g_term, self._wrench)
+                     estimate and not self._frozen, *self.buffers)
         return self._wrench

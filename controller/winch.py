@@ -82,7 +82,14 @@ class WinchTorques:
         reference pose its own IK and Jacobian every cycle."""
         if not self.enabled:
             return
+        _feedforward_into(at, desired, desired_rate, *self.call_args(steps))
+
+    def call_args(self, steps: int) -> tuple[np.ndarray, float, bool, np.ndarray, np.ndarray,
+                                             np.ndarray]:
+        """`_feedforward_into`'s arguments after the reference, for this cycle's call
+        ``steps`` periods after the previous one — `update_reference`'s, or a fused caller's
+        (controller/control_law.py) when `enabled`: the call counts as made."""
         dt = self._dt if steps == 1 else steps * self._dt
-        _feedforward_into(at, desired, desired_rate, self._coefficients, dt, self._have_rate,
-                          self._t, self._rate, self.feedforward)
+        have = self._have_rate
         self._have_rate = True
+        return self._coefficients, dt, have, self._t, self._rate, self.feedforward
