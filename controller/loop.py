@@ -62,6 +62,9 @@ from cdrpr.drivers.hardware import Hardware
 
 __all__ = ["STAGES", "ControlLoop", "Controller", "RunRecord", "TelemetrySink", "TensionLaw"]
 
+# the states the cycle tests, looked up once (an enum member's class lookup costs ~0.15 µs)
+_WAIT_NODES, _TRACKING = State.WAIT_NODES, State.TRACKING
+
 
 # (cycle) -> (pose, pose rate) replacing the FK estimate, or None to keep it: an evaluation
 # hook (the emulator's truth as an oracle); a rig has no such source.
@@ -209,27 +212,23 @@ class ControlLoop:
         decode_ns = self.hardware.read(
             k, clock.receive_deadline_ns(k, self.loop_cfg.receive_fraction))
         t0 = time.perf_counter_ns()
-        if snap.complete_ns:
-            timer.record_sync_to_last_frame((snap.complete_ns - sync_ns) * 1e-3)
-        timer.record_stage(DECODE, decode_ns * 1e-3)
         if self._stop_request is not None:
             sup.interrupt(t, self._stop_request)
             self._stop_request = None
-        if sup.state == State.TRACKING and t >= self.duration_s + ctx.tracking_t0:
+        if sup.state == _TRACKING and t >= self.duration_s + ctx.tracking_t0:
             sup.complete(t)
         # estimate
         self.estimator.update(snap, sup.state)
         if self.pose_source is not None:
             self._override_pose(k)
         t1 = time.perf_counter_ns()
-        timer.record_stage(FK, (t1 - t0) * 1e-3)
         # safety monitor, then the state's handler (its SMC and distribution timed inside)
         timer.record_stage(SMC, 0.0)
         timer.record_stage(DIST, 0.0)
         self.monitor.estimated(t, self.estimator)
         self.monitor.watch(t)
         st = sup.state
-        if st != State.TRACKING:
+        if st != _TRACKING:
             self.winch.reset()  # the feed-forward follows the reference only while tracking
         handler = self._handlers[st]
         if handler is not None:
@@ -239,12 +238,17 @@ class ControlLoop:
             self.wait.resync_at = None
             self._paused = True   # the start-up's set-up is not a cycle's work: not timed
         t3 = time.perf_counter_ns()
-        timer.record_stage(SUPERVISOR, (t3 - t1) * 1e-3 - timer.stage_us(SMC)
-                           - timer.stage_us(DIST))
         # command gate, hardware.write (nothing before the nodes are there)
-        if sup.state != State.WAIT_NODES:
+        if sup.state != _WAIT_NODES:
             self.hardware.write(k, self.gate.torques(), ctx.controlword)
         t4 = time.perf_counter_ns()
+        # the breakdown, once the commands are out (instrumentation, not the cycle's work)
+        if snap.complete_ns:
+            timer.record_sync_to_last_frame((snap.complete_ns - sync_ns) * 1e-3)
+        timer.record_stage(DECODE, decode_ns * 1e-3)
+        timer.record_stage(FK, (t1 - t0) * 1e-3)
+        timer.record_stage(SUPERVISOR, (t3 - t1) * 1e-3 - timer.stage_us(SMC)
+                           - timer.stage_us(DIST))
         timer.record_stage(ENCODE, (t4 - t3) * 1e-3)
         compute_us = (t4 - t0 + decode_ns) * 1e-3
         if clock.lockstep:

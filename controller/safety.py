@@ -33,6 +33,7 @@ _ENABLED = int(cia402.DriveState.OPERATION_ENABLED)
 _FAULT = int(cia402.DriveState.FAULT)
 _UNWATCHED = (State.WAIT_NODES, State.STOPPING, State.STOPPED)
 _RUNNING = (State.RAMP, State.TRACKING, State.HOLD)
+_TRACKING = State.TRACKING
 
 
 @njit(cache=True)
@@ -235,7 +236,7 @@ class SafetyMonitor:
                 sup.trip(t, "drive_state", f"drive {i + 1} left operation enabled (state "
                          f"{name})", estimate_ok=False)
         self._timing(t)
-        if sup.state == State.TRACKING and ctx.pose_ok:
+        if sup.state == _TRACKING and ctx.pose_ok:
             self._tracking(t)
 
     def _node_lost(self, t: float, rec: Any, age: int, slot: int) -> None:
