@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 from cdrpr.controller.context import LoopContext
 from cdrpr.controller.fault_monitor import Finding
-from cdrpr.controller.safety import DistributionWatch, FkWatch, SafetyMonitor
+from cdrpr.controller.safety import DistributionWatch, FkWatch, SafetyMonitor, _scan
 from cdrpr.controller.supervisor import Outcome, State, Supervisor
 from cdrpr.controller.timing import CycleTimer
 from cdrpr.drivers import cia402
@@ -166,3 +166,16 @@ def test_distribution_watch_saturation_spell_and_infeasibility() -> None:
     assert w.check(False, "reference", (5.0, 0.1))[0] is None
     reason, _ = w.check(False, "reference", (5.0, 0.1))
     assert reason is not None and "at the reference pose" in reason and "3 cycles" in reason
+
+
+def test_scan_finds_what_the_watchdogs_test() -> None:
+    """The compiled scan: the largest sensor age, the first drive in fault, whether all are
+    enabled, the silent-most watched heartbeat slot (the first of equals)."""
+    ages = np.array([0, 2, 5, 1], dtype=np.int64)
+    states = np.array([ENABLED, 8, ENABLED, 8], dtype=np.int16)
+    hb = np.array([4, 9, 9, 30], dtype=np.int64)
+    assert _scan(ages, states, 8, ENABLED, hb, np.array([0, 1, 2], dtype=np.int64)) == (
+        5, 1, False, 9, 1)
+    calm = np.full(4, ENABLED, dtype=np.int16)
+    assert _scan(ages, calm, 8, ENABLED, hb, np.zeros(0, dtype=np.int64)) == (
+        5, -1, True, 0, -1)

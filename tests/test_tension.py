@@ -242,3 +242,21 @@ def test_bad_inputs_named(robot: RobotConfig) -> None:
     with pytest.raises(ValueError, match="finite"):
         dist.solve(np.ones((6, 8)), bad)
     assert set(FAST) <= set(METHODS)
+
+
+def test_solve_inside_is_solves_common_cycle(robot: RobotConfig, model: RobotModel) -> None:
+    """The loop's fast path gives `solve`'s tensions to the bit where the unconstrained optimum
+    lies within the bounds, and None (leaving `solve` to answer) where it does not."""
+    pose = HOME + np.array([0.05, -0.03, 0.04, 0.05, -0.04, 0.1])
+    at = _structure(model, pose)
+    w = gravity_wrench(model, pose)
+    fast, full = TensionDistributor(robot), TensionDistributor(robot)
+    u = fast.solve_inside(at, w)
+    d = full.solve(at, w)
+    assert u is not None and d.feasible
+    assert u.tobytes() == d.tensions.tobytes()
+    assert fast.previous is not None and fast.previous.tobytes() == full.previous.tobytes()
+    big = w + np.array([0.0, 0.0, -900.0, 0.0, 0.0, 0.0])     # far beyond u_max: saturated
+    assert fast.solve_inside(at, big) is None
+    assert not full.solve(at, big).feasible
+    assert TensionDistributor(robot, method="osqp").solve_inside(at, w) is None
