@@ -20,16 +20,18 @@ class LoopContext:
         self.k = -1                  # the cycle being run (un-wrapped)
         self.steps = 1               # periods since the cycle run before it (> 1 after a stall)
         self.stall_us = 0.0          # this cycle: how late the wake-up was when it skipped
+        # the estimate and the reference: rows of one block (`motion`, one argument for a
+        # compiled stage, controller/control_law.py): X̂, X̂̇, X_d, Ẋ_d, Ẍ_d
+        self.motion = np.zeros((5, 6))
+        self.pose, self.pose_rate, self.desired, self.desired_rate, self.desired_acc = \
+            self.motion
         # the estimate (controller/estimate.py)
-        self.pose = np.array(robot.home_pose, dtype=float)
-        self.pose_rate = np.zeros(6)
+        self.pose[:] = robot.home_pose
         self.pose_ok = False         # this cycle's pose is trustworthy
         self.have_pose = False       # a pose was ever estimated (the warm start)
         self.residual = 0.0          # FK residual (m, RMS over the cables)
         # the reference (controller/handlers.py)
-        self.desired = self.pose.copy()
-        self.desired_rate = np.zeros(6)
-        self.desired_acc = np.zeros(6)
+        self.desired[:] = self.pose
         self.hold_pose = self.pose.copy()
         self.trajectory: Trajectory | None = None
         self.tracking_t0 = 0.0

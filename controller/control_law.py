@@ -24,30 +24,32 @@ from numba import njit
 
 
 @njit(cache=True)
-def _wrench_step(anchors: np.ndarray, points: np.ndarray, pose: np.ndarray, r: np.ndarray,
-                 arms: np.ndarray, units: np.ndarray, lengths: np.ndarray, at: np.ndarray,
-                 new_pose: bool, feedforward: bool, desired: np.ndarray,
-                 desired_rate: np.ndarray, coefficients: np.ndarray, dt: float,
-                 have_rate: bool, t_scratch: np.ndarray, rate: np.ndarray,
-                 ff_out: np.ndarray, desired_acc: np.ndarray, pose_rate: np.ndarray,
-                 axes: np.ndarray, estimate: bool, integrate: bool, excess: np.ndarray,
-                 disturbance: np.ndarray, error: np.ndarray, sliding: np.ndarray,
-                 compensation: np.ndarray, acc: np.ndarray, mass: float,
-                 inertia_p: np.ndarray, com_p: np.ndarray, weight: np.ndarray,
-                 work: np.ndarray, vec: np.ndarray, mm: np.ndarray, c_term: np.ndarray,
-                 g_term: np.ndarray, w: np.ndarray) -> None:
+def _wrench_step(anchors: np.ndarray, points: np.ndarray, ik: np.ndarray, lengths: np.ndarray,
+                 at: np.ndarray, new_pose: bool, motion: np.ndarray, feedforward: bool,
+                 coefficients: np.ndarray, dt: float, have_rate: bool, t_scratch: np.ndarray,
+                 rate: np.ndarray, ff_out: np.ndarray, axes: np.ndarray, estimate: bool,
+                 integrate: bool, law: np.ndarray, mass: float, inertia_p: np.ndarray,
+                 com_p: np.ndarray, weight: np.ndarray, work: np.ndarray,
+                 vec: np.ndarray) -> None:
     """The wrench stage of one cycle in one call, each kernel as it is, in the loop's order:
     Aᵀ at the pose estimate when ``new_pose`` (kinematics.structure_at_pose_into), the winch
     feed-forward along the reference when ``feedforward`` (winch._feedforward_into), the SMC
-    wrench of eq. (30) into ``w`` (smc._update_into)."""
+    wrench of eq. (30) (smc._update_into). ``ik``: R and the IK's arms and unit vectors, rows
+    of one block (3 + 2m, 3); ``motion``: the context's X̂, X̂̇, X_d, Ẋ_d, Ẍ_d
+    (`LoopContext.motion`); ``law``: the SMC's vectors and M (`SlidingModeController.block`,
+    w in its row 8)."""
+    m = anchors.shape[0]
+    pose, pose_rate = motion[0], motion[1]
+    desired, desired_rate, desired_acc = motion[2], motion[3], motion[4]
     if new_pose:
-        structure_at_pose_into(anchors, points, pose, r, arms, units, lengths, at)
+        structure_at_pose_into(anchors, points, pose, ik[:3], ik[3:3 + m], ik[3 + m:],
+                               lengths, at)
     if feedforward:
         _feedforward_into(at, desired, desired_rate, coefficients, dt, have_rate, t_scratch,
                           rate, ff_out)
     _update_into(desired, desired_rate, desired_acc, pose, pose_rate, axes, estimate,
-                 integrate, excess, disturbance, error, sliding, compensation, acc, mass,
-                 inertia_p, com_p, weight, work, vec, mm, c_term, g_term, w)
+                 integrate, law[0], law[1], law[2], law[3], law[4], law[5], mass, inertia_p,
+                 com_p, weight, work, vec, law[9:], law[6], law[7], law[8])
 
 
 class TensionLaw(Protocol):
@@ -76,8 +78,9 @@ class ControlLaw:
         m = model.n_cables
         self._at = np.zeros((6, m))   # Aᵀ at the pose estimate of cycle `_at_k`
         self._at_k = -1
-        self._ik = (np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m))
-        self._pose_args = (model.anchors, model.cable_points, ctx.pose, *self._ik, self._at)
+        ik = np.zeros((3 + 2 * m, 3))      # R, the arms, the unit vectors (`_wrench_step`)
+        self._ik = (ik[:3], ik[3:3 + m], ik[3 + m:], np.zeros(m))
+        self._pose_args = (model.anchors, model.cable_points, ik, self._ik[3], self._at)
         # `_wrench_step`'s feed-forward arguments when there is none (never read)
         self._no_feedforward = (np.zeros(4), 0.0, False, np.zeros((3, 3)), np.zeros(m),
                                 np.zeros(m))
@@ -121,12 +124,11 @@ class ControlLaw:
         smc, at = self.smc, self._at
         ff = winch is not None and winch.enabled
         estimate = smc.disturbance_estimate
-        _wrench_step(*self._pose_args, self._at_k != ctx.k, ff, ctx.desired, ctx.desired_rate,
+        _wrench_step(*self._pose_args, self._at_k != ctx.k, ctx.motion, ff,
                      *(winch.call_args(ctx.steps) if ff else self._no_feedforward),  # type: ignore[union-attr]
-                     ctx.desired_acc, ctx.pose_rate, smc._axes, estimate, smc.integrating,
-                     *smc.buffers)
+                     smc._axes, estimate, smc.integrating, smc.block, *smc.dynamics_args)
         self._at_k = ctx.k
-        w = smc.buffers[-1]
+        w = smc.wrench
         b = clock()
         u = self.distributor.solve_inside(at, w)
         timer = self.timer

@@ -93,10 +93,12 @@ def compile_kernels(robot: RobotConfig) -> None:
     winch._feedforward_into(at, pose, rate, wt._coefficients, _DT, False, np.empty((3, 3)),
                             np.zeros(n), ff)
     # the fused wrench stage (controller/control_law.py): Aᵀ, feed-forward, SMC
-    control_law._wrench_step(model.anchors, model.cable_points, pose.copy(), np.empty((3, 3)),
-                             np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty((6, n)),
-                             True, True, pose, rate, *wt.call_args(1), rate, rate, law._axes,
-                             True, True, *law.buffers)
+    motion = np.zeros((5, 6))
+    motion[0] = motion[2] = pose
+    control_law._wrench_step(model.anchors, model.cable_points, np.empty((3 + 2 * n, 3)),
+                             np.empty(n), np.empty((6, n)), True, motion, True,
+                             *wt.call_args(1), law._axes, True, True, law.block,
+                             *law.dynamics_args)
     safety._tracking_errors(pose, pose, rate, np.full(3, -1.0), np.ones(3))
     ages = np.zeros(2 * n, dtype=np.int64)
     safety._scan(ages, np.full(n, _ENABLED, dtype=np.int16), 8, _ENABLED, ages,

@@ -171,12 +171,17 @@ class SlidingModeController:
         m0 = np.array([robot.mass] * 3 + list(np.diag(robot.inertia)))
         slope = m0 * (self._q + self._k * self._inv_delta) + self._d1 * self._inv_delta
         self._est_step = self.dt * np.array(gains.estimator_gain) * slope
-        self.sliding = np.zeros(6)
-        self.error = np.zeros(6)
-        self.disturbance = self._d2.copy()   # D̂ (the centre D2 when the estimate is off)
-        self.compensation = self._d2.copy()  # last Dc
+        # the law's per-cycle vectors and M, rows of one block (one argument for a compiled
+        # caller, controller/control_law.py): r, D̂, e, S, Dc, the acceleration term, C·Ẋ, G,
+        # w, then M (6 rows)
+        self.block = np.zeros((15, 6))
+        (self._excess, self.disturbance, self.error, self.sliding, self.compensation,
+         self._acc, self._c_term, self._g_term, self._wrench) = self.block[:9]
+        self._mm = self.block[9:]
+        self.disturbance[:] = self._d2       # D̂ (the centre D2 when the estimate is off)
+        self.compensation[:] = self._d2      # last Dc
         self._frozen = False
-        self._excess = np.zeros(6)   # the last cycle's wrench shortfall r = w − Aᵀu (0: met)
+        # self._excess: the last cycle's wrench shortfall r = w − Aᵀu (0: met)
         self._saturated = False
         acc_lim = np.array(gains.approach_acc, dtype=float)
         # where the braking curve starts (|e| beyond it), inf when off
@@ -189,18 +194,13 @@ class SlidingModeController:
             np.broadcast_to(np.asarray(self._d1, dtype=float), (6,)),
             np.broadcast_to(np.asarray(self._d2, dtype=float), (6,)),
             self._est_step, self._d_lo, self._d_hi, knee, acc_lim, speed]))
-        self._acc = np.zeros(6)
-        self._mm = np.zeros((6, 6))
-        self._c_term = np.zeros(6)
-        self._g_term = np.zeros(6)
-        self._wrench = np.zeros(6)
         dyn = self.dynamics
-        #: `_update_into`'s arguments after ``integrate`` (the same objects every cycle; a
-        #: fused caller passes them as they are: controller/control_law.py)
-        self.buffers = (self._excess, self.disturbance, self.error, self.sliding,
-                        self.compensation, self._acc, dyn.mass, dyn.inertia_p, dyn.com_p,
-                        dyn.weight, dyn.work, dyn.vec, self._mm, self._c_term, self._g_term,
-                        self._wrench)
+        #: the task-space dynamics' arguments of `_update_into` (after ``block``'s vectors):
+        #: a fused caller passes them with `block` (controller/control_law.py)
+        self.dynamics_args = (dyn.mass, dyn.inertia_p, dyn.com_p, dyn.weight, dyn.work, dyn.vec)
+        self._buffers = (self._excess, self.disturbance, self.error, self.sliding,
+                         self.compensation, self._acc, *self.dynamics_args, self._mm,
+                         self._c_term, self._g_term, self._wrench)
 
     def reset(self, pose: np.ndarray, disturbance: np.ndarray | None = None) -> None:
         """Forget the last cycle; the estimate restarts from ``disturbance`` (default D2)."""
@@ -244,5 +244,10 @@ class SlidingModeController:
         ``compensation`` are updated in place. Compiled kernels, no allocation."""
         estimate = self.disturbance_estimate
         _update_into(desired, desired_rate, desired_acc, pose, pose_rate, self._axes, estimate,
-                     estimate and not self._frozen, *self.buffers)
+                     estimate and not self._frozen, *self._buffers)
+        return self._wrench
+
+    @property
+    def wrench(self) -> np.ndarray:
+        """The last wrench w (`update`'s result, a row of `block`)."""
         return self._wrench

@@ -28,9 +28,11 @@ def test_fused_wrench_step_is_the_kernels_in_order() -> None:
     pose = np.array(robot.home_pose, dtype=float)
     one.reset(pose)
     fused.reset(pose)
-    ik = (np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m))
+    ik_block = np.zeros((3 + 2 * m, 3))
+    ik = (ik_block[:3], ik_block[3:3 + m], ik_block[3 + m:], np.zeros(m))
     at_one, at_fused = np.zeros((6, m)), np.zeros((6, m))
     rate = np.zeros(6)
+    motion = np.zeros((5, 6))
     for k in range(5):
         desired = pose + np.array([0.002 * k, -0.001 * k, 0.003, 0.001 * k, 0.0, -0.002])
         desired_rate = np.array([0.4, -0.2, 0.1, 0.2, 0.05, -0.3])
@@ -38,12 +40,13 @@ def test_fused_wrench_step_is_the_kernels_in_order() -> None:
         structure_at_pose_into(model.anchors, model.cable_points, pose, *ik, at_one)
         w_one.update_reference(at_one, desired, desired_rate)
         w = one.update(desired, desired_rate, desired_acc, pose, rate)
-        _wrench_step(model.anchors, model.cable_points, pose, *ik, at_fused, True, True,
-                     desired, desired_rate, *w_fused.call_args(1), desired_acc, rate,
-                     fused._axes, True, fused.integrating, *fused.buffers)
+        motion[:] = pose, rate, desired, desired_rate, desired_acc
+        _wrench_step(model.anchors, model.cable_points, ik_block, ik[3], at_fused, True,
+                     motion, True, *w_fused.call_args(1), fused._axes, True, fused.integrating,
+                     fused.block, *fused.dynamics_args)
         assert at_fused.tobytes() == at_one.tobytes()
         assert w_fused.feedforward.tobytes() == w_one.feedforward.tobytes()
-        assert fused.buffers[-1].tobytes() == w.tobytes()
+        assert fused.wrench.tobytes() == w.tobytes()
         for name in ("sliding", "error", "disturbance", "compensation"):
             assert getattr(fused, name).tobytes() == getattr(one, name).tobytes(), name
         pose = pose + np.array([0.001, 0.0005, -0.0002, 0.0003, -0.0001, 0.0002])
