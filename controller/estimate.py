@@ -32,21 +32,27 @@ SCREENED, INCOMPLETE, COLD, FK_DONE, ESTIMATED, ESTIMATED_NO_RATE = range(6)
 
 @njit(cache=True)
 def _estimate_step(drum: np.ndarray, measured: np.ndarray, tension_fresh: np.ndarray,
-                   commanded: np.ndarray, compliance: np.ndarray, bound: float,
-                   stretch_on: bool, stretch_tensions: np.ndarray, stretch_lengths: np.ndarray,
-                   monitor: bool, drive_states: np.ndarray, enabled: int, watched: np.ndarray,
-                   bad: np.ndarray, limits: np.ndarray, collapsed: np.ndarray, dead: np.ndarray,
-                   implausible: np.ndarray, mean_meas: np.ndarray, mean_cmd: np.ndarray,
-                   low: np.ndarray, complete: bool, warm: bool, anchors: np.ndarray,
-                   points: np.ndarray, pose: np.ndarray, tol: float, max_iterations: int,
-                   vec: np.ndarray, lens: np.ndarray, mats_n: np.ndarray, mats6: np.ndarray,
+                   commanded: np.ndarray, bound: float, stretch_on: bool, stretch: np.ndarray,
+                   monitor: bool, drive_states: np.ndarray, enabled: int, flags: np.ndarray,
+                   limits: np.ndarray, counters: np.ndarray, means: np.ndarray,
+                   complete: bool, warm: bool, anchors: np.ndarray, points: np.ndarray,
+                   motion: np.ndarray, tol: float, max_iterations: int, vec: np.ndarray,
+                   lens: np.ndarray, mats_n: np.ndarray, mats6: np.ndarray,
                    scratch: np.ndarray, arms: np.ndarray, units: np.ndarray, at: np.ndarray,
                    trace: np.ndarray, limit_ss: float, side: np.ndarray, rate_on: bool,
-                   previous: np.ndarray, rate: np.ndarray, alpha: float, gain: float,
-                   pose_rate: np.ndarray) -> tuple[int, int, bool, int, int, int, float]:
-    """Returns (stage, n_low, high, outcome, LM code, iterations, cost). ``watched`` receives
-    the fresh readings of enabled drives; ``pose`` is the warm start and, at `ESTIMATED*`, the
-    new pose; ``pose_rate`` the new rate at `ESTIMATED` (``rate_on``: the filter runs on)."""
+                   previous: np.ndarray, rate: np.ndarray, alpha: float,
+                   gain: float) -> tuple[int, int, bool, int, int, int, float]:
+    """Returns (stage, n_low, high, outcome, LM code, iterations, cost). ``stretch``: the
+    compliance, tension and length rows of `CableStretch.block`; ``flags``, ``counters``,
+    ``means``: the cable monitor's blocks (`CableMonitor`), the watched mask (row 1 of
+    ``flags``) receiving the fresh readings of enabled drives; ``motion``: the context's
+    (`LoopContext.motion`), its pose (row 0) the warm start and, at `ESTIMATED*`, the new
+    pose, its rate (row 1) the new rate at `ESTIMATED` (``rate_on``: the filter runs on)."""
+    compliance, stretch_tensions, stretch_lengths = stretch[0], stretch[1], stretch[2]
+    bad, watched = flags[0], flags[1]
+    collapsed, dead, implausible, low = counters[0], counters[1], counters[2], counters[3]
+    mean_meas, mean_cmd = means[0], means[1]
+    pose, pose_rate = motion[0], motion[1]
     if stretch_on:
         _geometric_into(drum, measured, tension_fresh, commanded, compliance, bound,
                         stretch_tensions, stretch_lengths)
@@ -101,12 +107,9 @@ class Estimator:
         self.failure: str | None = None
         st, cm = stretch, cables
         # `_estimate_step`'s fixed arguments
-        self._stretch_args = (st.compliance, st.max_deviation_n, st.enabled, st.tensions,
-                              st.lengths)
-        self._monitor_args = (np.zeros(model.n_cables, dtype=bool), cm.sensor_bad,
-                              cm._limits, cm.collapsed, cm.dead, cm.implausible, cm._mean_meas,
-                              cm._mean_cmd, cm._low)
-        self._fk_args = (model.anchors, model.cable_points, ctx.pose, *fk._warm_args)
+        self._stretch_args = (st.max_deviation_n, st.enabled, st.block)
+        self._monitor_args = (cm.flags, cm._limits, cm.counters, cm.means)
+        self._fk_args = (model.anchors, model.cable_points, ctx.motion, *fk._warm_args)
 
     def update(self, rec: Any, state: State) -> None:
         """This cycle's estimate from the snapshot ``rec`` in supervisor state ``state``."""
@@ -122,7 +125,7 @@ class Estimator:
             rec.lengths, rec.tensions, rec.tension_fresh, ctx.u_cmd, *self._stretch_args,
             monitor, rec.drive_states, _ENABLED, *self._monitor_args, rec.encoders_complete(),
             warm, *self._fk_args, rate_on, vel._previous if rate_on else ctx.pose, vel._rate,
-            alpha, gain, ctx.pose_rate)
+            alpha, gain)
         lengths = self.stretch.lengths if self.stretch.enabled else rec.lengths
         if stage >= ESTIMATED:
             ctx.residual = math.sqrt(cost / self.model.n_cables)

@@ -162,13 +162,17 @@ class CableMonitor:
         # per-cable state, updated in place by the compiled `_screen`
         self._limits = np.array([collapse_n, collapse_fraction, implausible_factor,
                                  implausible_n], dtype=float)
-        self.collapsed = np.zeros(self.n, dtype=np.int64)     # cycles in a row
-        self.dead = np.zeros(self.n, dtype=np.int64)          # ... with a fitting length
-        self.implausible = np.zeros(self.n, dtype=np.int64)
-        self._mean_meas = np.full(self.n, math.nan)           # low-passed reading / command
-        self._mean_cmd = np.zeros(self.n)
-        self.sensor_bad = np.zeros(self.n, dtype=bool)        # reported, no longer watched
-        self._low = np.zeros(self.n, dtype=np.int64)
+        # rows of three blocks by dtype (`counters`, `means`, `flags`: three arguments for
+        # the fused estimate, controller/estimate.py): cycles in a row collapsed, ... with a
+        # fitting length, implausible, the low readings' indices; the low-passed reading and
+        # command; reported (no longer watched), and the estimate's watched mask
+        self.counters = np.zeros((4, self.n), dtype=np.int64)
+        self.collapsed, self.dead, self.implausible, self._low = self.counters
+        self.means = np.zeros((2, self.n))
+        self._mean_meas, self._mean_cmd = self.means
+        self._mean_meas[:] = math.nan
+        self.flags = np.zeros((2, self.n), dtype=bool)
+        self.sensor_bad = self.flags[0]
         self.broken: int | None = None
         self.last_gap_m = math.nan
 

@@ -125,15 +125,14 @@ def compile_kernels(robot: RobotConfig) -> None:
     # the fused estimate (controller/estimate.py) with the loop's argument types: int16 drive
     # states, the monitor's counters, the FK's warm buffers
     st = stretch.CableStretch(robot.cable_stiffness)
-    watch = (np.zeros(n, dtype=bool), monitor.sensor_bad, monitor._limits, monitor.collapsed,
-             monitor.dead, monitor.implausible, monitor._mean_meas, monitor._mean_cmd,
-             monitor._low)
-    estimate._estimate_step(state.lengths.copy(), tensions, fresh, tensions, st.compliance,
-                            st.max_deviation_n, True, st.tensions, st.lengths, True,
-                            np.full(n, _ENABLED, dtype=np.int16), _ENABLED, *watch, True, True,
-                            model.anchors, model.cable_points, found.pose.copy(),
-                            *solver._warm_args, True, pose.copy(), np.zeros(6), 0.5, 1.0,
-                            np.zeros(6))
+    motion = np.zeros((5, 6))
+    motion[0] = found.pose
+    estimate._estimate_step(state.lengths.copy(), tensions, fresh, tensions,
+                            st.max_deviation_n, True, st.block, True,
+                            np.full(n, _ENABLED, dtype=np.int16), _ENABLED, monitor.flags,
+                            monitor._limits, monitor.counters, monitor.means, True, True,
+                            model.anchors, model.cable_points, motion, *solver._warm_args,
+                            True, pose.copy(), np.zeros(6), 0.5, 1.0)
 
 
 def warm_up(robot: RobotConfig, stream: TextIO | None = sys.stderr) -> float:

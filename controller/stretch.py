@@ -72,8 +72,10 @@ class CableStretch:
             raise ValueError(f"max_deviation_n: must be finite and >= 0 N, got "
                              f"{max_deviation_n!r}")
         self.n = k.size
-        self.compliance = np.divide(1.0, k, out=np.zeros_like(k), where=k > 0.0)   # 1/k, m/N
+        # rows of one block (one argument for the fused estimate, controller/estimate.py):
+        # 1/k (m/N), T̂ of the last call (N), L̂_geo of the last call (m)
+        self.block = np.zeros((3, self.n))
+        self.compliance, self.tensions, self.lengths = self.block
+        np.divide(1.0, k, out=self.compliance, where=k > 0.0)
         self.enabled = bool(np.any(k > 0.0))
         self.max_deviation_n = float(max_deviation_n)
-        self.tensions = np.zeros(self.n)   # T̂ of the last call (N)
-        self.lengths = np.zeros(self.n)    # L̂_geo of the last call (m)
