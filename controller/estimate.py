@@ -19,6 +19,7 @@ import numpy as np
 from cdrpr.controller.context import LoopContext
 from cdrpr.controller.fault_monitor import CableMonitor, Finding, _screen
 from cdrpr.controller.fk import _SOLVED, ForwardKinematics, _warm_solve
+from cdrpr.controller.fk_direct import lm_buffers
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.stretch import CableStretch, _geometric_into
 from cdrpr.controller.supervisor import State
@@ -36,9 +37,7 @@ def _estimate_step(drum: np.ndarray, measured: np.ndarray, tension_fresh: np.nda
                    monitor: bool, drive_states: np.ndarray, enabled: int, flags: np.ndarray,
                    limits: np.ndarray, counters: np.ndarray, means: np.ndarray,
                    complete: bool, warm: bool, anchors: np.ndarray, points: np.ndarray,
-                   motion: np.ndarray, tol: float, max_iterations: int, vec: np.ndarray,
-                   lens: np.ndarray, mats_n: np.ndarray, mats6: np.ndarray,
-                   scratch: np.ndarray, arms: np.ndarray, units: np.ndarray, at: np.ndarray,
+                   motion: np.ndarray, tol: float, max_iterations: int, lm: np.ndarray,
                    trace: np.ndarray, limit_ss: float, side: np.ndarray, rate_on: bool,
                    previous: np.ndarray, rate: np.ndarray, alpha: float,
                    gain: float) -> tuple[int, int, bool, int, int, int, float]:
@@ -47,12 +46,14 @@ def _estimate_step(drum: np.ndarray, measured: np.ndarray, tension_fresh: np.nda
     ``means``: the cable monitor's blocks (`CableMonitor`), the watched mask (row 1 of
     ``flags``) receiving the fresh readings of enabled drives; ``motion``: the context's
     (`LoopContext.motion`), its pose (row 0) the warm start and, at `ESTIMATED*`, the new
-    pose, its rate (row 1) the new rate at `ESTIMATED` (``rate_on``: the filter runs on)."""
+    pose, its rate (row 1) the new rate at `ESTIMATED` (``rate_on``: the filter runs on);
+    ``lm``: the FK's LM buffers as one block (`fk_direct.lm_buffers`)."""
     compliance, stretch_tensions, stretch_lengths = stretch[0], stretch[1], stretch[2]
     bad, watched = flags[0], flags[1]
     collapsed, dead, implausible, low = counters[0], counters[1], counters[2], counters[3]
     mean_meas, mean_cmd = means[0], means[1]
     pose, pose_rate = motion[0], motion[1]
+    vec, lens, mats_n, mats6, scratch, arms, units, at = lm_buffers(lm, anchors.shape[0])
     if stretch_on:
         _geometric_into(drum, measured, tension_fresh, commanded, compliance, bound,
                         stretch_tensions, stretch_lengths)
@@ -109,7 +110,7 @@ class Estimator:
         # `_estimate_step`'s fixed arguments
         self._stretch_args = (st.max_deviation_n, st.enabled, st.block)
         self._monitor_args = (cm.flags, cm._limits, cm.counters, cm.means)
-        self._fk_args = (model.anchors, model.cable_points, ctx.motion, *fk._warm_args)
+        self._fk_args = (model.anchors, model.cable_points, ctx.motion, *fk.warm_block_args)
 
     def update(self, rec: Any, state: State) -> None:
         """This cycle's estimate from the snapshot ``rec`` in supervisor state ``state``."""

@@ -155,6 +155,10 @@ class ForwardKinematics:
         # `_warm_solve`'s arguments after the guess (fixed arrays, built once)
         self._warm_args = (float(tol), int(max_iterations), *self._direct.buffers,
                            np.zeros((1, 10)), float(self._limit_ss), np.array(self._side))
+        #: `_warm_args` with the LM's buffers as their one block (`fk_direct.lm_buffers`):
+        #: what a fused caller passes (controller/estimate.py)
+        self.warm_block_args = (*self._warm_args[:2], self._direct.block,
+                                *self._warm_args[-3:])
         self._warm_pose = self._direct.buffers[0][0]   # where `_warm_solve` leaves the pose
         self._init_coarse(model, centre, normal)
         turn = 0.5 * np.asarray(cfg.angle_max, dtype=float)

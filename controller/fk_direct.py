@@ -145,6 +145,35 @@ def _solve(low: np.ndarray, inv: np.ndarray, b: np.ndarray, y: np.ndarray,
         out[i] = acc * inv[i]
 
 
+_LM_FIXED, _LM_PER_CABLE = 222, 35   # `lm_buffers`' block: 222 + 35·n floats
+
+
+@njit(cache=True)
+def lm_buffers(block: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                   np.ndarray, np.ndarray, np.ndarray,
+                                                   np.ndarray, np.ndarray]:
+    """`_lm_run`'s buffers for n cables as views of one flat block (`DirectLM.block`, one
+    argument for a compiled caller): vec (10, 6), lens (5, n), mats_n (3, 6, n), mats6
+    (4, 6, 6), scratch (2, 3, 3), arms (n, 3), units (n, 3), at (6, n)."""
+    a, b = 0, 60
+    vec = block[a:b].reshape((10, 6))
+    a, b = b, b + 5 * n
+    lens = block[a:b].reshape((5, n))
+    a, b = b, b + 18 * n
+    mats_n = block[a:b].reshape((3, 6, n))
+    a, b = b, b + 144
+    mats6 = block[a:b].reshape((4, 6, 6))
+    a, b = b, b + 18
+    scratch = block[a:b].reshape((2, 3, 3))
+    a, b = b, b + 3 * n
+    arms = block[a:b].reshape((n, 3))
+    a, b = b, b + 3 * n
+    units = block[a:b].reshape((n, 3))
+    a, b = b, b + 6 * n
+    at = block[a:b].reshape((6, n))
+    return vec, lens, mats_n, mats6, scratch, arms, units, at
+
+
 @njit(cache=True)
 def _lm_run(anchors: np.ndarray, points: np.ndarray, lengths: np.ndarray, start: np.ndarray,
             damping: float, tol: float, max_iterations: int, vec: np.ndarray,
@@ -293,15 +322,10 @@ class DirectLM:
         self._n = n
         self.tol = float(tol)
         self.max_iterations = int(max_iterations)
-        # `_lm_run`'s buffers (its docstring)
-        self._vec = np.zeros((10, 6))
-        self._lens = np.zeros((5, n))
-        self._mats_n = np.zeros((3, 6, n))
-        self._mats6 = np.zeros((4, 6, 6))
-        self._scratch = np.zeros((2, 3, 3))
-        self._arms = np.zeros((n, 3))
-        self._units = np.zeros((n, 3))
-        self._at = np.zeros((6, n))
+        # `_lm_run`'s buffers (its docstring), views of one block (`lm_buffers`)
+        self.block = np.zeros(_LM_FIXED + _LM_PER_CABLE * n)
+        (self._vec, self._lens, self._mats_n, self._mats6, self._scratch, self._arms,
+         self._units, self._at) = lm_buffers(self.block, n)
         self._start = np.zeros(6)
         self._trace = np.zeros((self.max_iterations + 1, _TRACE_COLUMNS))
         self._ik = (np.zeros((3, 3)), np.zeros((n, 3)), np.zeros((n, 3)))

@@ -131,7 +131,7 @@ def compile_kernels(robot: RobotConfig) -> None:
                             st.max_deviation_n, True, st.block, True,
                             np.full(n, _ENABLED, dtype=np.int16), _ENABLED, monitor.flags,
                             monitor._limits, monitor.counters, monitor.means, True, True,
-                            model.anchors, model.cable_points, motion, *solver._warm_args,
+                            model.anchors, model.cable_points, motion, *solver.warm_block_args,
                             True, pose.copy(), np.zeros(6), 0.5, 1.0)
 
 
