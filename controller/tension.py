@@ -349,27 +349,21 @@ class TensionDistributor:
         self.previous = u.copy()
         return Distribution(u, feasible, err, iters, status, violation)
 
-    def solve_inside(self, structure_matrix: np.ndarray, wrench: np.ndarray
-                     ) -> np.ndarray | None:
-        """`solve`'s common cycle without its result object: the tensions when the
-        unconstrained optimum (step 1) lies within this cycle's bounds and meets the wrench
-        with nothing to correct, else None (then `solve` answers, the same way as ever).
-        ``structure_matrix`` (6, n) and ``wrench`` (6,) as `solve` checks them; the returned
-        array is reused by the next call."""
+    def solve_inside(self, at: np.ndarray, wrench: np.ndarray) -> np.ndarray | None:
+        """`solve`'s tensions (reused by the next call) when step 1's optimum is inside and
+        meets the wrench with nothing to correct, else None: then `solve` answers."""
         if self.method not in ("auto", "closed-form"):
             return None
         lo, hi, ref = self._bounds()
-        found, err, scale = _unconstrained_into(structure_matrix, wrench, lo, hi, ref,
-                                                self._weights, self._gram, self._vec,
-                                                self._u_free)
-        if (found <= 0 or 1e-10 * scale < err <= self._correct_tol
-                or not err <= self.feasibility_tol * scale):
-            return None
         u = self._u_free
+        found, err, scale = _unconstrained_into(at, wrench, lo, hi, ref, self._weights,
+                                                self._gram, self._vec, u)
+        if found <= 0 or 1e-10 * scale < err <= self._correct_tol or \
+                not err <= self.feasibility_tol * scale:
+            return None
         if self.previous is None:
-            self.previous = u.copy()
-        else:
-            self.previous[:] = u
+            self.previous = np.empty_like(u)
+        self.previous[:] = u
         return u
 
     def _solve_bounded(self, solver: str, at: np.ndarray, w: np.ndarray, lo: np.ndarray,
