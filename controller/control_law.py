@@ -16,9 +16,40 @@ from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.kinematics import structure_at_pose_into
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.safety import SafetyMonitor
-from cdrpr.controller.smc import SlidingModeController
+from cdrpr.controller.smc import SlidingModeController, _update_into
 from cdrpr.controller.tension import TensionDistributor
 from cdrpr.controller.timing import DIST, SMC, CycleTimer
+from cdrpr.controller.winch import WinchTorques, _feedforward_into
+from numba import njit
+
+
+@njit(cache=True)
+def _wrench_step(anchors: np.ndarray, points: np.ndarray, ik: np.ndarray, lengths: np.ndarray,
+                 at: np.ndarray, new_pose: bool, motion: np.ndarray, feedforward: bool,
+                 coefficients: np.ndarray, dt: float, have_rate: bool, t_scratch: np.ndarray,
+                 rate: np.ndarray, ff_out: np.ndarray, axes: np.ndarray, estimate: bool,
+                 integrate: bool, law: np.ndarray, mass: float, inertia_p: np.ndarray,
+                 com_p: np.ndarray, weight: np.ndarray, work: np.ndarray,
+                 vec: np.ndarray) -> None:
+    """The wrench stage of one cycle in one call, each kernel as it is, in the loop's order:
+    Aᵀ at the pose estimate when ``new_pose`` (kinematics.structure_at_pose_into), the winch
+    feed-forward along the reference when ``feedforward`` (winch._feedforward_into), the SMC
+    wrench of eq. (30) (smc._update_into). ``ik``: R and the IK's arms and unit vectors, rows
+    of one block (3 + 2m, 3); ``motion``: the context's X̂, X̂̇, X_d, Ẋ_d, Ẍ_d
+    (`LoopContext.motion`); ``law``: the SMC's vectors and M (`SlidingModeController.block`,
+    w in its row 8)."""
+    m = anchors.shape[0]
+    pose, pose_rate = motion[0], motion[1]
+    desired, desired_rate, desired_acc = motion[2], motion[3], motion[4]
+    if new_pose:
+        structure_at_pose_into(anchors, points, pose, ik[:3], ik[3:3 + m], ik[3 + m:],
+                               lengths, at)
+    if feedforward:
+        _feedforward_into(at, desired, desired_rate, coefficients, dt, have_rate, t_scratch,
+                          rate, ff_out)
+    _update_into(desired, desired_rate, desired_acc, pose, pose_rate, axes, estimate,
+                 integrate, law[0], law[1], law[2], law[3], law[4], law[5], mass, inertia_p,
+                 com_p, weight, work, vec, law[9:], law[6], law[7], law[8])
 
 
 class TensionLaw(Protocol):
@@ -47,7 +78,12 @@ class ControlLaw:
         m = model.n_cables
         self._at = np.zeros((6, m))   # Aᵀ at the pose estimate of cycle `_at_k`
         self._at_k = -1
-        self._ik = (np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m))
+        ik = np.zeros((3 + 2 * m, 3))      # R, the arms, the unit vectors (`_wrench_step`)
+        self._ik = (ik[:3], ik[3:3 + m], ik[3 + m:], np.zeros(m))
+        self._pose_args = (model.anchors, model.cable_points, ik, self._ik[3], self._at)
+        # `_wrench_step`'s feed-forward arguments when there is none (never read)
+        self._no_feedforward = (np.zeros(4), 0.0, False, np.zeros((3, 3)), np.zeros(m),
+                                np.zeros(m))
 
     def set_active(self, active: np.ndarray) -> None:
         """Distribute over the ``active`` cables only (a broken one left out)."""
@@ -70,22 +106,40 @@ class ControlLaw:
             self._at_k = ctx.k
         return self._at
 
-    def tensions(self, t: float, lengths: np.ndarray) -> np.ndarray:
+    def tensions(self, t: float, lengths: np.ndarray, winch: WinchTorques | None = None
+                 ) -> np.ndarray:
         """This cycle's tensions toward the context's reference (``lengths``: the measured
-        ones, for a tension law); the SMC and distribution times go to the timer."""
+        ones, for a tension law); with ``winch``, its feed-forward along the reference too
+        (while tracking). The SMC time (Aᵀ and the feed-forward included) and the
+        distribution's go to the timer; the returned array may be reused by the next call."""
         ctx = self.ctx
         if self.tension_law is not None:
+            if winch is not None:
+                winch.update_reference(self.structure(), ctx.desired, ctx.desired_rate,
+                                       ctx.steps)
             return self.tension_law.update(ctx.desired, ctx.desired_rate, ctx.desired_acc,
                                            lengths)
-        a = time.perf_counter_ns()
-        at = self.structure()
-        w = self.smc.update(ctx.desired, ctx.desired_rate, ctx.desired_acc, ctx.pose,
-                            ctx.pose_rate)
-        b = time.perf_counter_ns()
-        dist = self.distributor.solve(at, w)
+        clock = time.perf_counter_ns
+        a = clock()
+        smc, at = self.smc, self._at
+        ff = winch is not None and winch.enabled
+        estimate = smc.disturbance_estimate
+        _wrench_step(*self._pose_args, self._at_k != ctx.k, ctx.motion, ff,
+                     *(winch.call_args(ctx.steps) if ff else self._no_feedforward),  # type: ignore[union-attr]
+                     smc._axes, estimate, smc.integrating, smc.block, *smc.dynamics_args)
+        self._at_k = ctx.k
+        w = smc.wrench
+        b = clock()
+        u = self.distributor.solve_inside(at, w)
         timer = self.timer
         timer.record_stage(SMC, (b - a) * 1e-3)
-        timer.record_stage(DIST, (time.perf_counter_ns() - b) * 1e-3)
+        if u is not None:   # the common cycle: the unconstrained optimum met the wrench
+            timer.record_stage(DIST, (clock() - b) * 1e-3)
+            smc.note_saturation(None)
+            self.monitor.distribution(t, True, "estimated", None)
+            return u
+        dist = self.distributor.solve(at, w)
+        timer.record_stage(DIST, (clock() - b) * 1e-3)
         if dist.feasible:
             self.smc.note_saturation(None)
             self.monitor.distribution(t, True, "estimated", None)

@@ -18,6 +18,7 @@ from typing import TextIO
 import numpy as np
 from cdrpr.config.robot import RobotConfig
 from cdrpr.controller import (
+    control_law,
     dynamics,
     estimate,
     fault_monitor,
@@ -40,7 +41,7 @@ from numba.core.registry import CPUDispatcher
 
 KERNEL_MODULES: tuple[ModuleType, ...] = (kinematics, dynamics, smc, winch, gate, tension,
                                           stretch, velocity, fault_monitor, fk_direct, fk,
-                                          estimate, safety)
+                                          estimate, safety, control_law)
 _DT = 0.005
 _ENABLED = int(DriveState.OPERATION_ENABLED)
 _warmed = False
@@ -85,12 +86,23 @@ def compile_kernels(robot: RobotConfig) -> None:
     wrench = law.update(pose, rate, rate, pose, rate)
     law.dynamics.static_wrench(pose)
     tension.TensionDistributor(robot).solve(at, wrench.copy())
+    tension.TensionDistributor(robot).solve_inside(at, wrench.copy())
     # winch feed-forward and torques, called directly: a config may have it off
     wt = winch.WinchTorques(robot, _DT)
     ff = np.zeros(n)
     winch._feedforward_into(at, pose, rate, wt._coefficients, _DT, False, np.empty((3, 3)),
                             np.zeros(n), ff)
+    # the fused wrench stage (controller/control_law.py): Aᵀ, feed-forward, SMC
+    motion = np.zeros((5, 6))
+    motion[0] = motion[2] = pose
+    control_law._wrench_step(model.anchors, model.cable_points, np.empty((3 + 2 * n, 3)),
+                             np.empty(n), np.empty((6, n)), True, motion, True,
+                             *wt.call_args(1), law._axes, True, True, law.block,
+                             *law.dynamics_args)
     safety._tracking_errors(pose, pose, rate, np.full(3, -1.0), np.ones(3))
+    ages = np.zeros(2 * n, dtype=np.int64)
+    safety._scan(ages, np.full(n, _ENABLED, dtype=np.int16), 8, _ENABLED, ages,
+                 np.arange(2, dtype=np.int64))
     gate._tensions_into(np.full(n, 10.0), 10.0, np.zeros(n), np.full(n, 100.0), np.ones(n))
     gate._torques_into(np.full(n, 10.0), np.full(n, 10.0), ff, np.zeros(n), wt.radius, 10.0,
                        True, np.full(n, 0.1), np.full(n, 4.0), np.empty(n))
@@ -113,15 +125,14 @@ def compile_kernels(robot: RobotConfig) -> None:
     # the fused estimate (controller/estimate.py) with the loop's argument types: int16 drive
     # states, the monitor's counters, the FK's warm buffers
     st = stretch.CableStretch(robot.cable_stiffness)
-    watch = (np.zeros(n, dtype=bool), monitor.sensor_bad, monitor._limits, monitor.collapsed,
-             monitor.dead, monitor.implausible, monitor._mean_meas, monitor._mean_cmd,
-             monitor._low)
-    estimate._estimate_step(state.lengths.copy(), tensions, fresh, tensions, st.compliance,
-                            st.max_deviation_n, True, st.tensions, st.lengths, True,
-                            np.full(n, _ENABLED, dtype=np.int16), _ENABLED, *watch, True, True,
-                            model.anchors, model.cable_points, found.pose.copy(),
-                            *solver._warm_args, True, pose.copy(), np.zeros(6), 0.5, 1.0,
-                            np.zeros(6))
+    motion = np.zeros((5, 6))
+    motion[0] = found.pose
+    estimate._estimate_step(state.lengths.copy(), tensions, fresh, tensions,
+                            st.max_deviation_n, True, st.block, True,
+                            np.full(n, _ENABLED, dtype=np.int16), _ENABLED, monitor.flags,
+                            monitor._limits, monitor.counters, monitor.means, True, True,
+                            model.anchors, model.cable_points, motion, *solver.warm_block_args,
+                            True, pose.copy(), np.zeros(6), 0.5, 1.0)
 
 
 def warm_up(robot: RobotConfig, stream: TextIO | None = sys.stderr) -> float:

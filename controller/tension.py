@@ -349,6 +349,23 @@ class TensionDistributor:
         self.previous = u.copy()
         return Distribution(u, feasible, err, iters, status, violation)
 
+    def solve_inside(self, at: np.ndarray, wrench: np.ndarray) -> np.ndarray | None:
+        """`solve`'s tensions (reused by the next call) when step 1's optimum is inside and
+        meets the wrench with nothing to correct, else None: then `solve` answers."""
+        if self.method not in ("auto", "closed-form"):
+            return None
+        lo, hi, ref = self._bounds()
+        u = self._u_free
+        found, err, scale = _unconstrained_into(at, wrench, lo, hi, ref, self._weights,
+                                                self._gram, self._vec, u)
+        if found <= 0 or 1e-10 * scale < err <= self._correct_tol or \
+                not err <= self.feasibility_tol * scale:
+            return None
+        if self.previous is None:
+            self.previous = np.empty_like(u)
+        self.previous[:] = u
+        return u
+
     def _solve_bounded(self, solver: str, at: np.ndarray, w: np.ndarray, lo: np.ndarray,
                        hi: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, int, str]:
         """Stage 2 of the module docstring: ``solver``'s answer, its iterations and status."""
