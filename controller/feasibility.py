@@ -85,6 +85,16 @@ def _lp_feasible(at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray) 
     raise RuntimeError(f"tension feasibility LP failed: {res.message}")
 
 
+def is_wrench_feasible(structure_matrix: np.ndarray, wrench: np.ndarray, u_min: np.ndarray,
+                       u_max: np.ndarray) -> bool:
+    """Whether some u_min ≤ u ≤ u_max has Aᵀu = w: `_lp_feasible` on one sample (HiGHS, its
+    default tolerance ~1e-7; for offline checks, not per cycle)."""
+    at = np.asarray(structure_matrix, dtype=float)
+    n = at.shape[1]
+    lo = np.broadcast_to(np.asarray(u_min, dtype=float), (n,))
+    hi = np.broadcast_to(np.asarray(u_max, dtype=float), (n,))
+    return _lp_feasible(at[None], np.asarray(wrench, dtype=float)[None], lo, hi)
+
 def first_infeasible(at: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray
                      ) -> int | None:
     """Index of the first sample whose wrench ``w[k]`` no tensions in [lo, hi] produce through

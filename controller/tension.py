@@ -48,7 +48,6 @@ from dataclasses import dataclass
 import daqp
 import numpy as np
 import osqp
-import scipy.optimize
 import scipy.sparse as sp
 from cdrpr.config.robot import RobotConfig
 from numba import njit
@@ -494,15 +493,3 @@ def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     _, x, info = _dposv(a, b)
     return x if info == 0 else None
 
-
-def is_wrench_feasible(structure_matrix: np.ndarray, wrench: np.ndarray, u_min: np.ndarray,
-                       u_max: np.ndarray) -> bool:
-    """Whether some u_min ≤ u ≤ u_max has Aᵀu = w (an LP solved by HiGHS to its default
-    tolerance ~1e-7; for offline checks such as a trajectory's feasibility, not per cycle)."""
-    at = np.asarray(structure_matrix, dtype=float)
-    n = at.shape[1]
-    lo = np.broadcast_to(np.asarray(u_min, dtype=float), (n,))
-    hi = np.broadcast_to(np.asarray(u_max, dtype=float), (n,))
-    res = scipy.optimize.linprog(np.zeros(n), A_eq=at, b_eq=np.asarray(wrench, dtype=float),
-                                 bounds=list(zip(lo, hi, strict=True)), method="highs")
-    return bool(res.status == 0)

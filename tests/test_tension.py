@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
+from cdrpr.controller.feasibility import is_wrench_feasible
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.tension import METHODS, TensionDistributor, is_wrench_feasible
+from cdrpr.controller.tension import METHODS, TensionDistributor
 from cdrpr.tools.tension_qpsolvers import QPSOLVERS_METHODS, QpsolversDistributor
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st

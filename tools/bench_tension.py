@@ -25,8 +25,9 @@ import time
 import numpy as np
 from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.dynamics import TaskSpaceDynamics
+from cdrpr.controller.feasibility import is_wrench_feasible
 from cdrpr.controller.model import RobotModel
-from cdrpr.controller.tension import FALLBACKS, METHODS, TensionDistributor, is_wrench_feasible
+from cdrpr.controller.tension import FALLBACKS, METHODS, TensionDistributor
 from cdrpr.controller.trajectory import make_trajectory
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.errors import UsageError
