@@ -39,7 +39,8 @@ def test_cold_cache_compiles_once_and_the_warm_cache_loads(tmp_path: Path) -> No
 
 def test_no_kernel_is_compiled_inside_the_loop(tmp_path: Path) -> None:
     """After `warm_up`, a lockstep run adds no specialisation: every cycle finds its kernels
-    compiled for the dtypes it passes."""
+    compiled for the dtypes it passes. Run on a cold cache as on a warm one (the cache holds
+    only what a caller compiled, so a cold one shows each literal specialisation too)."""
     script = textwrap.dedent("""
         import json
         from cdrpr.controller import kernels
@@ -49,11 +50,20 @@ def test_no_kernel_is_compiled_inside_the_loop(tmp_path: Path) -> None:
 
         cfg = load_config(None)
         kernels.warm_up(cfg.robot, stream=None)
+        from numba.core import types
+
+        def dtypes(d):
+            # a literal argument (a kernel calling another with a constant) is a
+            # specialisation of the same dtypes, compiled with its caller
+            return len({tuple(t.literal_type if isinstance(t, types.Literal) else t
+                              for t in sig) for sig in d.signatures})
+
         before = {d.py_func.__qualname__: len(d.signatures) for d in kernels.dispatchers()}
+        kinds = {d.py_func.__qualname__: dtypes(d) for d in kernels.dispatchers()}
         compiled = kernels.compiled_count()
         run_lockstep(cfg, ControllerChoice(trajectory="heave"), 1.0)
         after = {d.py_func.__qualname__: len(d.signatures) for d in kernels.dispatchers()}
-        print(json.dumps({"before": before, "after": after,
+        print(json.dumps({"before": before, "after": after, "dtypes": kinds,
                           "compiled_in_run": kernels.compiled_count() - compiled}))
     """)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
@@ -62,7 +72,7 @@ def test_no_kernel_is_compiled_inside_the_loop(tmp_path: Path) -> None:
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["compiled_in_run"] == 0
     assert got["after"] == got["before"]
-    assert all(n <= 1 for n in got["before"].values()), got["before"]   # one dtype each
+    assert all(n <= 1 for n in got["dtypes"].values()), got["dtypes"]   # one dtype each
 
 
 def test_cache_dir_falls_back_when_the_user_cache_is_not_writable(tmp_path: Path,
