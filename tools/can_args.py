@@ -8,11 +8,16 @@ override the YAML ``can:`` section (which overrides python-can's own config; see
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
+from typing import TypeVar
 
+from cdrpr.drivers.bus import BusError
 from cdrpr.drivers.config import BusSettings
 from cdrpr.drivers.recording import FORMATS
 from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import BITRATE
+
+T = TypeVar("T")
 
 
 def add_bus_arguments(p: argparse.ArgumentParser, *, log: bool = True) -> None:
@@ -42,3 +47,13 @@ def bus_settings(base: BusSettings, args: argparse.Namespace) -> BusSettings:
     if log is not None and not str(log).lower().endswith(FORMATS):
         raise UsageError(f"--can-log: unknown format {log!r} (use {', '.join(FORMATS)})")
     return s
+
+
+def open_with_flags(base: BusSettings, args: argparse.Namespace,
+                    opener: Callable[[BusSettings], T]) -> T:
+    """``opener`` (e.g. `open_bus`) on the YAML settings with the CLI flags applied; a bus that
+    cannot be opened is a usage error (exit 2) with the opener's message."""
+    try:
+        return opener(bus_settings(base, args))
+    except BusError as exc:
+        raise UsageError(str(exc)) from None

@@ -16,12 +16,11 @@ from __future__ import annotations
 import argparse
 import json
 
-from cdrpr.drivers.bus import BusError, open_bus
+from cdrpr.drivers.bus import open_bus
 from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.commission import CommissionReport, commission
-from cdrpr.tools.can_args import add_bus_arguments, bus_settings
+from cdrpr.tools.can_args import add_bus_arguments, open_with_flags
 from cdrpr.tools.config_loader import load_config
-from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import SECONDS
 
 
@@ -57,10 +56,7 @@ def _table(report: CommissionReport) -> str:
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     co = canopen_config_of(cfg.raw, cfg.path.parent)
-    try:
-        bus = open_bus(bus_settings(cfg.can, args))
-    except BusError as exc:
-        raise UsageError(str(exc)) from None
+    bus = open_with_flags(cfg.can, args, open_bus)
     try:
         report = commission(bus, co, boot_timeout_s=args.boot_timeout)
     finally:

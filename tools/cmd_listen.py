@@ -19,15 +19,13 @@ import argparse
 import time
 from typing import Any
 
-from cdrpr.drivers.bus import BusError
 from cdrpr.drivers.bus_health import BusHealth
 from cdrpr.drivers.bus_view import BusView
 from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.listen_only import open_listen_only
 from cdrpr.tools import jsonout
-from cdrpr.tools.can_args import add_bus_arguments, bus_settings
+from cdrpr.tools.can_args import add_bus_arguments, open_with_flags
 from cdrpr.tools.config_loader import load_config
-from cdrpr.tools.errors import UsageError
 from cdrpr.tools.numbers import SECONDS
 
 DEFAULT_SECONDS = 2.0
@@ -123,10 +121,7 @@ def _table(doc: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     co = canopen_config_of(cfg.raw, cfg.path.parent)
-    try:
-        lo = open_listen_only(bus_settings(cfg.can, args))
-    except BusError as exc:
-        raise UsageError(str(exc)) from None
+    lo = open_with_flags(cfg.can, args, open_listen_only)
     try:
         view = BusView(co, BusHealth(lo.bus.inner, lo.interface))
         seconds = listen(view, lo.bus, args.seconds)
