@@ -32,6 +32,8 @@ from __future__ import annotations
 import argparse
 import time
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import can
 import numpy as np
@@ -110,53 +112,54 @@ def _client(cfg: object, bus: can.BusABC, torques: np.ndarray, timeout: float = 
     return client
 
 
-def _lockstep(cfg: object, rate: float, cycles: int) -> dict[str, object]:
-    emu, buses = _pair(cfg, True, rate)
+@contextmanager
+def _commissioned(cfg: object, lockstep: bool, rate: float
+                  ) -> Iterator[tuple[Emulator, PdoClient, np.ndarray]]:
+    """The emulator running on one end of a bus pair, the commissioned client on the other
+    (`_client`) and the plant's static torques; the buses shut down after."""
+    emu, buses = _pair(cfg, lockstep, rate)
     try:
         with emu:
             torques = emu.plant.static_torques()
-            client = _client(cfg, buses[1], torques)
-            client.cycle(torques, cia402.ENABLE_OPERATION)
-            t0 = time.perf_counter()
-            complete = sum(client.cycle(torques, cia402.ENABLE_OPERATION).complete
-                           for _ in range(cycles))
-            elapsed = time.perf_counter() - t0
-        costs = emu.period_costs()[1:]
-        return {"cycles": cycles, "complete": int(complete),
-                "cycles_per_s": cycles / elapsed,
-                "speed_vs_real_time": cycles / elapsed / rate,
-                "physics_per_period": _pct(costs),
-                "emulator_cpu_per_cycle_us": emu.stats.cpu_ns / emu.stats.syncs * 1e-3}
+            yield emu, _client(cfg, buses[1], torques), torques
     finally:
         for b in buses:
             b.shutdown()
+
+
+def _lockstep(cfg: object, rate: float, cycles: int) -> dict[str, object]:
+    with _commissioned(cfg, True, rate) as (emu, client, torques):
+        client.cycle(torques, cia402.ENABLE_OPERATION)
+        t0 = time.perf_counter()
+        complete = sum(client.cycle(torques, cia402.ENABLE_OPERATION).complete
+                       for _ in range(cycles))
+        elapsed = time.perf_counter() - t0
+    costs = emu.period_costs()[1:]
+    return {"cycles": cycles, "complete": int(complete),
+            "cycles_per_s": cycles / elapsed,
+            "speed_vs_real_time": cycles / elapsed / rate,
+            "physics_per_period": _pct(costs),
+            "emulator_cpu_per_cycle_us": emu.stats.cpu_ns / emu.stats.syncs * 1e-3}
 
 
 def _wall(cfg: object, rate: float, seconds: float) -> dict[str, object]:
-    emu, buses = _pair(cfg, False, rate)
-    try:
-        with emu:
-            torques = emu.plant.static_torques()
-            client = _client(cfg, buses[1], torques)
-            cycles = int(seconds * rate)
-            complete, latencies = _paced(client, torques, rate, cycles)
-            end_ns = time.perf_counter_ns()
-            sim_time = emu.time
-            wall = (end_ns - emu.stats.started_ns) * 1e-9
-        st = emu.stats
-        cpu = st.cpu_ns * 1e-9 / wall
-        costs = emu.period_costs()
-        return {"cycles": cycles, "complete": complete,
-                "real_time_factor": sim_time / wall,
-                "cpu_fraction": cpu, "headroom_x": 1.0 / cpu if cpu > 0 else float("inf"),
-                "busy_wall_fraction": st.busy_ns * 1e-9 / wall,
-                "physics_fraction": st.physics_ns * 1e-9 / wall,
-                "max_lag_us": st.max_lag_ns * 1e-3, "late_steps": st.late_steps,
-                "physics_per_period": _pct(costs),
-                "sync_to_last_frame": _pct(latencies)}
-    finally:
-        for b in buses:
-            b.shutdown()
+    with _commissioned(cfg, False, rate) as (emu, client, torques):
+        cycles = int(seconds * rate)
+        complete, latencies = _paced(client, torques, rate, cycles)
+        end_ns = time.perf_counter_ns()
+        sim_time = emu.time
+        wall = (end_ns - emu.stats.started_ns) * 1e-9
+    st = emu.stats
+    cpu = st.cpu_ns * 1e-9 / wall
+    costs = emu.period_costs()
+    return {"cycles": cycles, "complete": complete,
+            "real_time_factor": sim_time / wall,
+            "cpu_fraction": cpu, "headroom_x": 1.0 / cpu if cpu > 0 else float("inf"),
+            "busy_wall_fraction": st.busy_ns * 1e-9 / wall,
+            "physics_fraction": st.physics_ns * 1e-9 / wall,
+            "max_lag_us": st.max_lag_ns * 1e-3, "late_steps": st.late_steps,
+            "physics_per_period": _pct(costs),
+            "sync_to_last_frame": _pct(latencies)}
 
 
 def _paced(client: PdoClient, torques: np.ndarray, rate: float, cycles: int
