@@ -216,15 +216,17 @@ class SafetyMonitor:
                 sup.trip(t, "sensor_stale", f"tension sensor {worst + 1}: no fresh frame for "
                          f"{_age(rec.tension_age[worst])} cycles{self._late()}",
                          estimate_ok=ctx.pose_ok)
-        if ctx.drives_on and faulted >= 0:
-            i = faulted
-            sup.trip(t, "drive_fault", f"drive {i + 1} in fault (error code "
-                     f"0x{int(rec.drive_errors[i]):04X})", estimate_ok=ctx.pose_ok)
+        # the EMCY before the statusword: sent at the fault, it names the node and the error
+        # code; the status PDO (on change, its inhibit time) may or may not share its window
         if rec.emcy_count != self._emcy_seen:
             self._emcy_seen = rec.emcy_count
             e = rec.emcy_events[-1]
             sup.trip(t, "emcy", f"EMCY from node 0x{e.node_id:02X}: error code "
                      f"0x{e.error_code:04X}", estimate_ok=ctx.pose_ok)
+        if ctx.drives_on and faulted >= 0:
+            i = faulted
+            sup.trip(t, "drive_fault", f"drive {i + 1} in fault (error code "
+                     f"0x{int(rec.drive_errors[i]):04X})", estimate_ok=ctx.pose_ok)
         s = self.nodes.check(rec.heartbeat_boots)
         if s is not None:
             node = rec.heartbeat_nodes[s]
