@@ -101,7 +101,10 @@ class WaitNodes(Handler):
                                   f"{timeout} s")
             else:
                 sup.abort_startup(t, "startup", "FK did not converge on the first lengths "
-                                  f"(residual {ctx.residual * 1e3:.2f} mm)")
+                                  f"(residual {ctx.residual * 1e3:.2f} mm; check the geometry, "
+                                  "encoder.length_at_zero and, for a platform hanging far "
+                                  "from the middle of its tension range, "
+                                  "winch.stretch_max_deviation)")
 
 
 class Enable(Handler):
