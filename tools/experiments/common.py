@@ -340,9 +340,6 @@ def run_plans(plans: Sequence[Plan], *, jobs: int) -> list[dict[str, Any]]:
     return docs
 
 
-def aborted_labels(results: Iterable[CaseResult]) -> list[str]:
-    """The labels of the runs stopped by a signal (their JSON, figure and exit flag them)."""
-    return [r.case.label for r in results if r.exit == "aborted"]
 
 
 def _unfinished(plan: Plan, got: list[CaseResult | None]) -> dict[str, Any]:
@@ -437,3 +434,10 @@ def out_dir(base: Path, name: str) -> Path:
 def write_json(path: Path, doc: dict[str, Any]) -> Path:
     path.write_text(jsonout.dumps(doc) + "\n")
     return path
+
+
+def write_results_json(path: Path, doc: dict[str, Any], results: Iterable[CaseResult]) -> Path:
+    """A finished experiment's JSON: ``doc`` with ``aborted_runs`` added last, the labels of
+    the runs stopped by a signal (their figures and exits flag them too)."""
+    doc["aborted_runs"] = [r.case.label for r in results if r.exit == "aborted"]
+    return write_json(path, doc)

@@ -25,9 +25,8 @@ from cdrpr.tools.experiments.common import (
     Case,
     CaseResult,
     Plan,
-    aborted_labels,
     out_dir,
-    write_json,
+    write_results_json,
 )
 from cdrpr.tools.experiments.six_directions import DIRECTIONS
 
@@ -121,9 +120,8 @@ def plan_feedback_comparison(out: Path, *, config_path: str | None = None,
                "joint_space_gains": _joint_gains(),
                "duration_s": duration_s, "blend_s": BLEND_S,
                "settling_s": results[0].report["settling_s"] if results else None,
-               "rows": rows, "table_markdown": table,
-               "aborted_runs": aborted_labels(results)}
-        write_json(d / "feedback-comparison.json", doc)
+               "rows": rows, "table_markdown": table}
+        write_results_json(d / "feedback-comparison.json", doc, results)
         (d / "feedback-comparison.md").write_text(table)
         plots.comparison_bars(rows, d / "feedback-comparison.png")
         doc["files"] = [str(d / n) for n in ("feedback-comparison.json",

@@ -16,9 +16,8 @@ from cdrpr.tools.experiments.common import (
     Case,
     CaseResult,
     Plan,
-    aborted_labels,
     out_dir,
-    write_json,
+    write_results_json,
 )
 
 DIRECTIONS = ("sway", "surge", "heave", "pitch", "roll", "yaw")
@@ -71,9 +70,8 @@ def plan_six_directions(out: Path, *, config_path: str | None = None, rrd: bool 
             files.append(str(plots.tracking_panels(res, m.axis, title,
                                                    d / f"{res.case.trajectory}.png")))
         doc = {"experiment": "six-directions", "figures": "Figs. 11–16",
-               "runs": [direction_summary(r) for r in results],
-               "aborted_runs": aborted_labels(results)}
-        write_json(d / "six-directions.json", doc)
+               "runs": [direction_summary(r) for r in results]}
+        write_results_json(d / "six-directions.json", doc, results)
         doc["files"] = [str(d / "six-directions.json"), *files]
         return doc
 

@@ -23,10 +23,9 @@ from cdrpr.tools.experiments.common import (
     Case,
     CaseResult,
     Plan,
-    aborted_labels,
     out_dir,
     step_metrics,
-    write_json,
+    write_results_json,
 )
 
 C3_VALUES = (15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
@@ -105,8 +104,7 @@ def plan_sweep(parameter: str, out: Path, *, values: list[float] | None = None,
 
     def finish(results: list[CaseResult]) -> dict[str, Any]:
         doc = sweep_doc(parameter, vals, results)
-        doc["aborted_runs"] = aborted_labels(results)
-        write_json(d / f"{name}.json", doc)
+        write_results_json(d / f"{name}.json", doc, results)
         title = ("Fig. 9: heave step, surface slope c3 (Q = 8)" if parameter == "c3"
                  else "Fig. 10: heave step, reaching rate q3 (c3 = 25)")
         plots.step_sweep(results, [f"{parameter} = {v:g}" for v in vals], title,
