@@ -98,6 +98,18 @@ def _wrong_length(f: PdoFrame, data: bytes) -> DecodeError:
                        f"{f.length}")
 
 
+def _out_of_range(f: PdoFrame, reading: str, value: float, unit: str,
+                  window: tuple[float, float]) -> DecodeError:
+    lo, hi = window
+    return DecodeError(PdoError.OUT_OF_RANGE, f.cob_id,
+                       f"{reading}: {value:g} {unit} outside the range [{lo:g}, {hi:g}] {unit}")
+
+
+def _window(bounds: tuple[float, float] | None) -> tuple[float, float]:
+    """A reading's accepted [lo, hi]: the configured range, or unbounded."""
+    return bounds if bounds is not None else (-math.inf, math.inf)
+
+
 class PdoCodec:
     """The decoders and the command encoder of one run (see the module docstring)."""
 
@@ -149,16 +161,15 @@ class PdoCodec:
         mask, half = (1 << bits) - 1, 1 << (bits - 1)
         i = f.winch
         preset, l0, mpc = self.scales.encoder_preset[i], self._l0[i], self._mpc[i]
-        lo, hi = self.length_range if self.length_range is not None else (-math.inf, math.inf)
+        window = _window(self.length_range)
+        lo, hi = window
 
         def decode(data: bytes) -> float:
             if len(data) != size:
                 raise _wrong_length(f, data)
             length = l0 + mpc * (((unpack(data)[pos] - preset + half) & mask) - half)
             if not lo <= length <= hi:
-                raise DecodeError(PdoError.OUT_OF_RANGE, f.cob_id,
-                                  f"encoder {i + 1}: {length:g} m outside the range "
-                                  f"[{lo:g}, {hi:g}] m")
+                raise _out_of_range(f, f"encoder {i + 1}", length, "m", window)
             return length
 
         return decode
@@ -167,17 +178,15 @@ class PdoCodec:
         unpack, size = struct.Struct(f.fmt).unpack, f.length
         pos = f.position(AI_PROCESS_VALUE, self.layout.tension_channel)
         scale = self._tension_scale[f.winch]
-        lo, hi = self.tension_range if self.tension_range is not None else (-math.inf,
-                                                                            math.inf)
+        window = _window(self.tension_range)
+        lo, hi = window
 
         def decode(data: bytes) -> float:
             if len(data) != size:
                 raise _wrong_length(f, data)
             value = unpack(data)[pos] * scale
             if not lo <= value <= hi:
-                raise DecodeError(PdoError.OUT_OF_RANGE, f.cob_id,
-                                  f"tension sensor {f.winch + 1}: {value:g} N outside the "
-                                  f"range [{lo:g}, {hi:g}] N")
+                raise _out_of_range(f, f"tension sensor {f.winch + 1}", value, "N", window)
             return value
 
         return decode
