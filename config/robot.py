@@ -77,6 +77,11 @@ class RobotConfig:
     cable_stiffness: np.ndarray
     stretch_max_deviation_n: float = STRETCH_MAX_DEVIATION_N   # N, controller/stretch.py's B
 
+    def __post_init__(self) -> None:
+        for value in vars(self).values():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+
     @property
     def n_cables(self) -> int:
         """m, the number of cables (of base anchors)."""
@@ -103,11 +108,6 @@ class RobotConfig:
         return a, b
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
-
-
 def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
     """Parse and validate the robot sections of a config document (other sections ignored)."""
     robot = s.section(doc, "robot")
@@ -116,7 +116,7 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
     m = cable_count(robot)
     anchors = s.array(robot, "base_anchors", "robot", (m, 3))
     points, corners = _platform(robot, m)
-    _check_anchors(anchors)
+    _check_apart(anchors, "robot.base_anchors", "anchors", _MIN_ANCHOR_GAP_M)
     _check_platform(points)
     mass = s.number(robot, "mass", "robot", min=0.0, min_exclusive=True)
     inertia = s.array(robot, "inertia", "robot", (3, 3))
@@ -174,24 +174,24 @@ def parse_robot_config(doc: Mapping[str, Any]) -> RobotConfig:
 
     return RobotConfig(
         name=name,
-        base_anchors=_frozen(anchors),
-        platform_points=_frozen(points),
+        base_anchors=anchors,
+        platform_points=points,
         cable_corners=corners,
         mass=mass,
-        inertia=_frozen(inertia),
-        center_of_mass=_frozen(com),
-        gravity=_frozen(gravity),
-        home_pose=_frozen(home),
-        tension_min=_frozen(t_min),
-        tension_max=_frozen(t_max),
-        position_min=_frozen(p_min),
-        position_max=_frozen(p_max),
-        angle_max=_frozen(a_max),
+        inertia=inertia,
+        center_of_mass=com,
+        gravity=gravity,
+        home_pose=home,
+        tension_min=t_min,
+        tension_max=t_max,
+        position_min=p_min,
+        position_max=p_max,
+        angle_max=a_max,
         drum_radius=radius,
         winch_friction=friction,
-        metres_per_count=_frozen(scale),
-        length_at_zero=_frozen(zero),
-        cable_stiffness=_frozen(stiffness),
+        metres_per_count=scale,
+        length_at_zero=zero,
+        cable_stiffness=stiffness,
         stretch_max_deviation_n=max_deviation,
     )
 
@@ -254,20 +254,17 @@ def _platform(robot: Mapping[str, Any], m: int) -> tuple[np.ndarray, tuple[int, 
     return np.array(distinct), tuple(index)
 
 
-def _check_anchors(anchors: np.ndarray) -> None:
-    for i, j in itertools.combinations(range(anchors.shape[0]), 2):
-        gap = float(np.linalg.norm(anchors[i] - anchors[j]))
-        if gap < _MIN_ANCHOR_GAP_M:
-            raise ConfigError(f"robot.base_anchors: anchors {i + 1} and {j + 1} coincide "
+def _check_apart(points: np.ndarray, key: str, noun: str, min_gap_m: float) -> None:
+    """No two rows of ``points`` closer than ``min_gap_m``; the error names the pair."""
+    for i, j in itertools.combinations(range(points.shape[0]), 2):
+        gap = float(np.linalg.norm(points[i] - points[j]))
+        if gap < min_gap_m:
+            raise ConfigError(f"{key}: {noun} {i + 1} and {j + 1} coincide "
                               f"({gap * 1e3:.3f} mm apart)")
 
 
 def _check_platform(points: np.ndarray) -> None:
-    for i, j in itertools.combinations(range(points.shape[0]), 2):
-        gap = float(np.linalg.norm(points[i] - points[j]))
-        if gap < _MIN_PLATFORM_SPREAD_M:
-            raise ConfigError(f"robot.platform_points: points {i + 1} and {j + 1} coincide "
-                              f"({gap * 1e3:.3f} mm apart)")
+    _check_apart(points, "robot.platform_points", "points", _MIN_PLATFORM_SPREAD_M)
     # The corners must span a plane (at least): collinear corners leave a rotation unobservable.
     centred = points - points.mean(axis=0)
     sv = np.linalg.svd(centred, compute_uv=False)
