@@ -3,20 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 from cdrpr.config import schema as s
-
-_LOOP_KEYS = frozenset({"rate_hz", "receive_fraction", "lockstep_timeout_s", "gc_freeze",
-                        "settling_s", "realtime_priority"})
-_SAFETY_KEYS = frozenset({
-    "stale_cycles", "fk_failures", "fk_residual_jump_m", "infeasible_cycles",
-    "overruns_in_a_row", "max_stall_s", "heartbeat_timeout_s", "node_lost_s", "enable_timeout_s",
-    "ramp_s",
-    "stop_ramp_s", "hold_s", "max_position_error_m", "max_angle_error_rad", "max_speed_m_s",
-    "max_angular_rate_rad_s", "tension_rate_limit_n_per_cycle",
-})
 
 
 @dataclass(frozen=True)
@@ -52,6 +42,11 @@ class SafetyConfig:
     max_speed_m_s: float
     max_angular_rate_rad_s: float
     tension_rate_limit_n_per_cycle: float  # largest change of a commanded tension per cycle
+
+
+# each section's YAML keys are its dataclass's fields
+_LOOP_KEYS = frozenset(f.name for f in fields(LoopConfig))
+_SAFETY_KEYS = frozenset(f.name for f in fields(SafetyConfig))
 
 
 def parse_loop_config(doc: Mapping[str, Any]) -> LoopConfig:
