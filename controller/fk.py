@@ -193,12 +193,7 @@ class ForwardKinematics:
         if not math.isfinite(sum(start)):
             return self._cold(lengths, trace, 0)
         out = self._run(lengths, start, 0.0, trace)
-        if out.converged and out.cost <= self._limit_ss:
-            pose = self._finish(out.pose)
-            if pose is not None:
-                return FKResult(np.array(pose), True, out.iterations,
-                                math.sqrt(out.cost / self.n_cables), None)
-        return self._cold(lengths, trace, out.iterations)
+        return self._warm_or_cold(lengths, out, trace)
 
     def lengths(self, pose: np.ndarray) -> np.ndarray:
         """IK (eq. 2) with the solver's own arithmetic (for tests and benchmarks)."""
@@ -225,18 +220,23 @@ class ForwardKinematics:
         if code == _SOLVED:
             return FKResult(self._warm_pose.copy(), True, iterations,
                             math.sqrt(cost / self.n_cables), None)
-        d = self._direct
         if code == _BAD_LENGTHS:
             return self._failure(0, math.nan, self._bad_input(lengths))
         if code == _BAD_GUESS:
             return self._cold(lengths, None, 0)
-        out = d.outcome(lm_code, iterations, cost)
+        out = self._direct.outcome(lm_code, iterations, cost)
+        return self._warm_or_cold(lengths, out, None)
+
+    def _warm_or_cold(self, lengths: np.ndarray, out: LMOutcome,
+                      trace: list[dict] | None) -> FKResult:
+        """The warm start's outcome ``out`` when it converged within the residual limit on the
+        right branch; otherwise a cold start (counting the warm start's iterations)."""
         if out.converged and out.cost <= self._limit_ss:
             pose = self._finish(out.pose)
             if pose is not None:
                 return FKResult(np.array(pose), True, out.iterations,
                                 math.sqrt(out.cost / self.n_cables), None)
-        return self._cold(lengths, None, out.iterations)
+        return self._cold(lengths, trace, out.iterations)
 
     def _run(self, lengths: np.ndarray, start: list[float], damping: float,
              trace: list[dict] | None) -> LMOutcome:
