@@ -68,30 +68,32 @@ def parse_safety_config(doc: Mapping[str, Any]) -> SafetyConfig:
     sec = s.section(doc, "safety", default={})
     p = "safety"
     s.reject_unknown(sec, _SAFETY_KEYS, p)
+
+    def count(key: str, default: int) -> int:            # an integer >= 1
+        return s.integer(sec, key, p, default=default, min=1)
+
+    def positive(key: str, default: float) -> float:     # a number > 0
+        return s.number(sec, key, p, default=default, min=0.0, min_exclusive=True)
+
+    def non_negative(key: str, default: float) -> float:  # a number >= 0
+        return s.number(sec, key, p, default=default, min=0.0)
+
     return SafetyConfig(
-        stale_cycles=s.integer(sec, "stale_cycles", p, default=3, min=1),
-        fk_failures=s.integer(sec, "fk_failures", p, default=2, min=1),
-        fk_residual_jump_m=s.number(sec, "fk_residual_jump_m", p, default=0.005, min=0.0,
-                                    min_exclusive=True),
-        infeasible_cycles=s.integer(sec, "infeasible_cycles", p, default=10, min=1),
-        overruns_in_a_row=s.integer(sec, "overruns_in_a_row", p, default=5, min=1),
-        max_stall_s=s.number(sec, "max_stall_s", p, default=0.04, min=0.0),
-        heartbeat_timeout_s=s.number(sec, "heartbeat_timeout_s", p, default=1.0, min=0.0,
-                                     min_exclusive=True),
-        node_lost_s=s.number(sec, "node_lost_s", p, default=0.5, min=0.0, min_exclusive=True),
-        enable_timeout_s=s.number(sec, "enable_timeout_s", p, default=1.0, min=0.0,
-                                  min_exclusive=True),
-        ramp_s=s.number(sec, "ramp_s", p, default=0.5, min=0.0),
-        stop_ramp_s=s.number(sec, "stop_ramp_s", p, default=0.5, min=0.0),
-        hold_s=s.number(sec, "hold_s", p, default=0.5, min=0.0),
-        max_position_error_m=s.number(sec, "max_position_error_m", p, default=0.05, min=0.0,
-                                      min_exclusive=True),
-        max_angle_error_rad=s.number(sec, "max_angle_error_rad", p, default=0.1, min=0.0,
-                                     min_exclusive=True),
-        max_speed_m_s=s.number(sec, "max_speed_m_s", p, default=1.0, min=0.0,
-                               min_exclusive=True),
-        max_angular_rate_rad_s=s.number(sec, "max_angular_rate_rad_s", p, default=3.0,
-                                        min=0.0, min_exclusive=True),
-        tension_rate_limit_n_per_cycle=s.number(sec, "tension_rate_limit_n_per_cycle", p,
-                                                default=10.0, min=0.0, min_exclusive=True),
+        stale_cycles=count("stale_cycles", 3),
+        fk_failures=count("fk_failures", 2),
+        fk_residual_jump_m=positive("fk_residual_jump_m", 0.005),
+        infeasible_cycles=count("infeasible_cycles", 10),
+        overruns_in_a_row=count("overruns_in_a_row", 5),
+        max_stall_s=non_negative("max_stall_s", 0.04),
+        heartbeat_timeout_s=positive("heartbeat_timeout_s", 1.0),
+        node_lost_s=positive("node_lost_s", 0.5),
+        enable_timeout_s=positive("enable_timeout_s", 1.0),
+        ramp_s=non_negative("ramp_s", 0.5),
+        stop_ramp_s=non_negative("stop_ramp_s", 0.5),
+        hold_s=non_negative("hold_s", 0.5),
+        max_position_error_m=positive("max_position_error_m", 0.05),
+        max_angle_error_rad=positive("max_angle_error_rad", 0.1),
+        max_speed_m_s=positive("max_speed_m_s", 1.0),
+        max_angular_rate_rad_s=positive("max_angular_rate_rad_s", 3.0),
+        tension_rate_limit_n_per_cycle=positive("tension_rate_limit_n_per_cycle", 10.0),
     )
