@@ -8,7 +8,6 @@ from __future__ import annotations
 import numpy as np
 from cdrpr.config.robot import RobotConfig
 from cdrpr.controller.trajectory import Trajectory
-from cdrpr.drivers import cia402
 
 
 class LoopContext:
@@ -41,9 +40,9 @@ class LoopContext:
         self.u_cmd = np.clip(0.5 * (self.u_min + self.u_max), self.u_min, self.u_max)
         self.u_start = self.u_cmd.copy()
         self.u_target = self.u_cmd.copy()
-        # the drives
-        self.controlword = np.full(m, cia402.SHUTDOWN, dtype=np.int64)
-        self.drives_on = False
+        # the drives (their controlwords are the hardware's lifecycle, drivers/hardware.py)
+        self.commanding = False      # the loop writes commands: from the cycle every node is seen
+        self.drives_on = False       # the drives were asked on (torque to them), until stopped
         self.active = np.ones(m, dtype=bool)   # False: a cable found broken (drive off)
 
     @property

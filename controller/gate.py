@@ -5,8 +5,9 @@ Tensions: the change per cycle limited to ``safety.tension_rate_limit_n_per_cycl
 clipped into [u_min, u_max]. Torques: τ = r·u plus the winch's friction/inertia feed-forward
 (controller/winch.py), with the same limits in torque — the whole torque's change per cycle at
 most r·Δ (the feed-forward gets what the tension's own change leaves of it) and τ within
-r·[u_min, u_max], the drives' window that the codec enforces besides. A drive that is off (the
-drives not yet enabled, or disabled again, and no "enable operation" in its controlword) gets 0.
+r·[u_min, u_max], the drives' window that the codec enforces besides. While the drives are
+not asked on (``ctx.drives_on``: before the start-up enables them, after the stop disabled
+them) every torque is 0.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ from __future__ import annotations
 import numpy as np
 from cdrpr.controller.context import LoopContext
 from cdrpr.controller.winch import WinchTorques
-from cdrpr.drivers import cia402
 from numba import njit
 
 
@@ -98,7 +98,5 @@ class CommandGate:
                       self.radius, self.step, self.winch.enabled, self._tau_min,
                       self._tau_max, out)
         if not ctx.drives_on:
-            for i, cw in enumerate(ctx.controlword.tolist()):
-                if not cia402.is_enable_operation(cw):
-                    out[i] = 0.0
+            out[:] = 0.0
         return out

@@ -5,10 +5,11 @@ wanted ones to the command gate (controller/gate.py); it tells the supervisor wh
 sequence is (nodes ready, drives enabled, ramp done, hold over, stopped) and the start-up's
 timeouts (no heartbeat, a drive that does not enable), never a fault of its own.
 
-Drive enabling (CiA 402: shutdown → switch on → enable operation, each drive's controlword one
-step a cycle from the state it reports) is `Enable`, a state of the loop's cycle, not a
-lifecycle call of the hardware: it takes as many cycles, with SYNCs, receive windows and
-records, as the drives take — the frames and records of a run stay those of the cycle loop.
+Drive enabling is the hardware's lifecycle (drivers/drive_lifecycle.py): the start-up asks
+``hardware.enable_drives()`` once a cycle until the hardware reports every drive enabled, the
+stop asks ``hardware.disable_drives()``; no handler knows a controlword. Each request is one
+cycle's work in the hardware's write, so enabling still takes as many cycles, with SYNCs,
+receive windows and records, as the drives take.
 """
 
 from __future__ import annotations
@@ -25,15 +26,13 @@ from cdrpr.controller.loop_config import SafetyConfig
 from cdrpr.controller.supervisor import Supervisor
 from cdrpr.controller.trajectory import Trajectory
 from cdrpr.controller.winch import WinchTorques
-from cdrpr.drivers import cia402
-
-_ENABLED = int(cia402.DriveState.OPERATION_ENABLED)
 
 
 @dataclass(frozen=True)
 class Parts:
     """What the handlers share: the context, the supervisor, the hardware's snapshot, the
-    control law, the gate, the safety configuration."""
+    control law, the gate, the safety configuration, the hardware (its drives' lifecycle:
+    ``enable_drives``, ``disable_drives``, the view ``drives``)."""
 
     ctx: LoopContext
     sup: Supervisor
@@ -41,6 +40,7 @@ class Parts:
     law: ControlLaw
     gate: CommandGate
     cfg: SafetyConfig
+    hw: Any
 
 
 class Handler:
@@ -49,6 +49,7 @@ class Handler:
     def __init__(self, parts: Parts) -> None:
         self.ctx, self.sup, self.snap = parts.ctx, parts.sup, parts.snap
         self.law, self.gate, self.cfg = parts.law, parts.gate, parts.cfg
+        self.hw = parts.hw
 
     def hold_reference(self) -> None:
         """The reference: the hold pose, at rest."""
@@ -58,10 +59,14 @@ class Handler:
         ctx.desired_acc[:] = 0.0
 
 
-class WaitNodes(Handler):
+class StartUp(Handler):
     """Nothing is commanded until every node's heartbeat is seen and FK converged; then the
-    trajectory is built from the pose the platform is at and the ramp's start and target
-    set. ``resync_at``: after that set-up, the cycle the clock resumes at (not timed)."""
+    trajectory is built from the pose the platform is at, the ramp's start and target set,
+    and the commands go out (``ctx.commanding``). ``resync_at``: after that set-up, the cycle
+    the clock resumes at (not timed). From the next cycle on, the hardware is asked to enable
+    the drives (its lifecycle, one step a cycle, the target torque already the ramp's start);
+    all enabled: the ramp; not within ``safety.enable_timeout_s``: the start-up is aborted,
+    naming the first drive not enabled and its state."""
 
     def __init__(self, parts: Parts, node_names: dict[int, str],
                  trajectory_factory: Any) -> None:
@@ -72,14 +77,23 @@ class WaitNodes(Handler):
         self._required = np.array([s for s, n in enumerate(rec.heartbeat_nodes)
                                    if n in node_names])
         self.resync_at: int | None = None
+        self._enabling_since = 0.0
 
     def step(self, t: float) -> None:
+        if self.ctx.commanding:
+            self._enable(t)
+        else:
+            self._wait(t)
+
+    def _wait(self, t: float) -> None:
         sup, rec, ctx = self.sup, self.snap, self.ctx
         seen = rec.heartbeat_seen[self._required]
         missing = [rec.heartbeat_nodes[s] for s, c in zip(self._required, seen, strict=True)
                    if c == 0]
         if not missing and ctx.pose_ok:
             sup.nodes_ready(t)
+            ctx.commanding = True
+            self._enabling_since = t
             try:  # build and check the trajectory from the pose the platform is at
                 ctx.trajectory = self.trajectory_factory(ctx.pose.copy())
             except ValueError as exc:
@@ -106,26 +120,16 @@ class WaitNodes(Handler):
                                   "from the middle of its tension range, "
                                   "winch.stretch_max_deviation)")
 
-
-class Enable(Handler):
-    """Every drive's controlword one CiA 402 step towards operation enabled (the target
-    torque already the ramp's start); all enabled: the ramp; none within
-    ``safety.enable_timeout_s``: the start-up is aborted."""
-
-    def step(self, t: float) -> None:
-        sup, ctx = self.sup, self.ctx
-        states = self.snap.drive_states
-        cw = ctx.controlword
-        for i in range(cw.shape[0]):
-            cw[i] = cia402.command_towards_enabled(int(states[i]))
-        ctx.drives_on = True
-        if bool(np.all(states == _ENABLED)):
+    def _enable(self, t: float) -> None:
+        sup, hw = self.sup, self.hw
+        hw.enable_drives()
+        self.ctx.drives_on = True
+        if hw.drives.all_enabled:
             sup.drives_enabled(t)
             self.law.reset(self.snap.lengths)
-        elif sup.time_in_state(t) >= self.cfg.enable_timeout_s:
-            stuck = int(np.flatnonzero(states != _ENABLED)[0])
-            name = cia402.DriveState(int(states[stuck])).name.lower()
-            sup.abort_startup(t, "startup", f"drive {stuck + 1} did not reach operation "
+        elif t - self._enabling_since >= self.cfg.enable_timeout_s:
+            drive, name = hw.drives.first_not_enabled()
+            sup.abort_startup(t, "startup", f"drive {drive} did not reach operation "
                               f"enabled within {self.cfg.enable_timeout_s} s (state {name})")
 
 
@@ -185,10 +189,11 @@ class Hold(Handler):
 
 class Stop(Handler):
     """Tensions blend to the static distribution at the last trustworthy pose (no feedback)
-    over ``safety.stop_ramp_s``, then every drive is disabled (their brakes close under load:
-    no drop, no yank) — once none is in operation enabled, or 0.2 s later. The blend's ends
-    are taken on the first cycle of the state, whether the state began in this cycle (a trip
-    in the safety monitor) or in the previous one (the end of a hold)."""
+    over ``safety.stop_ramp_s``, then the hardware disables every drive (their brakes close
+    under load: no drop, no yank) — stopped once none is in operation enabled, or 0.2 s
+    later. The blend's ends are taken on the first cycle of the state, whether the state
+    began in this cycle (a trip in the safety monitor) or in the previous one (the end of a
+    hold)."""
 
     def __init__(self, parts: Parts) -> None:
         super().__init__(parts)
@@ -206,8 +211,8 @@ class Stop(Handler):
         s = 1.0 if ramp <= 0 else min(1.0, in_state / ramp)
         self.gate.tensions(ctx.u_start + smoothstep(s) * (ctx.u_target - ctx.u_start))
         if s >= 1.0:
-            ctx.controlword[:] = cia402.DISABLE_OPERATION
-            if not ctx.drives_on or not bool(np.any(self.snap.drive_states == _ENABLED)):
+            self.hw.disable_drives()
+            if not ctx.drives_on or self.hw.drives.none_enabled:
                 ctx.drives_on = False
                 sup.stopped(t)
             elif in_state >= ramp + 0.2:

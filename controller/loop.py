@@ -5,10 +5,12 @@
 
 each stage its own module: drivers/hardware.py (the boundary; the loop knows no frame),
 controller/estimate.py, controller/safety.py (every watchdog; the supervisor, alone, decides
-transitions), controller/handlers.py (wait for nodes, enable, ramp, track, hold, stop) with
+transitions), controller/handlers.py (start-up, ramp, track, hold, stop) with
 controller/control_law.py (SMC + distribution), controller/gate.py (every tension and drive
 torque, the winch feed-forward included, within the limits and the rate limit: the last thing
-before the wire). They share the run's buffers (controller/context.py).
+before the wire). They share the run's buffers (controller/context.py). Drive enabling is
+the hardware's lifecycle: the handlers ask the hardware to enable or disable the drives, and
+the hardware's write gives each drive its controlword; the loop knows no CiA 402.
 
 The loop owns time (`controller/timing.py`): wall clock with absolute deadlines, or lockstep with
 the emulator; the code path is the same. Nothing heavy on the hot path: arrays are
@@ -32,7 +34,7 @@ from cdrpr.controller.estimate import Estimator
 from cdrpr.controller.fault_monitor import CableMonitor
 from cdrpr.controller.fk import ForwardKinematics
 from cdrpr.controller.gate import CommandGate
-from cdrpr.controller.handlers import Enable, Hold, Parts, Ramp, Stop, Track, WaitNodes
+from cdrpr.controller.handlers import Hold, Parts, Ramp, StartUp, Stop, Track
 from cdrpr.controller.kernels import warm_up
 from cdrpr.controller.loop_config import LoopConfig, SafetyConfig
 from cdrpr.controller.model import RobotModel
@@ -63,7 +65,7 @@ from cdrpr.drivers.hardware import Hardware
 __all__ = ["STAGES", "ControlLoop", "Controller", "RunRecord", "TelemetrySink", "TensionLaw"]
 
 # the states the cycle tests, looked up once (an enum member's class lookup costs ~0.15 µs)
-_WAIT_NODES, _TRACKING = State.WAIT_NODES, State.TRACKING
+_STARTUP, _TRACKING = State.STARTUP, State.TRACKING
 
 
 # (cycle) -> (pose, pose rate) replacing the FK estimate, or None to keep it: an evaluation
@@ -115,16 +117,16 @@ class ControlLoop:
                                    CableMonitor(model))
         self.monitor = SafetyMonitor(ctx, sup, snap, hardware.node_names, self.timer,
                                      c.safety_cfg, c.robot,
-                                     lambda active: self.law.set_active(active))
+                                     self._isolate)
         self.law = law = ControlLaw(ctx, model, TaskSpaceDynamics(c.robot), c.smc,
                                     c.distributor, self.monitor, self.timer, c.tension_law)
         self.winch = WinchTorques(c.robot, self.period)
         self.gate = CommandGate(ctx, c.safety_cfg.tension_rate_limit_n_per_cycle, self.winch)
-        parts = Parts(ctx, sup, snap, law, self.gate, c.safety_cfg)
-        self.wait = WaitNodes(parts, hardware.node_names, c.trajectory_factory)
+        parts = Parts(ctx, sup, snap, law, self.gate, c.safety_cfg, hardware)
+        self.wait = StartUp(parts, hardware.node_names, c.trajectory_factory)
         self.hold = Hold(parts)
-        # indexed by State: WAIT_NODES, ENABLING, RAMP, TRACKING, HOLD, STOPPING, STOPPED
-        self._handlers = (self.wait, Enable(parts), Ramp(parts, self.record),
+        # indexed by State: STARTUP, (1: unused), RAMP, TRACKING, HOLD, STOPPING, STOPPED
+        self._handlers = (self.wait, None, Ramp(parts, self.record),
                           Track(parts, self.winch), self.hold, Stop(parts), None)
         self.telemetry = (TelemetryFeed(telemetry, sup, truth) if telemetry is not None
                           else None)
@@ -163,6 +165,11 @@ class ControlLoop:
     def request_stop(self, why: str) -> None:
         """Ask for a controlled shutdown (safe from a signal handler: one attribute write)."""
         self._stop_request = why
+
+    def _isolate(self, active: np.ndarray) -> None:
+        """A broken cable's drive off (the hardware) and out of the distribution."""
+        self.hardware.isolate_drives(active)
+        self.law.set_active(active)
 
     def _entered(self, state: State, t: float) -> None:
         if state == State.HOLD:
@@ -239,8 +246,9 @@ class ControlLoop:
             self._paused = True   # the start-up's set-up is not a cycle's work: not timed
         t3 = time.perf_counter_ns()
         # command gate, hardware.write (nothing before the nodes are there)
-        if sup.state != _WAIT_NODES:
-            self.hardware.write(k, self.gate.torques(), ctx.controlword)
+        if ctx.commanding or sup.state != _STARTUP:
+            ctx.commanding = True
+            self.hardware.write(k, self.gate.torques())
         t4 = time.perf_counter_ns()
         # the breakdown, once the commands are out (instrumentation, not the cycle's work)
         if snap.complete_ns:

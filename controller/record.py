@@ -45,6 +45,9 @@ class RunRecord:
     heartbeat_state: np.ndarray  # (n, nodes) int8
     heartbeat_age: np.ndarray    # (n, nodes) int64
     bus_state: np.ndarray        # (n,) int8
+    # the loop wrote the drives' commands in the cycle (from the one every node was seen in:
+    # the start-up's enabling and everything after it; `LoopContext.commanding`)
+    commanding: np.ndarray       # (n,) bool
     cycles: int = 0
     tracking_start_t: float = math.nan
 
@@ -54,7 +57,7 @@ class RunRecord:
                    np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, m)), np.zeros((n, m)),
                    np.zeros((n, m)), np.zeros((n, m)), np.zeros((n, m), dtype=np.int8),
                    np.zeros((n, nodes), dtype=np.int8), np.zeros((n, nodes), dtype=np.int64),
-                   np.zeros(n, dtype=np.int8))
+                   np.zeros(n, dtype=np.int8), np.zeros(n, dtype=bool))
 
     @property
     def capacity(self) -> int:
@@ -79,6 +82,7 @@ class RunRecord:
         self.heartbeat_state[i] = snap.heartbeat_state
         self.heartbeat_age[i] = snap.heartbeat_age
         self.bus_state[i] = snap.bus_state
+        self.commanding[i] = ctx.commanding
         self.cycles = i + 1
 
 

@@ -3,7 +3,7 @@
 whether the pose estimate is still trustworthy — and hands it to the supervisor, the only one
 who decides what follows (`Supervisor.trip`: hold or stop); a finding that is ridden through
 becomes an event. Nothing here commands anything, but a broken cable's drive is isolated at
-once (its controlword to disable operation, the distribution without it).
+once (the hardware disables it, the distribution goes on without it: ``isolate``).
 
 Per cycle, in the order the loop has always watched in: the estimate's findings (a cable's
 tension sensor or a broken cable, controller/fault_monitor.py; the FK watchdog), then `watch`
@@ -33,7 +33,8 @@ from numba import njit
 
 _ENABLED = int(cia402.DriveState.OPERATION_ENABLED)
 _FAULT = int(cia402.DriveState.FAULT)
-_UNWATCHED = (State.WAIT_NODES, State.STOPPING, State.STOPPED)
+_STARTUP = State.STARTUP
+_STOPPED = (State.STOPPING, State.STOPPED)
 _RUNNING = (State.RAMP, State.TRACKING, State.HOLD)
 _TRACKING = State.TRACKING
 
@@ -178,7 +179,7 @@ class SafetyMonitor:
         if reason is None:
             return
         ctx.pose_ok = False
-        if est.solved or sup.state != State.WAIT_NODES:
+        if est.solved or sup.state != _STARTUP or ctx.commanding:
             sup.trip(t, "fk", reason, estimate_ok=False)
 
     def _cable(self, t: float, found: Finding) -> None:
@@ -191,7 +192,6 @@ class SafetyMonitor:
         ctx = self.ctx
         ctx.active[found.index] = False
         self._isolate(ctx.active)
-        ctx.controlword[found.index] = cia402.DISABLE_OPERATION
         self.sup.trip(t, "cable_break", found.detail, estimate_ok=False)
 
     # -- the watchdogs -----------------------------------------------------------------------
@@ -199,7 +199,8 @@ class SafetyMonitor:
         sup, rec, cfg, ctx = self.sup, self.snap, self.cfg, self.ctx
         if rec.bus_finding is not None:
             self._bus(t, rec.bus_finding)
-        if sup.state in _UNWATCHED:
+        st = sup.state
+        if st in _STOPPED or (st == _STARTUP and not ctx.commanding):   # before the nodes
             return
         oldest, faulted, all_enabled, silent, silent_slot = _scan(
             rec.sensor_age, rec.drive_states, _FAULT, _ENABLED, rec.heartbeat_age, self._watched)

@@ -8,10 +8,11 @@ and streams. It never commands anything itself; `on_enter` tells the handlers a 
 
 States and what the loop commands in each:
 
-- WAIT_NODES: nothing (drives stay disabled, brakes on) until every node's heartbeat is seen.
-- ENABLING: FK converged on the first lengths; the drives are walked through CiA 402
-  (shutdown → switch on → enable operation) with the target torque already at the ramp's start,
-  so a brake that opens finds the load carried.
+- STARTUP: nothing commanded (drives stay disabled, brakes on) until every node's heartbeat is
+  seen and FK converged on the first lengths (`nodes_ready`: the trajectory is built from that
+  pose); then the hardware enables the drives (its lifecycle, drivers/drive_lifecycle.py: the
+  supervisor knows no CiA 402) with the target torque already at the ramp's start, so a brake
+  that opens finds the load carried, until all report operation enabled (`drives_enabled`).
 - RAMP: tensions ramp from their start (the measured tensions clipped into the limits: the
   pretension on a rig resting on its deck, the hanging load's tensions otherwise) to the static
   distribution of the gravity wrench at the estimated pose, over `safety.ramp_s`.
@@ -33,8 +34,9 @@ from cdrpr.controller.loop_config import SafetyConfig
 
 
 class State(enum.IntEnum):
-    WAIT_NODES = 0
-    ENABLING = 1
+    # 1 was ENABLING (now the hardware's lifecycle, within STARTUP): the numbers a record
+    # holds keep their meaning
+    STARTUP = 0
     RAMP = 2
     TRACKING = 3
     HOLD = 4
@@ -69,7 +71,7 @@ class Supervisor:
         self.cfg = cfg
         self.period_s = period_s
         self.on_enter = on_enter
-        self.state = State.WAIT_NODES
+        self.state = State.STARTUP
         self.state_since = 0.0
         self.events: list[Event] = []
         self.outcome: Outcome | None = None
@@ -91,8 +93,8 @@ class Supervisor:
         return t - self.state_since
 
     def nodes_ready(self, t: float) -> None:
+        """Every node seen, FK converged: the start-up goes on with the drives' enabling."""
         self.event(t, "nodes", "every node's heartbeat seen")
-        self._enter(State.ENABLING, t)
 
     def drives_enabled(self, t: float) -> None:
         self.event(t, "enabled", "every drive in operation enabled")
@@ -133,7 +135,7 @@ class Supervisor:
             return
         self.fault = self.event(t, kind, detail)
         self.outcome = Outcome.SAFE_STOP
-        if self.state in (State.WAIT_NODES, State.ENABLING):
+        if self.state == State.STARTUP:
             self.outcome = Outcome.ABORTED
         if estimate_ok and self.state in (State.RAMP, State.TRACKING):
             self._enter(State.HOLD, t)

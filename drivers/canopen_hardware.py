@@ -17,9 +17,11 @@ Lifecycle, as ros2_control's SystemInterface:
   ``deadline_ns``; then the bus health once (drivers/bus_health.py: the error frames the
   receive passed on, ``bus.state`` every few cycles where the interface has one) into the
   snapshot's ``bus_finding``;
-- ``write(k, torques_nm, controlwords)``: every drive's RPDO in one write; a torque outside
-  a drive's window is refused (`EncodeError`);
-- ``deactivate(k)``: every drive torque 0 with "disable operation".
+- ``write(k, torques_nm)``: every drive's RPDO in one write, its controlword the drives'
+  lifecycle's for this cycle (drivers/drive_lifecycle.py: ``enable_drives()``,
+  ``disable_drives()``, ``isolate_drives(active)`` ask, ``drives`` is the view); a torque
+  outside a drive's window is refused (`EncodeError`);
+- ``deactivate(k)``: every drive torque 0 with "disable operation", once.
 
 The controller's heartbeat (0x700 + ``controller_node_id``, NMT state operational) goes out
 on the cycle clock every ``heartbeat_producer_ms`` — what the nodes' 0x1016 consumer, written
@@ -45,6 +47,7 @@ from cdrpr.drivers.device_ranges import (
     configured_scales,
     expected_scales,
 )
+from cdrpr.drivers.drive_lifecycle import DriveLifecycle
 from cdrpr.drivers.hardware import HardwareError
 from cdrpr.drivers.pdo_codec import DeviceScales, PdoCodec, window_from_tensions
 from cdrpr.drivers.pdo_layout import (
@@ -91,6 +94,8 @@ class CanopenHardware:
         self._limits = (list(tension_min), list(tension_max), drum_radius)
         self.codec = self._codec(configured_scales(cfg))
         self.snapshot = PdoReceiver(self.codec)
+        #: the drives' lifecycle: their controlwords, and the view the loop reads
+        self.drives = DriveLifecycle(self.snapshot, m)
         ctrl = self.layout.controller_node_id
         self.node_names = {n: name for n, name in self.layout.node_names.items() if n != ctrl}
         self._heartbeat_id = HEARTBEAT_BASE + ctrl
@@ -217,14 +222,24 @@ class CanopenHardware:
         rec.bus_finding = self._health_check(k)
         return spent
 
-    def write(self, k: int, torques_nm: np.ndarray, controlwords: np.ndarray) -> None:
+    def enable_drives(self) -> None:
+        self.drives.enable()
+
+    def disable_drives(self) -> None:
+        self.drives.disable()
+
+    def isolate_drives(self, active: np.ndarray) -> None:
+        self.drives.isolate(active)
+
+    def write(self, k: int, torques_nm: np.ndarray) -> None:
         datas = self._datas
         datas.clear()
         for encode, torque, cw in zip(self._commands, torques_nm.tolist(),
-                                      controlwords.tolist(), strict=True):
+                                      self.drives.words().tolist(), strict=True):
             datas.append(encode(torque, cw))
         self._send_raw(self._cmd_ids, datas)
 
     def deactivate(self, k: int) -> None:
+        self.drives.disable()
         off = cia402.DISABLE_OPERATION
         self._send_raw(self._cmd_ids, [encode(0.0, off) for encode in self._commands])

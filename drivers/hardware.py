@@ -3,9 +3,16 @@ a lifecycle). The loop knows no frame: the rig's CANopen network and the emulate
 the same implementation, drivers/canopen_hardware.py, and differ by configuration only.
 
 One cycle is ``read(k, deadline_ns)`` (SYNC k, this cycle's frames into ``snapshot``), the
-controller's work on ``snapshot``, then ``write(k, torques_nm, controlwords)``. Before the loop
+controller's work on ``snapshot``, then ``write(k, torques_nm)``. Before the loop
 ``configure()`` (commissioning where the bus needs it) and ``activate()`` (the network up); after
 it, or on the way out of a fault, ``deactivate(k)`` (every drive: torque 0, disable operation).
+
+The drives' lifecycle is the hardware's too (drivers/drive_lifecycle.py): the loop asks
+``enable_drives()`` (one step of CiA 402 enabling in this cycle's write: ask every cycle until
+``drives.all_enabled``), ``disable_drives()``, ``isolate_drives(active)``, and reads the view
+``drives`` (``state``, ``all_enabled``, ``none_enabled``, ``first_not_enabled()``); each
+drive's controlword in ``write`` comes from that state and the statusword of this cycle's
+snapshot. A request does one cycle's work and never blocks: the loop owns time.
 """
 
 from __future__ import annotations
@@ -57,10 +64,29 @@ class Snapshot(Protocol):
     def missing(self) -> tuple[list[int], list[int]]: ...
 
 
+class DrivesView(Protocol):
+    """The drives' lifecycle as the loop reads it (`drivers.drive_lifecycle.DriveLifecycle`)."""
+
+    #: `drivers.drive_lifecycle.LifecycleState`: disabled, enabling, enabled, error, disabling
+    state: int
+
+    @property
+    def all_enabled(self) -> bool:
+        """Every drive in operation enabled in this cycle's snapshot."""
+
+    @property
+    def none_enabled(self) -> bool:
+        """No drive in operation enabled in this cycle's snapshot."""
+
+    def first_not_enabled(self) -> tuple[int, str] | None:
+        """(drive number from 1, its CiA 402 state's name) of the first drive not enabled."""
+
+
 class Hardware(Protocol):
     """The robot's devices as the loop sees them (module docstring)."""
 
     snapshot: Snapshot
+    drives: DrivesView
     #: node id → name ("DRIVE_3", "drive 3", ...) of every node the controller waits for
     node_names: dict[int, str]
 
@@ -75,10 +101,19 @@ class Hardware(Protocol):
         """Send SYNC ``k``, receive this cycle's frames until ``deadline_ns``
         (perf_counter_ns) into ``snapshot``; returns the ns spent decoding."""
 
-    def write(self, k: int, torques_nm: np.ndarray, controlwords: np.ndarray) -> None:
+    def enable_drives(self) -> None:
+        """One step of enabling every drive in this cycle's `write` (non-blocking)."""
+
+    def disable_drives(self) -> None:
+        """Every drive "disable operation" from this cycle's `write` on."""
+
+    def isolate_drives(self, active: np.ndarray) -> None:
+        """The drives not ``active`` (a broken cable's) "disable operation" from now on."""
+
+    def write(self, k: int, torques_nm: np.ndarray) -> None:
         """One batched send of every drive's command for cycle ``k``: torque in N·m at the
-        drum shaft and the CiA 402 controlword; refuses (`EncodeError`) a torque outside a
-        drive's window."""
+        drum shaft and the controlword of the drives' lifecycle; refuses (`EncodeError`) a
+        torque outside a drive's window."""
 
     def deactivate(self, k: int) -> None:
-        """Every drive: torque 0, disable operation."""
+        """Every drive: torque 0, disable operation (once: the way out)."""

@@ -1,6 +1,7 @@
 """`CanopenHardware` (drivers/canopen_hardware.py) against the emulated network on a
-python-can virtual bus: commissioning, start, SYNC windows, the CiA 402 enable sequence by
-controlword, the torque window, deactivate; an absent node named at configure."""
+python-can virtual bus: commissioning, start, SYNC windows, the drives' lifecycle (CiA 402
+enabling by the controlwords the hardware computes, one step a write), the torque window,
+deactivate; an absent node named at configure."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from cdrpr.config import config_path
 from cdrpr.drivers import cia402
 from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.canopen_hardware import CanopenHardware
+from cdrpr.drivers.drive_lifecycle import LifecycleState
 from cdrpr.drivers.hardware import HardwareError
 from cdrpr.drivers.pdo_codec import EncodeError
 from cdrpr.sim.emulator import Emulator
@@ -73,18 +75,17 @@ def test_lifecycle_against_the_emulated_network() -> None:
         snap = hw.snapshot
         n = len(r.tension_min)
         torques = np.asarray(emu.plant.static_torques(), dtype=float)
-        cw = np.full(n, cia402.SHUTDOWN, dtype=np.int64)
         k = 0
         for k in range(60):
             _read(hw, k)
             assert snap.complete(), (k, snap.missing(), snap.stats.to_dict())
-            states = snap.drive_states.tolist()
-            cw[:] = [cia402.command_towards_enabled(s) for s in states]
-            enabled = all(s == S.OPERATION_ENABLED for s in states)
-            hw.write(k, np.where(cw == cia402.ENABLE_OPERATION, torques, 0.0), cw)
+            enabled = hw.drives.all_enabled
+            hw.enable_drives()
+            hw.write(k, torques)
             if enabled and k > 10:
                 break
         assert all(s == S.OPERATION_ENABLED for s in snap.drive_states.tolist()), k
+        assert hw.drives.state == LifecycleState.ENABLED and k > 10
         assert emu.slaves.nodes[0x21].nmt_state == 5                       # started by activate
         lengths = np.asarray(r.length_at_zero) + np.asarray(r.metres_per_count) * \
             emu.slaves.counts
@@ -96,11 +97,13 @@ def test_lifecycle_against_the_emulated_network() -> None:
         seen = snap.heartbeat_seen[snap.heartbeat_nodes.index(0x01)]
         assert seen > 0 and int(snap.heartbeat_age.max()) < 100   # no node near node_lost_s
         with pytest.raises(EncodeError, match=r"drive 1: torque 1000\.0 N·m outside its window"):
-            hw.write(k, np.full(n, 1000.0), cw)
+            hw.write(k, np.full(n, 1000.0))
         hw.deactivate(k + 1)
+        assert hw.drives.state == LifecycleState.DISABLING
         for j in range(k + 2, k + 8):
             _read(hw, j)
         assert all(s == S.SWITCHED_ON for s in snap.drive_states.tolist())
+        assert hw.drives.none_enabled
 
         # the same network again, already commissioned: only the units are read
         again = _hardware(bus, commissioned=True)

@@ -37,7 +37,7 @@ def test_the_record_holds_drive_torque_state_and_heartbeats(run) -> None:
     assert np.all(np.isfinite(torque)) and np.all(np.abs(torque) <= window)
     assert np.ptp(torque, axis=0).max() > 0               # it follows the drives, not a constant
     # heartbeats every 200 ms: no node older than that while the run was on
-    on = rec.state[:n] > State.WAIT_NODES
+    on = rec.commanding[:n]
     assert int(rec.heartbeat_age[:n][on].max()) <= round(0.2 / 0.005)
     assert np.all(rec.heartbeat_state[:n][on] == cia402.NmtState.OPERATIONAL)
     assert np.all(rec.bus_state[:n] == 0)                  # error active throughout

@@ -45,7 +45,7 @@ def test_the_pose_is_found_then_followed_with_its_rate() -> None:
     est, ctx, model = _estimator()
     pose = np.array(CFG.robot.home_pose, dtype=float) + np.array([0.01, -0.02, 0.015, 0.01,
                                                                  0.0, -0.01])
-    est.update(_snapshot(model.cable_state(pose).lengths), State.WAIT_NODES)
+    est.update(_snapshot(model.cable_state(pose).lengths), State.STARTUP)
     assert est.solved is True and est.finding is None
     assert ctx.pose_ok and ctx.have_pose and ctx.residual < 1e-6
     np.testing.assert_allclose(ctx.pose, pose, atol=1e-7)
@@ -61,7 +61,7 @@ def test_the_pose_is_found_then_followed_with_its_rate() -> None:
 def test_incomplete_encoders_leave_no_estimate_and_nothing_to_judge() -> None:
     est, ctx, model = _estimator()
     lengths = model.cable_state(np.array(CFG.robot.home_pose, dtype=float)).lengths
-    est.update(_snapshot(lengths), State.WAIT_NODES)
+    est.update(_snapshot(lengths), State.STARTUP)
     assert ctx.pose_ok
-    est.update(_snapshot(lengths, complete=False), State.WAIT_NODES)
+    est.update(_snapshot(lengths, complete=False), State.STARTUP)
     assert not ctx.pose_ok and est.solved is None and est.finding is None

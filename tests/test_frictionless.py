@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
-from cdrpr.controller.supervisor import State
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.service import ControllerChoice
 from cdrpr.tools.session import make_report, run_lockstep
@@ -46,7 +45,7 @@ def test_the_loop_is_stable_without_winch_friction(frictionless: Config, traject
     assert tr["rms_angle_deg"] <= ANGLE_BOUND_DEG, tr
     rec = result.loop.record
     n = rec.cycles
-    on = rec.state[:n] >= State.ENABLING
+    on = rec.commanding[:n]
     u = rec.tensions_cmd[:n][on]
     assert u.min() >= cfg.robot.tension_min.min() - 1e-9
     assert u.max() <= cfg.robot.tension_max.max() + 1e-9

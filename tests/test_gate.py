@@ -10,7 +10,6 @@ import numpy as np
 from cdrpr.controller.context import LoopContext
 from cdrpr.controller.gate import CommandGate
 from cdrpr.controller.winch import WinchTorques
-from cdrpr.drivers import cia402
 from cdrpr.tools.config_loader import load_config
 
 CFG = load_config(None)
@@ -82,15 +81,12 @@ def test_the_feedforward_does_not_bypass_the_rate_limit() -> None:
     np.testing.assert_allclose(nxt - moved, r * STEP, rtol=1e-9)
 
 
-def test_a_drive_that_is_off_gets_zero_torque() -> None:
+def test_drives_not_asked_on_get_zero_torque() -> None:
     gate, ctx, _ = _gate()
     gate.reset(np.full(ctx.n_cables, 30.0))
-    ctx.drives_on = False
-    ctx.controlword[:] = cia402.SHUTDOWN
-    ctx.controlword[1] = cia402.ENABLE_OPERATION   # being enabled: carries its torque
-    out = gate.torques()
-    assert out[1] > 0.0
-    assert np.all(np.delete(out, 1) == 0.0)
+    assert np.all(gate.torques() > 0.0)
+    ctx.drives_on = False     # before the start-up enables them, after the stop disabled them
+    assert np.all(gate.torques() == 0.0)
 
 
 def test_the_tension_gate_is_numpys_clip_arithmetic_to_the_bit() -> None:

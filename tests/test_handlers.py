@@ -11,7 +11,7 @@ from cdrpr.controller.context import LoopContext
 from cdrpr.controller.control_law import ControlLaw
 from cdrpr.controller.dynamics import TaskSpaceDynamics
 from cdrpr.controller.gate import CommandGate
-from cdrpr.controller.handlers import Enable, Hold, Parts, Ramp, Stop, WaitNodes, smoothstep
+from cdrpr.controller.handlers import Hold, Parts, Ramp, StartUp, Stop, smoothstep
 from cdrpr.controller.model import RobotModel
 from cdrpr.controller.safety import SafetyMonitor
 from cdrpr.controller.smc import SlidingModeController
@@ -20,6 +20,7 @@ from cdrpr.controller.tension import TensionDistributor
 from cdrpr.controller.timing import CycleTimer
 from cdrpr.controller.winch import WinchTorques
 from cdrpr.drivers import cia402
+from cdrpr.drivers.drive_lifecycle import DriveLifecycle, LifecycleState
 from cdrpr.tools.config_loader import load_config
 from cdrpr.tools.service import control_config
 
@@ -46,15 +47,18 @@ def _parts() -> Parts:
                      SlidingModeController(robot, gains, DT), TensionDistributor(robot),
                      monitor, timer)
     gate = CommandGate(ctx, cfg.tension_rate_limit_n_per_cycle, WinchTorques(robot, DT))
-    return Parts(ctx, sup, snap, law, gate, cfg)
+    drives = DriveLifecycle(snap, M)   # the hardware's lifecycle on the snapshot's drives
+    hw = SimpleNamespace(drives=drives, enable_drives=drives.enable,
+                         disable_drives=drives.disable)
+    return Parts(ctx, sup, snap, law, gate, cfg, hw)
 
 
 def test_wait_nodes_aborts_naming_the_silent_node() -> None:
     p = _parts()
     p.snap.heartbeat_seen[0] = 3
-    wait = WaitNodes(p, NAMES, lambda pose: pytest.fail("no trajectory without the nodes"))
+    wait = StartUp(p, NAMES, lambda pose: pytest.fail("no trajectory without the nodes"))
     wait.step(0.5)
-    assert p.sup.state == State.WAIT_NODES
+    assert p.sup.state == State.STARTUP and not p.ctx.commanding
     wait.step(p.cfg.heartbeat_timeout_s)
     assert p.sup.state == State.STOPPING and p.sup.outcome == Outcome.ABORTED
     assert p.sup.fault.detail == f"no heartbeat from DRIVE_2 within {p.cfg.heartbeat_timeout_s} s"
@@ -65,10 +69,12 @@ def test_wait_nodes_sets_up_the_ramp_once_every_node_is_there() -> None:
     p.snap.heartbeat_seen[:] = 1
     p.ctx.pose_ok = True
     built = []
-    wait = WaitNodes(p, NAMES, lambda pose: built.append(pose) or "trajectory")
+    wait = StartUp(p, NAMES, lambda pose: built.append(pose) or "trajectory")
     p.snap.tensions[0] = 1e4   # measured over u_max: the ramp starts clipped
     wait.step(0.2)
-    assert p.sup.state == State.ENABLING and p.ctx.trajectory == "trajectory"
+    assert p.sup.state == State.STARTUP and p.ctx.trajectory == "trajectory"
+    assert p.ctx.commanding and not p.ctx.drives_on   # the commands go out, torque 0
+    assert p.hw.drives.state == LifecycleState.DISABLED   # enabling from the next cycle
     np.testing.assert_array_equal(built[0], p.ctx.pose)
     assert p.ctx.u_start[0] == p.ctx.u_max[0]
     np.testing.assert_array_equal(p.ctx.u_cmd, p.ctx.u_start)
@@ -76,28 +82,41 @@ def test_wait_nodes_sets_up_the_ramp_once_every_node_is_there() -> None:
     assert wait.resync_at == round(0.2 / DT) + 1
 
 
-def test_enable_walks_each_drive_and_ramps_once_all_are_enabled() -> None:
+def _started(p: Parts) -> StartUp:
+    """A start-up whose nodes were all seen at t = 0 (the set-up done)."""
+    p.snap.heartbeat_seen[:] = 1
+    p.ctx.pose_ok = True
+    start = StartUp(p, NAMES, lambda pose: "trajectory")
+    start.step(0.0)
+    return start
+
+
+def test_start_up_asks_the_hardware_to_enable_and_ramps_once_all_are_enabled() -> None:
     p = _parts()
-    p.sup.nodes_ready(0.0)
-    enable = Enable(p)
+    start = _started(p)
     states = p.snap.drive_states
     states[1], states[2] = int(DS.READY_TO_SWITCH_ON), int(DS.SWITCHED_ON)
-    enable.step(0.005)
-    assert p.ctx.drives_on
-    assert p.ctx.controlword[:3].tolist() == [cia402.SHUTDOWN, cia402.SWITCH_ON,
-                                              cia402.ENABLE_OPERATION]
+    start.step(0.005)
+    assert p.ctx.drives_on and p.sup.state == State.STARTUP
+    assert p.hw.drives.state == LifecycleState.ENABLING
+    # the hardware's write: one CiA 402 step each
+    assert p.hw.drives.words()[:3].tolist() == [cia402.SHUTDOWN, cia402.SWITCH_ON,
+                                                cia402.ENABLE_OPERATION]
     states[:] = int(DS.OPERATION_ENABLED)
-    enable.step(0.01)
+    start.step(0.01)
     assert p.sup.state == State.RAMP
+    assert [e.kind for e in p.sup.events] == ["nodes", "enabled"]
 
 
-def test_enable_aborts_naming_the_stuck_drive() -> None:
+def test_start_up_aborts_naming_the_stuck_drive() -> None:
     p = _parts()
-    p.sup.nodes_ready(0.0)
+    start = _started(p)
     p.snap.drive_states[:] = int(DS.OPERATION_ENABLED)
     p.snap.drive_states[4] = int(DS.READY_TO_SWITCH_ON)
-    Enable(p).step(p.cfg.enable_timeout_s)
-    assert p.sup.state == State.STOPPING
+    start.step(p.cfg.enable_timeout_s - DT)
+    assert p.sup.state == State.STARTUP
+    start.step(p.cfg.enable_timeout_s)
+    assert p.sup.state == State.STOPPING and p.sup.outcome == Outcome.ABORTED
     assert p.sup.fault.detail == (f"drive 5 did not reach operation enabled within "
                                   f"{p.cfg.enable_timeout_s} s (state ready_to_switch_on)")
 
@@ -110,8 +129,7 @@ def test_ramp_blends_from_the_start_to_the_target_then_tracks() -> None:
     ctx.u_target[:] = 24.0
     ctx.trajectory = SimpleNamespace(sample_into=lambda t, d, r, a: None)
     record = SimpleNamespace(tracking_start_t=np.nan)
-    for s in (State.ENABLING, State.RAMP):
-        p.sup._enter(s, 0.0)
+    p.sup._enter(State.RAMP, 0.0)
     ramp = Ramp(p, record)
     ramp.step(0.25 * p.cfg.ramp_s)         # no pose: the blend alone, towards u_target
     np.testing.assert_allclose(ctx.u_cmd, 20.0 + smoothstep(0.25) * 4.0)
@@ -156,7 +174,8 @@ def test_stop_ramps_then_disables_every_drive() -> None:
         t = k * DT
         stop.step(t)
     np.testing.assert_allclose(ctx.u_cmd, target, atol=1e-9)
-    assert (ctx.controlword == cia402.DISABLE_OPERATION).all()
+    assert (p.hw.drives.words() == cia402.DISABLE_OPERATION).all()
+    assert p.hw.drives.state == LifecycleState.DISABLING
     assert p.sup.state == State.STOPPING      # a drive still reports operation enabled
     p.snap.drive_states[:] = int(DS.SWITCHED_ON)
     stop.step(t + DT)

@@ -166,7 +166,6 @@ def test_a_broken_cable_is_isolated_and_stops() -> None:
     mon.estimated(0.7, est)
     assert sup.state == State.STOPPING and sup.fault.kind == "cable_break"
     assert not ctx.active[2] and ctx.active.sum() == M - 1
-    assert ctx.controlword[2] == cia402.DISABLE_OPERATION
     assert len(isolated) == 1 and not isolated[0][2]
 
 
@@ -219,3 +218,21 @@ def test_scan_finds_what_the_watchdogs_test() -> None:
     calm = np.full(4, ENABLED, dtype=np.int16)
     assert _scan(ages, calm, 8, ENABLED, hb, np.zeros(0, dtype=np.int64)) == (
         5, -1, True, 0, -1)
+
+
+def test_the_start_up_is_watched_once_the_nodes_are_there() -> None:
+    """Before every node is seen nothing is watched; during the drives' enabling (still the
+    start-up state, ``ctx.commanding``) a fault aborts the start-up."""
+    ctx = LoopContext(CFG.robot, DT)
+    sup = Supervisor(CFG.safety, DT)
+    snap = _snapshot()
+    snap.emcy_count = 1            # a drive's EMCY
+    snap.emcy_events = [SimpleNamespace(node_id=1, error_code=0x2310)]
+    mon = SafetyMonitor(ctx, sup, snap, {1: "DRIVE_1"}, CycleTimer(), CFG.safety, CFG.robot,
+                        lambda a: None)
+    mon.watch(0.0)
+    assert sup.state == State.STARTUP and sup.fault is None
+    ctx.commanding = True          # the nodes were seen: enabling
+    mon.watch(0.1)
+    assert sup.state == State.STOPPING and sup.outcome == Outcome.ABORTED
+    assert sup.fault.detail == "EMCY from node 0x01: error code 0x2310"

@@ -50,7 +50,7 @@ def run(cfg: Config, trajectory: str, duration: float, **choice: object) -> tupl
 
 def assert_tensions_within_limits(cfg: Config, result: RunResult) -> None:
     rec = result.loop.record
-    u = rec.tensions_cmd[: rec.cycles][rec.state[: rec.cycles] >= State.ENABLING]
+    u = rec.tensions_cmd[: rec.cycles][rec.commanding[: rec.cycles]]
     assert u.min() >= cfg.robot.tension_min.min() - 1e-9
     assert u.max() <= cfg.robot.tension_max.max() + 1e-9
 

@@ -21,7 +21,8 @@ def _running() -> tuple[Supervisor, list[tuple[State, float]]]:
 
 def test_the_start_up_sequence_enters_each_state_once() -> None:
     sup, entered = _running()
-    assert entered == [(State.ENABLING, 0.1), (State.RAMP, 0.2), (State.TRACKING, 0.7)]
+    assert entered == [(State.RAMP, 0.2), (State.TRACKING, 0.7)]   # enabling: the hardware's
+    assert not hasattr(State, "ENABLING")
     assert [e.kind for e in sup.events] == ["nodes", "enabled", "tracking"]
 
 

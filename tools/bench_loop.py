@@ -26,7 +26,6 @@ import time
 import numpy as np
 from cdrpr.controller.realtime import set_fifo, set_normal
 from cdrpr.controller.timing import CycleTimer, WallClock
-from cdrpr.drivers import cia402
 from cdrpr.tools import jsonout
 from cdrpr.tools.config_loader import Config, load_config
 from cdrpr.tools.numbers import SECONDS
@@ -66,7 +65,6 @@ def io_baseline(cfg: Config, duration_s: float,
     incomplete = 0
     m = len(r.tension_min)
     torques = np.zeros(m)
-    controlwords = np.full(m, cia402.SHUTDOWN, dtype=np.int64)
     with emulator_process(cfg, rate_hz=rate, transport=transport) as emu:
         bus = emu.connect()
         hardware = canopen_hardware(cfg, bus, 1.0 / rate)   # the loop's own (tools/service.py)
@@ -88,7 +86,7 @@ def io_baseline(cfg: Config, duration_s: float,
                 else:
                     incomplete += 1
                 t0 = time.perf_counter_ns()
-                hardware.write(k, torques, controlwords)
+                hardware.write(k, torques)   # the drives disabled: "shutdown", torque 0
                 t1 = time.perf_counter_ns()
                 missed = time.perf_counter_ns() > clock.deadline_ns(k + 1)
                 timer.record((t1 - t0 + decode_ns) * 1e-3, (wake - clock.deadline_ns(k)) * 1e-3,

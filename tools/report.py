@@ -128,7 +128,7 @@ def devices_summary(record: RunRecord, heartbeat_nodes: tuple[int, ...],
     (ms) and its last NMT state."""
     n = record.cycles
     period = _period(record)
-    on = record.state[:n] >= State.ENABLING
+    on = record.commanding[:n]
     drives = []
     for i in range(record.torque_actual.shape[1]):
         tq = record.torque_actual[:n, i][on]
@@ -141,9 +141,8 @@ def devices_summary(record: RunRecord, heartbeat_nodes: tuple[int, ...],
                                             if tq.size else None),
                        "states": [_name(DriveState, v) for v in seen]})
     nodes = {}
-    running = record.state[:n] > State.WAIT_NODES
     for s, node in enumerate(heartbeat_nodes):
-        age = record.heartbeat_age[:n, s][running]
+        age = record.heartbeat_age[:n, s][on]
         heard = age[age < NEVER]
         last = int(record.heartbeat_state[n - 1, s]) if n else -1
         nodes[node_names.get(node, f"node 0x{node:02X}")] = {

@@ -1,0 +1,125 @@
+"""The drives' lifecycle, the hardware's (ros2_control's activate / deactivate / error for the
+drives): which CiA 402 controlword each drive gets in a cycle, from the set's lifecycle state
+and the statusword of this cycle's snapshot. The loop and the supervisor know no controlword:
+they ask (`enable`, `disable`, `isolate`) and read the view (`state`, `all_enabled`,
+`none_enabled`, `first_not_enabled`).
+
+States of the set of drives:
+
+- DISABLED: no drive asked on. Before any enabling every drive gets "shutdown" (0x06: to
+  ready to switch on, no torque); after a disable, "disable operation" (0x07).
+- ENABLING: each `enable` asks one step of the walk for the next `words` (the cycle's write):
+  every drive's controlword one CiA 402 step from the state it reports towards operation
+  enabled (`cia402.command_towards_enabled`: fault reset, shutdown, switch on, enable
+  operation). Enabling takes as many cycles as the drives take; the loop owns time, so a
+  cycle that does not ask (a start-up given up) leaves every word where it is: no drive is
+  walked further during a stop. Every drive in operation enabled: ENABLED.
+- ENABLED: every drive "enable operation" (0x0F).
+- ERROR: a drive in FAULT while ENABLED. The words stay: the healthy drives remain enabled
+  (a hold needs them); the supervisor, told by the safety monitor, decides what follows.
+- DISABLING: every drive "disable operation" until none reports operation enabled: DISABLED.
+
+A drive isolated (its cable found broken) gets "disable operation" from then on, whatever the
+state. `all_enabled`, `none_enabled` and `first_not_enabled` read this cycle's snapshot; the
+state moves on in `words`, once a cycle.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import Any
+
+import numpy as np
+from cdrpr.drivers import cia402
+
+_ENABLED = int(cia402.DriveState.OPERATION_ENABLED)
+_FAULT = int(cia402.DriveState.FAULT)
+
+
+class LifecycleState(enum.IntEnum):
+    """The drives' lifecycle state (module docstring)."""
+
+    DISABLED = 0
+    ENABLING = 1
+    ENABLED = 2
+    ERROR = 3
+    DISABLING = 4
+
+
+def drive_state_name(state: int) -> str:
+    """A CiA 402 state value's name ("ready_to_switch_on"; "never heard" for no statusword)."""
+    return "never heard" if state < 0 else cia402.DriveState(state).name.lower()
+
+
+class DriveLifecycle:
+    """The lifecycle of ``snapshot``'s drives (its ``drive_states``, CiA 402 values)."""
+
+    def __init__(self, snapshot: Any, n_drives: int) -> None:
+        self._snap = snapshot
+        self.state = LifecycleState.DISABLED
+        #: this cycle's controlword of every drive (what `words` returns)
+        self.controlwords = np.full(n_drives, cia402.SHUTDOWN, dtype=np.int64)
+        self._isolated = np.zeros(n_drives, dtype=bool)
+        self._step = False
+
+    # -- requests (non-blocking: the work is done in the cycle's `words`) ------------------
+    def enable(self) -> None:
+        """One step of enabling in this cycle's write (ENABLED: nothing to do)."""
+        if self.state != LifecycleState.ENABLED:
+            self.state = LifecycleState.ENABLING
+            self._step = True
+
+    def disable(self) -> None:
+        """Every drive "disable operation" from this cycle's write on."""
+        self.controlwords[:] = cia402.DISABLE_OPERATION
+        self._step = False
+        self.state = (LifecycleState.DISABLED if self.none_enabled
+                      else LifecycleState.DISABLING)
+
+    def isolate(self, active: np.ndarray) -> None:
+        """The drives not ``active`` (a broken cable's) "disable operation" from now on."""
+        self._isolated |= ~active
+        self.controlwords[self._isolated] = cia402.DISABLE_OPERATION
+
+    # -- the view ------------------------------------------------------------------------
+    @property
+    def all_enabled(self) -> bool:
+        """Every drive reports operation enabled in this cycle's snapshot."""
+        return bool(np.all(self._snap.drive_states == _ENABLED))
+
+    @property
+    def none_enabled(self) -> bool:
+        """No drive reports operation enabled in this cycle's snapshot."""
+        return not bool(np.any(self._snap.drive_states == _ENABLED))
+
+    def first_not_enabled(self) -> tuple[int, str] | None:
+        """(drive number from 1, its CiA 402 state's name) of the first drive not in operation
+        enabled in this cycle's snapshot; None if all are."""
+        states = self._snap.drive_states
+        stuck = np.flatnonzero(states != _ENABLED)
+        if stuck.size == 0:
+            return None
+        i = int(stuck[0])
+        return i + 1, drive_state_name(int(states[i]))
+
+    # -- the cycle -----------------------------------------------------------------------
+    def words(self) -> np.ndarray:
+        """This cycle's controlwords (the hardware's write): the state's step on this cycle's
+        snapshot, then the state moved on (module docstring)."""
+        st = self.state
+        if st == LifecycleState.ENABLED:
+            if _FAULT in self._snap.drive_states.tolist():
+                self.state = LifecycleState.ERROR
+        elif st == LifecycleState.ENABLING:
+            states = self._snap.drive_states
+            if self._step:
+                self._step = False
+                cw, isolated = self.controlwords, self._isolated
+                for i, s in enumerate(states.tolist()):
+                    if not isolated[i]:
+                        cw[i] = cia402.command_towards_enabled(s)
+            if self.all_enabled:
+                self.state = LifecycleState.ENABLED
+        elif st == LifecycleState.DISABLING and self.none_enabled:
+            self.state = LifecycleState.DISABLED
+        return self.controlwords
