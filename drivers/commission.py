@@ -14,7 +14,9 @@ The master's steps, in order (CiA 301 boot-up of a network, CiA 402 for the driv
    as CiA 301 asks (COB-ID invalid, mapping count 0, entries, count, transmission type,
    inhibit time, event timer, COB-ID valid) and every other PDO of the EDS disabled; drives:
    0x6502 bit of the mode, 0x6060 and its echo 0x6061, interpolation period 0x60C2 = the SYNC
-   period, rated torque 0x6076 read. Every write is read back;
+   period, max torque 0x6072 = ``canopen.devices.drive.max_torque_permille`` where the key is
+   set (the drive itself then clamps its torque, whatever the software sends), rated torque
+   0x6076 read. Every write is read back;
 4. every node's heartbeat within the consumer time, in PRE-OPERATIONAL.
 
 The nodes are left in PRE-OPERATIONAL: starting them is the controller's (the cyclic path).
@@ -34,6 +36,7 @@ import canopen
 from canopen.objectdictionary import ObjectDictionary
 from canopen.sdo import SdoAbortedError, SdoCommunicationError, SdoVariable
 from cdrpr.drivers.canopen_config import CanopenConfig, DeviceRole, PdoConfig
+from cdrpr.drivers.device_ranges import MAX_TORQUE
 from cdrpr.drivers.heartbeat import HeartbeatConsumer
 
 NMT_PRE_OPERATIONAL = 0x80
@@ -204,7 +207,21 @@ def _configure(node: SdoNode, od: ObjectDictionary, role: DeviceRole, cfg: Canop
             value, index = interpolation_period(cfg.sync_period_us)
             node.write(0x60C2, 1, value)
             node.write(0x60C2, 2, index)
+        if role.max_torque_permille is not None:
+            _write_max_torque(node, od, role.max_torque_permille)
         rep.details["rated_torque_mNm"] = node.read(0x6076)
+
+
+def _write_max_torque(node: SdoNode, od: ObjectDictionary, permille: int) -> None:
+    """0x6072 (max torque, ‰ of the rated torque) written and read back."""
+    key = "canopen.devices.drive.max_torque_permille"
+    if MAX_TORQUE not in od:
+        raise NodeProblem(f"0x6072 (max torque) is not in the drive's EDS but {key} is set")
+    node.write(MAX_TORQUE, 0, permille, check=False)
+    got = node.read(MAX_TORQUE)
+    if got != permille:
+        raise NodeProblem(f"0x6072 (max torque) reads {got} ‰ after writing {permille} ‰ "
+                          f"({key})")
 
 
 def commission(bus: can.BusABC, cfg: CanopenConfig, *,

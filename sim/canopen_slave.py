@@ -123,6 +123,7 @@ class EmulatedNode(canopen.LocalNode):
         self.preset = 0            # 0x6003 (encoder)
         self.scale = 1.0           # 10 ** 0x6132:1 (tension sensor)
         self.rated = 0             # 0x6076 mN·m (drive)
+        self.max_torque = 32767    # 0x6072 ‰ of 0x6076 (drive): the target torque's clamp
         self.mode = 0              # 0x6060 (drive): its display 0x6061
         self.nmt_state = NmtState.BOOT_UP
         self.heartbeat_steps = 0
@@ -159,6 +160,8 @@ class EmulatedNode(canopen.LocalNode):
             self.scale = float(10 ** self.value(0x6132, 1))
         if 0x6076 in od:
             self.rated = self.value(0x6076)
+        if 0x6072 in od:
+            self.max_torque = self.value(0x6072)
         if 0x6060 in od:
             self.mode = self.value(0x6060)
 
@@ -228,7 +231,7 @@ class EmulatedNode(canopen.LocalNode):
         elif self.role == "drive" and index in (0x6040, 0x6071):
             self.command(self.value(0x6040), self.value(0x6071), net.step)
             return
-        elif index in (0x6003, 0x6132, 0x6076, 0x6060):
+        elif index in (0x6003, 0x6132, 0x6076, 0x6072, 0x6060):
             self._load_scales()
             return
         elif index != 0x1019:
@@ -236,7 +239,11 @@ class EmulatedNode(canopen.LocalNode):
         net.refresh()
 
     def command(self, controlword: int, target_permille: int, step: int) -> None:
-        """The drive's controlword and target torque (‰ of 0x6076) to its state machine."""
+        """The drive's controlword and target torque (‰ of 0x6076, clamped to ± the max
+        torque 0x6072 as a CiA 402 drive does) to its state machine."""
+        peak = self.max_torque
+        if not -peak <= target_permille <= peak:
+            target_permille = peak if target_permille > 0 else -peak
         torque = target_permille * self.rated * 1e-6                 # ‰ × mN·m → N·m
         self._net.devices.control(self.winch, torque, controlword & 0xFF, step)
 

@@ -16,7 +16,6 @@ import can
 import numpy as np
 import pytest
 import yaml
-from cdrpr.config import config_path
 from cdrpr.drivers import cia402
 from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.canopen_hardware import CanopenHardware
@@ -143,20 +142,44 @@ def test_configure_holds_the_nodes_against_the_stated_rated_torque() -> None:
             hw.configure()
 
 
-def test_configure_holds_the_drives_max_torque_against_the_file(tmp_path: Path) -> None:
-    """Where the drive's EDS has 0x6072 (max torque), commissioning reads it from every
-    drive and names one that differs from canopen.devices.drive.max_torque_permille."""
-    eds = (config_path("drive_cia402.eds")).read_text(encoding="utf-8")
-    (tmp_path / "drive.eds").write_text(eds + "\n[6072]\nParameterName=Max torque\n"
-                                        "ObjectType=0x7\nDataType=0x0006\nAccessType=rw\n"
-                                        "DefaultValue=3000\nPDOMapping=0\n", encoding="utf-8")
+def _max_torque_config(tmp_path: Path, permille: int) -> Config:
     doc = yaml.safe_load(config().path.read_text(encoding="utf-8"))
-    doc["canopen"]["devices"]["drive"]["eds"] = str(tmp_path / "drive.eds")
-    doc["canopen"]["devices"]["drive"]["max_torque_permille"] = 2500
-    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(doc), encoding="utf-8")
-    cfg = load_config(tmp_path / "rig.yaml")
-    with network(cfg=cfg) as (_, bus):
+    doc["canopen"]["devices"]["drive"]["max_torque_permille"] = permille
+    path = tmp_path / f"rig-{permille}.yaml"
+    path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    return load_config(path)
+
+
+def test_commissioning_writes_the_drives_max_torque(tmp_path: Path) -> None:
+    """canopen.devices.drive.max_torque_permille is written to every drive's 0x6072 in
+    PRE-OPERATIONAL and read back: the drive itself clamps the torque."""
+    cfg = _max_torque_config(tmp_path, 2500)
+    with network(cfg=cfg) as (emu, bus):
+        assert emu.slaves.nodes[1].value(0x6072) == 32767          # the EDS default
+        _hardware(bus, cfg).configure()
+        assert [emu.slaves.nodes[n].value(0x6072) for n in range(1, 9)] == [2500] * 8
+        assert [emu.slaves.nodes[n].max_torque for n in range(1, 9)] == [2500] * 8
+
+
+def test_a_max_torque_that_does_not_read_back_names_node_and_object(tmp_path: Path) -> None:
+    cfg = _max_torque_config(tmp_path, 2500)
+    with network(cfg=cfg) as (emu, bus):
+        # drive 3 keeps its own limit whatever is written (as a drive capped lower would)
+        emu.slaves.nodes[3].add_read_callback(
+            lambda index, subindex, od: 2000 if index == 0x6072 else None)
         hw = _hardware(bus, cfg)
+        with pytest.raises(HardwareError, match=r"commissioning failed: node 0x03 \(drive 3\): "
+                           r"0x6072 \(max torque\) reads 2000 ‰ after writing 2500 ‰ "
+                           r"\(canopen\.devices\.drive\.max_torque_permille\)$"):
+            hw.configure()
+
+
+def test_commissioned_holds_the_drives_max_torque_against_the_file(tmp_path: Path) -> None:
+    """On a bus commissioned before (``commissioned``: nothing written), a drive whose 0x6072
+    differs from canopen.devices.drive.max_torque_permille is named."""
+    with network(cfg=_max_torque_config(tmp_path, 3000)) as (_, bus):
+        _hardware(bus, _max_torque_config(tmp_path, 3000)).configure()
+        hw = _hardware(bus, _max_torque_config(tmp_path, 2500), commissioned=True)
         with pytest.raises(HardwareError, match=r"^node 0x01 \(drive 1\): 0x6072 \(max torque\) "
                            r"is 3000 ‰, canopen\.devices\.drive\.max_torque_permille says "
                            r"2500 ‰$"):

@@ -120,6 +120,27 @@ def test_master_selects_cst_and_walks_a_drive_to_ready() -> None:
         assert d.sdo[0x603F].raw == 0
 
 
+
+def test_the_drive_clamps_its_target_torque_to_its_max_torque() -> None:
+    """0x6072 (max torque, ‰ of 0x6076) as a CiA 402 drive honours it: a target torque
+    beyond ± 0x6072 is clamped, within it passes; the EDS default clamps nothing."""
+    with master() as (emu, net, _):
+        d = node(net, 4)
+        assert d.sdo[0x6072].raw == 32767
+        d.sdo[0x6072].raw = 1500                       # 150 % of the rated torque
+        assert d.sdo[0x6072].raw == 1500
+        rated = d.sdo[0x6076].raw
+        d.sdo[0x6040].raw = 0x06
+        d.sdo[0x6071].raw = 2500
+        d.sdo[0x6040].raw = 0x0F                       # enabled: the target applies
+        drive = emu.devices.drives[3]
+        assert drive.state == cia402.DriveState.OPERATION_ENABLED
+        assert drive.torque == pytest.approx(1.5 * rated / 1000)
+        d.sdo[0x6071].raw = -3000
+        assert drive.torque == pytest.approx(-1.5 * rated / 1000)
+        d.sdo[0x6071].raw = 1200
+        assert drive.torque == pytest.approx(1.2 * rated / 1000)
+
 def test_master_maps_an_encoder_tpdo_and_gets_one_per_sync() -> None:
     with master() as (emu, net, frames):
         enc = node(net, 0x12)
