@@ -235,7 +235,7 @@ class CanopenHardware:
         datas = self._datas
         datas.clear()
         for encode, torque, cw in zip(self._commands, torques_nm.tolist(),
-                                      self.drives.words().tolist(), strict=True):
+                                      self.drives.words(), strict=True):
             datas.append(encode(torque, cw))
         self._send_raw(self._cmd_ids, datas)
 

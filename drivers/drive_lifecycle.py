@@ -46,6 +46,10 @@ class LifecycleState(enum.IntEnum):
     DISABLING = 4
 
 
+# looked up once: `words` runs every cycle (an enum member's class lookup costs ~0.15 µs)
+_S_DISABLED, _S_ENABLING, _S_ENABLED, _S_ERROR, _S_DISABLING = LifecycleState
+
+
 def drive_state_name(state: int) -> str:
     """A CiA 402 state value's name ("ready_to_switch_on"; "never heard" for no statusword)."""
     return "never heard" if state < 0 else cia402.DriveState(state).name.lower()
@@ -56,30 +60,30 @@ class DriveLifecycle:
 
     def __init__(self, snapshot: Any, n_drives: int) -> None:
         self._snap = snapshot
-        self.state = LifecycleState.DISABLED
-        #: this cycle's controlword of every drive (what `words` returns)
-        self.controlwords = np.full(n_drives, cia402.SHUTDOWN, dtype=np.int64)
-        self._isolated = np.zeros(n_drives, dtype=bool)
+        self.state = _S_DISABLED
+        self._words = [cia402.SHUTDOWN] * n_drives   # this cycle's, what `words` returns
+        self._isolated = [False] * n_drives
         self._step = False
 
     # -- requests (non-blocking: the work is done in the cycle's `words`) ------------------
     def enable(self) -> None:
         """One step of enabling in this cycle's write (ENABLED: nothing to do)."""
-        if self.state != LifecycleState.ENABLED:
-            self.state = LifecycleState.ENABLING
+        if self.state != _S_ENABLED:
+            self.state = _S_ENABLING
             self._step = True
 
     def disable(self) -> None:
         """Every drive "disable operation" from this cycle's write on."""
-        self.controlwords[:] = cia402.DISABLE_OPERATION
+        self._words[:] = [cia402.DISABLE_OPERATION] * len(self._words)
         self._step = False
-        self.state = (LifecycleState.DISABLED if self.none_enabled
-                      else LifecycleState.DISABLING)
+        self.state = _S_DISABLED if self.none_enabled else _S_DISABLING
 
     def isolate(self, active: np.ndarray) -> None:
         """The drives not ``active`` (a broken cable's) "disable operation" from now on."""
-        self._isolated |= ~active
-        self.controlwords[self._isolated] = cia402.DISABLE_OPERATION
+        for i, on in enumerate(active.tolist()):
+            if not on:
+                self._isolated[i] = True
+                self._words[i] = cia402.DISABLE_OPERATION
 
     # -- the view ------------------------------------------------------------------------
     @property
@@ -103,23 +107,23 @@ class DriveLifecycle:
         return i + 1, drive_state_name(int(states[i]))
 
     # -- the cycle -----------------------------------------------------------------------
-    def words(self) -> np.ndarray:
-        """This cycle's controlwords (the hardware's write): the state's step on this cycle's
-        snapshot, then the state moved on (module docstring)."""
+    def words(self) -> list[int]:
+        """This cycle's controlword of every drive (the hardware's write; the list is the
+        lifecycle's own, not to be changed): the state's step on this cycle's snapshot, then
+        the state moved on (module docstring)."""
         st = self.state
-        if st == LifecycleState.ENABLED:
+        if st is _S_ENABLED:
             if _FAULT in self._snap.drive_states.tolist():
-                self.state = LifecycleState.ERROR
-        elif st == LifecycleState.ENABLING:
-            states = self._snap.drive_states
+                self.state = _S_ERROR
+        elif st is _S_ENABLING:
             if self._step:
                 self._step = False
-                cw, isolated = self.controlwords, self._isolated
-                for i, s in enumerate(states.tolist()):
+                cw, isolated = self._words, self._isolated
+                for i, s in enumerate(self._snap.drive_states.tolist()):
                     if not isolated[i]:
                         cw[i] = cia402.command_towards_enabled(s)
             if self.all_enabled:
-                self.state = LifecycleState.ENABLED
-        elif st == LifecycleState.DISABLING and self.none_enabled:
-            self.state = LifecycleState.DISABLED
-        return self.controlwords
+                self.state = _S_ENABLED
+        elif st is _S_DISABLING and self.none_enabled:
+            self.state = _S_DISABLED
+        return self._words

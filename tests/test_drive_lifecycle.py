@@ -29,7 +29,7 @@ def _drives(*states: S) -> tuple[DriveLifecycle, SimpleNamespace]:
 def test_disabled_before_any_request_sends_shutdown() -> None:
     life, _ = _drives(S.SWITCH_ON_DISABLED, S.SWITCH_ON_DISABLED)
     assert life.state == L.DISABLED
-    assert life.words().tolist() == [cia402.SHUTDOWN] * 2
+    assert life.words() == [cia402.SHUTDOWN] * 2
     assert life.none_enabled and not life.all_enabled
 
 
@@ -54,7 +54,7 @@ def test_enabling_reaches_operation_enabled_from_every_state(start: S) -> None:
         life.enable()
         drive.command(0.5, int(life.words()[0]), step)
     assert drive.state == S.OPERATION_ENABLED and drive.torque == 0.5, seen
-    assert life.state == L.ENABLED and life.words().tolist() == [cia402.ENABLE_OPERATION]
+    assert life.state == L.ENABLED and life.words() == [cia402.ENABLE_OPERATION]
     if start == S.FAULT:
         assert seen[:2] == ["FAULT", "SWITCH_ON_DISABLED"], seen     # the reset first
 
@@ -65,15 +65,15 @@ def test_no_enabling_command_while_a_drive_passes_a_state_by_itself(start: S) ->
     transitions 1 and 13): the walk sends disable voltage until they have."""
     life, _ = _drives(start)
     life.enable()
-    assert life.words().tolist() == [cia402.DISABLE_VOLTAGE]
+    assert life.words() == [cia402.DISABLE_VOLTAGE]
 
 
 def test_a_cycle_without_a_request_walks_no_drive_further() -> None:
     life, snap = _drives(S.SWITCH_ON_DISABLED, S.READY_TO_SWITCH_ON)
     life.enable()
-    assert life.words().tolist() == [cia402.SHUTDOWN, cia402.SWITCH_ON]
+    assert life.words() == [cia402.SHUTDOWN, cia402.SWITCH_ON]
     snap.drive_states[:] = [int(S.READY_TO_SWITCH_ON), int(S.SWITCHED_ON)]
-    assert life.words().tolist() == [cia402.SHUTDOWN, cia402.SWITCH_ON]   # not asked: kept
+    assert life.words() == [cia402.SHUTDOWN, cia402.SWITCH_ON]   # not asked: kept
     assert life.state == L.ENABLING
 
 
@@ -95,13 +95,13 @@ def test_disable_until_none_is_enabled() -> None:
     assert life.state == L.ENABLED
     life.disable()
     assert life.state == L.DISABLING
-    assert life.words().tolist() == [cia402.DISABLE_OPERATION] * 2
+    assert life.words() == [cia402.DISABLE_OPERATION] * 2
     snap.drive_states[0] = int(S.SWITCHED_ON)
     life.words()
     assert life.state == L.DISABLING and not life.none_enabled
     snap.drive_states[1] = int(S.SWITCHED_ON)
     assert life.none_enabled
-    assert life.words().tolist() == [cia402.DISABLE_OPERATION] * 2
+    assert life.words() == [cia402.DISABLE_OPERATION] * 2
     assert life.state == L.DISABLED
     life.disable()                      # none enabled: disabled at once
     assert life.state == L.DISABLED
@@ -114,7 +114,7 @@ def test_a_fault_while_enabled_is_error_and_the_healthy_drives_stay_enabled() ->
     snap.drive_states[1] = int(S.FAULT)
     words = life.words()
     assert life.state == L.ERROR
-    assert words.tolist() == [cia402.ENABLE_OPERATION] * 3   # no reset, no disable: a hold
+    assert words == [cia402.ENABLE_OPERATION] * 3   # no reset, no disable: a hold
     assert life.first_not_enabled() == (2, "fault")
 
 
@@ -122,7 +122,7 @@ def test_an_isolated_drive_is_disabled_and_left_out_of_the_walk() -> None:
     life, _ = _drives(S.SWITCH_ON_DISABLED, S.SWITCH_ON_DISABLED)
     life.isolate(np.array([True, False]))
     life.enable()
-    assert life.words().tolist() == [cia402.SHUTDOWN, cia402.DISABLE_OPERATION]
+    assert life.words() == [cia402.SHUTDOWN, cia402.DISABLE_OPERATION]
 
 
 @pytest.mark.parametrize("path", ["controller/handlers.py", "controller/loop.py",

@@ -100,7 +100,7 @@ def test_start_up_asks_the_hardware_to_enable_and_ramps_once_all_are_enabled() -
     assert p.ctx.drives_on and p.sup.state == State.STARTUP
     assert p.hw.drives.state == LifecycleState.ENABLING
     # the hardware's write: one CiA 402 step each
-    assert p.hw.drives.words()[:3].tolist() == [cia402.SHUTDOWN, cia402.SWITCH_ON,
+    assert p.hw.drives.words()[:3] == [cia402.SHUTDOWN, cia402.SWITCH_ON,
                                                 cia402.ENABLE_OPERATION]
     states[:] = int(DS.OPERATION_ENABLED)
     start.step(0.01)
@@ -174,7 +174,7 @@ def test_stop_ramps_then_disables_every_drive() -> None:
         t = k * DT
         stop.step(t)
     np.testing.assert_allclose(ctx.u_cmd, target, atol=1e-9)
-    assert (p.hw.drives.words() == cia402.DISABLE_OPERATION).all()
+    assert p.hw.drives.words() == [cia402.DISABLE_OPERATION] * M
     assert p.hw.drives.state == LifecycleState.DISABLING
     assert p.sup.state == State.STOPPING      # a drive still reports operation enabled
     p.snap.drive_states[:] = int(DS.SWITCHED_ON)

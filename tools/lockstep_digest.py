@@ -7,7 +7,10 @@ single-axis trajectories, wave, heave-step, and wave with a cable break and with
 sensor, and prints for each run one SHA-256 over every number of its report (`cdrpr run
 --report`, without the wall-clock ``timing`` object) and one over the per-cycle `RunRecord`
 arrays, with a few headline figures beside them. Run it before and after a change (or on two
-branches): identical digests mean bit-identical records.
+branches): identical digests mean bit-identical records. With ``--json`` each run also has
+``columns``: a digest of every `RunRecord` array on its own (the device columns too), so a
+change that moves one column (a state renamed, say) shows which one and leaves the others
+provably alike.
 """
 
 from __future__ import annotations
@@ -65,6 +68,18 @@ def record_digest(record: Any) -> str:
     return h.hexdigest()
 
 
+def column_digests(record: Any) -> dict[str, str]:
+    """Per `RunRecord` array (its valid rows, raw bytes): the first 16 hex digits of its
+    SHA-256."""
+    n = record.cycles
+    out = {}
+    for name, value in vars(record).items():
+        if isinstance(value, np.ndarray):
+            a = np.ascontiguousarray(value[:n])
+            out[name] = hashlib.sha256(str(a.dtype).encode() + a.tobytes()).hexdigest()[:16]
+    return out
+
+
 def digest_run(name: str, duration_s: float, config: str | None = None) -> dict[str, Any]:
     trajectory, faults = RUNS[name]
     cfg = load_config(config)
@@ -78,7 +93,8 @@ def digest_run(name: str, duration_s: float, config: str | None = None) -> dict[
             "rms_position_mm": tracking.get("rms_position_mm"),
             "reason": report.get("reason"),
             "report_sha256": report_digest(report),
-            "record_sha256": record_digest(result.loop.record)}
+            "record_sha256": record_digest(result.loop.record),
+            "columns": column_digests(result.loop.record)}
 
 
 def main(argv: list[str] | None = None) -> int:
