@@ -1,6 +1,7 @@
 """`CanopenHardware` (drivers/canopen_hardware.py) against the emulated network on a
-python-can virtual bus: commissioning, start, SYNC windows, the CiA 402 enable sequence by
-controlword, the torque window, deactivate; an absent node named at configure."""
+python-can virtual bus: commissioning, start, SYNC windows, the drives' lifecycle (CiA 402
+enabling by the controlwords the hardware computes, one step a write), the torque window,
+deactivate; an absent node named at configure."""
 
 from __future__ import annotations
 
@@ -15,10 +16,10 @@ import can
 import numpy as np
 import pytest
 import yaml
-from cdrpr.config import config_path
 from cdrpr.drivers import cia402
 from cdrpr.drivers.canopen_config import canopen_config_of
 from cdrpr.drivers.canopen_hardware import CanopenHardware
+from cdrpr.drivers.drive_lifecycle import LifecycleState
 from cdrpr.drivers.hardware import HardwareError
 from cdrpr.drivers.pdo_codec import EncodeError
 from cdrpr.sim.emulator import Emulator
@@ -73,18 +74,17 @@ def test_lifecycle_against_the_emulated_network() -> None:
         snap = hw.snapshot
         n = len(r.tension_min)
         torques = np.asarray(emu.plant.static_torques(), dtype=float)
-        cw = np.full(n, cia402.SHUTDOWN, dtype=np.int64)
         k = 0
         for k in range(60):
             _read(hw, k)
             assert snap.complete(), (k, snap.missing(), snap.stats.to_dict())
-            states = snap.drive_states.tolist()
-            cw[:] = [cia402.command_towards_enabled(s) for s in states]
-            enabled = all(s == S.OPERATION_ENABLED for s in states)
-            hw.write(k, np.where(cw == cia402.ENABLE_OPERATION, torques, 0.0), cw)
+            enabled = hw.drives.all_enabled
+            hw.enable_drives()
+            hw.write(k, torques)
             if enabled and k > 10:
                 break
         assert all(s == S.OPERATION_ENABLED for s in snap.drive_states.tolist()), k
+        assert hw.drives.state == LifecycleState.ENABLED and k > 10
         assert emu.slaves.nodes[0x21].nmt_state == 5                       # started by activate
         lengths = np.asarray(r.length_at_zero) + np.asarray(r.metres_per_count) * \
             emu.slaves.counts
@@ -96,11 +96,13 @@ def test_lifecycle_against_the_emulated_network() -> None:
         seen = snap.heartbeat_seen[snap.heartbeat_nodes.index(0x01)]
         assert seen > 0 and int(snap.heartbeat_age.max()) < 100   # no node near node_lost_s
         with pytest.raises(EncodeError, match=r"drive 1: torque 1000\.0 N·m outside its window"):
-            hw.write(k, np.full(n, 1000.0), cw)
+            hw.write(k, np.full(n, 1000.0))
         hw.deactivate(k + 1)
+        assert hw.drives.state == LifecycleState.DISABLING
         for j in range(k + 2, k + 8):
             _read(hw, j)
         assert all(s == S.SWITCHED_ON for s in snap.drive_states.tolist())
+        assert hw.drives.none_enabled
 
         # the same network again, already commissioned: only the units are read
         again = _hardware(bus, commissioned=True)
@@ -140,20 +142,44 @@ def test_configure_holds_the_nodes_against_the_stated_rated_torque() -> None:
             hw.configure()
 
 
-def test_configure_holds_the_drives_max_torque_against_the_file(tmp_path: Path) -> None:
-    """Where the drive's EDS has 0x6072 (max torque), commissioning reads it from every
-    drive and names one that differs from canopen.devices.drive.max_torque_permille."""
-    eds = (config_path("drive_cia402.eds")).read_text(encoding="utf-8")
-    (tmp_path / "drive.eds").write_text(eds + "\n[6072]\nParameterName=Max torque\n"
-                                        "ObjectType=0x7\nDataType=0x0006\nAccessType=rw\n"
-                                        "DefaultValue=3000\nPDOMapping=0\n", encoding="utf-8")
+def _max_torque_config(tmp_path: Path, permille: int) -> Config:
     doc = yaml.safe_load(config().path.read_text(encoding="utf-8"))
-    doc["canopen"]["devices"]["drive"]["eds"] = str(tmp_path / "drive.eds")
-    doc["canopen"]["devices"]["drive"]["max_torque_permille"] = 2500
-    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(doc), encoding="utf-8")
-    cfg = load_config(tmp_path / "rig.yaml")
-    with network(cfg=cfg) as (_, bus):
+    doc["canopen"]["devices"]["drive"]["max_torque_permille"] = permille
+    path = tmp_path / f"rig-{permille}.yaml"
+    path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    return load_config(path)
+
+
+def test_commissioning_writes_the_drives_max_torque(tmp_path: Path) -> None:
+    """canopen.devices.drive.max_torque_permille is written to every drive's 0x6072 in
+    PRE-OPERATIONAL and read back: the drive itself clamps the torque."""
+    cfg = _max_torque_config(tmp_path, 2500)
+    with network(cfg=cfg) as (emu, bus):
+        assert emu.slaves.nodes[1].value(0x6072) == 32767          # the EDS default
+        _hardware(bus, cfg).configure()
+        assert [emu.slaves.nodes[n].value(0x6072) for n in range(1, 9)] == [2500] * 8
+        assert [emu.slaves.nodes[n].max_torque for n in range(1, 9)] == [2500] * 8
+
+
+def test_a_max_torque_that_does_not_read_back_names_node_and_object(tmp_path: Path) -> None:
+    cfg = _max_torque_config(tmp_path, 2500)
+    with network(cfg=cfg) as (emu, bus):
+        # drive 3 keeps its own limit whatever is written (as a drive capped lower would)
+        emu.slaves.nodes[3].add_read_callback(
+            lambda index, subindex, od: 2000 if index == 0x6072 else None)
         hw = _hardware(bus, cfg)
+        with pytest.raises(HardwareError, match=r"commissioning failed: node 0x03 \(drive 3\): "
+                           r"0x6072 \(max torque\) reads 2000 ‰ after writing 2500 ‰ "
+                           r"\(canopen\.devices\.drive\.max_torque_permille\)$"):
+            hw.configure()
+
+
+def test_commissioned_holds_the_drives_max_torque_against_the_file(tmp_path: Path) -> None:
+    """On a bus commissioned before (``commissioned``: nothing written), a drive whose 0x6072
+    differs from canopen.devices.drive.max_torque_permille is named."""
+    with network(cfg=_max_torque_config(tmp_path, 3000)) as (_, bus):
+        _hardware(bus, _max_torque_config(tmp_path, 3000)).configure()
+        hw = _hardware(bus, _max_torque_config(tmp_path, 2500), commissioned=True)
         with pytest.raises(HardwareError, match=r"^node 0x01 \(drive 1\): 0x6072 \(max torque\) "
                            r"is 3000 ‰, canopen\.devices\.drive\.max_torque_permille says "
                            r"2500 ‰$"):
