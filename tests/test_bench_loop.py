@@ -1,6 +1,7 @@
-"""`cdrpr bench loop` end to end on a short window: today's figures and the budget beside
-them — each process's CPU share over the controller phase, SYNC → last sensor frame as the
-controller sees it, the emulator's own wake-up lateness."""
+"""`cdrpr bench loop` end to end on a short window: today's figures, a baseline with the
+controller's own frames, and the budget beside them — each process's CPU share over the
+controller phase, SYNC → last sensor frame as the controller sees it, the emulator's own
+wake-up lateness."""
 
 from __future__ import annotations
 
@@ -22,6 +23,13 @@ def test_bench_loop_prints_the_budget_beside_todays_figures(capsys, transport: s
     for key in ("compute_us", "period_jitter_us", "breakdown_us"):
         assert key in c
     assert {"ratio_compute_p50", "ratio_compute_p99", "load_average"} <= doc.keys()
+    # the baseline does the controller's I/O: drives enabled, its torques replayed, so the
+    # drives' status PDOs (on change) flow in both phases alike
+    assert b["enabled_after_cycles"] is not None and b["replayed_torque_rows"] > 0
+    fb, fc = b["frames_per_cycle"], c["frames_per_cycle"]
+    assert fb["encoder"] == pytest.approx(8.0, abs=0.1) and fc["encoder"] > 7.5
+    assert fc["drive_status"] > 1.0
+    assert fb["drive_status"] == pytest.approx(fc["drive_status"], rel=0.3)
     cpu = doc["cpu"]
     assert set(cpu) == {"controller", "emulator", "bridge"}
     assert 0.0 < cpu["controller"] < 2.0 and 0.0 < cpu["emulator"] < 2.0

@@ -2,13 +2,17 @@
 
 Two phases on the same bridge and emulator set-up, in one run:
 
-1. baseline, I/O only: every cycle is the loop's own hardware boundary and nothing else —
+1. the controller service itself (`cdrpr run --emulate`, the real loop): the full cycle, with
+   its per-stage breakdown (decode, FK, supervisor, SMC, distribution, encode, telemetry);
+2. baseline, I/O only: every cycle is the loop's own hardware boundary and nothing else —
    `CanopenHardware.read` (SYNC, the cycle's sensor PDOs received and decoded) and
-   `CanopenHardware.write` (every drive's RPDO, torque 0 and shutdown, in one write), after
-   its configure (commissioning) and activate — with no estimation or control: the floor
-   that the transport and the codecs set;
-2. the controller service itself (`cdrpr run --emulate`, the real loop): the full cycle, with
-   its per-stage breakdown (decode, FK, supervisor, SMC, distribution, encode, telemetry).
+   `CanopenHardware.write` (every drive's RPDO in one write), after its configure
+   (commissioning) and activate — with no estimation or control: the floor that the transport
+   and the codecs set. It does the controller's I/O: the drives walked to operation enabled
+   (the CiA 402 controlword sequence, one step a cycle as the loop's) and then the torques the
+   controller phase commanded once its drives were enabled, replayed cycle by cycle (τ = r·u
+   of its record), so the drives' status PDOs (sent on change) flow as in the controller phase.
+   Both phases print the frames received per cycle.
 
 Prints compute per cycle (decode → encode) p50/p99/max, period jitter, deadline misses, the
 ratio of the controller's compute to the baseline's, and the budget: each process's CPU share
@@ -34,10 +38,13 @@ from cdrpr.tools.service import ControllerChoice, canopen_hardware
 from cdrpr.tools.session import (
     DEFAULT_TRANSPORT,
     TRANSPORTS,
+    RunResult,
     emulator_process,
     make_report,
     run_wall_emulated,
 )
+
+_ENABLED = int(cia402.DriveState.OPERATION_ENABLED)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -56,17 +63,45 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
-def io_baseline(cfg: Config, duration_s: float,
+def _controlwords_towards_enabled(states: np.ndarray, out: np.ndarray) -> bool:
+    """``out`` ← each drive's controlword one CiA 402 step towards operation enabled from the
+    state it reports (as the loop's enabling does); True when every drive is enabled."""
+    for i, state in enumerate(states.tolist()):
+        out[i] = cia402.command_towards_enabled(state)
+    return bool(np.all(states == _ENABLED))
+
+
+def replay_torques(result: RunResult, drum_radius: float) -> np.ndarray:
+    """The drive torques (N·m, τ = r·u) the controller phase commanded on its cycles with every
+    drive enabled, one row a cycle (none if it never enabled them)."""
+    rec = result.loop.record
+    n = rec.cycles
+    on = np.all(rec.drive_state[:n] == _ENABLED, axis=1)
+    return rec.tensions_cmd[:n][on] * drum_radius
+
+
+def frames_per_cycle(received: dict[str, int], cycles: int) -> dict[str, float]:
+    """Accepted frames per cycle by kind (`PdoStats` kinds) and in all."""
+    per = {k: round(v / max(cycles, 1), 3) for k, v in received.items()}
+    per["total"] = round(sum(received.values()) / max(cycles, 1), 3)
+    return per
+
+
+def io_baseline(cfg: Config, duration_s: float, torques_nm: np.ndarray,
                 transport: str = DEFAULT_TRANSPORT) -> dict[str, object]:
-    """The hardware's read and write per cycle, nothing else (phase 1)."""
+    """The hardware's read and write per cycle, nothing else (phase 2): the drives enabled,
+    then ``torques_nm``'s rows replayed (from the first again when they run out)."""
     rate = cfg.loop.rate_hz
     r = cfg.robot
     clock = WallClock(1.0 / rate)
     timer = CycleTimer()
     incomplete = 0
     m = len(r.tension_min)
+    lo, hi = np.asarray(r.tension_min) * r.drum_radius, np.asarray(r.tension_max) * r.drum_radius
+    profile = np.clip(torques_nm, lo, hi) if len(torques_nm) else np.zeros((1, m))
     torques = np.zeros(m)
     controlwords = np.full(m, cia402.SHUTDOWN, dtype=np.int64)
+    enabled_at = None
     with emulator_process(cfg, rate_hz=rate, transport=transport) as emu:
         bus = emu.connect()
         hardware = canopen_hardware(cfg, bus, 1.0 / rate)   # the loop's own (tools/service.py)
@@ -77,6 +112,7 @@ def io_baseline(cfg: Config, duration_s: float,
         try:
             time.sleep(0.3)  # heartbeats flowing
             n = math.ceil(duration_s * rate)
+            before = receiver.stats.to_dict()["received"]
             clock.start()
             for k in range(n):
                 wake = clock.wait_until(k)
@@ -88,11 +124,20 @@ def io_baseline(cfg: Config, duration_s: float,
                 else:
                     incomplete += 1
                 t0 = time.perf_counter_ns()
+                if enabled_at is None:   # as the gate: a drive not told to enable gets 0
+                    if _controlwords_towards_enabled(receiver.drive_states, controlwords):
+                        enabled_at = k
+                    np.copyto(torques, profile[0])
+                    torques[controlwords != cia402.ENABLE_OPERATION] = 0.0
+                else:
+                    torques[:] = profile[(k - enabled_at) % len(profile)]
                 hardware.write(k, torques, controlwords)
                 t1 = time.perf_counter_ns()
                 missed = time.perf_counter_ns() > clock.deadline_ns(k + 1)
                 timer.record((t1 - t0 + decode_ns) * 1e-3, (wake - clock.deadline_ns(k)) * 1e-3,
                              missed)
+            after = receiver.stats.to_dict()["received"]
+            received = {kind: after[kind] - before[kind] for kind in after}
         finally:
             set_normal()
             bus.shutdown()
@@ -101,13 +146,15 @@ def io_baseline(cfg: Config, duration_s: float,
             "period_jitter_us": timer.jitter().to_dict(),
             "deadline_misses": timer.deadline_misses, "incomplete_cycles": incomplete,
             "sync_to_last_frame_us": timer.sync_to_last_frame().to_dict(),
-            "scheduling": warning or "SCHED_FIFO"}
+            "scheduling": warning or "SCHED_FIFO",
+            # the drives' enabling took this many cycles; then the controller's torques
+            "enabled_after_cycles": enabled_at, "replayed_torque_rows": len(torques_nm),
+            "frames_per_cycle": frames_per_cycle(received, timer.count)}
 
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     t_start = time.perf_counter()
-    base = io_baseline(cfg, args.baseline, args.transport)
     sinks = None
     if args.telemetry:
         import tempfile
@@ -122,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
     report = make_report(cfg, result, trajectory=args.trajectory, duration_s=args.duration,
                          rate_hz=cfg.loop.rate_hz)
     timing = report["timing"]
+    base = io_baseline(cfg, args.baseline, replay_torques(result, cfg.robot.drum_radius),
+                       args.transport)
     figures = {
         "rate_hz": cfg.loop.rate_hz,
         "transport": args.transport,
@@ -133,6 +182,8 @@ def run(args: argparse.Namespace) -> int:
             "skipped_cycles": timing["skipped_cycles"],
             "longest_stall_ms": timing["longest_stall_ms"], "breakdown_us": timing["breakdown_us"],
             "tracking": report["tracking"], "events": report["events"],
+            "frames_per_cycle": frames_per_cycle(report["frames"]["received"],
+                                                 report["cycles"]),
         },
         # each process's CPU time over the controller phase / its wall time (1.0: one core)
         "cpu": result.extra["cpu"],
@@ -177,7 +228,14 @@ def _print_table(f: dict) -> None:
         print(f"  {stage:<14} p50 {p['p50']:8.1f}   p99 {p['p99']:8.1f}   max {p['max']:8.1f}")
     print(f"compute ratio controller / baseline: p50 {f['ratio_compute_p50']}×, "
           f"p99 {f['ratio_compute_p99']}×")
-    print(f"baseline incomplete cycles: {b['incomplete_cycles']}; scheduling: {b['scheduling']}")
+    print(f"baseline incomplete cycles: {b['incomplete_cycles']}; scheduling: {b['scheduling']}; "
+          f"drives enabled after {b['enabled_after_cycles']} cycles, then "
+          f"{b['replayed_torque_rows']} cycles of the controller's torques replayed")
+    for name, d in (("baseline", b), ("controller", c)):
+        fp = d["frames_per_cycle"]
+        print(f"frames per cycle ({name}): {fp['total']:.2f} (drive status "
+              f"{fp['drive_status']:.2f}, encoder {fp['encoder']:.2f}, tension "
+              f"{fp['tension']:.2f}, heartbeat {fp['heartbeat']:.2f})")
     for name, s in (("baseline", b["sync_to_last_frame_us"]),
                     ("controller", f["sync_to_last_frame_us"])):
         print(f"SYNC → last sensor frame ({name}): p50 {s['p50']:.0f} µs, p99 {s['p99']:.0f} µs, "
