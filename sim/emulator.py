@@ -403,7 +403,7 @@ class Emulator:
             self._last_sync_wall = time.monotonic()
         self.stats.cpu_ns = time.thread_time_ns() - self._cpu0
         if self._keep_truth or self._truth_log is not None:
-            truth_row(self._cycle, raw, plant.truth(), dev.states(), self._row)
+            truth_row(self._cycle, raw, plant, dev.states(), self._row)
             if self._keep_truth:
                 self._truth.append(self._row)
             if self._truth_log is not None:

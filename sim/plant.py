@@ -154,6 +154,8 @@ class Plant:
                        self._damp, self._contacts, self._dist_axis, self._dist_coef)
         self._scratch = (np.zeros((3, 3)), np.zeros((n, 3)), np.zeros((n, 3)),
                          np.zeros(n), np.zeros((6, n)))
+        self._truth_scratch = (np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((n, 3)),
+                               np.zeros((n, 3)))
 
         # State, drive inputs and per-winch modes (the kernel's arrays, updated in place).
         self._alive = np.ones(n, dtype=bool)
@@ -183,7 +185,6 @@ class Plant:
         """Compile (or load from numba's cache) every kernel the plant calls, with the types
         of its calls, before any loop starts: no step taken, no state touched."""
         y, drives, n = self._y.copy(), self._drives.copy(), self.n_cables
-        eye = np.eye(3)
         numba_cache.warm_up([
             (kernel.derivative, (y, self._stages[4], 0.0, 0.0, drives[kernel.TAU],
                                  drives[kernel.LOCKED], self._model, self._scratch,
@@ -192,11 +193,11 @@ class Plant:
                                 self._stages.copy(), self._torques.copy(), self._model,
                                 self._scratch)),
             (kernel.apply_drive_inputs, (drives, *self._inputs, self._tau_max)),
+            (kernel.truth_into, (y, self._com, self._anchors_arr, self._points_p,
+                                 self._zero_arr, self._r, np.empty(n), drives[kernel.TAU],
+                                 1.0, 0.0, *self._truth_scratch,
+                                 np.empty(kernel.TRUTH_FIXED + 6 * n))),
             (kin.rotation_from_quaternion_into, (1.0, 0.0, 0.0, 0.0, np.empty((3, 3)))),
-            (kin.angles_from_rotation, (eye,)),
-            (kin.euler_rate_into, (0.0, 0.0, np.empty((3, 3)))),
-            (kin.cable_geometry_into, (self._anchors_arr, self._points_p, 0.0, 0.0, 0.0, eye,
-                                       np.empty((n, 3)), np.empty((n, 3)), np.empty(n))),
         ])
 
     def _set_mass_properties(self, mass: float, com: np.ndarray, inertia: np.ndarray,
@@ -427,32 +428,25 @@ class Plant:
         """Actual motor torques after the torque loop (N·m, (m,))."""
         return self._drives[kernel.TAU].copy()
 
-    def truth(self) -> Truth:
-        """A snapshot of the true state."""
+    def truth_into(self, out: np.ndarray) -> None:
+        """The true state into ``out`` (`kernel.truth_into`'s order, sim/truth.py's row from
+        its ``time`` on): one compiled call."""
         if self._k1 is None:
             self._refresh()
-        y = self._y
-        pos, vel, omega, r = self._origin_kinematics()
-        rx, ry, rz = kin.angles_from_rotation(r)
-        pose = np.array([pos[0], pos[1], pos[2], rx, ry, rz])
-        # Euler-angle rates: ω = T(angles) · rates, solved for the rates
-        rates = np.linalg.solve(kin.euler_rate_into(ry, rz, np.empty((3, 3))), omega)
-        lengths = np.empty(self.n_cables)   # eq. 2 at the true pose
-        kin.cable_geometry_into(self._anchors_arr, self._points_p, pos[0], pos[1], pos[2], r,
-                                np.empty((self.n_cables, 3)), np.empty((self.n_cables, 3)), lengths)
-        return Truth(
-            time=self.time,
-            pose=pose,
-            twist=np.concatenate([vel, omega]),
-            pose_rate=np.concatenate([vel, rates]),
-            tensions=np.array(self._tensions),
-            cable_lengths=lengths,
-            paid_out=self.paid_out_lengths(),
-            winch_angles=(np.array(y[_LW:_LW + self.n_cables]) - self._zero_arr) / self._r,
-            winch_velocities=np.array(y[self._lwd:self._lwd + self.n_cables]) / self._r,
-            motor_torques=self._drives[kernel.TAU].copy(),
-            mass=self._mass,
-        )
+        kernel.truth_into(self._y, self._com, self._anchors_arr, self._points_p,
+                          self._zero_arr, self._r, self._tensions, self._drives[kernel.TAU],
+                          self._mass, self.time, *self._truth_scratch, out)
+
+    def truth(self) -> Truth:
+        """A snapshot of the true state."""
+        m = self.n_cables
+        v = np.empty(kernel.TRUTH_FIXED + 6 * m)
+        self.truth_into(v)
+        per = [v[19 + j * m:19 + (j + 1) * m] for j in range(6)]
+        return Truth(time=float(v[0]), pose=v[1:7], twist=v[7:13], pose_rate=v[13:19],
+                     tensions=per[0], cable_lengths=per[1], paid_out=per[2],
+                     winch_angles=per[3], winch_velocities=per[4], motor_torques=per[5],
+                     mass=float(v[19 + 6 * m]))
 
     def mass_properties(self) -> tuple[float, np.ndarray, np.ndarray]:
         """The true (mass kg, centre of mass (3,) frame P, inertia about it (3, 3) frame P)."""

@@ -354,3 +354,47 @@ def apply_drive_inputs(drives, command, enabled, limit):
                 drives[TAU, i] = 0.0
                 stale = True
     return True, stale
+
+
+#: a truth vector's length beyond its 6 per-cable fields (`truth_into`)
+TRUTH_FIXED = 20
+
+
+@njit(cache=True)
+def truth_into(y, com, anchors, points, zero, radius, tensions, tau, mass, time, r, t_mat,
+               arms, units, out):
+    """The true state into ``out`` (`TRUTH_FIXED` + 6m), the order of sim/truth.py's row
+    from its ``time`` on: time, pose X (6), twist [v_O; ω] (6), pose rate [v_O; θ̇] (6),
+    then m each of tensions, cable lengths (eq. 2 at the true pose), paid-out lengths, winch
+    angles, winch velocities, motor torques, then the mass. O_P = p_c − R c and
+    v_O = v_c − ω × R c, with ω = R ω_P in frame B and θ̇ = T(θ)⁻¹ ω. ``com``: c in frame P;
+    ``points``: p_i in frame P from O_P; ``r``, ``t_mat`` (3, 3), ``arms``, ``units``
+    (m, 3): scratch. R's products are np.dot's (NumPy's `@`, the same BLAS: the same bits)."""
+    m = anchors.shape[0]
+    kin.rotation_from_quaternion_into(y[6], y[7], y[8], y[9], r)
+    rc = np.dot(r, com)
+    omega = np.dot(r, y[10:13])
+    o0, o1, o2 = omega[0], omega[1], omega[2]
+    c0, c1, c2 = rc[0], rc[1], rc[2]
+    x, yy, z = y[0] - c0, y[1] - c1, y[2] - c2
+    rx, ry, rz = kin.angles_from_rotation(r)
+    rates = np.linalg.solve(kin.euler_rate_into(ry, rz, t_mat), omega)
+    out[0] = time
+    out[1], out[2], out[3], out[4], out[5], out[6] = x, yy, z, rx, ry, rz
+    out[7] = y[3] - (o1 * c2 - o2 * c1)
+    out[8] = y[4] - (o2 * c0 - o0 * c2)
+    out[9] = y[5] - (o0 * c1 - o1 * c0)
+    for k in range(3):
+        out[10 + k] = omega[k]
+        out[13 + k] = out[7 + k]
+        out[16 + k] = rates[k]
+    at = 19
+    kin.cable_geometry_into(anchors, points, x, yy, z, r, arms, units, out[at + m:at + 2 * m])
+    lwd = LW + m
+    for i in range(m):
+        out[at + i] = tensions[i]
+        out[at + 2 * m + i] = y[LW + i]
+        out[at + 3 * m + i] = (y[LW + i] - zero[i]) / radius
+        out[at + 4 * m + i] = y[lwd + i] / radius
+        out[at + 5 * m + i] = tau[i]
+    out[at + 6 * m] = mass

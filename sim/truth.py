@@ -3,7 +3,7 @@
 `truth_fields(m)` is the row layout of a robot with m cables (`Emulator.truth_arrays` names
 its columns so; m follows from a row's width, `cables_of_width`); `TruthStore` keeps the rows
 of a run (the emulator thread appends, the test or tool reads); `truth_row` writes one row
-from the plant's `Truth`, `split_rows` and `record_from_row` read them back.
+from the plant (in place), `split_rows` and `record_from_row` read them back.
 The truth log of process mode (sim/truth_log.py) writes the same rows to a file.
 """
 
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from cdrpr.sim.plant import Truth
+from cdrpr.sim.plant import Plant, Truth
 
 _FIXED = (("cycle", 1), ("sync", 1), ("time", 1), ("pose", 6), ("twist", 6), ("pose_rate", 6))
 _PER_CABLE = ("tensions", "cable_lengths", "paid_out", "winch_angles", "winch_velocities",
@@ -101,22 +101,15 @@ class TruthStore:
             return self._rows[j].copy()
 
 
-def truth_row(cycle: int, sync: int, t: Truth, states: Sequence[int], out: np.ndarray) -> None:
-    sl = truth_slices(len(states))
+def truth_row(cycle: int, sync: int, plant: Plant, states: Sequence[int],
+              out: np.ndarray) -> None:
+    """One row of ``plant``'s truth now, in place: the plant's fields in one compiled call
+    (`Plant.truth_into`, the order of `truth_fields`), then the cycle, SYNC and drive states."""
+    m = len(states)
     out[0] = cycle
     out[1] = sync
-    out[2] = t.time
-    out[sl["pose"]] = t.pose
-    out[sl["twist"]] = t.twist
-    out[sl["pose_rate"]] = t.pose_rate
-    out[sl["tensions"]] = t.tensions
-    out[sl["cable_lengths"]] = t.cable_lengths
-    out[sl["paid_out"]] = t.paid_out
-    out[sl["winch_angles"]] = t.winch_angles
-    out[sl["winch_velocities"]] = t.winch_velocities
-    out[sl["motor_torques"]] = t.motor_torques
-    out[sl["mass"]] = t.mass
-    out[sl["drive_states"]] = states
+    plant.truth_into(out[2:-m])
+    out[-m:] = states
 
 
 def split_rows(rows: np.ndarray) -> dict[str, np.ndarray]:

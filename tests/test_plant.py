@@ -109,6 +109,42 @@ def test_tumbling_free_body_conserves_angular_momentum_and_energy(robot, no_floo
     np.testing.assert_allclose(rotation(*t.pose[3:]), r, atol=1e-14)
 
 
+def test_truth_kernel_has_the_bits_of_the_numpy_form(robot, no_floor) -> None:
+    """`Plant.truth` (one compiled call) against the NumPy statements it replaced, bit for
+    bit, on a tumbling body with an off-centre centre of mass (the truth log's rows, and so
+    every lockstep report, depend on these bits)."""
+    r2 = dataclasses.replace(robot, center_of_mass=np.array([0.01, -0.02, 0.03]))
+    p = Plant(r2, no_floor)
+    p._y[10:13] = [1.5, -0.7, 2.0]
+    p._k1 = None
+    for _ in range(5):
+        p.step(37)
+        t, y = p.truth(), p.state_vector()
+        r = matrix_from_quaternion(y[6:10])
+        rc, omega = r @ r2.center_of_mass, r @ y[10:13]
+        w_x_rc = np.array((omega[1] * rc[2] - omega[2] * rc[1],
+                           omega[2] * rc[0] - omega[0] * rc[2],
+                           omega[0] * rc[1] - omega[1] * rc[0]))
+        pos, vel = y[0:3] - rc, y[3:6] - w_x_rc
+        angles = np.array([math.atan2(r[2, 1], r[2, 2]),
+                           math.atan2(-r[2, 0], math.hypot(r[0, 0], r[1, 0])),
+                           math.atan2(r[1, 0], r[0, 0])])
+        rates = np.linalg.solve(euler_rate_into(angles[1], angles[2], np.empty((3, 3))), omega)
+        points = np.asarray(r2.cable_points, dtype=float)
+        lengths = np.linalg.norm(np.asarray(r2.base_anchors) - pos - points @ r.T, axis=1)
+        m, radius = 8, r2.drum_radius
+        assert np.array_equal(t.pose, np.concatenate([pos, angles]))
+        assert np.array_equal(t.twist, np.concatenate([vel, omega]))
+        assert np.array_equal(t.pose_rate, np.concatenate([vel, rates]))
+        np.testing.assert_allclose(t.cable_lengths, lengths, rtol=0, atol=1e-15)
+        assert np.array_equal(t.paid_out, y[13:13 + m])
+        assert np.array_equal(t.winch_angles,
+                              (y[13:13 + m] - np.asarray(r2.length_at_zero)) / radius)
+        assert np.array_equal(t.winch_velocities, y[13 + m:13 + 2 * m] / radius)
+        assert np.array_equal(t.motor_torques, p.motor_torques())
+        assert t.time == p.time and t.mass == p.mass_properties()[0]
+
+
 def _conservative(emu: EmulatorConfig, rate: float) -> EmulatorConfig:
     return replace(emu, physics_rate_hz=rate, cable={"damping": 0.0},
                    winch={"viscous_friction": 0.0, "coulomb_friction": 0.0},
