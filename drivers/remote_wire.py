@@ -14,9 +14,7 @@ BINARY_MSG = struct.Struct(">dIBB")   # timestamp, arbitration id, DLC, flags
 BINARY_ID = struct.Struct(">IBB")     # its tail: arbitration id, DLC, flags
 IS_EXT, IS_RTR, IS_ERR, IS_FD, IS_BRS, IS_ESI = 0x1, 0x2, 0x4, 0x8, 0x10, 0x20
 OPCODE_BINARY = 0x2
-#: a server -> client websocket frame (FIN, binary, unmasked, length < 126) of a binary
-#: frame message: the two header bytes, the type byte, then `BINARY_MSG`'s fields
-SERVER_FRAME = struct.Struct(">BBBdIBB")
+_STAMP = struct.Struct(">Bd")          # the type byte and the timestamp
 
 
 def binary_payload(msg: can.Message, timestamp: float) -> bytes:
@@ -35,18 +33,22 @@ def flags_of(msg: can.Message) -> int:
 
 def server_frames(msgs: Sequence[can.Message], timestamp: float) -> bytes:
     """The unmasked websocket frames (server -> client) of ``msgs``' binary frame messages,
-    in order, each stamped ``timestamp``: one buffer for one socket write."""
-    pack = SERVER_FRAME.pack
+    in order, each stamped ``timestamp``: one buffer for one socket write. The stamp is packed
+    once, each frame's two header bytes are looked up by data length."""
+    stamp = _STAMP.pack(1, timestamp)
+    pack_id = BINARY_ID.pack
+    heads = _SHORT_HEADS
     parts = []
     for msg in msgs:
         data = msg.data
         n = len(data)
-        if n + 1 + BINARY_MSG.size > 125:      # CAN FD's long frames: the general form
+        if n + DATA_AT > 125:      # CAN FD's long frames: the general form
             parts.append(websocket_frame(OPCODE_BINARY, binary_payload(msg, timestamp)))
             continue
-        parts.append(pack(0x80 | OPCODE_BINARY, n + 1 + BINARY_MSG.size, 1, timestamp,
-                          msg.arbitration_id, msg.dlc, flags_of(msg)))
-        parts.append(bytes(data))
+        flags = (flags_of(msg) if msg.is_extended_id or msg.is_remote_frame
+                 or msg.is_error_frame or msg.is_fd or msg.bitrate_switch
+                 or msg.error_state_indicator else 0)
+        parts += (heads[n], stamp, pack_id(msg.arbitration_id, msg.dlc, flags), data)
     return b"".join(parts)
 
 
@@ -74,6 +76,9 @@ def xor_mask(data: bytes, key: bytes) -> bytes:
 
 #: where a binary frame message's data starts (after the type byte and `BINARY_MSG`)
 DATA_AT = 1 + BINARY_MSG.size
+#: a server -> client websocket frame's two header bytes (FIN, binary, unmasked, the short
+#: length form) for each data length of a binary frame message that fits it
+_SHORT_HEADS = tuple(bytes((0x80 | OPCODE_BINARY, n + DATA_AT)) for n in range(126 - DATA_AT))
 
 
 def message_of_payload(payload: bytes, **kwargs: object) -> can.Message:
