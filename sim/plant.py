@@ -50,6 +50,7 @@ from cdrpr.controller import kinematics as kin
 from cdrpr.controller import numba_cache
 from cdrpr.controller.model import RobotModel
 from cdrpr.sim import plant_kernel as kernel
+from cdrpr.sim import sensors
 from cdrpr.sim.config import EmulatorConfig, check_cable_count
 from cdrpr.sim.disturbance import WaveDisturbance
 from cdrpr.sim.equilibrium import tension_distribution
@@ -198,6 +199,8 @@ class Plant:
                                  1.0, 0.0, *self._truth_scratch,
                                  np.empty(kernel.TRUTH_FIXED + 6 * n))),
             (kin.rotation_from_quaternion_into, (1.0, 0.0, 0.0, 0.0, np.empty((3, 3)))),
+            (sensors.counts_of, (y[_LW:_LW + n], np.zeros(n), np.ones(n))),
+            (sensors.cell_output, (np.zeros(n), np.zeros(n), True, np.zeros(n), 1.0)),
         ])
 
     def _set_mass_properties(self, mass: float, com: np.ndarray, inertia: np.ndarray,
@@ -413,12 +416,9 @@ class Plant:
         """Physics steps taken since the start."""
         return self._steps
 
-    def paid_out_lengths(self) -> np.ndarray:
-        return np.array(self._y[_LW:_LW + self.n_cables])
-
     def encoder_counts(self) -> np.ndarray:
         """Absolute encoder readings (int64, (m,)) of the paid-out lengths."""
-        return self.encoders.read(self.paid_out_lengths())
+        return self.encoders.read(self._y[_LW:_LW + self.n_cables])
 
     def measured_tensions(self) -> np.ndarray:
         """Tension sensor readings (N, (m,)): filtered, offset, noisy, saturated."""

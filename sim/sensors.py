@@ -10,6 +10,33 @@ import math
 
 import numpy as np
 from cdrpr.sim.config import EncoderParams, TensionSensorParams
+from numba import njit
+
+
+@njit(cache=True)
+def counts_of(paid_out: np.ndarray, zero: np.ndarray, inv_scale: np.ndarray) -> np.ndarray:
+    """round((L_w − length_at_zero) / metres_per_count) per cable, half to even (np.rint),
+    as int64: NumPy's ``rint((paid_out − zero) · inv_scale)``, the same operations."""
+    out = np.empty(paid_out.shape[0], dtype=np.int64)
+    for i in range(paid_out.shape[0]):
+        out[i] = np.int64(np.rint((paid_out[i] - zero[i]) * inv_scale[i]))
+    return out
+
+
+@njit(cache=True)
+def cell_output(state: np.ndarray, offset: np.ndarray, noisy: bool, noise: np.ndarray,
+                full_scale: float) -> np.ndarray:
+    """state + offset (+ noise when ``noisy``) within [0, full_scale]: NumPy's ``maximum``
+    then ``minimum`` to the bit (the first operand wins a tie and a NaN propagates)."""
+    out = np.empty(state.shape[0])
+    for i in range(state.shape[0]):
+        x = state[i] + offset[i]
+        if noisy:
+            x = x + noise[i]
+        x = x if (x >= 0.0 or x != x) else 0.0
+        x = x if (x <= full_scale or x != x) else full_scale
+        out[i] = x
+    return out
 
 
 class AbsoluteEncoders:
@@ -29,7 +56,7 @@ class AbsoluteEncoders:
 
     def read(self, paid_out: np.ndarray) -> np.ndarray:
         """Integer counts (int64, shape (m,)) of the paid-out lengths (m)."""
-        counts = np.rint((paid_out - self._zero) * self._inv_scale).astype(np.int64)
+        counts = counts_of(paid_out, self._zero, self._inv_scale)
         if self._noise:
             counts += self._rng.integers(-self._noise, self._noise + 1, size=counts.shape)
         return counts
@@ -53,14 +80,12 @@ class TensionSensors:
         self._offset = np.broadcast_to(np.asarray(params.offset, dtype=float),
                                        self.state.shape).copy()
         self._std = params.noise_std
-        self._full_scale = params.full_scale
+        self._full_scale = float(params.full_scale)
         self._rng = rng
 
     def read(self) -> np.ndarray:
         """The sensors' output (N), a fresh array."""
-        out = self.state + self._offset
-        if self._std > 0.0:
-            out += self._rng.normal(0.0, self._std, size=out.shape)
-        np.maximum(out, 0.0, out=out)
-        np.minimum(out, self._full_scale, out=out)
-        return out
+        noisy = self._std > 0.0
+        noise = (self._rng.normal(0.0, self._std, size=self.state.shape) if noisy
+                 else self.state)
+        return cell_output(self.state, self._offset, noisy, noise, self._full_scale)
