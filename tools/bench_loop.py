@@ -90,7 +90,7 @@ def io_baseline(cfg: Config, duration_s: float, torques_nm: np.ndarray,
     incomplete = 0
     m = len(r.tension_min)
     lo, hi = np.asarray(r.tension_min) * r.drum_radius, np.asarray(r.tension_max) * r.drum_radius
-    profile = np.clip(torques_nm, lo, hi) if len(torques_nm) else np.zeros((1, m))
+    profile = np.clip(torques_nm, lo, hi) if len(torques_nm) else lo[None, :]
     torques = np.zeros(m)
     enabled_at = None
     with emulator_process(cfg, rate_hz=rate, transport=transport) as emu:
@@ -115,12 +115,12 @@ def io_baseline(cfg: Config, duration_s: float, torques_nm: np.ndarray,
                 else:
                     incomplete += 1
                 t0 = time.perf_counter_ns()
-                if enabled_at is None:   # as the loop's start-up: torque 0 until all enabled
+                if enabled_at is None:   # as the loop's start-up: the first torques held
                     if hardware.drives.all_enabled:
                         enabled_at = k
-                        torques[:] = profile[0]
                     else:
                         hardware.enable_drives()
+                    torques[:] = profile[0]
                 else:
                     torques[:] = profile[(k - enabled_at) % len(profile)]
                 hardware.write(k, torques)
