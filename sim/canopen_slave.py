@@ -23,7 +23,6 @@ cell's process value from the plant's latest readings. What the library lacks is
   and enabled its PDOs (the shipped EDS files start every PDO invalid).
 - SYNC: with a counter (one byte, 1..0x1019) or without (empty: the next cycle); the
   emulator un-wraps the counter at the nodes' 0x1019 overflow. EMCY is `sim.devices`'.
-
 Faults: the frame faults act on the TPDOs (`sim.slave_pdos.answer_sync`; a delayed one is
 held for `release_late`); ``node-absent`` (nothing sent or answered, from power-on) and
 ``wrong-identity`` (0x1018:2 one above the configured product code).
@@ -58,14 +57,12 @@ from cdrpr.sim.slave_pdos import (
     torque_permille,
 )
 
-NMT_ID = 0x000
-SYNC_ID = 0x080
+NMT_ID, SYNC_ID = 0x000, 0x080
 NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
 NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
 SERIAL_BASE = 0x00C0_0000          # the emulated devices' serial number: base + node id
-# SDO abort codes (CiA 301)
-ABORT_VALUE_RANGE = 0x06090030
-ABORT_COMMAND = 0x05040001         # command specifier not valid or unknown
+# SDO abort codes (CiA 301): value range exceeded; command specifier not valid or unknown
+ABORT_VALUE_RANGE, ABORT_COMMAND = 0x06090030, 0x05040001
 ABORT_FRAME = struct.Struct("<BHBL")
 _STORE_SLOTS = 8                   # a TPDO's slots for mapped objects that are not live
 _NODEID_RE = re.compile(r"\+?\$NODEID\+?", re.IGNORECASE)
@@ -79,11 +76,8 @@ def _object_dictionary(path: str) -> ObjectDictionary:
 
 
 def _variables(od: ObjectDictionary) -> list[ODVariable]:
-    out: list[ODVariable] = []
-    for index in od.indices:
-        obj = od[index]
-        out.extend([obj] if isinstance(obj, ODVariable) else obj.values())
-    return out
+    objs = (od[index] for index in od.indices)
+    return [v for o in objs for v in ([o] if isinstance(o, ODVariable) else o.values())]
 
 
 class _Funnel:
@@ -242,8 +236,7 @@ class EmulatedNode(canopen.LocalNode):
         """The drive's controlword and target torque (‰ of 0x6076, clamped to ± the max
         torque 0x6072 as a CiA 402 drive does) to its state machine."""
         peak = self.max_torque
-        if not -peak <= target_permille <= peak:
-            target_permille = peak if target_permille > 0 else -peak
+        target_permille = max(-peak, min(peak, target_permille))
         torque = target_permille * self.rated * 1e-6                 # ‰ × mN·m → N·m
         self._net.devices.control(self.winch, torque, controlword & 0xFF, step)
 
