@@ -26,6 +26,7 @@ from cdrpr.controller.loop_config import SafetyConfig
 from cdrpr.controller.supervisor import Supervisor
 from cdrpr.controller.trajectory import Trajectory
 from cdrpr.controller.winch import WinchTorques
+from cdrpr.drivers.hardware import Hardware
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,7 @@ class Parts:
     law: ControlLaw
     gate: CommandGate
     cfg: SafetyConfig
-    hw: Any
+    hw: Hardware
 
 
 class Handler:

@@ -239,7 +239,7 @@ class SafetyMonitor:
         if ctx.drives_on and sup.state in _RUNNING and not all_enabled:
             i = drives_not_enabled(rec.drive_states, ctx.active)
             if i is not None:
-                name = cia402.DriveState(int(rec.drive_states[i])).name.lower()
+                name = cia402.state_name(int(rec.drive_states[i]))
                 sup.trip(t, "drive_state", f"drive {i + 1} left operation enabled (state "
                          f"{name})", estimate_ok=False)
         self._timing(t)

@@ -108,6 +108,12 @@ _STATE_PATTERNS = (
 NO_STATE = -1
 
 
+def state_name(state: int) -> str:
+    """A drive state value's name for a message ("ready_to_switch_on"; "never heard" for none
+    yet)."""
+    return "never heard" if state < 0 else DriveState(state).name.lower()
+
+
 def state_of_statusword(word: int) -> int:
     """The `DriveState` value a CiA 402 statusword (0x6041) reports, `NO_STATE` if its bits
     0-3, 5, 6 match no state's pattern."""

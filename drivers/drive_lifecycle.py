@@ -50,11 +50,6 @@ class LifecycleState(enum.IntEnum):
 _S_DISABLED, _S_ENABLING, _S_ENABLED, _S_ERROR, _S_DISABLING = LifecycleState
 
 
-def drive_state_name(state: int) -> str:
-    """A CiA 402 state value's name ("ready_to_switch_on"; "never heard" for no statusword)."""
-    return "never heard" if state < 0 else cia402.DriveState(state).name.lower()
-
-
 class DriveLifecycle:
     """The lifecycle of ``snapshot``'s drives (its ``drive_states``, CiA 402 values)."""
 
@@ -104,7 +99,7 @@ class DriveLifecycle:
         if stuck.size == 0:
             return None
         i = int(stuck[0])
-        return i + 1, drive_state_name(int(states[i]))
+        return i + 1, cia402.state_name(int(states[i]))
 
     # -- the cycle -----------------------------------------------------------------------
     def words(self) -> list[int]:
