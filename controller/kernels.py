@@ -31,6 +31,7 @@ from cdrpr.controller import (
     smc,
     stretch,
     tension,
+    trajectory,
     velocity,
     winch,
 )
@@ -41,7 +42,7 @@ from numba.core.registry import CPUDispatcher
 
 KERNEL_MODULES: tuple[ModuleType, ...] = (kinematics, dynamics, smc, winch, gate, tension,
                                           stretch, velocity, fault_monitor, fk_direct, fk,
-                                          estimate, safety, control_law)
+                                          estimate, safety, control_law, trajectory)
 _DT = 0.005
 _ENABLED = int(DriveState.OPERATION_ENABLED)
 _warmed = False
@@ -99,6 +100,10 @@ def compile_kernels(robot: RobotConfig) -> None:
                              np.empty(n), np.empty((6, n)), True, motion, True,
                              *wt.call_args(1), law._axes, True, True, law.block,
                              *law.dynamics_args)
+    # the reference: the multi-sine motions (their envelope's minimum-jerk profile with them)
+    trajectory.smoothstep5(0.5)
+    trajectory._multisine_into(1.0, pose, np.array([[0.0, 0.1, 1.0, 0.0]]), 2.5, 10.0,
+                               np.empty(6), np.empty(6), np.empty(6))
     safety._tracking_errors(pose, pose, rate, np.full(3, -1.0), np.ones(3))
     ages = np.zeros(2 * n, dtype=np.int64)
     safety._scan(ages, np.full(n, _ENABLED, dtype=np.int16), 8, _ENABLED, ages,

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 from cdrpr.config.robot import RobotConfig
 from cdrpr.config.schema import ConfigError
+from numba import njit
 
 NAMES: tuple[str, ...] = (
     "hold", "heave-step", "sway", "surge", "heave", "pitch", "roll", "yaw", "wave",
@@ -100,6 +101,7 @@ AXIS_MOTIONS: dict[str, AxisMotion] = {
 
 # -- scalar helpers ------------------------------------------------------------------------
 
+@njit(cache=True)
 def smoothstep5(s: float) -> tuple[float, float, float]:
     """Minimum-jerk profile on s ∈ [0, 1]: (h, dh/ds, d²h/ds²), h = 10s³ − 15s⁴ + 6s⁵
     (h, h′, h″ vanish at both ends: a C² join)."""
@@ -164,6 +166,55 @@ def _duration_arg(value: float, what: str) -> float:
     if not (math.isfinite(v) and v >= 0.0):
         raise TrajectoryError(f"{what}: must be a finite number >= 0 s, got {value!r}")
     return v
+
+
+@njit(cache=True)
+def _multisine_envelope(tau: float, ramp_s: float, motion_s: float
+                        ) -> tuple[float, float, float]:
+    """The C² envelope e(τ) of `MultiSineTrajectory` and its first two derivatives: rising by
+    `smoothstep5` over ``ramp_s``, falling over the last ``ramp_s`` of ``motion_s``."""
+    r = ramp_s
+    if tau < r:
+        h, dh, ddh = smoothstep5(tau / r)
+        return h, dh / r, ddh / (r * r)
+    left = motion_s - tau
+    if left < r:
+        h, dh, ddh = smoothstep5(left / r)
+        return h, -dh / r, ddh / (r * r)
+    return 1.0, 0.0, 0.0
+
+
+@njit(cache=True)
+def _multisine_into(tau: float, centre: np.ndarray, components: np.ndarray, ramp_s: float,
+                    motion_s: float, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray) -> None:
+    """`MultiSineTrajectory`'s motion τ s after the blend: X = centre + e(τ)·y on each
+    component's axis, y = Σ A sin(ωτ + φ), with Ẋ and Ẍ by the product rule, into the caller's
+    (6,) arrays. ``components``: rows (axis, A, ω, φ), each axis's rows together."""
+    for k in range(6):
+        pos[k] = centre[k]
+        vel[k] = 0.0
+        acc[k] = 0.0
+    if tau >= motion_s:
+        return
+    e, de, dde = _multisine_envelope(tau, ramp_s, motion_s)
+    n = components.shape[0]
+    i = 0
+    while i < n:
+        axis = int(components[i, 0])
+        y = dy = ddy = 0.0
+        while i < n and int(components[i, 0]) == axis:
+            amp, w, ph = components[i, 1], components[i, 2], components[i, 3]
+            arg = w * tau + ph
+            s = math.sin(arg)
+            c = math.cos(arg)
+            y += amp * s
+            dy += amp * w * c
+            ddy -= amp * w * w * s
+            i += 1
+        # (e·y)' = e'y + e y', (e·y)'' = e''y + 2e'y' + e y''
+        pos[axis] = centre[axis] + e * y
+        vel[axis] = de * y + e * dy
+        acc[axis] = dde * y + 2.0 * de * dy + e * ddy
 
 
 # -- the base class ------------------------------------------------------------------------
@@ -375,45 +426,16 @@ class MultiSineTrajectory(Trajectory):
             extra = WAVE_CHECK_S if check_s is None else check_s
             self.check_horizon = self.blend_duration + self.ramp_s + extra
         self._centre = self.entry_pose.copy()
-        axes = sorted({a for a, _, _, _ in self.components})
-        self._by_axis = tuple(
-            (a, float(self._centre[a]),
-             tuple((amp, w, ph) for ax, amp, w, ph in self.components if ax == a))
-            for a in axes)
-
-    def _envelope(self, tau: float) -> tuple[float, float, float]:
-        r = self.ramp_s
-        if tau < r:
-            h, dh, ddh = smoothstep5(tau / r)
-            return h, dh / r, ddh / (r * r)
-        left = self.motion_s - tau
-        if left < r:
-            h, dh, ddh = smoothstep5(left / r)
-            return h, -dh / r, ddh / (r * r)
-        return 1.0, 0.0, 0.0
+        # the components as `_multisine_into` takes them: rows (axis, A, ω, φ), grouped by
+        # axis in ascending order, each axis's in the given order
+        order = sorted(range(len(self.components)), key=lambda i: self.components[i][0])
+        self._by_axis = np.array([self.components[i] for i in order],
+                                 dtype=float).reshape(-1, 4)
 
     def _motion_into(self, tau: float, pos: np.ndarray, vel: np.ndarray,
                      acc: np.ndarray) -> None:
-        pos[:] = self._centre
-        vel.fill(0.0)
-        acc.fill(0.0)
-        if tau >= self.motion_s:
-            return
-        e, de, dde = self._envelope(tau)
-        sin, cos = math.sin, math.cos
-        for axis, centre, comps in self._by_axis:
-            y = dy = ddy = 0.0
-            for amp, w, ph in comps:
-                arg = w * tau + ph
-                s = sin(arg)
-                c = cos(arg)
-                y += amp * s
-                dy += amp * w * c
-                ddy -= amp * w * w * s
-            # (e·y)' = e'y + e y', (e·y)'' = e''y + 2e'y' + e y''
-            pos[axis] = centre + e * y
-            vel[axis] = de * y + e * dy
-            acc[axis] = dde * y + 2.0 * de * dy + e * ddy
+        _multisine_into(tau, self._centre, self._by_axis, self.ramp_s, self.motion_s, pos, vel,
+                        acc)
 
     def _motion_many(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = tau.shape[0]
