@@ -111,6 +111,8 @@ class Estimator:
         self._stretch_args = (st.max_deviation_n, st.enabled, st.block)
         self._monitor_args = (cm.flags, cm._limits, cm.counters, cm.means)
         self._fk_args = (model.anchors, model.cable_points, ctx.motion, *fk.warm_block_args)
+        self._direct = fk._ta is None          # a warm start is one `_warm_solve`
+        self._pose_rate = velocity.source == "pose"
 
     def update(self, rec: Any, state: State) -> None:
         """This cycle's estimate from the snapshot ``rec`` in supervisor state ``state``."""
@@ -119,25 +121,28 @@ class Estimator:
         self.solved = None
         steps = ctx.steps
         monitor = ctx.drives_on and state in _MONITORED and self.cables.broken is None
-        warm = ctx.have_pose and self.fk._ta is None
-        rate_on = ctx.pose_ok and vel.source == "pose" and vel._previous is not None
-        alpha, gain = vel._coefficients(steps) if rate_on else (0.0, 0.0)
+        warm = ctx.have_pose and self._direct
+        previous = vel._previous
+        rate_on = ctx.pose_ok and self._pose_rate and previous is not None
+        if rate_on:
+            alpha, gain = vel._coefficients(steps)
+        else:
+            previous, alpha, gain = ctx.pose, 0.0, 0.0
         stage, n_low, high, code, lm_code, iterations, cost = _estimate_step(
             rec.lengths, rec.tensions, rec.tension_fresh, ctx.u_cmd, *self._stretch_args,
             monitor, rec.drive_states, _ENABLED, *self._monitor_args, rec.encoders_complete(),
-            warm, *self._fk_args, rate_on, vel._previous if rate_on else ctx.pose, vel._rate,
-            alpha, gain)
-        lengths = self.stretch.lengths if self.stretch.enabled else rec.lengths
+            warm, *self._fk_args, rate_on, previous, vel._rate, alpha, gain)
         if stage >= ESTIMATED:
             ctx.residual = math.sqrt(cost / self.model.n_cables)
             self.solved, self.failure = True, None
             if stage == ESTIMATED_NO_RATE:
                 if not ctx.pose_ok:
                     vel.reset(ctx.pose)
-                ctx.pose_rate[:] = vel.update(ctx.pose, lengths, steps)
+                ctx.pose_rate[:] = vel.update(ctx.pose, self._lengths(rec), steps)
             ctx.have_pose = True
             ctx.pose_ok = True
             return
+        lengths = self._lengths(rec)
         if stage == SCREENED:
             found = self.cables.conclude(n_low, high, ctx.u_cmd, rec.tensions, lengths,
                                          rec.encoder_fresh,
@@ -165,3 +170,7 @@ class Estimator:
         ctx.pose[:] = result.pose
         ctx.pose_rate[:] = vel.update(ctx.pose, lengths, steps)
         ctx.pose_ok = True
+
+    def _lengths(self, rec: Any) -> np.ndarray:
+        """This cycle's lengths as FK takes them: stretch-compensated when on."""
+        return self.stretch.lengths if self.stretch.enabled else rec.lengths
