@@ -78,9 +78,12 @@ class RobotConfig:
     stretch_max_deviation_n: float = STRETCH_MAX_DEVIATION_N   # N, controller/stretch.py's B
 
     def __post_init__(self) -> None:
-        for value in vars(self).values():
+        """Every array its own read-only copy: the caller's arrays stay the caller's."""
+        for name, value in vars(self).items():
             if isinstance(value, np.ndarray):
-                value.setflags(write=False)
+                own = value.copy()
+                own.setflags(write=False)
+                object.__setattr__(self, name, own)
 
     @property
     def n_cables(self) -> int:

@@ -23,6 +23,19 @@ def test_prototype_matches_the_paper(robot) -> None:
     assert not robot.base_anchors.flags.writeable
 
 
+def test_robot_config_keeps_read_only_copies_not_the_callers_arrays(robot) -> None:
+    """Building a RobotConfig (here by `dataclasses.replace`) copies every array: the
+    config's is read-only, the array the caller passed stays writable and its own."""
+    import dataclasses
+
+    mine = np.array(robot.tension_max)
+    other = dataclasses.replace(robot, tension_max=mine)
+    assert mine.flags.writeable
+    assert not other.tension_max.flags.writeable
+    mine[0] = -1.0
+    assert other.tension_max[0] == robot.tension_max[0]
+
+
 def test_full_loader_works_from_the_shipped_file() -> None:
     cfg = load_config(None)
     assert cfg.robot.name
