@@ -102,8 +102,11 @@ def compile_kernels(robot: RobotConfig) -> None:
                              *law.dynamics_args)
     # the reference: the multi-sine motions (their envelope's minimum-jerk profile with them)
     trajectory.smoothstep5(0.5)
-    trajectory._multisine_into(1.0, pose, np.array([[0.0, 0.1, 1.0, 0.0]]), 2.5, 10.0,
-                               np.empty(6), np.empty(6), np.empty(6))
+    sine = np.array([[0.0, 0.1, 1.0, 0.0]])
+    trajectory._multisine_into(1.0, pose, sine, 2.5, 10.0, np.empty(6), np.empty(6),
+                               np.empty(6))
+    trajectory._multisine_many_into(np.ones(1), pose, sine, 2.5, 10.0, np.empty((1, 6)),
+                                    np.empty((1, 6)), np.empty((1, 6)))
     safety._tracking_errors(pose, pose, rate, np.full(3, -1.0), np.ones(3))
     ages = np.zeros(2 * n, dtype=np.int64)
     safety._scan(ages, np.full(n, _ENABLED, dtype=np.int16), 8, _ENABLED, ages,

@@ -217,6 +217,15 @@ def _multisine_into(tau: float, centre: np.ndarray, components: np.ndarray, ramp
         acc[axis] = dde * y + 2.0 * de * dy + e * ddy
 
 
+@njit(cache=True)
+def _multisine_many_into(taus: np.ndarray, centre: np.ndarray, components: np.ndarray,
+                         ramp_s: float, motion_s: float, pos: np.ndarray, vel: np.ndarray,
+                         acc: np.ndarray) -> None:
+    """`_multisine_into` at each of ``taus`` (N,), into rows of the (N, 6) arrays."""
+    for i in range(taus.shape[0]):
+        _multisine_into(taus[i], centre, components, ramp_s, motion_s, pos[i], vel[i], acc[i])
+
+
 # -- the base class ------------------------------------------------------------------------
 
 class Trajectory(ABC):
@@ -439,23 +448,9 @@ class MultiSineTrajectory(Trajectory):
 
     def _motion_many(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = tau.shape[0]
-        r = self.ramp_s
-        tau = np.minimum(tau, self.motion_s)
-        e, de, dde = np.ones(n), np.zeros(n), np.zeros(n)
-        up = tau < r
-        h, dh, ddh = smoothstep5_many(tau[up] / r)
-        e[up], de[up], dde[up] = h, dh / r, ddh / r ** 2
-        if math.isfinite(self.motion_s):
-            down = (self.motion_s - tau) < r
-            h, dh, ddh = smoothstep5_many((self.motion_s - tau[down]) / r)
-            e[down], de[down], dde[down] = h, -dh / r, ddh / r ** 2
-        pos = np.tile(self._centre, (n, 1))
-        vel, acc = np.zeros((n, 6)), np.zeros((n, 6))
-        for axis, amp, w, ph in self.components:
-            s, c = np.sin(w * tau + ph), np.cos(w * tau + ph)
-            pos[:, axis] += amp * e * s
-            vel[:, axis] += amp * (de * s + e * w * c)
-            acc[:, axis] += amp * (dde * s + 2.0 * de * w * c - e * w * w * s)
+        pos, vel, acc = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
+        _multisine_many_into(np.ascontiguousarray(tau, dtype=float), self._centre,
+                             self._by_axis, self.ramp_s, self.motion_s, pos, vel, acc)
         return pos, vel, acc
 
 
