@@ -102,6 +102,7 @@ def compile_kernels(robot: RobotConfig) -> None:
                              *law.dynamics_args)
     # the reference: the multi-sine motions (their envelope's minimum-jerk profile with them)
     trajectory.smoothstep5(0.5)
+    trajectory._smoothstep5_many_into(np.full(1, 0.5), np.empty((1, 3)))
     sine = np.array([[0.0, 0.1, 1.0, 0.0]])
     trajectory._multisine_into(1.0, pose, sine, 2.5, 10.0, np.empty(6), np.empty(6),
                                np.empty(6))

@@ -129,12 +129,19 @@ def smoothstep_into(tau: float, duration: float, start: np.ndarray, delta: np.nd
         acc[k] = dk * ddh
 
 
+@njit(cache=True)
+def _smoothstep5_many_into(s: np.ndarray, out: np.ndarray) -> None:
+    """`smoothstep5` at each of ``s`` (N,) into the columns h, dh/ds, d²h/ds² of ``out``."""
+    for i in range(s.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = smoothstep5(s[i])
+
+
 def smoothstep5_many(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`smoothstep5` on an array."""
-    s = np.clip(s, 0.0, 1.0)
-    return (s ** 3 * (10.0 + s * (-15.0 + 6.0 * s)),
-            30.0 * s ** 2 * (1.0 - s) ** 2,
-            60.0 * s * (1.0 - s) * (1.0 - 2.0 * s))
+    """`smoothstep5` on an array (its batched form, for offline checks and plots)."""
+    s = np.ascontiguousarray(s, dtype=float)
+    out = np.empty((s.shape[0], 3))
+    _smoothstep5_many_into(s, out)
+    return out[:, 0], out[:, 1], out[:, 2]
 
 
 def blend_duration(start: np.ndarray, target: np.ndarray, minimum: float) -> float:
