@@ -31,7 +31,7 @@ from cdrpr.controller import (
     smc,
     stretch,
     tension,
-    trajectory,
+    trajectory_kernels,
     velocity,
     winch,
 )
@@ -42,7 +42,8 @@ from numba.core.registry import CPUDispatcher
 
 KERNEL_MODULES: tuple[ModuleType, ...] = (kinematics, dynamics, smc, winch, gate, tension,
                                           stretch, velocity, fault_monitor, fk_direct, fk,
-                                          estimate, safety, control_law, trajectory)
+                                          estimate, safety, control_law,
+                                          trajectory_kernels)
 _DT = 0.005
 _ENABLED = int(DriveState.OPERATION_ENABLED)
 _warmed = False
@@ -101,12 +102,12 @@ def compile_kernels(robot: RobotConfig) -> None:
                              *wt.call_args(1), law._axes, True, True, law.block,
                              *law.dynamics_args)
     # the reference: the multi-sine motions (their envelope's minimum-jerk profile with them)
-    trajectory.smoothstep5(0.5)
-    trajectory._smoothstep5_many_into(np.full(1, 0.5), np.empty((1, 3)))
+    trajectory_kernels.smoothstep5(0.5)
+    trajectory_kernels._smoothstep5_many_into(np.full(1, 0.5), np.empty((1, 3)))
     sine = np.array([[0.0, 0.1, 1.0, 0.0]])
-    trajectory._multisine_into(1.0, pose, sine, 2.5, 10.0, np.empty(6), np.empty(6),
+    trajectory_kernels._multisine_into(1.0, pose, sine, 2.5, 10.0, np.empty(6), np.empty(6),
                                np.empty(6))
-    trajectory._multisine_many_into(np.ones(1), pose, sine, 2.5, 10.0, np.empty((1, 6)),
+    trajectory_kernels._multisine_many_into(np.ones(1), pose, sine, 2.5, 10.0, np.empty((1, 6)),
                                     np.empty((1, 6)), np.empty((1, 6)))
     safety._tracking_errors(pose, pose, rate, np.full(3, -1.0), np.ones(3))
     ages = np.zeros(2 * n, dtype=np.int64)
